@@ -1,0 +1,205 @@
+"""Change detection: which before points the pruner removed.
+
+Takes the before tree points and the aligned after points, (N, 3) and (M, 3)
+float64 in one frame, and gives per-point labels (1 removed, 0 kept) and the
+distance of every before point to the after scan.
+
+Two methods:
+
+``radius`` (the paper's rule)
+    A before point is removed when no after point lies within ``radius_m``.
+``region`` (default)
+    Hysteresis on the same distances, over the tree's connectivity, then a boundary
+    refinement:
+
+    1. Seeds: points farther than ``radius_m`` from the after scan, kept only where
+       at least ``min_region_points`` of them cluster (linked within ``radius_m``),
+       so isolated noise is no seed while the sparse tip of a removed branch is.
+    2. Candidates: points farther than a weak threshold (``weak_factor`` times the
+       median distance, the scans' own noise-plus-spacing level, at least
+       ``weak_min_m``). A connected region of candidates (linked within
+       ``connect_m``) that holds a seed is removed as a whole, so the parts of a
+       removed branch that pass within 5 cm of a branch that stays are recovered.
+    3. Boundary: near the cut the after scan ends at the cut plane, so removed
+       points there lie closer than the weak threshold to the stub. For points
+       within ``boundary_m`` of a removed region, compare the centroid of the after
+       points and of the before points within ``boundary_m``: kept surface has both
+       centred alike, while past the cut the after points lie all on the stub's side.
+       A shift of more than ``boundary_shift`` times ``boundary_m`` marks the point
+       removed (a point on a straight cut plane sees a shift of about half the
+       ball on a thin branch, a little less on a wide one). Repeated
+       ``boundary_passes`` times.
+
+Usage::
+
+    distance_m = distances_to(before_tree, after_aligned)
+    result = detect_changes(before_tree, distance_m, ChangeConfig())
+"""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from prune_data.errors import ConfigError
+from prune_data.geometry import radius_components
+
+DISTANCE_CAP_M = 1.0
+
+
+class ChangeMethod(str, enum.Enum):
+    REGION = "region"
+    RADIUS = "radius"
+
+
+@dataclass(frozen=True)
+class ChangeConfig:
+    """Parameters of :func:`detect_changes` (metres).
+
+    ``connect_m`` of ``None`` means three times the median spacing of the before points;
+    ``boundary_m`` of ``None`` means twice the weak threshold; ``boundary_passes = 0``
+    turns the boundary refinement off.
+    """
+
+    method: ChangeMethod = ChangeMethod.REGION
+    radius_m: float = 0.05
+    weak_factor: float = 2.5
+    weak_min_m: float = 0.005
+    connect_m: float | None = None
+    min_region_points: int = 20
+    boundary_m: float | None = None
+    boundary_shift: float = 0.4
+    boundary_passes: int = 3
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "method", ChangeMethod(self.method))
+        if not self.radius_m > 0:
+            raise ConfigError(f"radius_m must be positive, got {self.radius_m}")
+        if not (self.weak_factor > 0 and self.weak_min_m > 0):
+            raise ConfigError("weak_factor and weak_min_m must be positive")
+        if self.connect_m is not None and not self.connect_m > 0:
+            raise ConfigError(f"connect_m must be positive, got {self.connect_m}")
+        if self.boundary_m is not None and not self.boundary_m > 0:
+            raise ConfigError(f"boundary_m must be positive, got {self.boundary_m}")
+        if self.min_region_points < 0 or self.boundary_passes < 0:
+            raise ConfigError("min_region_points and boundary_passes must be >= 0")
+        if not 0 < self.boundary_shift < 1:
+            raise ConfigError(f"boundary_shift must lie in (0, 1), got {self.boundary_shift}")
+
+
+@dataclass(frozen=True)
+class ChangeResult:
+    """Per-point outcome: ``removed`` (N,) bool and ``distance_m`` (N,) float64 capped at 1 m.
+
+    ``weak_m``, ``connect_m`` and ``boundary_m`` are the thresholds the region method
+    used (None for radius).
+    """
+
+    removed: np.ndarray
+    distance_m: np.ndarray
+    weak_m: float | None = None
+    connect_m: float | None = None
+    boundary_m: float | None = None
+
+
+def distances_to(query: np.ndarray, reference: np.ndarray) -> np.ndarray:
+    """Distance from each query point to its nearest reference point, capped at 1 m, (N,) float64."""
+    assert query.ndim == 2 and query.shape[1] == 3 and reference.ndim == 2 and reference.shape[1] == 3
+    if reference.shape[0] == 0:
+        return np.full(query.shape[0], DISTANCE_CAP_M)
+    dist, _ = cKDTree(reference).query(query, k=1, distance_upper_bound=DISTANCE_CAP_M, workers=-1)
+    return np.minimum(dist, DISTANCE_CAP_M)
+
+
+def median_spacing(points: np.ndarray, *, sample: int = 20000, seed: int = 0) -> float:
+    """Median nearest-neighbour distance of a random sample of ``points``, metres."""
+    rng = np.random.default_rng(seed)
+    idx = rng.choice(points.shape[0], size=min(sample, points.shape[0]), replace=False)
+    dist, _ = cKDTree(points).query(points[idx], k=2, workers=-1)
+    return float(np.median(dist[:, 1]))
+
+
+def _valid_seeds(before: np.ndarray, seeds: np.ndarray, link_m: float, min_points: int) -> np.ndarray:
+    """Seeds that belong to a cluster of at least ``min_points`` seeds linked within ``link_m``."""
+    idx = np.flatnonzero(seeds)
+    valid = np.zeros_like(seeds)
+    if idx.size:
+        comp = radius_components(before[idx], link_m)
+        valid[idx] = (np.bincount(comp) >= min_points)[comp]
+    return valid
+
+
+def _refine_boundary(
+    before: np.ndarray, before_tree: cKDTree, after_tree: cKDTree, after: np.ndarray,
+    removed: np.ndarray, boundary_m: float, shift: float,
+) -> np.ndarray:
+    """Mark kept points beside removed regions whose after-scan neighbourhood is one-sided."""
+    out = removed.copy()
+    rem = np.flatnonzero(removed)
+    if rem.size == 0:
+        return out
+    kept = np.flatnonzero(~removed)
+    d_band, _ = cKDTree(before[rem]).query(before[kept], k=1, distance_upper_bound=boundary_m, workers=-1)
+    band = kept[np.isfinite(d_band)]
+    if band.size == 0:
+        return out
+    q = before[band]
+    c_before = _ball_centroids(before_tree, before, q, boundary_m)
+    c_after = _ball_centroids(after_tree, after, q, boundary_m)
+    no_after = ~np.isfinite(c_after).all(axis=1)
+    offset = np.linalg.norm(np.where(no_after[:, None], 0.0, c_after) - c_before, axis=1)
+    out[band[no_after | (offset > shift * boundary_m)]] = True
+    return out
+
+
+def _ball_centroids(tree: cKDTree, points: np.ndarray, query: np.ndarray, radius_m: float) -> np.ndarray:
+    """Centroid of ``points`` within ``radius_m`` of each query point; NaN rows where there are none."""
+    lists = tree.query_ball_point(query, radius_m, workers=-1)
+    lengths = np.fromiter((len(l) for l in lists), dtype=np.int64, count=len(lists))
+    out = np.full((len(lists), 3), np.nan)
+    has = lengths > 0
+    if has.any():
+        flat = np.concatenate([np.asarray(l, dtype=np.int64) for l, h in zip(lists, has) if h])
+        owner = np.repeat(np.flatnonzero(has), lengths[has])
+        sums = np.column_stack([np.bincount(owner, weights=points[flat, k], minlength=len(lists)) for k in range(3)])
+        out[has] = sums[has] / lengths[has, None]
+    return out
+
+
+def detect_changes(
+    before: np.ndarray, distance_m: np.ndarray, config: ChangeConfig, *, after: np.ndarray | None = None, seed: int = 0
+) -> ChangeResult:
+    """Label each before point removed or kept; see the module docstring.
+
+    Parameters
+    ----------
+    before : (N, 3) float64
+        Before tree points, metres.
+    distance_m : (N,) float64
+        Their distances to the aligned after scan (:func:`distances_to`).
+    after : (M, 3) float64, optional
+        The aligned after scan; needed for the region method's boundary refinement.
+    """
+    assert before.ndim == 2 and before.shape[1] == 3 and distance_m.shape == (before.shape[0],)
+    seeds = distance_m > config.radius_m
+    if config.method is ChangeMethod.RADIUS or before.shape[0] < 2:
+        return ChangeResult(removed=seeds, distance_m=distance_m)
+
+    weak_m = float(min(max(config.weak_factor * np.median(distance_m), config.weak_min_m), config.radius_m))
+    connect_m = config.connect_m if config.connect_m is not None else 3.0 * median_spacing(before, seed=seed)
+    seeds = _valid_seeds(before, seeds, config.radius_m, config.min_region_points)
+    candidates = np.flatnonzero((distance_m > weak_m) | seeds)
+    removed = np.zeros(before.shape[0], dtype=bool)
+    if candidates.size:
+        comp = radius_components(before[candidates], connect_m)
+        has_seed = np.bincount(comp, weights=seeds[candidates], minlength=int(comp.max()) + 1) > 0
+        removed[candidates] = has_seed[comp]
+    boundary_m = config.boundary_m if config.boundary_m is not None else 2.0 * weak_m
+    if after is not None and config.boundary_passes > 0 and removed.any():
+        before_tree, after_tree = cKDTree(before), cKDTree(after)
+        for _ in range(config.boundary_passes):
+            removed = _refine_boundary(before, before_tree, after_tree, after, removed, boundary_m, config.boundary_shift)
+    return ChangeResult(removed=removed, distance_m=distance_m, weak_m=weak_m, connect_m=connect_m, boundary_m=boundary_m)

@@ -1,0 +1,227 @@
+"""The ``prune-data`` command line.
+
+Takes scan files and options and gives labelled clouds and example data; every
+library error becomes one red line on stderr and exit code 1.
+
+Usage::
+
+    prune-data label before.laz after.laz
+    prune-data make-example example/
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import enum
+import json
+from pathlib import Path
+from typing import Optional
+
+import typer
+from rich.console import Console
+from rich.table import Table
+
+from prune_data import __version__
+from prune_data.change import ChangeMethod
+from prune_data.config import load_config
+from prune_data.errors import ConfigError, PruneDataError
+from prune_data.label import LabelConfig, LabelResult, label_files
+from prune_data.segment import GroundMethod
+
+app = typer.Typer(
+    name="prune-data",
+    help="Scans of fruit trees before and after pruning -> per-point pruning labels.",
+    no_args_is_help=True,
+    rich_markup_mode="markdown",
+    pretty_exceptions_enable=False,
+)
+err = Console(stderr=True)
+out = Console()
+
+
+def fail(exc: Exception) -> None:
+    """Print one red line and exit 1."""
+    err.print(f"[bold red]error:[/] {exc}", highlight=False, soft_wrap=True)
+    raise typer.Exit(1)
+
+
+def _version(value: bool) -> None:
+    if value:
+        out.print(f"prune-data {__version__}")
+        raise typer.Exit()
+
+
+@app.callback()
+def main(
+    version: bool = typer.Option(False, "--version", callback=_version, is_eager=True, help="Print the version and exit."),
+) -> None:
+    """Scans of fruit trees before and after pruning -> per-point pruning labels."""
+
+
+def _parse_box(text: str) -> tuple[tuple[float, ...], tuple[float, ...]]:
+    try:
+        values = [float(v) for v in text.split(",")]
+    except ValueError as exc:
+        raise ConfigError(f"--crop must be six numbers xmin,ymin,zmin,xmax,ymax,zmax, got {text!r}") from exc
+    if len(values) != 6:
+        raise ConfigError(f"--crop must be six numbers xmin,ymin,zmin,xmax,ymax,zmax, got {len(values)}")
+    return tuple(values[:3]), tuple(values[3:])
+
+
+def build_label_config(
+    base: LabelConfig,
+    *,
+    method: ChangeMethod | None = None,
+    radius: float | None = None,
+    ground: GroundMethod | None = None,
+    crop: str | None = None,
+    cluster_eps: float | None = None,
+    no_outliers: bool = False,
+    max_yaw: float | None = None,
+    min_fitness: float | None = None,
+    max_rmse: float | None = None,
+    force: bool = False,
+    seed: int | None = None,
+) -> LabelConfig:
+    """Apply the options a user gave on top of ``base`` (defaults or ``--config``)."""
+    seg, reg, chg = base.segment, base.register, base.change
+    seg_kw: dict = {}
+    if ground is not None:
+        seg_kw["ground"] = ground
+    if crop is not None:
+        seg_kw["crop_min_world"], seg_kw["crop_max_world"] = _parse_box(crop)
+    if cluster_eps is not None:
+        seg_kw["cluster_eps_m"] = cluster_eps
+    if no_outliers:
+        seg_kw["outlier_neighbors"] = 0
+    reg_kw = {k: v for k, v in {"max_yaw_deg": max_yaw, "min_fitness": min_fitness, "max_rmse_m": max_rmse}.items() if v is not None}
+    chg_kw = {k: v for k, v in {"method": method, "radius_m": radius}.items() if v is not None}
+    return dataclasses.replace(
+        base,
+        segment=dataclasses.replace(seg, **seg_kw),
+        register=dataclasses.replace(reg, **reg_kw),
+        change=dataclasses.replace(chg, **chg_kw),
+        force=force or base.force,
+        seed=base.seed if seed is None else seed,
+    )
+
+
+def summary_table(result: LabelResult, out_path: Path) -> Table:
+    """The summary a user sees after labelling."""
+    c = result.counts
+    reg = result.registration
+    table = Table(title=f"labelled {out_path}", show_header=False, title_justify="left")
+    table.add_column(style="bold")
+    table.add_column()
+    tree = max(c["tree"], 1)
+    table.add_row("points", f"{c['points']:,}")
+    table.add_row("tree", f"{c['tree']:,}")
+    table.add_row("removed (1)", f"{c['removed']:,} ({100 * c['removed'] / tree:.1f}% of tree)")
+    table.add_row("kept (0)", f"{c['kept']:,}")
+    table.add_row("not tree (255)", f"{c['not_tree']:,}  " + ", ".join(f"{k} {v:,}" for k, v in c["segmentation_before"].items()))
+    status = "ok" if result.registration_ok else "[red]POOR (--force)[/]"
+    table.add_row("registration", f"fitness {reg.fitness:.3f}, RMSE {reg.rmse_m * 1000:.1f} mm, {status}, from {reg.chosen}")
+    table.add_row("time", ", ".join(f"{k} {v:.2f} s" for k, v in result.timings_s.items()))
+    return table
+
+
+@app.command(
+    epilog=(
+        "**Examples**\n\n"
+        "prune-data label before.laz after.laz\n\n"
+        "prune-data label before.las after.las -o tree7.labels.laz --method radius --radius 0.05\n\n"
+        "prune-data label before.png after.png --intrinsics kinect.json --transform T_world_camera.yaml\n\n"
+        "prune-data label before.laz after.laz --config earlier.labels.laz.json --overwrite"
+    )
+)
+def label(
+    before: Path = typer.Argument(..., help="Scan before pruning (LAS/LAZ/PLY/PCD/XYZ/TXT/E57, or a ToF depth PNG)."),
+    after: Path = typer.Argument(..., help="Scan after pruning, same formats."),
+    output: Optional[Path] = typer.Option(None, "--output", "-o", help="Labelled LAZ to write [default: BEFORE-STEM.labels.laz beside BEFORE]."),
+    overwrite: bool = typer.Option(False, "--overwrite", help="Replace existing outputs."),
+    method: Optional[ChangeMethod] = typer.Option(None, "--method", help="Change detection: region (default) or radius (the paper's rule)."),
+    radius: Optional[float] = typer.Option(None, "--radius", help="Removed if no after point within this many metres [default: 0.05]."),
+    transform: Optional[Path] = typer.Option(None, "--transform", help="Rigid transform (JSON/.npy 4x4, or JSON/YAML translation + quaternion) into the world frame, applied to both scans first."),
+    transform_after: Optional[Path] = typer.Option(None, "--transform-after", help="A different transform for the after scan."),
+    intrinsics: Optional[Path] = typer.Option(None, "--intrinsics", help="Intrinsics JSON for depth-PNG input [default: PNG-STEM.json or intrinsics.json beside it]."),
+    intrinsics_after: Optional[Path] = typer.Option(None, "--intrinsics-after", help="Intrinsics for the after depth PNG, if they differ."),
+    ground: Optional[GroundMethod] = typer.Option(None, "--ground", help="Ground removal: ransac (default), height or none."),
+    crop: Optional[str] = typer.Option(None, "--crop", help="Keep only xmin,ymin,zmin,xmax,ymax,zmax (world frame, metres)."),
+    cluster_eps: Optional[float] = typer.Option(None, "--cluster-eps", help="Euclidean clustering link distance in metres; 0 turns it off [default: 0.08]."),
+    no_outliers: bool = typer.Option(False, "--no-outliers", help="Skip statistical outlier removal."),
+    max_yaw: Optional[float] = typer.Option(None, "--max-yaw", help="Largest expected yaw between scans in degrees [default: 45]."),
+    min_fitness: Optional[float] = typer.Option(None, "--min-fitness", help="Stop if the ICP fitness is below this [default: 0.8]."),
+    max_rmse: Optional[float] = typer.Option(None, "--max-rmse", help="Stop if the ICP inlier RMSE exceeds this many metres [default: 0.012]."),
+    force: bool = typer.Option(False, "--force", help="Write labels even if the alignment fails the quality gate."),
+    seed: Optional[int] = typer.Option(None, "--seed", help="Seed of every random choice [default: 0]."),
+    config: Optional[Path] = typer.Option(None, "--config", help="Start from this config JSON (or an earlier run's sidecar); options given here override it."),
+    as_json: bool = typer.Option(False, "--json", help="Print the sidecar JSON instead of the table."),
+) -> None:
+    """Label each point of BEFORE: **1** removed by the pruner, **0** kept, **255** not tree.
+
+    Reads both scans, moves them by `--transform`, segments the tree (ground, crop
+    box, Euclidean clustering, outliers), aligns AFTER onto BEFORE (global search +
+    robust ICP), and labels by kd-tree change detection. Writes a LAZ 1.4 with the
+    extra dimensions `prune_label` and `change_distance`, and `OUTPUT.json` with the
+    config, the transform, fitness, RMSE, counts and timings.
+    """
+    from prune_data.label import sidecar_path
+
+    try:
+        base = load_config(LabelConfig, config) if config is not None else LabelConfig()
+        cfg = build_label_config(
+            base, method=method, radius=radius, ground=ground, crop=crop, cluster_eps=cluster_eps,
+            no_outliers=no_outliers, max_yaw=max_yaw, min_fitness=min_fitness, max_rmse=max_rmse,
+            force=force, seed=seed,
+        )
+        with err.status("labelling") as status:
+            result, out_path = label_files(
+                before, after, output, cfg,
+                transform=transform, transform_after=transform_after,
+                intrinsics=intrinsics, intrinsics_after=intrinsics_after,
+                overwrite=overwrite, progress=lambda stage: status.update(f"{stage} ..."),
+            )
+    except PruneDataError as exc:
+        fail(exc)
+    if as_json:
+        out.print_json(sidecar_path(out_path).read_text())
+    else:
+        out.print(summary_table(result, out_path))
+
+
+class ExampleFormat(str, enum.Enum):
+    LAZ = "laz"
+    LAS = "las"
+    PLY = "ply"
+    XYZ = "xyz"
+
+
+@app.command(
+    "make-example",
+    epilog="**Examples**\n\nprune-data make-example example/\n\nprune-data make-example pair7/ --seed 7 --density 200000",
+)
+def make_example(
+    out_dir: Path = typer.Argument(..., help="Folder to write before.*, after.*, truth.npz and truth.json into."),
+    seed: int = typer.Option(0, "--seed", help="Seed of the random tree, pruning, scans and misalignment."),
+    density: float = typer.Option(40000.0, "--density", help="Surface points per square metre before visibility."),
+    fmt: ExampleFormat = typer.Option(ExampleFormat.LAZ, "--format", help="File format of the two scans."),
+    overwrite: bool = typer.Option(False, "--overwrite", help="Replace existing files."),
+) -> None:
+    """Make a small synthetic before/after pair with known labels (a pruned random cylinder tree, ground and a pole, a re-scan offset)."""
+    from prune_data.synth.pairs import make_pair, write_pair
+
+    try:
+        if density <= 0:
+            raise ConfigError(f"--density must be positive, got {density}")
+        if out_dir.exists() and not out_dir.is_dir():
+            raise ConfigError(f"{out_dir}: exists and is not a folder")
+        with err.status("making example pair"):
+            pair = make_pair(seed, density_per_m2=density)
+            paths = write_pair(pair, out_dir, suffix=f".{fmt.value}", overwrite=overwrite)
+    except PruneDataError as exc:
+        fail(exc)
+    counts = json.loads(paths["truth_json"].read_text())["counts"]
+    out.print(
+        f"wrote {paths['before']} ({counts['before']:,} points, {counts['removed']:,} removed), "
+        f"{paths['after']} ({counts['after']:,} points), {paths['truth']}"
+    )

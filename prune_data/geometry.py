@@ -1,0 +1,52 @@
+"""Small geometric helpers shared by the stages: voxel grids and connected components.
+
+Takes (N, 3) float64 points and gives voxel assignments or component labels.
+
+Usage::
+
+    centers, inverse = voxel_downsample(points_local, 0.02)
+    labels = radius_components(centers, 0.05)
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
+from scipy.spatial import cKDTree
+
+
+def voxel_downsample(points: np.ndarray, voxel_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """Average the points of each occupied voxel.
+
+    Returns
+    -------
+    centers : (M, 3) float64
+        Mean point of each occupied voxel.
+    inverse : (N,) int64
+        Voxel index of every input point.
+    """
+    assert points.ndim == 2 and points.shape[1] == 3, points.shape
+    assert voxel_m > 0
+    cells = np.floor((points - points.min(axis=0)) / voxel_m).astype(np.int64)
+    dims = cells.max(axis=0) + 1
+    keys = (cells[:, 0] * dims[1] + cells[:, 1]) * dims[2] + cells[:, 2]
+    _, inverse = np.unique(keys, return_inverse=True)
+    inverse = inverse.reshape(-1)
+    counts = np.bincount(inverse)
+    centers = np.column_stack([np.bincount(inverse, weights=points[:, k]) for k in range(3)]) / counts[:, None]
+    return centers, inverse
+
+
+def radius_components(points: np.ndarray, radius_m: float) -> np.ndarray:
+    """Label the connected components of the graph linking points closer than ``radius_m``.
+
+    Returns (N,) int64 component labels, numbered from 0 in no particular order.
+    """
+    n = points.shape[0]
+    if n == 0:
+        return np.zeros(0, dtype=np.int64)
+    pairs = cKDTree(points).query_pairs(radius_m, output_type="ndarray")
+    graph = coo_matrix((np.ones(len(pairs), dtype=np.int8), (pairs[:, 0], pairs[:, 1])), shape=(n, n))
+    _, labels = connected_components(graph, directed=False)
+    return labels.astype(np.int64)

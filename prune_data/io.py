@@ -1,0 +1,424 @@
+"""Reading and writing point clouds.
+
+Takes scan files (LAS/LAZ, PLY, PCD, XYZ/TXT, E57 with ``pye57``, and ToF depth
+PNG + intrinsics JSON) and gives :class:`PointCloud` objects: float64 points in a
+local frame beside the float64 ``origin`` they are relative to, so that
+georeferenced coordinates (1e5 to 1e6 m) keep sub-millimetre precision. Writes the
+labelled LAZ of ``prune-data label`` (DESIGN.md section 4) atomically.
+
+Usage::
+
+    cloud = read_cloud("before.laz")
+    write_labelled_laz("before.labels.laz", cloud, labels, change_distance_m)
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+from collections.abc import Iterator
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from prune_data.errors import InputError, OutputExistsError
+
+LAS_SUFFIXES = (".las", ".laz")
+MESH_SUFFIXES = (".ply", ".pcd")
+TEXT_SUFFIXES = (".xyz", ".txt", ".csv", ".pts")
+E57_SUFFIXES = (".e57",)
+TOF_SUFFIXES = (".png",)
+SUPPORTED_SUFFIXES = LAS_SUFFIXES + MESH_SUFFIXES + TEXT_SUFFIXES + E57_SUFFIXES + TOF_SUFFIXES
+
+NEW_LAS_SCALE_M = 0.0001
+"""Scale of LAS files this project creates (DESIGN.md: never laspy's 0.01 default)."""
+
+
+@dataclass(frozen=True)
+class PointCloud:
+    """A point cloud in a local frame.
+
+    Attributes
+    ----------
+    points_local : (N, 3) float64
+        Coordinates in metres relative to ``origin``.
+    origin : (3,) float64
+        Position of the local frame's origin in the source (or world) frame, metres.
+    path : Path
+        The file the cloud came from.
+    las : laspy.LasData or None
+        The LAS record it was read from, kept so that outputs keep every
+        dimension, the point format, scales and offsets of the input.
+    """
+
+    points_local: np.ndarray
+    origin: np.ndarray
+    path: Path
+    las: Any = field(default=None, repr=False)
+
+    def __post_init__(self) -> None:
+        assert self.points_local.ndim == 2 and self.points_local.shape[1] == 3, self.points_local.shape
+        assert self.points_local.dtype == np.float64
+        assert self.origin.shape == (3,) and self.origin.dtype == np.float64
+
+    @property
+    def n_points(self) -> int:
+        return int(self.points_local.shape[0])
+
+    @property
+    def points_world(self) -> np.ndarray:
+        """(N, 3) float64 coordinates in the source frame, metres."""
+        return self.points_local + self.origin
+
+    def in_frame_of(self, other: PointCloud) -> np.ndarray:
+        """This cloud's points in ``other``'s local frame, (N, 3) float64 metres."""
+        return self.points_local + (self.origin - other.origin)
+
+    def with_points(self, points_local: np.ndarray, origin: np.ndarray) -> PointCloud:
+        return replace(self, points_local=points_local, origin=origin)
+
+
+def local_origin(points_world: np.ndarray) -> np.ndarray:
+    """A whole-metre origin below the cloud's minimum corner, (3,) float64."""
+    return np.floor(points_world.min(axis=0)).astype(np.float64)
+
+
+def _from_world(points_world: np.ndarray, path: Path, las: Any = None) -> PointCloud:
+    points_world = np.asarray(points_world, dtype=np.float64).reshape(-1, 3)
+    _check_points(points_world, path)
+    origin = local_origin(points_world)
+    return PointCloud(points_local=points_world - origin, origin=origin, path=path, las=las)
+
+
+def _check_points(points: np.ndarray, path: Path) -> None:
+    if points.shape[0] == 0:
+        raise InputError(path, "contains no points")
+    bad = ~np.isfinite(points).all(axis=1)
+    if bad.any():
+        raise InputError(path, f"contains {int(bad.sum())} points with NaN or infinite coordinates")
+
+
+def read_cloud(path: str | Path, *, intrinsics: str | Path | None = None) -> PointCloud:
+    """Read a point cloud file by its extension.
+
+    Parameters
+    ----------
+    path
+        A LAS/LAZ, PLY, PCD, XYZ/TXT/CSV/PTS, E57 file, or a 16-bit depth PNG.
+    intrinsics
+        For a depth PNG: the intrinsics JSON. Defaults to ``<stem>.json`` or
+        ``intrinsics.json`` beside the PNG.
+
+    Raises
+    ------
+    InputError
+        Missing, unknown-format, truncated, corrupt or empty files, and
+        NaN/infinite coordinates.
+    """
+    path = Path(path)
+    if not path.exists():
+        raise InputError(path, "no such file")
+    if not path.is_file():
+        raise InputError(path, "is not a file")
+    suffix = path.suffix.lower()
+    if suffix in LAS_SUFFIXES:
+        return _read_las(path)
+    if suffix in MESH_SUFFIXES:
+        return _read_open3d(path)
+    if suffix in TEXT_SUFFIXES:
+        return _read_text(path)
+    if suffix in E57_SUFFIXES:
+        return _read_e57(path)
+    if suffix in TOF_SUFFIXES:
+        return read_tof(path, intrinsics if intrinsics is not None else _find_intrinsics(path))
+    raise InputError(path, f"unknown extension {suffix!r}; expected one of {', '.join(SUPPORTED_SUFFIXES)}")
+
+
+def _read_las(path: Path) -> PointCloud:
+    import laspy
+
+    if path.stat().st_size == 0:
+        raise InputError(path, "is empty (0 bytes)")
+    try:
+        las = laspy.read(path)
+        expected = int(las.header.point_count)
+        points_world = np.column_stack([np.asarray(las.x), np.asarray(las.y), np.asarray(las.z)])
+    except Exception as exc:  # laspy and lazrs raise many types on bad bytes
+        raise InputError(path, f"truncated or corrupt {path.suffix.upper()[1:]} file ({type(exc).__name__}: {exc})") from exc
+    if points_world.shape[0] != expected:
+        raise InputError(path, f"truncated: header says {expected} points, file holds {points_world.shape[0]}")
+    return _from_world(points_world, path, las=las)
+
+
+def _read_open3d(path: Path) -> PointCloud:
+    import open3d as o3d
+
+    if path.stat().st_size == 0:
+        raise InputError(path, "is empty (0 bytes)")
+    with _quiet_open3d(o3d):
+        pcd = o3d.io.read_point_cloud(str(path), remove_nan_points=False, remove_infinite_points=False)
+    points = np.asarray(pcd.points, dtype=np.float64)
+    if points.shape[0] == 0:
+        raise InputError(path, f"no points could be read (empty, truncated or not a {path.suffix.upper()[1:]} file)")
+    return _from_world(points, path)
+
+
+@contextlib.contextmanager
+def _quiet_open3d(o3d: Any) -> Iterator[None]:
+    """Silence open3d's own warnings: we report the problem ourselves, in one line."""
+    level = o3d.utility.get_verbosity_level()
+    o3d.utility.set_verbosity_level(o3d.utility.VerbosityLevel.Error)
+    try:
+        yield
+    finally:
+        o3d.utility.set_verbosity_level(level)
+
+
+def _read_text(path: Path) -> PointCloud:
+    import io as _io
+
+    raw = path.read_bytes()
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise InputError(path, "is not a text point file (not UTF-8)") from exc
+    text = text.replace(",", " ").replace(";", " ")
+    first = next((ln.split() for ln in text.splitlines() if ln.split() and not ln.lstrip().startswith("#")), None)
+    if first is None:
+        raise InputError(path, "contains no points")
+    if len(first) < 3:
+        raise InputError(path, f"has {len(first)} columns per line; expected at least x y z")
+    try:
+        data = np.loadtxt(_io.StringIO(text), comments="#", ndmin=2, dtype=np.float64, usecols=(0, 1, 2))
+    except ValueError as exc:
+        raise InputError(path, f"is not a valid x y z text file ({exc})") from exc
+    return _from_world(data[:, :3], path)
+
+
+def _read_e57(path: Path) -> PointCloud:
+    try:
+        import pye57
+    except ImportError as exc:
+        raise InputError(path, "reading E57 needs the optional package pye57 (pip install pye57)") from exc
+    try:
+        e57 = pye57.E57(str(path))
+        scans = [e57.read_scan(i, ignore_missing_fields=True, transform=True) for i in range(e57.scan_count)]
+    except Exception as exc:  # libE57 raises its own exception types
+        raise InputError(path, f"truncated or corrupt E57 file ({type(exc).__name__}: {exc})") from exc
+    parts = [np.column_stack([s["cartesianX"], s["cartesianY"], s["cartesianZ"]]) for s in scans]
+    return _from_world(np.concatenate(parts) if parts else np.empty((0, 3)), path)
+
+
+@dataclass(frozen=True)
+class Intrinsics:
+    """Pinhole intrinsics of a depth camera (pixels), as an Azure Kinect reports them.
+
+    ``depth_scale`` is depth units per metre: 1000 for millimetre PNGs.
+    """
+
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+    width: int
+    height: int
+    depth_scale: float = 1000.0
+
+    @classmethod
+    def from_json(cls, path: str | Path) -> Intrinsics:
+        path = Path(path)
+        if not path.exists():
+            raise InputError(path, "no such intrinsics file")
+        try:
+            data = json.loads(path.read_text())
+        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+            raise InputError(path, f"is not valid JSON ({exc})") from exc
+        if not isinstance(data, dict):
+            raise InputError(path, "intrinsics JSON must be an object with fx, fy, cx, cy, width, height")
+        missing = [k for k in ("fx", "fy", "cx", "cy", "width", "height") if k not in data]
+        if missing:
+            raise InputError(path, f"intrinsics lack {', '.join(missing)}")
+        try:
+            intr = cls(
+                fx=float(data["fx"]), fy=float(data["fy"]), cx=float(data["cx"]), cy=float(data["cy"]),
+                width=int(data["width"]), height=int(data["height"]),
+                depth_scale=float(data.get("depth_scale", 1000.0)),
+            )
+        except (TypeError, ValueError) as exc:
+            raise InputError(path, f"intrinsics values must be numbers ({exc})") from exc
+        values = (intr.fx, intr.fy, intr.depth_scale, intr.width, intr.height)
+        if not all(np.isfinite(v) and v > 0 for v in values):
+            raise InputError(path, "fx, fy, depth_scale, width and height must be positive")
+        return intr
+
+
+def _find_intrinsics(depth_png: Path) -> Path:
+    for candidate in (depth_png.with_suffix(".json"), depth_png.parent / "intrinsics.json"):
+        if candidate.exists():
+            return candidate
+    raise InputError(depth_png, "a depth PNG needs intrinsics: pass --intrinsics or put <stem>.json or intrinsics.json beside it")
+
+
+def depth_to_points(depth: np.ndarray, intr: Intrinsics) -> np.ndarray:
+    """Back-project a depth image to (N, 3) float64 camera-frame points (x right, y down, z forward).
+
+    Pixels of depth 0 carry no measurement and are dropped.
+    """
+    assert depth.shape == (intr.height, intr.width), (depth.shape, intr)
+    v, u = np.nonzero(depth)
+    z_m = depth[v, u].astype(np.float64) / intr.depth_scale
+    x_m = (u - intr.cx) * z_m / intr.fx
+    y_m = (v - intr.cy) * z_m / intr.fy
+    return np.column_stack([x_m, y_m, z_m])
+
+
+def read_tof(depth_png: str | Path, intrinsics: str | Path | Intrinsics) -> PointCloud:
+    """A ToF depth frame (16-bit PNG) and its intrinsics as a camera-frame point cloud."""
+    from PIL import Image, UnidentifiedImageError
+
+    depth_png = Path(depth_png)
+    intr = intrinsics if isinstance(intrinsics, Intrinsics) else Intrinsics.from_json(intrinsics)
+    try:
+        with Image.open(depth_png) as img:
+            img.load()
+            if img.mode not in ("I;16", "I;16B", "I"):
+                raise InputError(depth_png, f"depth PNG must be 16-bit single channel, got mode {img.mode}")
+            depth = np.asarray(img).astype(np.uint16)
+    except (UnidentifiedImageError, OSError, SyntaxError) as exc:
+        raise InputError(depth_png, f"truncated or corrupt PNG ({exc})") from exc
+    if depth.shape != (intr.height, intr.width):
+        raise InputError(depth_png, f"image is {depth.shape[1]}x{depth.shape[0]} but intrinsics say {intr.width}x{intr.height}")
+    points = depth_to_points(depth, intr)
+    if points.shape[0] == 0:
+        raise InputError(depth_png, "depth image has no valid (non-zero) pixels")
+    return _from_world(points, depth_png)
+
+
+def check_can_write(path: str | Path, *, overwrite: bool) -> Path:
+    """Fail before any work if ``path`` exists and may not be replaced."""
+    path = Path(path)
+    if path.exists() and not overwrite:
+        raise OutputExistsError(path)
+    if not path.parent.exists():
+        raise InputError(path.parent, "output folder does not exist")
+    return path
+
+
+@contextlib.contextmanager
+def atomic_path(path: str | Path, *, overwrite: bool) -> Iterator[Path]:
+    """Yield a temporary path beside ``path``; rename it onto ``path`` only on success."""
+    path = check_can_write(path, overwrite=overwrite)
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    try:
+        yield tmp
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
+def write_json(path: str | Path, data: dict[str, Any], *, overwrite: bool) -> None:
+    """Write ``data`` as indented JSON, atomically."""
+    with atomic_path(path, overwrite=overwrite) as tmp:
+        tmp.write_text(json.dumps(data, indent=2, default=_json_default) + "\n")
+
+
+def _json_default(value: Any) -> Any:
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, Path):
+        return str(value)
+    raise TypeError(f"not JSON serializable: {type(value).__name__}")
+
+
+def labelled_las(cloud: PointCloud, labels: np.ndarray, change_distance_m: np.ndarray) -> Any:
+    """The LAS 1.4 record of ``cloud`` with ``prune_label`` and ``change_distance`` extra dimensions.
+
+    A LAS input keeps its point format, every dimension, its scales and, unless the
+    cloud was moved by a transform, its offsets. Other inputs become point format 6
+    with 0.0001 m scale and the local origin as offset.
+    """
+    import laspy
+
+    n = cloud.n_points
+    assert labels.shape == (n,) and change_distance_m.shape == (n,)
+    points_world = cloud.points_world
+    if cloud.las is not None:
+        las = laspy.convert(cloud.las, file_version="1.4")
+        stored = np.column_stack([np.asarray(las.x), np.asarray(las.y), np.asarray(las.z)])
+        if not np.allclose(stored, points_world, rtol=0, atol=0.5 * float(np.max(las.header.scales))):
+            las.change_scaling(offsets=cloud.origin)
+            las.x, las.y, las.z = points_world[:, 0], points_world[:, 1], points_world[:, 2]
+    else:
+        header = laspy.LasHeader(version="1.4", point_format=6)
+        header.scales = np.full(3, NEW_LAS_SCALE_M)
+        header.offsets = cloud.origin
+        las = laspy.LasData(header)
+        las.x, las.y, las.z = points_world[:, 0], points_world[:, 1], points_world[:, 2]
+    existing = set(las.point_format.extra_dimension_names)
+    new_dims = [
+        laspy.ExtraBytesParams(name="prune_label", type=np.uint8, description="1 removed 0 kept 255 not tree"),
+        laspy.ExtraBytesParams(name="change_distance", type=np.float32, description="m to aligned after scan"),
+    ]
+    missing = [d for d in new_dims if d.name not in existing]
+    if missing:
+        las.add_extra_dims(missing)
+    las.prune_label = labels.astype(np.uint8)
+    las.change_distance = change_distance_m.astype(np.float32)
+    return las
+
+
+def write_las(path: str | Path, las: Any, *, overwrite: bool) -> None:
+    """Write a laspy record atomically; ``.laz`` paths are compressed with lazrs."""
+    path = Path(path)
+    compress = path.suffix.lower() == ".laz"
+    with atomic_path(path, overwrite=overwrite) as tmp:
+        with open(tmp, "wb") as fh:
+            las.write(fh, do_compress=compress)
+
+
+def write_labelled_laz(
+    path: str | Path, cloud: PointCloud, labels: np.ndarray, change_distance_m: np.ndarray, *, overwrite: bool = False
+) -> None:
+    """Write the labelled cloud of DESIGN.md section 4 to ``path`` (LAZ or LAS)."""
+    write_las(path, labelled_las(cloud, labels, change_distance_m), overwrite=overwrite)
+
+
+def write_points_las(path: str | Path, points_world: np.ndarray, *, overwrite: bool = False) -> None:
+    """Write bare points as a new LAS/LAZ (point format 6, 0.0001 m scale), atomically."""
+    import laspy
+
+    points_world = np.asarray(points_world, dtype=np.float64)
+    assert points_world.ndim == 2 and points_world.shape[1] == 3, points_world.shape
+    header = laspy.LasHeader(version="1.4", point_format=6)
+    header.scales = np.full(3, NEW_LAS_SCALE_M)
+    header.offsets = local_origin(points_world)
+    las = laspy.LasData(header)
+    las.x, las.y, las.z = points_world[:, 0], points_world[:, 1], points_world[:, 2]
+    write_las(path, las, overwrite=overwrite)
+
+
+def write_points(path: str | Path, points_world: np.ndarray, *, overwrite: bool = False) -> None:
+    """Write bare points in the format of ``path``'s extension (LAS/LAZ, PLY, PCD, XYZ/TXT), atomically."""
+    path = Path(path)
+    suffix = path.suffix.lower()
+    if suffix in LAS_SUFFIXES:
+        write_points_las(path, points_world, overwrite=overwrite)
+    elif suffix in MESH_SUFFIXES:
+        import open3d as o3d
+
+        pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(points_world, dtype=np.float64)))
+        with atomic_path(path, overwrite=overwrite) as tmp:
+            real_tmp = tmp.with_name(tmp.name + suffix)
+            if not o3d.io.write_point_cloud(str(real_tmp), pcd):
+                raise InputError(path, "open3d could not write the point cloud")
+            os.replace(real_tmp, tmp)
+    elif suffix in (".xyz", ".txt"):
+        with atomic_path(path, overwrite=overwrite) as tmp:
+            np.savetxt(tmp, points_world, fmt="%.5f")
+    else:
+        raise InputError(path, f"cannot write points as {suffix!r}; use .laz, .las, .ply, .pcd, .xyz or .txt")

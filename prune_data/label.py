@@ -1,0 +1,257 @@
+"""The ``prune-data label`` pipeline: before/after scans to per-point pruning labels.
+
+Takes two point clouds of one tree (before and after pruning, in any frames
+within the expected re-scan misalignment) and gives per-point labels of the
+before cloud (1 removed, 0 kept, 255 not tree), the distance of each before point
+to the aligned after scan, the registration, counts and timings. Stages:
+transform (optional) -> segment both -> register after onto before -> quality
+gate -> change detection.
+
+Usage::
+
+    result = label_files("before.laz", "after.laz", "before.labels.laz", LabelConfig())
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from prune_data import __version__
+from prune_data.change import ChangeConfig, ChangeMethod, detect_changes, distances_to
+from prune_data.config import config_hash, config_to_dict, file_sha256
+from prune_data.errors import InputError, RegistrationError
+from prune_data.frames import apply_transform, load_transform, transform_points
+from prune_data.io import PointCloud, check_can_write, read_cloud, write_json, write_labelled_laz
+from prune_data.register import RegisterConfig, RegistrationResult, register
+from prune_data.segment import SegmentConfig, SegmentResult, segment_tree
+
+LABEL_KEPT, LABEL_REMOVED, LABEL_NOT_TREE = 0, 1, 255
+
+Progress = Callable[[str], None]
+
+
+@dataclass(frozen=True)
+class LabelConfig:
+    """Everything ``prune-data label`` does is fixed by this config and the input files."""
+
+    segment: SegmentConfig = field(default_factory=SegmentConfig)
+    register: RegisterConfig = field(default_factory=RegisterConfig)
+    change: ChangeConfig = field(default_factory=ChangeConfig)
+    force: bool = False
+    seed: int = 0
+
+
+@dataclass(frozen=True)
+class LabelResult:
+    """Outcome of :func:`label_pair`.
+
+    Attributes
+    ----------
+    labels : (N,) uint8
+        Per before point: 1 removed, 0 kept, 255 not tree.
+    change_distance_m : (N,) float32
+        Distance of each before point to the aligned after scan, capped at 1 m.
+    T_before_after : (4, 4) float64
+        Moves after points onto before points, in the before file's (world) frame.
+    registration : RegistrationResult
+        In the before cloud's local frame; ``registration_ok`` says whether it passed the gate.
+    """
+
+    labels: np.ndarray
+    change_distance_m: np.ndarray
+    T_before_after: np.ndarray
+    registration: RegistrationResult
+    registration_ok: bool
+    segment_before: SegmentResult
+    segment_after: SegmentResult
+    thresholds: dict[str, float | None]
+    timings_s: dict[str, float]
+
+    @property
+    def counts(self) -> dict[str, Any]:
+        return {
+            "points": int(self.labels.size),
+            "tree": int((self.labels != LABEL_NOT_TREE).sum()),
+            "removed": int((self.labels == LABEL_REMOVED).sum()),
+            "kept": int((self.labels == LABEL_KEPT).sum()),
+            "not_tree": int((self.labels == LABEL_NOT_TREE).sum()),
+            "segmentation_before": dict(self.segment_before.removed),
+            "segmentation_after": dict(self.segment_after.removed),
+        }
+
+
+def _local_to_world(T_local: np.ndarray, origin: np.ndarray) -> np.ndarray:
+    """Express a transform between points relative to ``origin`` in the frame ``origin`` lives in."""
+    T = T_local.copy()
+    T[:3, 3] = T_local[:3, 3] + origin - T_local[:3, :3] @ origin
+    return T
+
+
+def label_pair(before: PointCloud, after: PointCloud, config: LabelConfig, *, progress: Progress | None = None) -> LabelResult:
+    """Label the before cloud's points by change detection against the after cloud.
+
+    Raises
+    ------
+    InputError
+        Segmentation leaves no tree in one of the clouds.
+    RegistrationError
+        The clouds do not overlap, or the alignment fails the quality gate and
+        ``config.force`` is false.
+    """
+    say = progress or (lambda stage: None)
+    timings: dict[str, float] = {}
+    clock = time.perf_counter()
+
+    def lap(name: str) -> None:
+        nonlocal clock
+        now = time.perf_counter()
+        timings[name] = now - clock
+        clock = now
+
+    say("segmenting")
+    seg_b = segment_tree(before.points_local, before.origin, config.segment, seed=config.seed)
+    after_in_b = after.in_frame_of(before)
+    seg_a = segment_tree(after_in_b, before.origin, config.segment, seed=config.seed + 1)
+    for cloud, seg in ((before, seg_b), (after, seg_a)):
+        if seg.tree_mask.sum() < 10:
+            removed = ", ".join(f"{k} {v}" for k, v in seg.removed.items())
+            raise InputError(cloud.path, f"segmentation left {int(seg.tree_mask.sum())} tree points (removed: {removed})")
+    lap("segment")
+
+    say("registering")
+    tree_b = before.points_local[seg_b.tree_mask]
+    reg = register(tree_b, after_in_b[seg_a.tree_mask], config.register, seed=config.seed)
+    problems = reg.problems(config.register)
+    if problems and not config.force:
+        raise RegistrationError(
+            f"{after.path}: alignment onto {before.path.name} is poor ({'; '.join(problems)}); "
+            "no labels written (pass --force to label anyway)"
+        )
+    lap("register")
+
+    say("detecting changes")
+    after_aligned = transform_points(after_in_b, reg.T_before_after)
+    distance_m = distances_to(before.points_local, after_aligned)
+    change = detect_changes(tree_b, distance_m[seg_b.tree_mask], config.change, after=after_aligned, seed=config.seed)
+    labels = np.full(before.n_points, LABEL_NOT_TREE, dtype=np.uint8)
+    labels[seg_b.tree_mask] = np.where(change.removed, LABEL_REMOVED, LABEL_KEPT)
+    lap("change")
+
+    return LabelResult(
+        labels=labels,
+        change_distance_m=distance_m.astype(np.float32),
+        T_before_after=_local_to_world(reg.T_before_after, before.origin),
+        registration=reg,
+        registration_ok=not problems,
+        segment_before=seg_b,
+        segment_after=seg_a,
+        thresholds={
+            "radius_m": config.change.radius_m, "weak_m": change.weak_m,
+            "connect_m": change.connect_m, "boundary_m": change.boundary_m,
+        },
+        timings_s=timings,
+    )
+
+
+def default_output(before_path: str | Path) -> Path:
+    """``<before stem>.labels.laz`` beside the before file."""
+    before_path = Path(before_path)
+    return before_path.with_name(f"{before_path.stem}.labels.laz")
+
+
+def sidecar_path(out_path: str | Path) -> Path:
+    """The JSON written beside a labelled cloud: ``<out>.json``."""
+    out_path = Path(out_path)
+    return out_path.with_name(out_path.name + ".json")
+
+
+def load_input(path: str | Path, *, transform: str | Path | None, intrinsics: str | Path | None) -> PointCloud:
+    """Read a cloud and move it by the transform file, if one is given."""
+    cloud = read_cloud(path, intrinsics=intrinsics)
+    if transform is not None:
+        cloud = apply_transform(cloud, load_transform(transform))
+    return cloud
+
+
+def label_files(
+    before_path: str | Path,
+    after_path: str | Path,
+    out_path: str | Path | None,
+    config: LabelConfig,
+    *,
+    transform: str | Path | None = None,
+    transform_after: str | Path | None = None,
+    intrinsics: str | Path | None = None,
+    intrinsics_after: str | Path | None = None,
+    overwrite: bool = False,
+    progress: Progress | None = None,
+) -> tuple[LabelResult, Path]:
+    """Read, label and write: the labelled LAZ at ``out_path`` and its JSON sidecar.
+
+    ``transform`` moves both clouds into the world frame; ``transform_after``, when
+    given, replaces it for the after cloud. Nothing is written if any stage fails.
+    """
+    say = progress or (lambda stage: None)
+    out = Path(out_path) if out_path is not None else default_output(before_path)
+    check_can_write(out, overwrite=overwrite)
+    check_can_write(sidecar_path(out), overwrite=overwrite)
+    t0 = time.perf_counter()
+    say("reading")
+    before = load_input(before_path, transform=transform, intrinsics=intrinsics)
+    after = load_input(
+        after_path,
+        transform=transform_after if transform_after is not None else transform,
+        intrinsics=intrinsics_after if intrinsics_after is not None else intrinsics,
+    )
+    t_read = time.perf_counter() - t0
+    result = label_pair(before, after, config, progress=progress)
+    say("writing")
+    t1 = time.perf_counter()
+    write_labelled_laz(out, before, result.labels, result.change_distance_m, overwrite=overwrite)
+    timings = {"read": t_read, **result.timings_s, "write": time.perf_counter() - t1}
+    timings["total"] = time.perf_counter() - t0
+    result = dataclasses.replace(result, timings_s=timings)
+    reg = result.registration
+    write_json(
+        sidecar_path(out),
+        {
+            "tool": "prune-data label",
+            "version": __version__,
+            "command": sys.argv,
+            "inputs": {
+                "before": {"path": str(before_path), "sha256": file_sha256(before_path)},
+                "after": {"path": str(after_path), "sha256": file_sha256(after_path)},
+                "transform": None if transform is None else str(transform),
+                "transform_after": None if transform_after is None else str(transform_after),
+            },
+            "output": str(out),
+            "config": config_to_dict(config),
+            "config_sha256": config_hash(config),
+            "T_before_after": result.T_before_after.tolist(),
+            "origin": before.origin.tolist(),
+            "registration": {
+                "fitness": reg.fitness,
+                "rmse_m": reg.rmse_m,
+                "ok": result.registration_ok,
+                "problems": reg.problems(config.register),
+                "global_candidate": reg.chosen,
+                "candidates": reg.candidates,
+            },
+            "change": {"method": ChangeMethod(config.change.method).value, **result.thresholds},
+            "counts": result.counts,
+            "timings_s": timings,
+        },
+        overwrite=overwrite,
+    )
+    return result, out
+
+
+__all__ = ["LabelConfig", "LabelResult", "label_pair", "label_files", "default_output", "sidecar_path", "ChangeConfig", "RegisterConfig", "SegmentConfig"]

@@ -1,0 +1,208 @@
+"""Registration of an after-pruning scan onto the before-pruning scan.
+
+Takes the before and after tree points, both (N, 3) float64 in the before scan's
+local frame, and gives the rigid transform ``T_before_after`` that moves after
+points onto before points, with ICP fitness and inlier RMSE.
+
+Global stage: candidate poses from an exhaustive yaw sweep over the expected
+misalignment (trees stand upright, so yaw is the unknown that matters; tilt and
+offset are left to ICP's basin) plus, optionally, an FPFH + RANSAC feature
+match; each candidate is refined by a coarse point-to-plane ICP and the best by
+fitness wins. Fine stage: point-to-plane ICP with a Tukey robust kernel on a
+fine voxel grid, so that branches present in only one scan do not pull the fit.
+The after scan is the ICP source because every after point should exist in the
+before scan, not the other way round.
+
+Usage::
+
+    result = register(before_points, after_points, RegisterConfig(), seed=0)
+    after_aligned = transform_points(after_points, result.T_before_after)
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from prune_data.errors import ConfigError, RegistrationError
+
+
+@dataclass(frozen=True)
+class RegisterConfig:
+    """Parameters of :func:`register` (metres, degrees).
+
+    Attributes
+    ----------
+    coarse_voxel_m, fine_voxel_m
+        Voxel sizes of the global/coarse stage and of the fine ICP.
+    max_yaw_deg, yaw_step_deg
+        The yaw sweep covers [-max_yaw_deg, max_yaw_deg]; feature matches beyond it are
+        rejected as implausible (a 2D fruiting wall looks alike turned by 180 degrees).
+    max_tilt_deg
+        Feature matches tilting the tree more than this are rejected.
+    max_offset_m
+        Before and after bounding boxes, grown by this, must intersect.
+    use_features
+        Add an FPFH + RANSAC candidate to the yaw sweep.
+    min_fitness, max_rmse_m, eval_distance_m
+        Quality gate: share of after points within ``eval_distance_m`` of a before
+        point after alignment, and the RMSE of those inliers.
+    """
+
+    coarse_voxel_m: float = 0.04
+    fine_voxel_m: float = 0.012
+    max_yaw_deg: float = 45.0
+    yaw_step_deg: float = 10.0
+    max_tilt_deg: float = 10.0
+    max_offset_m: float = 1.0
+    use_features: bool = True
+    min_fitness: float = 0.8
+    max_rmse_m: float = 0.012
+    eval_distance_m: float = 0.02
+
+    def __post_init__(self) -> None:
+        for name in ("coarse_voxel_m", "fine_voxel_m", "yaw_step_deg", "eval_distance_m", "max_rmse_m"):
+            if not getattr(self, name) > 0:
+                raise ConfigError(f"{name} must be positive, got {getattr(self, name)}")
+        if not 0 <= self.min_fitness <= 1:
+            raise ConfigError(f"min_fitness must lie in [0, 1], got {self.min_fitness}")
+        if not 0 <= self.max_yaw_deg <= 180:
+            raise ConfigError(f"max_yaw_deg must lie in [0, 180], got {self.max_yaw_deg}")
+
+
+@dataclass(frozen=True)
+class RegistrationResult:
+    """Outcome of :func:`register`.
+
+    ``T_before_after`` (4, 4) float64 maps after points into the before frame (local
+    frames of the inputs); ``fitness`` is the share of after points with a before point
+    within ``eval_distance_m``; ``rmse_m`` the RMSE of those; ``chosen`` names the
+    winning global candidate.
+    """
+
+    T_before_after: np.ndarray
+    fitness: float
+    rmse_m: float
+    candidates: int
+    chosen: str
+
+    def problems(self, config: RegisterConfig) -> list[str]:
+        """Human-readable reasons why the alignment fails the quality gate (empty if it passes)."""
+        out = []
+        if self.fitness < config.min_fitness:
+            out.append(f"fitness {self.fitness:.3f} < {config.min_fitness}")
+        if not self.rmse_m <= config.max_rmse_m:
+            out.append(f"inlier RMSE {self.rmse_m * 1000:.1f} mm > {config.max_rmse_m * 1000:.1f} mm")
+        return out
+
+
+def _pcd(points: np.ndarray, voxel_m: float):
+    import open3d as o3d
+
+    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points)).voxel_down_sample(voxel_m)
+    pcd.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=3.0 * voxel_m, max_nn=30))
+    return pcd
+
+
+def _icp(source, target, T_init: np.ndarray, max_dist_m: float, kernel_m: float, iterations: int) -> np.ndarray:
+    import open3d as o3d
+
+    reg = o3d.pipelines.registration
+    estimation = reg.TransformationEstimationPointToPlane(reg.TukeyLoss(k=kernel_m))
+    result = reg.registration_icp(
+        source, target, max_dist_m, T_init, estimation, reg.ICPConvergenceCriteria(max_iteration=iterations)
+    )
+    return np.asarray(result.transformation).copy()
+
+
+def _yaw_candidates(before: np.ndarray, after: np.ndarray, config: RegisterConfig) -> list[tuple[str, np.ndarray]]:
+    """Rotations about z through the after scan's median, translating medians onto each other."""
+    c_before, c_after = np.median(before, axis=0), np.median(after, axis=0)
+    n = int(np.floor(config.max_yaw_deg / config.yaw_step_deg))
+    out = []
+    for k in range(-n, n + 1):
+        yaw = k * config.yaw_step_deg
+        T = np.eye(4)
+        T[:3, :3] = Rotation.from_euler("z", yaw, degrees=True).as_matrix()
+        T[:3, 3] = c_before - T[:3, :3] @ c_after
+        out.append((f"yaw {yaw:+.0f} deg", T))
+    return out
+
+
+def _feature_candidate(source, target, config: RegisterConfig, seed: int) -> np.ndarray | None:
+    import open3d as o3d
+
+    reg = o3d.pipelines.registration
+    v = config.coarse_voxel_m
+    param = o3d.geometry.KDTreeSearchParamHybrid(radius=5.0 * v, max_nn=100)
+    f_src = reg.compute_fpfh_feature(source, param)
+    f_tgt = reg.compute_fpfh_feature(target, param)
+    o3d.utility.random.seed(seed)
+    result = reg.registration_ransac_based_on_feature_matching(
+        source, target, f_src, f_tgt, True, 1.5 * v,
+        reg.TransformationEstimationPointToPoint(False), 3,
+        [reg.CorrespondenceCheckerBasedOnEdgeLength(0.9), reg.CorrespondenceCheckerBasedOnDistance(1.5 * v)],
+        reg.RANSACConvergenceCriteria(100000, 0.999),
+    )
+    T = np.asarray(result.transformation).copy()
+    if result.fitness == 0:
+        return None
+    yaw, pitch, roll = Rotation.from_matrix(T[:3, :3]).as_euler("zyx", degrees=True)
+    if abs(yaw) > config.max_yaw_deg or max(abs(pitch), abs(roll)) > config.max_tilt_deg:
+        return None
+    return T
+
+
+def check_overlap(before: np.ndarray, after: np.ndarray, max_offset_m: float) -> None:
+    """Raise RegistrationError if the two clouds' boxes, grown by ``max_offset_m``, do not meet."""
+    lo_b, hi_b = before.min(axis=0) - max_offset_m, before.max(axis=0) + max_offset_m
+    lo_a, hi_a = after.min(axis=0), after.max(axis=0)
+    gap = np.maximum(np.maximum(lo_a - hi_b, lo_b - hi_a), 0.0)
+    if (gap > 0).any():
+        raise RegistrationError(
+            f"before and after scans do not overlap: their bounding boxes are {np.linalg.norm(gap) + max_offset_m:.2f} m apart "
+            f"(more than the {max_offset_m} m a re-scan may move)"
+        )
+
+
+def register(before: np.ndarray, after: np.ndarray, config: RegisterConfig, *, seed: int) -> RegistrationResult:
+    """Align ``after`` onto ``before``; both (N, 3) float64 in the same local frame. See the module docstring."""
+    import open3d as o3d
+
+    assert before.ndim == 2 and before.shape[1] == 3 and after.ndim == 2 and after.shape[1] == 3
+    check_overlap(before, after, config.max_offset_m)
+    reg = o3d.pipelines.registration
+    v = config.coarse_voxel_m
+    src_c, tgt_c = _pcd(after, v), _pcd(before, v)
+    if len(src_c.points) < 10 or len(tgt_c.points) < 10:
+        raise RegistrationError("too few points to register before and after (fewer than 10 voxels)")
+
+    candidates = _yaw_candidates(before, after, config)
+    if config.use_features:
+        T_feat = _feature_candidate(src_c, tgt_c, config, seed)
+        if T_feat is not None:
+            candidates.append(("fpfh+ransac", T_feat))
+
+    scored = []
+    for name, T0 in candidates:
+        T = _icp(src_c, tgt_c, T0, max_dist_m=5.0 * v, kernel_m=2.0 * v, iterations=20)
+        T = _icp(src_c, tgt_c, T, max_dist_m=2.0 * v, kernel_m=v, iterations=20)
+        ev = reg.evaluate_registration(src_c, tgt_c, v, T)
+        scored.append((ev.fitness, -ev.inlier_rmse, name, T))
+    scored.sort(key=lambda s: (s[0], s[1]), reverse=True)
+    _, _, chosen, T = scored[0]
+
+    fv = config.fine_voxel_m
+    src_f, tgt_f = _pcd(after, fv), _pcd(before, fv)
+    T = _icp(src_f, tgt_f, T, max_dist_m=4.0 * fv, kernel_m=2.0 * fv, iterations=30)
+    T = _icp(src_f, tgt_f, T, max_dist_m=1.5 * fv, kernel_m=fv, iterations=30)
+    ev = reg.evaluate_registration(src_f, tgt_f, config.eval_distance_m, T)
+    return RegistrationResult(
+        T_before_after=T,
+        fitness=float(ev.fitness),
+        rmse_m=float(ev.inlier_rmse) if ev.fitness > 0 else float("inf"),
+        candidates=len(candidates),
+        chosen=chosen,
+    )

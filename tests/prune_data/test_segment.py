@@ -1,0 +1,61 @@
+import numpy as np
+import pytest
+
+from prune_data.errors import ConfigError
+from prune_data.segment import GroundMethod, SegmentConfig, segment_tree
+from prune_data.synth.pairs import LABEL_CLUTTER
+
+
+def test_segmentation_separates_tree_from_ground_and_pole(make_small_pair):
+    pair = make_small_pair(0)
+    pts = pair.before_world - pair.before_world.min(axis=0)
+    result = segment_tree(pts, np.zeros(3), SegmentConfig(), seed=0)
+    clutter = pair.labels_before == LABEL_CLUTTER
+    assert not (result.tree_mask & clutter).any()
+    # the tree loses only its base (within the ground band) and a few outliers
+    assert (result.tree_mask[~clutter]).mean() > 0.97
+    assert set(result.removed) == {"ground", "cluster", "outliers"}
+    assert sum(result.removed.values()) == int((~result.tree_mask).sum())
+    assert result.ground_plane is not None and result.ground_plane[2] > 0.99
+
+
+def test_crop_box_in_world_frame(make_small_pair):
+    pair = make_small_pair(1)
+    origin = np.floor(pair.before_world.min(axis=0))
+    pts = pair.before_world - origin
+    cfg = SegmentConfig(crop_min_world=(-0.3, -0.3, 0.5), crop_max_world=(0.3, 0.3, 1.0), ground=GroundMethod.NONE, cluster_eps_m=0)
+    result = segment_tree(pts, origin, cfg, seed=0)
+    kept = pair.before_world[result.tree_mask]
+    assert kept.size and (kept >= [-0.3, -0.3, 0.5]).all() and (kept <= [0.3, 0.3, 1.0]).all()
+    assert result.removed["crop"] > 0
+
+
+def test_vertical_wall_is_not_taken_for_ground():
+    rng = np.random.default_rng(0)
+    wall = np.column_stack([rng.uniform(0, 2, 20000), rng.normal(0, 0.005, 20000), rng.uniform(0, 2, 20000)])
+    result = segment_tree(wall, np.zeros(3), SegmentConfig(cluster_eps_m=0, outlier_neighbors=0), seed=0)
+    assert result.removed["ground"] < 0.05 * len(wall)
+
+
+def test_height_ground_method():
+    rng = np.random.default_rng(0)
+    ground = np.column_stack([rng.uniform(-1, 1, (5000, 2)), rng.normal(0, 0.01, 5000)])
+    trunk = np.column_stack([rng.normal(0, 0.02, (2000, 2)), rng.uniform(0.2, 2.0, 2000)])
+    pts = np.concatenate([ground, trunk])
+    cfg = SegmentConfig(ground=GroundMethod.HEIGHT, ground_height_m=0.1, cluster_eps_m=0, outlier_neighbors=0)
+    result = segment_tree(pts - pts.min(axis=0), np.zeros(3), cfg, seed=0)
+    assert result.tree_mask[5000:].all() and not result.tree_mask[:5000].any()
+
+
+@pytest.mark.parametrize(
+    "kwargs,message",
+    [
+        ({"crop_min_world": (0, 0, 0)}, "both"),
+        ({"crop_min_world": (1, 0, 0), "crop_max_world": (0, 1, 1)}, "below"),
+        ({"ground_distance_m": -1}, "positive"),
+        ({"ground": "sky"}, "sky"),
+    ],
+)
+def test_bad_segment_config(kwargs, message):
+    with pytest.raises((ConfigError, ValueError), match=message):
+        SegmentConfig(**kwargs)
