@@ -59,7 +59,7 @@ class ChangeMethod(str, enum.Enum):
 class ChangeConfig:
     """Parameters of :func:`detect_changes` (metres).
 
-    ``connect_m`` of ``None`` means three times the median spacing of the before points;
+    ``connect_m`` of ``None`` means five times the median spacing of the before points;
     ``boundary_m`` of ``None`` means twice the weak threshold; ``boundary_passes = 0``
     turns the boundary refinement off.
     """
@@ -69,7 +69,7 @@ class ChangeConfig:
     weak_factor: float = 2.5
     weak_min_m: float = 0.005
     connect_m: float | None = None
-    min_region_points: int = 20
+    min_region_points: int = 10
     boundary_m: float | None = None
     boundary_shift: float = 0.4
     boundary_passes: int = 3
@@ -127,7 +127,7 @@ def _valid_seeds(before: np.ndarray, seeds: np.ndarray, link_m: float, min_point
     idx = np.flatnonzero(seeds)
     valid = np.zeros_like(seeds)
     if idx.size:
-        comp = radius_components(before[idx], link_m)
+        comp = radius_components(before[idx], link_m, voxel_m=link_m / 3.0)
         valid[idx] = (np.bincount(comp) >= min_points)[comp]
     return valid
 
@@ -189,7 +189,7 @@ def detect_changes(
         return ChangeResult(removed=seeds, distance_m=distance_m)
 
     weak_m = float(min(max(config.weak_factor * np.median(distance_m), config.weak_min_m), config.radius_m))
-    connect_m = config.connect_m if config.connect_m is not None else 3.0 * median_spacing(before, seed=seed)
+    connect_m = config.connect_m if config.connect_m is not None else 5.0 * median_spacing(before, seed=seed)
     seeds = _valid_seeds(before, seeds, config.radius_m, config.min_region_points)
     candidates = np.flatnonzero((distance_m > weak_m) | seeds)
     removed = np.zeros(before.shape[0], dtype=bool)

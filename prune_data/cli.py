@@ -37,6 +37,7 @@ app = typer.Typer(
 )
 err = Console(stderr=True)
 out = Console()
+_D = LabelConfig()
 
 
 def fail(exc: Exception) -> None:
@@ -140,20 +141,20 @@ def label(
     output: Optional[Path] = typer.Option(None, "--output", "-o", help="Labelled LAZ to write [default: BEFORE-STEM.labels.laz beside BEFORE]."),
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace existing outputs."),
     method: Optional[ChangeMethod] = typer.Option(None, "--method", help="Change detection: region (default) or radius (the paper's rule)."),
-    radius: Optional[float] = typer.Option(None, "--radius", help="Removed if no after point within this many metres [default: 0.05]."),
+    radius: Optional[float] = typer.Option(None, "--radius", help=f"Removed if no after point within this many metres [default: {_D.change.radius_m}]."),
     transform: Optional[Path] = typer.Option(None, "--transform", help="Rigid transform (JSON/.npy 4x4, or JSON/YAML translation + quaternion) into the world frame, applied to both scans first."),
     transform_after: Optional[Path] = typer.Option(None, "--transform-after", help="A different transform for the after scan."),
     intrinsics: Optional[Path] = typer.Option(None, "--intrinsics", help="Intrinsics JSON for depth-PNG input [default: PNG-STEM.json or intrinsics.json beside it]."),
     intrinsics_after: Optional[Path] = typer.Option(None, "--intrinsics-after", help="Intrinsics for the after depth PNG, if they differ."),
     ground: Optional[GroundMethod] = typer.Option(None, "--ground", help="Ground removal: ransac (default), height or none."),
     crop: Optional[str] = typer.Option(None, "--crop", help="Keep only xmin,ymin,zmin,xmax,ymax,zmax (world frame, metres)."),
-    cluster_eps: Optional[float] = typer.Option(None, "--cluster-eps", help="Euclidean clustering link distance in metres; 0 turns it off [default: 0.08]."),
+    cluster_eps: Optional[float] = typer.Option(None, "--cluster-eps", help=f"Euclidean clustering link distance in metres; 0 turns it off [default: {_D.segment.cluster_eps_m}]."),
     no_outliers: bool = typer.Option(False, "--no-outliers", help="Skip statistical outlier removal."),
-    max_yaw: Optional[float] = typer.Option(None, "--max-yaw", help="Largest expected yaw between scans in degrees [default: 45]."),
-    min_fitness: Optional[float] = typer.Option(None, "--min-fitness", help="Stop if the ICP fitness is below this [default: 0.8]."),
-    max_rmse: Optional[float] = typer.Option(None, "--max-rmse", help="Stop if the ICP inlier RMSE exceeds this many metres [default: 0.012]."),
+    max_yaw: Optional[float] = typer.Option(None, "--max-yaw", help=f"Largest expected yaw between scans in degrees [default: {_D.register.max_yaw_deg}]."),
+    min_fitness: Optional[float] = typer.Option(None, "--min-fitness", help=f"Stop if the share of after points within {_D.register.eval_distance_m} m of the before scan is below this [default: {_D.register.min_fitness}]."),
+    max_rmse: Optional[float] = typer.Option(None, "--max-rmse", help=f"Stop if the ICP inlier RMSE exceeds this many metres [default: {_D.register.max_rmse_m}]."),
     force: bool = typer.Option(False, "--force", help="Write labels even if the alignment fails the quality gate."),
-    seed: Optional[int] = typer.Option(None, "--seed", help="Seed of every random choice [default: 0]."),
+    seed: Optional[int] = typer.Option(None, "--seed", help=f"Seed of every random choice [default: {_D.seed}]."),
     config: Optional[Path] = typer.Option(None, "--config", help="Start from this config JSON (or an earlier run's sidecar); options given here override it."),
     as_json: bool = typer.Option(False, "--json", help="Print the sidecar JSON instead of the table."),
 ) -> None:

@@ -38,14 +38,21 @@ def voxel_downsample(points: np.ndarray, voxel_m: float) -> tuple[np.ndarray, np
     return centers, inverse
 
 
-def radius_components(points: np.ndarray, radius_m: float) -> np.ndarray:
+def radius_components(points: np.ndarray, radius_m: float, *, voxel_m: float | None = None) -> np.ndarray:
     """Label the connected components of the graph linking points closer than ``radius_m``.
+
+    With ``voxel_m``, the graph links the centres of occupied voxels instead of the
+    points (links are then exact to within a voxel diagonal), which bounds the work
+    where ``radius_m`` spans many points.
 
     Returns (N,) int64 component labels, numbered from 0 in no particular order.
     """
     n = points.shape[0]
     if n == 0:
         return np.zeros(0, dtype=np.int64)
+    if voxel_m is not None:
+        centers, inverse = voxel_downsample(points, voxel_m)
+        return radius_components(centers, radius_m)[inverse]
     pairs = cKDTree(points).query_pairs(radius_m, output_type="ndarray")
     graph = coo_matrix((np.ones(len(pairs), dtype=np.int8), (pairs[:, 0], pairs[:, 1])), shape=(n, n))
     _, labels = connected_components(graph, directed=False)

@@ -173,8 +173,7 @@ def segment_tree(points_local: np.ndarray, origin: np.ndarray, config: SegmentCo
 
     if config.cluster_eps_m > 0 and keep.any():
         idx = np.flatnonzero(keep)
-        centers, inverse = voxel_downsample(points_local[idx], config.cluster_eps_m / 3.0)
-        labels = radius_components(centers, config.cluster_eps_m)[inverse]
+        labels = radius_components(points_local[idx], config.cluster_eps_m, voxel_m=config.cluster_eps_m / 3.0)
         largest = np.argmax(np.bincount(labels))
         other = labels != largest
         removed["cluster"] = int(other.sum())

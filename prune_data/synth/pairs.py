@@ -87,12 +87,18 @@ def make_tree(rng: np.random.Generator, *, height_m: float = 2.4, n_laterals: in
     trunk = add(_chain(rng, [0, 0, 0], [rng.normal(0, 0.03), rng.normal(0, 0.03), 1], height_m, trunk_r, 0.006, -1, 8, 0.0))
     laterals = []
     heights = np.sort(rng.uniform(0.5, 0.92, n_laterals)) * height_m
+    placed: list[tuple[float, float]] = []
     for h in heights:
         seg = trunk[min(int(h / height_m * len(trunk)), len(trunk) - 1)]
         a, b = rows[seg][0], rows[seg][1]
         t = (h - a[2]) / max(b[2] - a[2], 1e-9)
         base = a + np.clip(t, 0, 1) * (b - a)
-        az = rng.uniform(0, 2 * np.pi)
+        # Real laterals do not grow through each other: keep neighbours in height apart in azimuth.
+        for _ in range(20):
+            az = rng.uniform(0, 2 * np.pi)
+            if all(abs(h - h2) > 0.08 or abs(np.angle(np.exp(1j * (az - az2)))) > np.radians(45) for h2, az2 in placed):
+                break
+        placed.append((h, az))
         elev = rng.uniform(0.1, 0.6)
         direction = [np.cos(az) * np.cos(elev), np.sin(az) * np.cos(elev), np.sin(elev)]
         length = rng.uniform(0.35, 0.9) * (1.15 - 0.6 * h / height_m)

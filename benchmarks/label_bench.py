@@ -1,0 +1,225 @@
+"""Labelling benchmark: accuracy of both change-detection methods, alignment safety, and speed.
+
+Over synthetic pairs with known truth (random pruned cylinder trees, 1-3 mm noise,
+ground and a pole, re-scan misalignment up to 30 deg yaw, 0.5 m, 3 deg tilt,
+georeferenced coordinates), written as LAZ files and labelled through
+``label_files`` like the CLI does:
+
+- precision, recall, F1 and IoU of label 1 for ``region`` (default) and ``radius`` (the paper's rule);
+- registration error against the true transform, and whether any wrong alignment passed the gate;
+- pairs made of two different trees, which must be refused;
+- a large pair (1M + 1M points; 250k + 250k with --quick), labelled in a fresh process, against
+  the bare work on the same files (read both, one cKDTree query, one open3d ICP), also in a fresh
+  process: wall time, peak memory and their ratio.
+
+Usage::
+
+    python benchmarks/label_bench.py [--quick] [--pairs N]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+from rich.console import Console
+from rich.table import Table
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from benchmarks._common import machine, peak_rss_gb, run_child  # noqa: E402
+from prune_data.change import ChangeConfig, ChangeMethod  # noqa: E402
+from prune_data.errors import RegistrationError  # noqa: E402
+from prune_data.label import LabelConfig, label_files  # noqa: E402
+from prune_data.synth.pairs import load_truth, make_pair, write_pair  # noqa: E402
+
+ORIGIN = (431234.0, 612345.0, 12.0)
+WRONG_ROT_DEG, WRONG_TRANS_M = 1.0, 0.02
+
+
+def scores(pred: np.ndarray, truth: np.ndarray) -> dict[str, float]:
+    tp = int(((pred == 1) & (truth == 1)).sum())
+    fp = int(((pred == 1) & (truth != 1)).sum())
+    fn = int(((pred != 1) & (truth == 1)).sum())
+    return {
+        "precision": tp / max(tp + fp, 1),
+        "recall": tp / max(tp + fn, 1),
+        "f1": 2 * tp / max(2 * tp + fp + fn, 1),
+        "iou": tp / max(tp + fp + fn, 1),
+    }
+
+
+def alignment_error(T: np.ndarray, T_true: np.ndarray, at: np.ndarray) -> tuple[float, float]:
+    from scipy.spatial.transform import Rotation
+
+    rot = float(np.degrees(Rotation.from_matrix(T[:3, :3] @ T_true[:3, :3].T).magnitude()))
+    trans = float(np.linalg.norm((T[:3, :3] @ at + T[:3, 3]) - (T_true[:3, :3] @ at + T_true[:3, 3])))
+    return rot, trans
+
+
+def pair_params(seed: int) -> dict:
+    rng = np.random.default_rng(1000 + seed)
+    return {
+        "n_cuts": int(rng.integers(3, 7)),
+        "n_laterals": int(rng.integers(12, 23)),
+        "noise_m": float(rng.uniform(0.001, 0.003)),
+    }
+
+
+def accuracy(n_pairs: int, work: Path, console: Console) -> tuple[list[dict], list[dict]]:
+    rows = []
+    for seed in range(n_pairs):
+        params = pair_params(seed)
+        pair = make_pair(seed, origin_world=ORIGIN, **params)
+        paths = write_pair(pair, work / f"pair{seed}")
+        truth, T_true = load_truth(paths["truth"])
+        row = {"pair": seed, **params, "points": len(truth), "removed_true": int((truth == 1).sum())}
+        for method in ChangeMethod:
+            cfg = LabelConfig(change=ChangeConfig(method=method))
+            result, _ = label_files(paths["before"], paths["after"], work / f"pair{seed}" / f"{method.value}.laz", cfg)
+            for k, v in scores(result.labels, truth).items():
+                row[f"{method.value}_{k}"] = v
+            rot, trans = alignment_error(result.T_before_after, T_true, pair.before_world.mean(axis=0))
+            row.update(rot_err_deg=rot, trans_err_m=trans, fitness=result.registration.fitness,
+                       rmse_m=result.registration.rmse_m, gate_ok=result.registration_ok,
+                       seconds=result.timings_s["total"])
+        row["silently_wrong"] = bool(row["gate_ok"] and (row["rot_err_deg"] > WRONG_ROT_DEG or row["trans_err_m"] > WRONG_TRANS_M))
+        rows.append(row)
+        console.log(f"pair {seed}: F1 region {row['region_f1']:.3f}, radius {row['radius_f1']:.3f}, "
+                    f"rot err {rot:.2f} deg, {row['seconds']:.1f} s")
+    wrong = []
+    for a, b in [(0, 1), (2, 3)][: max(1, min(2, n_pairs // 2))]:
+        try:
+            label_files(work / f"pair{a}" / "before.laz", work / f"pair{b}" / "after.laz", work / f"wrong{a}{b}.laz", LabelConfig())
+            wrong.append({"before": a, "after": b, "refused": False})
+        except RegistrationError as exc:
+            wrong.append({"before": a, "after": b, "refused": True, "message": str(exc)})
+    return rows, wrong
+
+
+def child_label(before: str, after: str, out: str) -> None:
+    t0 = time.perf_counter()
+    result, _ = label_files(before, after, out, LabelConfig(), overwrite=True)
+    print(json.dumps({"seconds": time.perf_counter() - t0, "peak_gb": peak_rss_gb(), "timings_s": result.timings_s}))
+
+
+def child_bare(before: str, after: str, truth: str) -> None:
+    import open3d as o3d
+    from scipy.spatial import cKDTree
+
+    from prune_data.io import read_cloud
+
+    t0 = time.perf_counter()
+    b, a = read_cloud(before), read_cloud(after)
+    _, T_true = load_truth(Path(truth))
+    a_local = a.in_frame_of(b)
+    T_local = T_true.copy()
+    T_local[:3, 3] += T_true[:3, :3] @ b.origin - b.origin
+    a_aligned = a_local @ T_local[:3, :3].T + T_local[:3, 3]
+    cKDTree(a_aligned).query(b.points_local, k=1, distance_upper_bound=1.0, workers=-1)
+    reg = o3d.pipelines.registration
+    src = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(a_local))
+    tgt = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(b.points_local))
+    reg.registration_icp(src, tgt, 0.05, T_local, reg.TransformationEstimationPointToPoint())
+    print(json.dumps({"seconds": time.perf_counter() - t0, "peak_gb": peak_rss_gb()}))
+
+
+def large(points_target: int, repeats: int, work: Path, console: Console) -> dict:
+    # ~44k points at 40000 per m2: scale the surface density to the target
+    density = 40000.0 * points_target / 44000.0
+    pair = make_pair(99, density_per_m2=density, origin_world=ORIGIN)
+    paths = write_pair(pair, work / "large")
+    me = str(Path(__file__).resolve())
+    runs, bares = [], []
+    for _ in range(repeats):
+        runs.append(run_child([me, "--child-label", str(paths["before"]), str(paths["after"]), str(work / "large" / "out.laz")]))
+        bares.append(run_child([me, "--child-bare", str(paths["before"]), str(paths["after"]), str(paths["truth"])]))
+    med = lambda xs, k: statistics.median(x[k] for x in xs)  # noqa: E731
+    out = {
+        "points_before": len(pair.before_world),
+        "points_after": len(pair.after_world),
+        "seconds_wall": med(runs, "wall_s"),
+        "seconds": med(runs, "seconds"),
+        "peak_gb": max(r["peak_gb"] for r in runs),
+        "bare_seconds": med(bares, "seconds"),
+        "bare_peak_gb": max(r["peak_gb"] for r in bares),
+        "stages_s": {k: statistics.median(r["timings_s"][k] for r in runs) for k in runs[0]["timings_s"]},
+    }
+    out["ratio_to_bare"] = out["seconds"] / out["bare_seconds"]
+    console.log(f"large pair {out['points_before']:,} + {out['points_after']:,}: {out['seconds']:.1f} s "
+                f"(bare {out['bare_seconds']:.1f} s), peak {out['peak_gb']:.2f} GB")
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--quick", action="store_true", help="3 pairs and a 250k-point large pair, about a minute")
+    ap.add_argument("--pairs", type=int, default=None, help="number of accuracy pairs [10, quick 3]")
+    ap.add_argument("--child-label", nargs=3, help=argparse.SUPPRESS)
+    ap.add_argument("--child-bare", nargs=3, help=argparse.SUPPRESS)
+    args = ap.parse_args()
+    if args.child_label:
+        return child_label(*args.child_label)
+    if args.child_bare:
+        return child_bare(*args.child_bare)
+
+    console = Console(stderr=True)
+    n_pairs = args.pairs or (3 if args.quick else 10)
+    with tempfile.TemporaryDirectory(prefix="label_bench_") as tmp:
+        work = Path(tmp)
+        rows, wrong = accuracy(n_pairs, work, console)
+        big = large(250_000 if args.quick else 1_000_000, 1 if args.quick else 3, work, console)
+
+    table = Table(title="labelling accuracy (label 1 = removed)")
+    for col in ["pair", "points", "cuts", "region P/R", "region F1", "region IoU", "radius P/R", "radius F1",
+                "rot err deg", "trans err mm", "fitness", "s"]:
+        table.add_column(col, justify="right")
+    for r in rows:
+        table.add_row(
+            str(r["pair"]), f"{r['points']:,}", str(r["n_cuts"]),
+            f"{r['region_precision']:.3f}/{r['region_recall']:.3f}", f"{r['region_f1']:.3f}", f"{r['region_iou']:.3f}",
+            f"{r['radius_precision']:.3f}/{r['radius_recall']:.3f}", f"{r['radius_f1']:.3f}",
+            f"{r['rot_err_deg']:.3f}", f"{r['trans_err_m'] * 1000:.1f}", f"{r['fitness']:.3f}", f"{r['seconds']:.1f}",
+        )
+    out = Console(width=200)
+    out.print(table)
+    speed = Table(title="large pair, fresh processes (median of runs)")
+    stages = [k for k in big["stages_s"] if k != "total"]
+    for col in ["points", "label s", "wall s (with start-up)", *stages, "peak GB", "bare s", "bare peak GB", "ratio"]:
+        speed.add_column(col, justify="right")
+    speed.add_row(
+        f"{big['points_before']:,} + {big['points_after']:,}", f"{big['seconds']:.1f}", f"{big['seconds_wall']:.1f}",
+        *(f"{big['stages_s'][k]:.2f}" for k in stages), f"{big['peak_gb']:.2f}",
+        f"{big['bare_seconds']:.1f}", f"{big['bare_peak_gb']:.2f}", f"{big['ratio_to_bare']:.2f}",
+    )
+    out.print(speed)
+    out.print(f"pairs of two different trees refused: {sum(w['refused'] for w in wrong)} of {len(wrong)}")
+    out.print(f"machine: {machine()}")
+    headline = {
+        "f1_min": min(r["region_f1"] for r in rows),
+        "f1_median": statistics.median(r["region_f1"] for r in rows),
+        "f1_radius_min": min(r["radius_f1"] for r in rows),
+        "f1_radius_median": statistics.median(r["radius_f1"] for r in rows),
+        "iou_min": min(r["region_iou"] for r in rows),
+        "rot_err_deg_max": max(r["rot_err_deg"] for r in rows),
+        "trans_err_m_max": max(r["trans_err_m"] for r in rows),
+        "silently_wrong": sum(r["silently_wrong"] for r in rows) + sum(not w["refused"] for w in wrong),
+        "seconds_1m": None if args.quick else big["seconds_wall"],
+        "seconds_large": big["seconds_wall"],
+        "points_large": big["points_before"] + big["points_after"],
+        "peak_gb": big["peak_gb"],
+        "ratio_to_bare": big["ratio_to_bare"],
+        "machine": machine(),
+        "quick": bool(args.quick),
+    }
+    print(json.dumps(headline))
+
+
+if __name__ == "__main__":
+    main()

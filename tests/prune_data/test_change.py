@@ -1,0 +1,70 @@
+import numpy as np
+import pytest
+
+from prune_data.change import ChangeConfig, ChangeMethod, detect_changes, distances_to
+from prune_data.errors import ConfigError
+
+
+def _cylinder(rng, start, end, radius, n):
+    start, end = np.asarray(start, float), np.asarray(end, float)
+    axis = end - start
+    a = axis / np.linalg.norm(axis)
+    u = np.cross(a, [0, 0, 1.0] if abs(a[2]) < 0.9 else [1.0, 0, 0])
+    u /= np.linalg.norm(u)
+    v = np.cross(a, u)
+    t = rng.uniform(0, 1, n)
+    phi = rng.uniform(0, 2 * np.pi, n)
+    return start + t[:, None] * axis + radius * (np.cos(phi)[:, None] * u + np.sin(phi)[:, None] * v)
+
+
+def _scene(seed):
+    """A kept branch and a removed branch that starts 3.5 cm beside it and rises away; both scans sampled afresh."""
+    rng = np.random.default_rng(seed)
+    def sample():
+        kept = _cylinder(rng, [0, 0, 0], [1.0, 0, 0], 0.01, 6000)
+        removed = _cylinder(rng, [0.2, 0.035, 0], [1.0, 0.035, 0.25], 0.008, 4000)
+        return kept + rng.normal(0, 0.001, kept.shape), removed + rng.normal(0, 0.001, removed.shape)
+    kept_b, removed_b = sample()
+    kept_a, _ = sample()
+    before = np.concatenate([kept_b, removed_b])
+    truth = np.r_[np.zeros(len(kept_b), bool), np.ones(len(removed_b), bool)]
+    return before, kept_a, truth
+
+
+def test_radius_rule_is_the_papers_rule():
+    before, after, _ = _scene(0)
+    d = distances_to(before, after)
+    result = detect_changes(before, d, ChangeConfig(method=ChangeMethod.RADIUS, radius_m=0.05))
+    np.testing.assert_array_equal(result.removed, d > 0.05)
+
+
+def test_region_recovers_removed_points_near_a_kept_branch():
+    before, after, truth = _scene(1)
+    d = distances_to(before, after)
+    radius = detect_changes(before, d, ChangeConfig(method=ChangeMethod.RADIUS))
+    region = detect_changes(before, d, ChangeConfig(), after=after)
+    # its first quarter lies within 5 cm of the kept branch: the 5 cm rule misses it
+    assert radius.removed[truth].mean() < 0.85
+    assert region.removed[truth].mean() > 0.95
+    assert region.removed[~truth].mean() < 0.01
+
+
+def test_isolated_far_points_are_not_seeds():
+    before, after, truth = _scene(2)
+    rng = np.random.default_rng(0)
+    noise = rng.uniform(-1, 2, (5, 3)) + [0, 0, 1.0]
+    before = np.concatenate([before, noise])
+    d = distances_to(before, after)
+    result = detect_changes(before, d, ChangeConfig(), after=after)
+    assert not result.removed[-5:].any()
+
+
+def test_distance_is_capped():
+    d = distances_to(np.array([[0.0, 0, 0], [10.0, 0, 0]]), np.array([[0.0, 0, 0.01]]))
+    np.testing.assert_allclose(d, [0.01, 1.0])
+
+
+@pytest.mark.parametrize("kwargs", [{"radius_m": 0}, {"boundary_shift": 1.5}, {"connect_m": -1.0}, {"min_region_points": -1}])
+def test_bad_change_config(kwargs):
+    with pytest.raises(ConfigError):
+        ChangeConfig(**kwargs)

@@ -1,0 +1,128 @@
+import json
+
+import laspy
+import numpy as np
+import pytest
+
+from prune_data.change import ChangeConfig, ChangeMethod
+from prune_data.config import config_from_dict, config_to_dict, load_config
+from prune_data.errors import InputError, OutputExistsError, RegistrationError
+from prune_data.label import LabelConfig, default_output, label_files, label_pair, sidecar_path
+from prune_data.synth.pairs import load_truth
+from tests.conftest import cloud_of, f1_removed
+
+
+def test_label_pair_beats_the_radius_rule(make_small_pair):
+    pair = make_small_pair(0)
+    before, after = cloud_of(pair.before_world), cloud_of(pair.after_world)
+    region = label_pair(before, after, LabelConfig())
+    radius = label_pair(before, after, LabelConfig(change=ChangeConfig(method=ChangeMethod.RADIUS)))
+    f1_region = f1_removed(region.labels, pair.labels_before)
+    f1_radius = f1_removed(radius.labels, pair.labels_before)
+    assert f1_region > f1_radius
+    assert f1_region > 0.9
+    assert region.registration_ok
+    np.testing.assert_allclose(region.T_before_after, pair.T_before_after, atol=5e-3)
+    assert set(np.unique(region.labels)) <= {0, 1, 255}
+
+
+def test_georeferenced_pair(make_small_pair):
+    pair = make_small_pair(1, origin_world=(431234.0, 612345.0, 12.0))
+    result = label_pair(cloud_of(pair.before_world), cloud_of(pair.after_world), LabelConfig())
+    assert f1_removed(result.labels, pair.labels_before) > 0.9
+    # T_before_after is in the files' (georeferenced) frame
+    c = pair.before_world.mean(axis=0)
+    T, T_true = result.T_before_after, pair.T_before_after
+    assert np.linalg.norm((T[:3, :3] @ c + T[:3, 3]) - (T_true[:3, :3] @ c + T_true[:3, 3])) < 0.005
+
+
+def test_label_files_writes_laz_and_sidecar(pair_files):
+    paths = pair_files(2)
+    result, out = label_files(paths["before"], paths["after"], None, LabelConfig())
+    assert out == default_output(paths["before"]) == paths["before"].with_name("before.labels.laz")
+    las = laspy.read(out)
+    src = laspy.read(paths["before"])
+    np.testing.assert_array_equal(las.prune_label, result.labels)
+    np.testing.assert_allclose(las.xyz, src.xyz)
+    np.testing.assert_allclose(las.header.offsets, src.header.offsets)
+    np.testing.assert_allclose(las.header.scales, src.header.scales)
+    assert las.change_distance.max() <= 1.0
+    side = json.loads(sidecar_path(out).read_text())
+    assert np.asarray(side["T_before_after"]).shape == (4, 4)
+    assert side["registration"]["ok"] and side["registration"]["fitness"] > 0.9
+    assert side["counts"]["removed"] == int((result.labels == 1).sum())
+    assert side["inputs"]["before"]["sha256"] and "total" in side["timings_s"]
+    assert load_config(LabelConfig, sidecar_path(out)) == LabelConfig()
+    truth, _ = load_truth(paths["truth"])
+    assert f1_removed(las.prune_label, truth) > 0.9
+
+
+def test_existing_output_is_kept_without_overwrite(pair_files):
+    paths = pair_files(3)
+    out = paths["before"].parent / "o.laz"
+    out.write_bytes(b"precious")
+    with pytest.raises(OutputExistsError):
+        label_files(paths["before"], paths["after"], out, LabelConfig())
+    assert out.read_bytes() == b"precious"
+    label_files(paths["before"], paths["after"], out, LabelConfig(), overwrite=True)
+    assert laspy.read(out).header.point_count > 0
+
+
+def test_poor_alignment_stops_unless_forced(pair_files, tmp_path):
+    a = pair_files(0, name="a")
+    b = pair_files(6, name="b")  # a different tree as "after"
+    out = tmp_path / "wrong.laz"
+    with pytest.raises(RegistrationError, match="poor"):
+        label_files(a["before"], b["after"], out, LabelConfig())
+    assert not out.exists() and not sidecar_path(out).exists()
+    result, _ = label_files(a["before"], b["after"], out, LabelConfig(force=True))
+    assert not result.registration_ok
+    assert json.loads(sidecar_path(out).read_text())["registration"]["problems"]
+
+
+def test_non_overlapping_scans(pair_files, tmp_path):
+    from prune_data.io import read_cloud, write_points
+
+    paths = pair_files(0)
+    far = tmp_path / "far.laz"
+    write_points(far, read_cloud(paths["after"]).points_world + [20.0, 0, 0])
+    with pytest.raises(RegistrationError, match="do not overlap"):
+        label_files(paths["before"], far, tmp_path / "x.laz", LabelConfig())
+    assert not (tmp_path / "x.laz").exists()
+
+
+def test_segmentation_that_leaves_nothing(pair_files, tmp_path):
+    from dataclasses import replace
+
+    paths = pair_files(0)
+    cfg = LabelConfig()
+    cfg = replace(cfg, segment=replace(cfg.segment, crop_min_world=(50.0, 50, 50), crop_max_world=(51.0, 51, 51)))
+    with pytest.raises(InputError, match="segmentation left 0 tree points"):
+        label_files(paths["before"], paths["after"], tmp_path / "x.laz", cfg)
+
+
+def test_transform_moves_both_scans(pair_files, tmp_path):
+    paths = pair_files(4)
+    T = np.eye(4)
+    T[:3, 3] = [10.0, -5.0, 1.0]
+    (tmp_path / "T.json").write_text(json.dumps(T.tolist()))
+    plain, out1 = label_files(paths["before"], paths["after"], tmp_path / "p.laz", LabelConfig())
+    moved, out2 = label_files(paths["before"], paths["after"], tmp_path / "m.laz", LabelConfig(), transform=tmp_path / "T.json")
+    np.testing.assert_allclose(laspy.read(out2).xyz, laspy.read(out1).xyz + T[:3, 3], atol=2e-4)
+    assert (moved.labels == plain.labels).mean() > 0.995
+
+
+def test_config_round_trip_and_errors():
+    cfg = LabelConfig(change=ChangeConfig(method=ChangeMethod.RADIUS, radius_m=0.03), seed=4)
+    assert config_from_dict(LabelConfig, json.loads(json.dumps(config_to_dict(cfg)))) == cfg
+    from prune_data.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="unknown key.*radius_mm.*valid keys"):
+        config_from_dict(LabelConfig, {"change": {"radius_mm": 3}})
+
+
+def test_labels_are_reproducible(make_small_pair):
+    pair = make_small_pair(5)
+    a = label_pair(cloud_of(pair.before_world), cloud_of(pair.after_world), LabelConfig())
+    b = label_pair(cloud_of(pair.before_world), cloud_of(pair.after_world), LabelConfig())
+    np.testing.assert_array_equal(a.labels, b.labels)
