@@ -10,11 +10,14 @@ georeferenced coordinates), written as LAZ files and labelled through
 - pairs made of two different trees, which must be refused;
 - a large pair (1M + 1M points; 250k + 250k with --quick), labelled in a fresh process, against
   the bare work on the same files (read both, one cKDTree query, one open3d ICP), also in a fresh
-  process: wall time, peak memory and their ratio.
+  process: wall time, peak memory and their ratio;
+- with ``--data ../shared/data``: the real TLS scans in ``real_scans/`` as before clouds, read from
+  their own files, with an after cloud made from each by removing three 20 cm balls of crown,
+  keeping 70% of the rest with 2 mm of fresh noise, and moving it like a re-scan.
 
 Usage::
 
-    python benchmarks/label_bench.py [--quick] [--pairs N]
+    python benchmarks/label_bench.py [--quick] [--pairs N] [--data ../shared/data]
 """
 
 from __future__ import annotations
@@ -94,13 +97,52 @@ def accuracy(n_pairs: int, work: Path, console: Console) -> tuple[list[dict], li
         console.log(f"pair {seed}: F1 region {row['region_f1']:.3f}, radius {row['radius_f1']:.3f}, "
                     f"rot err {rot:.2f} deg, {row['seconds']:.1f} s")
     wrong = []
-    for a, b in [(0, 1), (2, 3)][: max(1, min(2, n_pairs // 2))]:
+    for a, b in [(a, b) for a, b in [(0, 1), (2, 3)] if b < n_pairs]:
         try:
             label_files(work / f"pair{a}" / "before.laz", work / f"pair{b}" / "after.laz", work / f"wrong{a}{b}.laz", LabelConfig())
             wrong.append({"before": a, "after": b, "refused": False})
         except RegistrationError as exc:
             wrong.append({"before": a, "after": b, "refused": True, "message": str(exc)})
     return rows, wrong
+
+
+def real_scan_pairs(data: Path, work: Path, console: Console) -> list[dict]:
+    """Label real scans against after clouds made from them (see the module docstring)."""
+    from prune_data.io import read_cloud, write_points
+    from prune_data.synth.pairs import random_misalignment
+
+    rows = []
+    for k, name in enumerate(("tree1", "tree7")):
+        path = data / "real_scans" / f"{name}.xyz"
+        if not path.exists():
+            continue
+        rng = np.random.default_rng(k)
+        pts = read_cloud(path).points_world
+        z_lo, z_hi = np.percentile(pts[:, 2], [1, 99])
+        crown = np.flatnonzero(pts[:, 2] > z_lo + 0.4 * (z_hi - z_lo))
+        truth = np.zeros(len(pts), np.uint8)
+        for centre in pts[rng.choice(crown, 3, replace=False)]:
+            truth[np.linalg.norm(pts - centre, axis=1) < 0.2] = 1
+        kept = np.flatnonzero(truth == 0)
+        after = pts[rng.choice(kept, int(0.7 * len(kept)), replace=False)] + rng.normal(0, 0.002, (int(0.7 * len(kept)), 3))
+        T = random_misalignment(rng)
+        centre = pts.mean(axis=0)
+        after = (after - centre) @ T[:3, :3].T + T[:3, 3] + centre
+        after_path = work / f"{name}_after.laz"
+        write_points(after_path, after)
+        row = {"scan": name, "points": len(pts), "removed_true": int(truth.sum())}
+        for method in ChangeMethod:
+            try:
+                result, _ = label_files(path, after_path, work / f"{name}_{method.value}.laz", LabelConfig(change=ChangeConfig(method=method)))
+            except RegistrationError as exc:
+                row["error"] = str(exc)
+                break
+            row[f"{method.value}_f1"] = scores(result.labels, truth)["f1"]
+            row.update(fitness=result.registration.fitness, rmse_m=result.registration.rmse_m,
+                       tree_points=result.counts["tree"], seconds=result.timings_s["total"])
+        rows.append(row)
+        console.log(f"real scan {name}: {row}")
+    return rows
 
 
 def child_label(before: str, after: str, out: str) -> None:
@@ -161,6 +203,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--quick", action="store_true", help="3 pairs and a 250k-point large pair, about a minute")
     ap.add_argument("--pairs", type=int, default=None, help="number of accuracy pairs [10, quick 3]")
+    ap.add_argument("--data", type=Path, default=None, help="the shared data folder, for the real-scan pairs")
     ap.add_argument("--child-label", nargs=3, help=argparse.SUPPRESS)
     ap.add_argument("--child-bare", nargs=3, help=argparse.SUPPRESS)
     args = ap.parse_args()
@@ -175,6 +218,7 @@ def main() -> None:
         work = Path(tmp)
         rows, wrong = accuracy(n_pairs, work, console)
         big = large(250_000 if args.quick else 1_000_000, 1 if args.quick else 3, work, console)
+        real = real_scan_pairs(args.data, work, console) if args.data else []
 
     table = Table(title="labelling accuracy (label 1 = removed)")
     for col in ["pair", "points", "cuts", "region P/R", "region F1", "region IoU", "radius P/R", "radius F1",
@@ -199,6 +243,17 @@ def main() -> None:
         f"{big['bare_seconds']:.1f}", f"{big['bare_peak_gb']:.2f}", f"{big['ratio_to_bare']:.2f}",
     )
     out.print(speed)
+    if real:
+        rt = Table(title="real scans (before = the file itself; after made from it)")
+        for col in ["scan", "points", "tree points", "removed", "region F1", "radius F1", "fitness", "RMSE mm", "s"]:
+            rt.add_column(col, justify="right")
+        for r in real:
+            if "error" in r:
+                rt.add_row(r["scan"], f"{r['points']:,}", "-", str(r["removed_true"]), r["error"], "", "", "", "")
+                continue
+            rt.add_row(r["scan"], f"{r['points']:,}", f"{r['tree_points']:,}", str(r["removed_true"]), f"{r['region_f1']:.3f}",
+                       f"{r['radius_f1']:.3f}", f"{r['fitness']:.3f}", f"{r['rmse_m'] * 1000:.1f}", f"{r['seconds']:.1f}")
+        out.print(rt)
     out.print(f"pairs of two different trees refused: {sum(w['refused'] for w in wrong)} of {len(wrong)}")
     out.print(f"machine: {machine()}")
     headline = {
@@ -218,6 +273,8 @@ def main() -> None:
         "machine": machine(),
         "quick": bool(args.quick),
     }
+    if real:
+        headline["f1_real_min"] = min((r.get("region_f1", 0.0) for r in real), default=None)
     print(json.dumps(headline))
 
 

@@ -15,9 +15,10 @@ Two methods:
     1. Seeds: points farther than ``radius_m`` from the after scan, kept only where
        at least ``min_region_points`` of them cluster (linked within ``radius_m``),
        so isolated noise is no seed while the sparse tip of a removed branch is.
-    2. Candidates: points farther than a weak threshold (``weak_factor`` times the
-       median distance, the scans' own noise-plus-spacing level, at least
-       ``weak_min_m``). A connected region of candidates (linked within
+    2. Candidates: points farther than a weak threshold: ``weak_factor`` times the
+       median distance (the scans' own noise-plus-spacing level), but at least
+       ``weak_spacing`` times the before scan's median point spacing (closer than that,
+       a removed point cannot be told from a kept one) and ``weak_min_m``. A connected region of candidates (linked within
        ``connect_m``) that holds a seed is removed as a whole, so the parts of a
        removed branch that pass within 5 cm of a branch that stays are recovered.
     3. Boundary: near the cut the after scan ends at the cut plane, so removed
@@ -45,7 +46,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from prune_data.errors import ConfigError
-from prune_data.geometry import radius_components
+from prune_data.geometry import median_spacing, radius_components
 
 DISTANCE_CAP_M = 1.0
 
@@ -67,6 +68,7 @@ class ChangeConfig:
     method: ChangeMethod = ChangeMethod.REGION
     radius_m: float = 0.05
     weak_factor: float = 2.5
+    weak_spacing: float = 1.5
     weak_min_m: float = 0.005
     connect_m: float | None = None
     min_region_points: int = 10
@@ -78,8 +80,8 @@ class ChangeConfig:
         object.__setattr__(self, "method", ChangeMethod(self.method))
         if not self.radius_m > 0:
             raise ConfigError(f"radius_m must be positive, got {self.radius_m}")
-        if not (self.weak_factor > 0 and self.weak_min_m > 0):
-            raise ConfigError("weak_factor and weak_min_m must be positive")
+        if not (self.weak_factor > 0 and self.weak_min_m > 0 and self.weak_spacing >= 0):
+            raise ConfigError("weak_factor and weak_min_m must be positive, weak_spacing >= 0")
         if self.connect_m is not None and not self.connect_m > 0:
             raise ConfigError(f"connect_m must be positive, got {self.connect_m}")
         if self.boundary_m is not None and not self.boundary_m > 0:
@@ -112,14 +114,6 @@ def distances_to(query: np.ndarray, reference: np.ndarray) -> np.ndarray:
         return np.full(query.shape[0], DISTANCE_CAP_M)
     dist, _ = cKDTree(reference).query(query, k=1, distance_upper_bound=DISTANCE_CAP_M, workers=-1)
     return np.minimum(dist, DISTANCE_CAP_M)
-
-
-def median_spacing(points: np.ndarray, *, sample: int = 20000, seed: int = 0) -> float:
-    """Median nearest-neighbour distance of a random sample of ``points``, metres."""
-    rng = np.random.default_rng(seed)
-    idx = rng.choice(points.shape[0], size=min(sample, points.shape[0]), replace=False)
-    dist, _ = cKDTree(points).query(points[idx], k=2, workers=-1)
-    return float(np.median(dist[:, 1]))
 
 
 def _valid_seeds(before: np.ndarray, seeds: np.ndarray, link_m: float, min_points: int) -> np.ndarray:
@@ -188,8 +182,9 @@ def detect_changes(
     if config.method is ChangeMethod.RADIUS or before.shape[0] < 2:
         return ChangeResult(removed=seeds, distance_m=distance_m)
 
-    weak_m = float(min(max(config.weak_factor * np.median(distance_m), config.weak_min_m), config.radius_m))
-    connect_m = config.connect_m if config.connect_m is not None else 5.0 * median_spacing(before, seed=seed)
+    spacing_m = median_spacing(before, seed=seed)
+    weak_m = float(min(max(config.weak_factor * np.median(distance_m), config.weak_spacing * spacing_m, config.weak_min_m), config.radius_m))
+    connect_m = config.connect_m if config.connect_m is not None else 5.0 * spacing_m
     seeds = _valid_seeds(before, seeds, config.radius_m, config.min_region_points)
     candidates = np.flatnonzero((distance_m > weak_m) | seeds)
     removed = np.zeros(before.shape[0], dtype=bool)

@@ -57,3 +57,11 @@ def radius_components(points: np.ndarray, radius_m: float, *, voxel_m: float | N
     graph = coo_matrix((np.ones(len(pairs), dtype=np.int8), (pairs[:, 0], pairs[:, 1])), shape=(n, n))
     _, labels = connected_components(graph, directed=False)
     return labels.astype(np.int64)
+
+
+def median_spacing(points: np.ndarray, *, sample: int = 20000, seed: int = 0) -> float:
+    """Median nearest-neighbour distance of a random sample of ``points``, metres."""
+    rng = np.random.default_rng(seed)
+    idx = rng.choice(points.shape[0], size=min(sample, points.shape[0]), replace=False)
+    dist, _ = cKDTree(points).query(points[idx], k=2, workers=-1)
+    return float(np.median(dist[:, 1]))

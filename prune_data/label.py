@@ -240,6 +240,8 @@ def label_files(
             "registration": {
                 "fitness": reg.fitness,
                 "rmse_m": reg.rmse_m,
+                "eval_distance_m": reg.eval_distance_m,
+                "max_rmse_m": reg.max_rmse_m,
                 "ok": result.registration_ok,
                 "problems": reg.problems(config.register),
                 "global_candidate": reg.chosen,

@@ -27,6 +27,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from prune_data.errors import ConfigError, RegistrationError
+from prune_data.geometry import median_spacing
 
 
 @dataclass(frozen=True)
@@ -48,7 +49,9 @@ class RegisterConfig:
         Add an FPFH + RANSAC candidate to the yaw sweep.
     min_fitness, max_rmse_m, eval_distance_m
         Quality gate: share of after points within ``eval_distance_m`` of a before
-        point after alignment, and the RMSE of those inliers.
+        point after alignment, and the RMSE of those inliers. For sparse scans both
+        distances grow with the before scan's median point spacing s (to at least 2 s
+        and s), since a well-aligned point is then up to about s from its neighbour.
     """
 
     coarse_voxel_m: float = 0.04
@@ -78,13 +81,16 @@ class RegistrationResult:
 
     ``T_before_after`` (4, 4) float64 maps after points into the before frame (local
     frames of the inputs); ``fitness`` is the share of after points with a before point
-    within ``eval_distance_m``; ``rmse_m`` the RMSE of those; ``chosen`` names the
-    winning global candidate.
+    within ``eval_distance_m``; ``rmse_m`` the RMSE of those; ``max_rmse_m`` the RMSE
+    the gate allows (both distances as used, after scaling to the point spacing);
+    ``chosen`` names the winning global candidate.
     """
 
     T_before_after: np.ndarray
     fitness: float
     rmse_m: float
+    eval_distance_m: float
+    max_rmse_m: float
     candidates: int
     chosen: str
 
@@ -92,9 +98,9 @@ class RegistrationResult:
         """Human-readable reasons why the alignment fails the quality gate (empty if it passes)."""
         out = []
         if self.fitness < config.min_fitness:
-            out.append(f"fitness {self.fitness:.3f} < {config.min_fitness}")
-        if not self.rmse_m <= config.max_rmse_m:
-            out.append(f"inlier RMSE {self.rmse_m * 1000:.1f} mm > {config.max_rmse_m * 1000:.1f} mm")
+            out.append(f"fitness {self.fitness:.3f} < {config.min_fitness} within {self.eval_distance_m * 1000:.0f} mm")
+        if not self.rmse_m <= self.max_rmse_m:
+            out.append(f"inlier RMSE {self.rmse_m * 1000:.1f} mm > {self.max_rmse_m * 1000:.1f} mm")
         return out
 
 
@@ -198,11 +204,15 @@ def register(before: np.ndarray, after: np.ndarray, config: RegisterConfig, *, s
     src_f, tgt_f = _pcd(after, fv), _pcd(before, fv)
     T = _icp(src_f, tgt_f, T, max_dist_m=4.0 * fv, kernel_m=2.0 * fv, iterations=30)
     T = _icp(src_f, tgt_f, T, max_dist_m=1.5 * fv, kernel_m=fv, iterations=30)
-    ev = reg.evaluate_registration(src_f, tgt_f, config.eval_distance_m, T)
+    spacing_m = median_spacing(before, seed=seed)
+    eval_m = max(config.eval_distance_m, 2.0 * spacing_m)
+    ev = reg.evaluate_registration(src_f, tgt_f, eval_m, T)
     return RegistrationResult(
         T_before_after=T,
         fitness=float(ev.fitness),
         rmse_m=float(ev.inlier_rmse) if ev.fitness > 0 else float("inf"),
+        eval_distance_m=eval_m,
+        max_rmse_m=max(config.max_rmse_m, spacing_m),
         candidates=len(candidates),
         chosen=chosen,
     )

@@ -62,7 +62,7 @@ class SegmentConfig:
     ground_max_tilt_deg: float = 15.0
     ground_min_share: float = 0.02
     ground_iterations: int = 500
-    cluster_eps_m: float = 0.08
+    cluster_eps_m: float = 0.25
     outlier_neighbors: int = 16
     outlier_std_ratio: float = 3.0
 

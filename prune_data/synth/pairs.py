@@ -198,6 +198,7 @@ def make_pair(
     max_yaw_deg: float = 30.0,
     max_offset_m: float = 0.5,
     max_tilt_deg: float = 3.0,
+    pole_distance_m: float = 0.8,
 ) -> ScanPair:
     """A pruned random tree scanned before and after; see the module docstring.
 
@@ -212,7 +213,7 @@ def make_pair(
     labels = np.where(removed_b, LABEL_REMOVED, LABEL_KEPT).astype(np.uint8)
     if clutter:
         az = rng.uniform(0, 2 * np.pi)
-        pole_xy = 0.8 * np.array([np.cos(az), np.sin(az)])
+        pole_xy = pole_distance_m * np.array([np.cos(az), np.sin(az)])
         clutter_b = _clutter(rng, density_per_m2, noise_m, pole_xy)
         clutter_a = _clutter(rng, density_per_m2, noise_m, pole_xy)
         pts_b = np.concatenate([pts_b, clutter_b])

@@ -7,7 +7,7 @@ from prune_data.synth.pairs import LABEL_CLUTTER
 
 
 def test_segmentation_separates_tree_from_ground_and_pole(make_small_pair):
-    pair = make_small_pair(0)
+    pair = make_small_pair(0, pole_distance_m=1.5)
     pts = pair.before_world - pair.before_world.min(axis=0)
     result = segment_tree(pts, np.zeros(3), SegmentConfig(), seed=0)
     clutter = pair.labels_before == LABEL_CLUTTER
@@ -59,3 +59,14 @@ def test_height_ground_method():
 def test_bad_segment_config(kwargs, message):
     with pytest.raises((ConfigError, ValueError), match=message):
         SegmentConfig(**kwargs)
+
+
+def test_default_clustering_keeps_fragments_of_a_sparse_tree():
+    """Occlusion leaves gaps in real scans: a branch 15 cm from the rest is still tree."""
+    rng = np.random.default_rng(0)
+    trunk = np.column_stack([rng.normal(0, 0.02, (3000, 2)), rng.uniform(0, 2, 3000)])
+    fragment = np.column_stack([rng.uniform(0.17, 0.6, 500), rng.normal(0, 0.01, 500), rng.normal(1.5, 0.01, 500)])
+    far_pole = np.column_stack([rng.normal(1.5, 0.02, (1000, 2)), rng.uniform(0, 2, 1000)])
+    pts = np.concatenate([trunk, fragment, far_pole])
+    result = segment_tree(pts - pts.min(axis=0), np.zeros(3), SegmentConfig(ground=GroundMethod.NONE, outlier_neighbors=0), seed=0)
+    assert result.tree_mask[:3500].all() and not result.tree_mask[3500:].any()
