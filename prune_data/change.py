@@ -24,7 +24,8 @@ Two methods:
     3. Boundary: near the cut the after scan ends at the cut plane, so removed
        points there lie closer than the weak threshold to the stub. For points
        within ``boundary_m`` of a removed region, compare the centroid of the after
-       points and of the before points within ``boundary_m``: kept surface has both
+       scan and of the before scan within ``boundary_m`` (over voxel cells of a sixth
+       of ``boundary_m``): kept surface has both
        centred alike, while past the cut the after points lie all on the stub's side.
        A shift of more than ``boundary_shift`` times ``boundary_m`` marks the point
        removed (a point on a straight cut plane sees a shift of about half the
@@ -46,9 +47,11 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from prune_data.errors import ConfigError
-from prune_data.geometry import median_spacing, radius_components
+from prune_data.geometry import kdtree, median_spacing, radius_components, voxel_downsample
 
 DISTANCE_CAP_M = 1.0
+BOUNDARY_CELLS = 6
+"""Voxel cells per boundary radius for the boundary centroids (about 110 cells in a ball on a surface)."""
 
 
 class ChangeMethod(str, enum.Enum):
@@ -112,7 +115,7 @@ def distances_to(query: np.ndarray, reference: np.ndarray) -> np.ndarray:
     assert query.ndim == 2 and query.shape[1] == 3 and reference.ndim == 2 and reference.shape[1] == 3
     if reference.shape[0] == 0:
         return np.full(query.shape[0], DISTANCE_CAP_M)
-    dist, _ = cKDTree(reference).query(query, k=1, distance_upper_bound=DISTANCE_CAP_M, workers=-1)
+    dist, _ = kdtree(reference).query(query, k=1, distance_upper_bound=DISTANCE_CAP_M, workers=-1)
     return np.minimum(dist, DISTANCE_CAP_M)
 
 
@@ -127,30 +130,34 @@ def _valid_seeds(before: np.ndarray, seeds: np.ndarray, link_m: float, min_point
 
 
 def _refine_boundary(
-    before: np.ndarray, before_tree: cKDTree, after_tree: cKDTree, after: np.ndarray,
-    removed: np.ndarray, boundary_m: float, shift: float,
+    before: np.ndarray, removed: np.ndarray, before_cells: cKDTree, after_cells: cKDTree, boundary_m: float, shift: float,
 ) -> np.ndarray:
-    """Mark kept points beside removed regions whose after-scan neighbourhood is one-sided."""
+    """Mark kept points beside removed regions whose after-scan neighbourhood is one-sided.
+
+    The centroids are taken over voxel centres (``before_cells``, ``after_cells``), which
+    bounds the work at any density and weighs the surface by area, not by point count.
+    """
     out = removed.copy()
     rem = np.flatnonzero(removed)
     if rem.size == 0:
         return out
     kept = np.flatnonzero(~removed)
-    d_band, _ = cKDTree(before[rem]).query(before[kept], k=1, distance_upper_bound=boundary_m, workers=-1)
+    d_band, _ = kdtree(before[rem]).query(before[kept], k=1, distance_upper_bound=boundary_m, workers=-1)
     band = kept[np.isfinite(d_band)]
     if band.size == 0:
         return out
     q = before[band]
-    c_before = _ball_centroids(before_tree, before, q, boundary_m)
-    c_after = _ball_centroids(after_tree, after, q, boundary_m)
+    c_before = _ball_centroids(before_cells, q, boundary_m)
+    c_after = _ball_centroids(after_cells, q, boundary_m)
     no_after = ~np.isfinite(c_after).all(axis=1)
     offset = np.linalg.norm(np.where(no_after[:, None], 0.0, c_after) - c_before, axis=1)
     out[band[no_after | (offset > shift * boundary_m)]] = True
     return out
 
 
-def _ball_centroids(tree: cKDTree, points: np.ndarray, query: np.ndarray, radius_m: float) -> np.ndarray:
-    """Centroid of ``points`` within ``radius_m`` of each query point; NaN rows where there are none."""
+def _ball_centroids(tree: cKDTree, query: np.ndarray, radius_m: float) -> np.ndarray:
+    """Centroid of the tree's points within ``radius_m`` of each query point; NaN rows where there are none."""
+    points = tree.data
     lists = tree.query_ball_point(query, radius_m, workers=-1)
     lengths = np.fromiter((len(l) for l in lists), dtype=np.int64, count=len(lists))
     out = np.full((len(lists), 3), np.nan)
@@ -194,7 +201,11 @@ def detect_changes(
         removed[candidates] = has_seed[comp]
     boundary_m = config.boundary_m if config.boundary_m is not None else 2.0 * weak_m
     if after is not None and config.boundary_passes > 0 and removed.any():
-        before_tree, after_tree = cKDTree(before), cKDTree(after)
+        cell_m = boundary_m / BOUNDARY_CELLS
+        before_cells = kdtree(voxel_downsample(before, cell_m)[0])
+        lo, hi = before.min(axis=0) - boundary_m, before.max(axis=0) + boundary_m
+        near = after[(after >= lo).all(axis=1) & (after <= hi).all(axis=1)]
+        after_cells = kdtree(voxel_downsample(near, cell_m)[0] if len(near) else np.empty((0, 3)))
         for _ in range(config.boundary_passes):
-            removed = _refine_boundary(before, before_tree, after_tree, after, removed, boundary_m, config.boundary_shift)
+            removed = _refine_boundary(before, removed, before_cells, after_cells, boundary_m, config.boundary_shift)
     return ChangeResult(removed=removed, distance_m=distance_m, weak_m=weak_m, connect_m=connect_m, boundary_m=boundary_m)

@@ -4,8 +4,9 @@ Takes two point clouds of one tree (before and after pruning, in any frames
 within the expected re-scan misalignment) and gives per-point labels of the
 before cloud (1 removed, 0 kept, 255 not tree), the distance of each before point
 to the aligned after scan, the registration, counts and timings. Stages:
-transform (optional) -> segment both -> register after onto before -> quality
-gate -> change detection.
+transform (optional) -> segment both (outlier removal on the before scan only) ->
+register after onto before -> quality gate -> change detection against every
+after point.
 
 Usage::
 
@@ -119,7 +120,9 @@ def label_pair(before: PointCloud, after: PointCloud, config: LabelConfig, *, pr
     say("segmenting")
     seg_b = segment_tree(before.points_local, before.origin, config.segment, seed=config.seed)
     after_in_b = after.in_frame_of(before)
-    seg_a = segment_tree(after_in_b, before.origin, config.segment, seed=config.seed + 1)
+    # The after tree only feeds registration, whose robust kernel shrugs off outliers;
+    # outlier removal there would double the costliest segmentation step for nothing.
+    seg_a = segment_tree(after_in_b, before.origin, dataclasses.replace(config.segment, outlier_neighbors=0), seed=config.seed + 1)
     for cloud, seg in ((before, seg_b), (after, seg_a)):
         if seg.tree_mask.sum() < 10:
             removed = ", ".join(f"{k} {v}" for k, v in seg.removed.items())
@@ -128,7 +131,7 @@ def label_pair(before: PointCloud, after: PointCloud, config: LabelConfig, *, pr
 
     say("registering")
     tree_b = before.points_local[seg_b.tree_mask]
-    reg = register(tree_b, after_in_b[seg_a.tree_mask], config.register, seed=config.seed)
+    reg = register(tree_b, after_in_b[seg_a.tree_mask], config.register, seed=config.seed, before_all=before.points_local)
     problems = reg.problems(config.register)
     if problems and not config.force:
         raise RegistrationError(

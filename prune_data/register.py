@@ -104,11 +104,12 @@ class RegistrationResult:
         return out
 
 
-def _pcd(points: np.ndarray, voxel_m: float):
+def _pcd(points: np.ndarray, voxel_m: float, *, normals: bool = True):
     import open3d as o3d
 
     pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points)).voxel_down_sample(voxel_m)
-    pcd.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=3.0 * voxel_m, max_nn=30))
+    if normals:
+        pcd.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=3.0 * voxel_m, max_nn=30))
     return pcd
 
 
@@ -173,8 +174,16 @@ def check_overlap(before: np.ndarray, after: np.ndarray, max_offset_m: float) ->
         )
 
 
-def register(before: np.ndarray, after: np.ndarray, config: RegisterConfig, *, seed: int) -> RegistrationResult:
-    """Align ``after`` onto ``before``; both (N, 3) float64 in the same local frame. See the module docstring."""
+def register(
+    before: np.ndarray, after: np.ndarray, config: RegisterConfig, *, seed: int, before_all: np.ndarray | None = None
+) -> RegistrationResult:
+    """Align ``after`` onto ``before``; both (N, 3) float64 in the same local frame. See the module docstring.
+
+    ``before_all``, the whole before scan, is what the quality gate measures the aligned
+    after points against (default ``before``), so that an object the two segmentations
+    treated differently (a pole joined to one tree but not the other) does not count as
+    misalignment.
+    """
     import open3d as o3d
 
     assert before.ndim == 2 and before.shape[1] == 3 and after.ndim == 2 and after.shape[1] == 3
@@ -206,7 +215,8 @@ def register(before: np.ndarray, after: np.ndarray, config: RegisterConfig, *, s
     T = _icp(src_f, tgt_f, T, max_dist_m=1.5 * fv, kernel_m=fv, iterations=30)
     spacing_m = median_spacing(before, seed=seed)
     eval_m = max(config.eval_distance_m, 2.0 * spacing_m)
-    ev = reg.evaluate_registration(src_f, tgt_f, eval_m, T)
+    gate_target = tgt_f if before_all is None else _pcd(before_all, fv, normals=False)
+    ev = reg.evaluate_registration(src_f, gate_target, eval_m, T)
     return RegistrationResult(
         T_before_after=T,
         fitness=float(ev.fitness),

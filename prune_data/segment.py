@@ -1,9 +1,10 @@
 """Segmentation: which points of a scan belong to the tree.
 
 Takes (N, 3) float64 local points (and their origin, for a world-frame crop box)
-and gives a boolean tree mask plus the number of points each stage removed:
-crop box, ground removal (RANSAC plane or height threshold), Euclidean
-clustering keeping the largest cluster, and statistical outlier removal. The
+and gives a boolean tree mask plus the number of points each stage removed, in
+this order: crop box, ground removal (RANSAC plane or height threshold),
+statistical outlier removal (first, so that stray points cannot bridge a gap),
+and Euclidean clustering keeping the largest cluster. The
 paper uses "Euclidean clustering and axis-aligned bounding box"; the ground and
 outlier stages make raw TLS rows usable.
 
@@ -19,10 +20,9 @@ import enum
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from prune_data.errors import ConfigError
-from prune_data.geometry import radius_components, voxel_downsample
+from prune_data.geometry import kdtree, radius_components, voxel_downsample
 
 
 class GroundMethod(str, enum.Enum):
@@ -141,7 +141,7 @@ def statistical_outliers(points: np.ndarray, *, neighbors: int, std_ratio: float
     """Boolean mask of points whose mean distance to ``neighbors`` neighbours is unusually large."""
     if points.shape[0] <= neighbors:
         return np.zeros(points.shape[0], dtype=bool)
-    dist, _ = cKDTree(points).query(points, k=neighbors + 1, workers=-1)
+    dist, _ = kdtree(points).query(points, k=neighbors + 1, workers=-1)
     mean = dist[:, 1:].mean(axis=1)
     return mean > mean.mean() + std_ratio * mean.std()
 
@@ -171,6 +171,12 @@ def segment_tree(points_local: np.ndarray, origin: np.ndarray, config: SegmentCo
         removed["ground"] = int(ground.sum())
         keep[idx[ground]] = False
 
+    if config.outlier_neighbors > 0 and keep.any():
+        idx = np.flatnonzero(keep)
+        out = statistical_outliers(points_local[idx], neighbors=config.outlier_neighbors, std_ratio=config.outlier_std_ratio)
+        removed["outliers"] = int(out.sum())
+        keep[idx[out]] = False
+
     if config.cluster_eps_m > 0 and keep.any():
         idx = np.flatnonzero(keep)
         labels = radius_components(points_local[idx], config.cluster_eps_m, voxel_m=config.cluster_eps_m / 3.0)
@@ -178,12 +184,6 @@ def segment_tree(points_local: np.ndarray, origin: np.ndarray, config: SegmentCo
         other = labels != largest
         removed["cluster"] = int(other.sum())
         keep[idx[other]] = False
-
-    if config.outlier_neighbors > 0 and keep.any():
-        idx = np.flatnonzero(keep)
-        out = statistical_outliers(points_local[idx], neighbors=config.outlier_neighbors, std_ratio=config.outlier_std_ratio)
-        removed["outliers"] = int(out.sum())
-        keep[idx[out]] = False
 
     return SegmentResult(
         tree_mask=keep,
