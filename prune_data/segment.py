@@ -3,10 +3,12 @@
 Takes (N, 3) float64 local points (and their origin, for a world-frame crop box)
 and gives a boolean tree mask plus the number of points each stage removed, in
 this order: crop box, ground removal (RANSAC plane or height threshold),
-statistical outlier removal (first, so that stray points cannot bridge a gap),
-and Euclidean clustering keeping the largest cluster. The
-paper uses "Euclidean clustering and axis-aligned bounding box"; the ground and
-outlier stages make raw TLS rows usable.
+Euclidean clustering keeping the largest cluster, and statistical outlier
+removal. Clustering comes before outlier removal because sparse real scans hang
+together through isolated points: removing them first splits off real branches
+(the AdTree sample tree7 loses 2,500 of its 15,130 points to clustering that
+way, 524 this way). The paper uses "Euclidean clustering and axis-aligned
+bounding box"; the ground and outlier stages make raw TLS rows usable.
 
 Usage::
 
@@ -171,12 +173,6 @@ def segment_tree(points_local: np.ndarray, origin: np.ndarray, config: SegmentCo
         removed["ground"] = int(ground.sum())
         keep[idx[ground]] = False
 
-    if config.outlier_neighbors > 0 and keep.any():
-        idx = np.flatnonzero(keep)
-        out = statistical_outliers(points_local[idx], neighbors=config.outlier_neighbors, std_ratio=config.outlier_std_ratio)
-        removed["outliers"] = int(out.sum())
-        keep[idx[out]] = False
-
     if config.cluster_eps_m > 0 and keep.any():
         idx = np.flatnonzero(keep)
         labels = radius_components(points_local[idx], config.cluster_eps_m, voxel_m=config.cluster_eps_m / 3.0)
@@ -184,6 +180,12 @@ def segment_tree(points_local: np.ndarray, origin: np.ndarray, config: SegmentCo
         other = labels != largest
         removed["cluster"] = int(other.sum())
         keep[idx[other]] = False
+
+    if config.outlier_neighbors > 0 and keep.any():
+        idx = np.flatnonzero(keep)
+        out = statistical_outliers(points_local[idx], neighbors=config.outlier_neighbors, std_ratio=config.outlier_std_ratio)
+        removed["outliers"] = int(out.sum())
+        keep[idx[out]] = False
 
     return SegmentResult(
         tree_mask=keep,
