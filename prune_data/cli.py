@@ -25,7 +25,7 @@ from prune_data import __version__
 from prune_data.change import ChangeMethod
 from prune_data.config import load_config
 from prune_data.errors import ConfigError, PruneDataError
-from prune_data.label import LabelConfig, LabelResult, label_files
+from prune_data.label import LabelConfig, LabelResult, label_files, sidecar_path
 from prune_data.segment import GroundMethod
 
 app = typer.Typer(
@@ -166,8 +166,6 @@ def label(
     extra dimensions `prune_label` and `change_distance`, and `OUTPUT.json` with the
     config, the transform, fitness, RMSE, counts and timings.
     """
-    from prune_data.label import sidecar_path
-
     try:
         base = load_config(LabelConfig, config) if config is not None else LabelConfig()
         cfg = build_label_config(
