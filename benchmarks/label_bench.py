@@ -145,6 +145,35 @@ def real_scan_pairs(data: Path, work: Path, console: Console) -> list[dict]:
     return rows
 
 
+def orchard_pairs(orchard: Path, work: Path, console: Console) -> list[dict]:
+    """Label every tree of a ``prune-data synth`` folder with both methods, against its truth."""
+    import pyarrow.parquet as pq
+
+    rows = []
+    for tree_dir in sorted(p for p in orchard.iterdir() if (p / "truth").is_dir()):
+        meta = json.loads((tree_dir / "meta.json").read_text())
+        table = pq.read_table(tree_dir / "truth" / "before_points.parquet")
+        truth, part = table["label"].to_numpy(), table["part"].to_numpy()
+        T_true = np.asarray(json.loads((tree_dir / "truth" / "T_before_after.json").read_text())["T_before_after"])
+        row = {"tree": tree_dir.name, "structure": meta["structure"], "points": len(truth), "cuts": meta["cuts"]}
+        for method in ChangeMethod:
+            try:
+                result, _ = label_files(tree_dir / "before.laz", tree_dir / "after.laz", work / f"{tree_dir.name}_{method.value}.laz",
+                                        LabelConfig(change=ChangeConfig(method=method)))
+            except RegistrationError as exc:
+                row["error"] = str(exc)
+                break
+            for k, v in scores(result.labels, truth).items():
+                row[f"{method.value}_{k}"] = v
+            on_tree = part == 0
+            row[f"{method.value}_f1_target"] = scores(result.labels[on_tree], truth[on_tree])["f1"]
+            rot, trans = alignment_error(result.T_before_after, T_true, np.asarray(meta["position_world"]) + [0, 0, 1.0])
+            row.update(rot_err_deg=rot, trans_err_m=trans, fitness=result.registration.fitness, seconds=result.timings_s["total"])
+        rows.append(row)
+        console.log(f"{tree_dir.name}: " + (row.get("error") or f"F1 region {row['region_f1']:.3f}, radius {row['radius_f1']:.3f}"))
+    return rows
+
+
 def child_label(before: str, after: str, out: str) -> None:
     t0 = time.perf_counter()
     result, _ = label_files(before, after, out, LabelConfig(), overwrite=True)

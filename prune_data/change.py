@@ -18,7 +18,9 @@ Two methods:
     2. Candidates: points farther than a weak threshold: ``weak_factor`` times the
        median distance (the scans' own noise-plus-spacing level), but at least
        ``weak_spacing`` times the before scan's median point spacing (closer than that,
-       a removed point cannot be told from a kept one) and ``weak_min_m``. A connected region of candidates (linked within
+       a removed point cannot be told from a kept one) and ``weak_min_m``; and farther
+       than ``local_spacing`` times the after scan's own spacing at the nearest after
+       point, so that surface the after scan saw only sparsely is not a candidate. A connected region of candidates (linked within
        ``connect_m``) that holds a seed is removed as a whole, so the parts of a
        removed branch that pass within 5 cm of a branch that stays are recovered.
     3. Boundary: near the cut the after scan ends at the cut plane, so removed
@@ -72,6 +74,7 @@ class ChangeConfig:
     radius_m: float = 0.05
     weak_factor: float = 2.5
     weak_spacing: float = 1.5
+    local_spacing: float = 2.0
     weak_min_m: float = 0.005
     connect_m: float | None = None
     min_region_points: int = 10
@@ -83,8 +86,8 @@ class ChangeConfig:
         object.__setattr__(self, "method", ChangeMethod(self.method))
         if not self.radius_m > 0:
             raise ConfigError(f"radius_m must be positive, got {self.radius_m}")
-        if not (self.weak_factor > 0 and self.weak_min_m > 0 and self.weak_spacing >= 0):
-            raise ConfigError("weak_factor and weak_min_m must be positive, weak_spacing >= 0")
+        if not (self.weak_factor > 0 and self.weak_min_m > 0 and self.weak_spacing >= 0 and self.local_spacing >= 0):
+            raise ConfigError("weak_factor and weak_min_m must be positive, weak_spacing and local_spacing >= 0")
         if self.connect_m is not None and not self.connect_m > 0:
             raise ConfigError(f"connect_m must be positive, got {self.connect_m}")
         if self.boundary_m is not None and not self.boundary_m > 0:
@@ -193,7 +196,16 @@ def detect_changes(
     weak_m = float(min(max(config.weak_factor * np.median(distance_m), config.weak_spacing * spacing_m, config.weak_min_m), config.radius_m))
     connect_m = config.connect_m if config.connect_m is not None else 5.0 * spacing_m
     seeds = _valid_seeds(before, seeds, config.radius_m, config.min_region_points)
-    candidates = np.flatnonzero((distance_m > weak_m) | seeds)
+    weak = distance_m > weak_m
+    if after is not None and config.local_spacing > 0 and weak.any():
+        # where the after scan is sparse (grazing view, partial occlusion), kept surface lies
+        # up to its local spacing away: compare with the spacing at the nearest after point
+        after_tree = kdtree(after)
+        w = np.flatnonzero(weak)
+        _, nearest = after_tree.query(before[w], k=1, workers=-1)
+        local, _ = after_tree.query(after[nearest], k=2, workers=-1)
+        weak[w] = distance_m[w] > config.local_spacing * local[:, 1]
+    candidates = np.flatnonzero(weak | seeds)
     removed = np.zeros(before.shape[0], dtype=bool)
     if candidates.size:
         comp = radius_components(before[candidates], connect_m)

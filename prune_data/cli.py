@@ -7,6 +7,7 @@ Usage::
 
     prune-data label before.laz after.laz
     prune-data make-example example/
+    prune-data synth --out orchard/
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ import json
 from pathlib import Path
 from typing import Optional
 
+import numpy as np
 import typer
 from rich.console import Console
 from rich.table import Table
@@ -223,4 +225,66 @@ def make_example(
     out.print(
         f"wrote {paths['before']} ({counts['before']:,} points, {counts['removed']:,} removed), "
         f"{paths['after']} ({counts['after']:,} points), {paths['truth']}"
+    )
+
+
+class SynthStructure(str, enum.Enum):
+    MIXED = "mixed"
+    TWO_D = "2d"
+    SPINDLE = "spindle"
+
+
+class SynthSensor(str, enum.Enum):
+    TLS = "tls"
+    TOF = "tof"
+
+
+@app.command(
+    epilog=(
+        "**Examples**\n\n"
+        "prune-data synth --out orchard/\n\n"
+        "prune-data synth --out spindles/ --trees 6 --structure spindle --seed 3\n\n"
+        "prune-data synth --out lab/ --trees 2 --sensor tof --overwrite"
+    )
+)
+def synth(
+    out_dir: Path = typer.Option(..., "--out", help="Folder for the orchard: one folder per tree and manifest.json."),
+    trees: int = typer.Option(21, "--trees", help="Number of trees."),
+    seed: int = typer.Option(0, "--seed", help="Seed of every random choice; the same seed gives the same files."),
+    structure: SynthStructure = typer.Option(SynthStructure.MIXED, "--structure", help="mixed (the paper's: three 2D rows, one spindle row), 2d or spindle."),
+    sensor: SynthSensor = typer.Option(SynthSensor.TLS, "--sensor", help="tls (RIEGL VZ-400-like) or tof (Azure Kinect NFOV)."),
+    angular_step: float = typer.Option(0.1, "--angular-step", help="TLS angular step in degrees (smaller: denser)."),
+    noise: float = typer.Option(0.003, "--noise", help="TLS range noise (standard deviation) in metres."),
+    workers: int = typer.Option(2, "--workers", help="Trees simulated in parallel."),
+    overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing, non-empty output folder."),
+) -> None:
+    """Simulate an orchard with ground truth: pruned procedural apple trees scanned before and after.
+
+    Per tree: `before.laz`, `after.laz`, `meta.json` and `truth/` (per-point labels and
+    part ids of the before cloud, true skeleton and cuts as Parquet, true mesh as PLY,
+    true `T_before_after`); a `manifest.json` for the orchard.
+    """
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    from prune_data.synth.orchard import SynthConfig, synthesize
+    from prune_data.synth.sensors import TLSConfig
+
+    try:
+        if trees < 1:
+            raise ConfigError(f"--trees must be at least 1, got {trees}")
+        config = SynthConfig(trees=trees, seed=seed, structure=structure.value, sensor=sensor.value,
+                             tls=TLSConfig(angular_step_deg=angular_step, range_noise_m=noise), workers=workers)
+        with Progress(TextColumn("simulating"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+                      TextColumn("{task.description}"), console=err) as bar:
+            task = bar.add_task("", total=trees)
+            manifest = synthesize(config, out_dir, overwrite=overwrite,
+                                  progress=lambda tree_id: bar.update(task, advance=1, description=tree_id))
+    except PruneDataError as exc:
+        fail(exc)
+    metas = manifest["trees"]
+    cuts = [m["cuts"] for m in metas]
+    pts = [m["points"]["before"] for m in metas]
+    out.print(
+        f"wrote {len(metas)} trees to {out_dir} in {manifest['seconds']:.0f} s: "
+        f"{sum(cuts)} cuts ({min(cuts)}-{max(cuts)} per tree), median {int(np.median(pts)):,} points per before scan"
     )

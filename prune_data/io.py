@@ -388,8 +388,10 @@ def write_labelled_laz(
     write_las(path, labelled_las(cloud, labels, change_distance_m), overwrite=overwrite)
 
 
-def write_points_las(path: str | Path, points_world: np.ndarray, *, overwrite: bool = False) -> None:
-    """Write bare points as a new LAS/LAZ (point format 6, 0.0001 m scale), atomically."""
+def write_points_las(
+    path: str | Path, points_world: np.ndarray, *, overwrite: bool = False, intensity: np.ndarray | None = None
+) -> None:
+    """Write bare points (and optional uint16 intensity) as a new LAS/LAZ (point format 6, 0.0001 m scale), atomically."""
     import laspy
 
     points_world = np.asarray(points_world, dtype=np.float64)
@@ -399,6 +401,9 @@ def write_points_las(path: str | Path, points_world: np.ndarray, *, overwrite: b
     header.offsets = local_origin(points_world)
     las = laspy.LasData(header)
     las.x, las.y, las.z = points_world[:, 0], points_world[:, 1], points_world[:, 2]
+    if intensity is not None:
+        assert intensity.shape == (points_world.shape[0],)
+        las.intensity = intensity.astype(np.uint16)
     write_las(path, las, overwrite=overwrite)
 
 

@@ -1,0 +1,344 @@
+"""The orchard simulator behind ``prune-data synth``: rows of trees, pruned by the rule
+engine, scanned before and after by a simulated TLS or ToF sensor, with truth for every stage.
+
+Takes a :class:`SynthConfig` and gives, per tree, ``before.laz``, ``after.laz`` and
+``truth/`` (per-point labels and part ids of the before cloud in file order: label 1
+removed wood, 0 kept wood, 255 not wood, for the target tree and the parts of its
+neighbours alike, whose part id tells them apart; the true
+skeleton and cuts as Parquet, the true mesh as PLY, the true ``T_before_after``), plus
+a ``manifest.json``. The same config gives the same files.
+
+Layout: rows along x, ``row_spacing_m`` apart in y; 2D trees are walls in their row's
+x-z plane. Each tree's files hold what lies within ``crop_margin_m`` of the tree in x
+and y, as the paper's orchard scan was split per tree. ``mixed`` is the paper's orchard: three rows of 2D trees (Elshof and Gaia)
+and one row of Elshof spindles. Each scan sees the target tree, its neighbours in the
+row, rough ground, poles, three trellis wires and a drip line; scan positions stand in
+the alleys on both sides. The after campaign uses fresh scan positions and noise, and
+its whole scan is moved by a random rigid offset (the re-scan misalignment).
+
+Usage::
+
+    summary = synthesize(SynthConfig(trees=4), Path("orchard"))
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import shutil
+import time
+from collections.abc import Callable
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from prune_data import __version__
+from prune_data.config import config_to_dict
+from prune_data.errors import ConfigError, OutputExistsError
+from prune_data.io import depth_to_points, write_json, write_points_las
+from prune_data.synth.mesh import ground_mesh, rod_mesh, skeleton_mesh, write_ply
+from prune_data.synth.pairs import random_misalignment
+from prune_data.synth.rules import Cut, RuleConfig, propose_cuts
+from prune_data.synth.sensors import (
+    PART_DRIP, PART_GROUND, PART_NEIGHBOUR, PART_POLE, PART_TREE, PART_WIRE, PARTS, Hits, Scene, TLSConfig, ToFConfig,
+    tls_scan, tof_frame,
+)
+from prune_data.synth.tree import VARIETIES, make_tree
+from prune_data.treegraph import Skeleton, write_skeleton_parquet
+
+STRUCTURE_CHOICES = ("mixed", "2d", "spindle")
+SENSOR_CHOICES = ("tls", "tof")
+GENERATOR = f"prune-data synth {__version__}"
+
+
+@dataclass(frozen=True)
+class SynthConfig:
+    """Everything ``prune-data synth`` does is fixed by this config (metres, degrees)."""
+
+    trees: int = 21
+    seed: int = 0
+    structure: str = "mixed"
+    sensor: str = "tls"
+    tree_spacing_m: float = 1.1
+    row_spacing_m: float = 3.5
+    scan_positions: int = 4
+    scan_offset_m: tuple[float, float] = (1.3, 1.75)
+    tls: TLSConfig = field(default_factory=TLSConfig)
+    tof: ToFConfig = field(default_factory=ToFConfig)
+    tof_distance_m: tuple[float, float] = (1.3, 1.7)
+    max_yaw_deg: float = 30.0
+    max_offset_m: float = 0.5
+    max_tilt_deg: float = 3.0
+    origin_world: tuple[float, float, float] = (155000.0, 463000.0, 0.0)
+    pole_every: int = 3
+    wire_heights_m: tuple[float, ...] = (0.9, 1.6, 2.3)
+    max_cuts: int = 10
+    crop_margin_m: float = 0.4
+    workers: int = 2
+
+    def __post_init__(self) -> None:
+        if self.trees < 1:
+            raise ConfigError(f"--trees must be at least 1, got {self.trees}")
+        if self.structure not in STRUCTURE_CHOICES:
+            raise ConfigError(f"--structure must be one of {', '.join(STRUCTURE_CHOICES)}, got {self.structure!r}")
+        if self.sensor not in SENSOR_CHOICES:
+            raise ConfigError(f"--sensor must be one of {', '.join(SENSOR_CHOICES)}, got {self.sensor!r}")
+        if self.scan_positions < 1 or self.workers < 1 or self.max_cuts < 0:
+            raise ConfigError("scan_positions and workers must be >= 1, max_cuts >= 0")
+        if not (self.tls.angular_step_deg > 0 and self.tls.range_noise_m >= 0):
+            raise ConfigError("--angular-step must be positive and --noise non-negative")
+        if not (self.tree_spacing_m > 0 and self.row_spacing_m > 0):
+            raise ConfigError("tree and row spacing must be positive")
+
+
+@dataclass(frozen=True)
+class TreeSpec:
+    tree_id: str
+    row: int
+    index: int
+    structure: str
+    variety: str
+
+
+def layout(config: SynthConfig) -> list[list[TreeSpec]]:
+    """Rows of tree specs; ``mixed`` is three 2D rows (Elshof, Gaia, Elshof) and one spindle row."""
+    if config.structure == "mixed":
+        rows = [("2d", "elshof"), ("2d", "gaia"), ("2d", "elshof"), ("spindle", "elshof")]
+    elif config.structure == "2d":
+        rows = [("2d", "elshof"), ("2d", "gaia"), ("2d", "elshof")]
+    else:
+        rows = [("spindle", "elshof")]
+    n_rows = min(len(rows), config.trees)
+    counts = [config.trees // n_rows + (1 if r < config.trees % n_rows else 0) for r in range(n_rows)]
+    return [[TreeSpec(f"r{r}_t{k:02d}", r, k, rows[r][0], rows[r][1]) for k in range(counts[r])] for r in range(n_rows)]
+
+
+@dataclass
+class _GrownTree:
+    skeleton: Skeleton
+    removed: np.ndarray
+    cuts: list[Cut]
+    cut_vertices: np.ndarray
+    base_xyz: np.ndarray
+
+
+def _grow(config: SynthConfig, row: int, index: int, structure: str, variety: str) -> _GrownTree:
+    rng = np.random.default_rng([config.seed, row, index + 1, 1])
+    skel = make_tree(rng, structure, VARIETIES[variety])
+    base = np.array([index * config.tree_spacing_m, row * config.row_spacing_m, 0.0])
+    skel = dataclasses.replace(skel, xyz_m=skel.xyz_m + base)
+    cuts = propose_cuts(skel, RuleConfig.for_structure(structure, max_cuts=config.max_cuts))
+    split, inserted, new_of = skel.insert_on_edges(
+        np.array([c.vertex for c in cuts], dtype=np.int64), np.array([c.edge_t for c in cuts]),
+        np.array([c.radius_m for c in cuts]))
+    removed = np.zeros(split.n_vertices, dtype=bool)
+    for c in cuts:
+        removed[split.subtree(int(new_of[c.vertex]))] = True
+    cuts = [dataclasses.replace(c, vertex=int(new_of[c.vertex])) for c in cuts]
+    return _GrownTree(split, removed, cuts, inserted, base)
+
+
+def _row_clutter(config: SynthConfig, rng: np.random.Generator, row: int, x_lo: float, x_hi: float, n_in_row: int):
+    y = row * config.row_spacing_m
+    meshes = [(ground_mesh(rng, (x_lo, x_hi), (y - 0.5 * config.row_spacing_m, y + 0.5 * config.row_spacing_m)), PART_GROUND)]
+    for k in range(-1, n_in_row + 1):
+        if k % config.pole_every == 0:
+            px = (k + 0.5) * config.tree_spacing_m
+            if x_lo <= px <= x_hi:
+                meshes.append((rod_mesh([px, y, -0.3], [px, y, 2.8], 0.04, sides=16), PART_POLE))
+    for z in config.wire_heights_m:
+        meshes.append((rod_mesh([x_lo, y, z], [x_hi, y, z], 0.0015, sides=6), PART_WIRE))
+    meshes.append((rod_mesh([x_lo, y + 0.12, 0.35], [x_hi, y + 0.12, 0.35], 0.008, sides=8), PART_DRIP))
+    return meshes
+
+
+def synth_tree(config: SynthConfig, spec: TreeSpec, n_in_row: int, out_dir: Path) -> dict:
+    """Simulate, scan and write one tree; returns its summary for the manifest."""
+    t0 = time.perf_counter()
+    grown = {k: _grow(config, spec.row, k, spec.structure, spec.variety)
+             for k in (spec.index - 1, spec.index, spec.index + 1)}
+    me = grown[spec.index]
+    rng = np.random.default_rng([config.seed, spec.row, spec.index + 1, 2])
+    x = me.base_xyz[0]
+    clutter = _row_clutter(config, rng, spec.row, x - 2.4, x + 2.4, n_in_row)
+    # scene meshes: the target tree, its two neighbours, then clutter; trees know their removed edges
+    trees = [grown[spec.index]] + [g for k, g in grown.items() if k != spec.index]
+    meshes = {}
+    for phase in ("before", "after"):
+        wood = [(skeleton_mesh(g.skeleton, keep=None if phase == "before" else ~g.removed), PART_TREE if i == 0 else PART_NEIGHBOUR)
+                for i, g in enumerate(trees)]
+        meshes[phase] = [*wood, *clutter]
+    lo = me.skeleton.xyz_m.min(axis=0) - [0.2, 0.2, 0.2]
+    hi = me.skeleton.xyz_m.max(axis=0) + [0.2, 0.2, 0.1]
+    origin = np.asarray(config.origin_world, dtype=np.float64)
+    T_err = random_misalignment(rng, max_yaw_deg=config.max_yaw_deg, max_offset_m=config.max_offset_m, max_tilt_deg=config.max_tilt_deg)
+    # the after scan is moved about the tree's base, as a re-scan registered to a shifted frame
+    T_after_true = _about(T_err, me.base_xyz)
+
+    tree_dir = out_dir / spec.tree_id
+    (tree_dir / "truth").mkdir(parents=True, exist_ok=True)
+    counts = {}
+    for phase in ("before", "after"):
+        scene = Scene(meshes[phase])
+        if config.sensor == "tls":
+            hits = _tls_campaign(scene, config, rng, me.base_xyz, lo, hi, spec.row)
+            m = config.crop_margin_m
+            inside = ((hits.points[:, :2] >= lo[:2] - m) & (hits.points[:, :2] <= hi[:2] + m)).all(axis=1)
+            hits = Hits(hits.points[inside], hits.part[inside], hits.mesh[inside], hits.triangle[inside],
+                        None if hits.intensity is None else hits.intensity[inside])
+            pts = hits.points if phase == "before" else _apply(T_after_true, hits.points)
+            write_points_las(tree_dir / f"{phase}.laz", pts + origin, intensity=hits.intensity, overwrite=True)
+            part, mesh_idx, tri = hits.part, hits.mesh, hits.triangle
+        else:
+            pts, part, mesh_idx, tri = _tof_capture(scene, config, rng, me.base_xyz, tree_dir, phase, T_after_true, origin)
+        counts[phase] = int(len(pts))
+        if phase == "before":
+            labels = np.full(len(pts), 255, dtype=np.uint8)
+            for i, g in enumerate(trees):
+                on = mesh_idx == i
+                labels[on] = g.removed[meshes["before"][i][0].edge[tri[on]]].astype(np.uint8)
+            _write_points_truth(tree_dir / "truth" / "before_points.parquet", labels, part)
+            on_tree = part == PART_TREE
+            counts["removed"] = int((labels[on_tree] == 1).sum())
+            counts["tree"] = int(on_tree.sum())
+    kind = me.skeleton.meta["kind"]
+    from prune_data.synth.tree import KINDS
+
+    shifted = dataclasses.replace(me.skeleton, xyz_m=me.skeleton.xyz_m + origin)
+    write_skeleton_parquet(shifted, tree_dir / "truth" / "skeleton.parquet",
+                           extra={"removed": me.removed, "kind": np.array(KINDS)[kind].astype(str)})
+    _write_cuts(tree_dir / "truth" / "cuts.parquet", me.cuts, origin)
+    write_ply(skeleton_mesh(me.skeleton), tree_dir / "truth" / "mesh.ply")
+    T_world = np.eye(4)
+    T_world[:3, 3] = origin
+    T_before_after = T_world @ np.linalg.inv(T_after_true) @ np.linalg.inv(T_world)
+    write_json(tree_dir / "truth" / "T_before_after.json", {"T_before_after": T_before_after.tolist()}, overwrite=True)
+    height = float(me.skeleton.xyz_m[:, 2].max() - me.base_xyz[2])
+    meta = {
+        "tree_id": spec.tree_id, "structure": spec.structure, "variety": spec.variety, "row": str(spec.row),
+        "site": "synthetic orchard", "source": "synthetic", "sensor": config.sensor,
+        "position_world": (me.base_xyz + origin).tolist(), "mesh_origin_world": origin.tolist(),
+        "height_m": height, "branches": len(me.skeleton.branches()), "cuts": len(me.cuts),
+        "cut_rules": [c.rule.value for c in me.cuts], "points": counts, "seconds": time.perf_counter() - t0,
+    }
+    write_json(tree_dir / "meta.json", meta, overwrite=True)
+    return meta
+
+
+def _about(T: np.ndarray, centre: np.ndarray) -> np.ndarray:
+    A, B = np.eye(4), np.eye(4)
+    A[:3, 3], B[:3, 3] = centre, -centre
+    return A @ T @ B
+
+
+def _apply(T: np.ndarray, pts: np.ndarray) -> np.ndarray:
+    return pts @ T[:3, :3].T + T[:3, 3]
+
+
+def _tls_campaign(scene: Scene, config: SynthConfig, rng, base, lo, hi, row) -> Hits:
+    y_row = row * config.row_spacing_m
+    per_side = [config.scan_positions // 2 + config.scan_positions % 2, config.scan_positions // 2]
+    parts = []
+    for side, n in zip((-1.0, 1.0), per_side):
+        for k in range(n):
+            x = base[0] + (np.linspace(-1.0, 1.0, n)[k] if n > 1 else 0.0) + rng.normal(0, 0.25)
+            pos = np.array([x, y_row + side * rng.uniform(*config.scan_offset_m), rng.uniform(1.3, 1.7)])
+            parts.append(tls_scan(scene, pos, lo, hi, config.tls, rng))
+    return Hits.concat(parts)
+
+
+def _tof_capture(scene: Scene, config: SynthConfig, rng, base, tree_dir: Path, phase: str, T_after_true, origin):
+    """One Kinect frame from in front of the tree; writes PNG, intrinsics, pose and LAZ."""
+    from PIL import Image
+
+    cam = np.array([base[0] + rng.normal(0, 0.1), base[1] - rng.uniform(*config.tof_distance_m), rng.uniform(1.1, 1.4)])
+    R = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])  # columns: camera x, y, z in world
+    T_true = np.eye(4)
+    T_true[:3, :3], T_true[:3, 3] = R, cam
+    depth, part, mesh_idx, tri = tof_frame(scene, T_true, config.tof, rng)
+    intr = config.tof.intrinsics()
+    # the recorded pose: true for the before campaign, off by the re-scan misalignment after
+    T_recorded = T_true if phase == "before" else T_after_true @ T_true
+    with_origin = T_recorded.copy()
+    with_origin[:3, 3] += origin
+    Image.fromarray(depth).save(tree_dir / f"{phase}.png")
+    write_json(tree_dir / f"{phase}.json", dataclasses.asdict(intr), overwrite=True)
+    write_json(tree_dir / f"{phase}_T_world_camera.json", {"matrix": with_origin.tolist()}, overwrite=True)
+    p_cam = depth_to_points(depth, intr)
+    write_points_las(tree_dir / f"{phase}.laz", _apply(with_origin, p_cam), overwrite=True)
+    valid = depth > 0
+    return p_cam, part[valid], mesh_idx[valid], tri[valid]
+
+
+def _write_points_truth(path: Path, labels: np.ndarray, part: np.ndarray) -> None:
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    from prune_data.io import atomic_path
+
+    with atomic_path(path, overwrite=True) as tmp:
+        pq.write_table(pa.table({"label": pa.array(labels), "part": pa.array(part.astype(np.uint8))}), tmp)
+
+
+def _write_cuts(path: Path, cuts: list[Cut], origin: np.ndarray) -> None:
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    from prune_data.io import atomic_path
+
+    pos = np.array([c.position_m + origin for c in cuts]).reshape(-1, 3)
+    nrm = np.array([c.normal for c in cuts]).reshape(-1, 3)
+    table = pa.table({
+        "cut_id": pa.array(np.arange(len(cuts), dtype=np.int32)),
+        "x": pa.array(pos[:, 0]), "y": pa.array(pos[:, 1]), "z": pa.array(pos[:, 2]),
+        "nx": pa.array(nrm[:, 0]), "ny": pa.array(nrm[:, 1]), "nz": pa.array(nrm[:, 2]),
+        "radius": pa.array(np.array([c.radius_m for c in cuts], dtype=np.float32)),
+        "vertex": pa.array(np.array([c.vertex for c in cuts], dtype=np.int32)),
+        "rule": pa.array([c.rule.value for c in cuts], type=pa.string()),
+    })
+    with atomic_path(path, overwrite=True) as tmp:
+        pq.write_table(table, tmp)
+
+
+def _task(args):
+    return synth_tree(*args)
+
+
+def synthesize(config: SynthConfig, out_dir: Path, *, overwrite: bool = False,
+               progress: Callable[[str], None] | None = None) -> dict:
+    """Generate the orchard into ``out_dir``; returns the manifest. Refuses an existing folder without ``overwrite``."""
+    out_dir = Path(out_dir)
+    if out_dir.exists() and any(out_dir.iterdir()):
+        if not overwrite:
+            raise OutputExistsError(out_dir)
+        shutil.rmtree(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    rows = layout(config)
+    jobs = [(config, spec, len(row), out_dir) for row in rows for spec in row]
+    t0 = time.perf_counter()
+    metas = []
+    if config.workers > 1 and len(jobs) > 1:
+        with ProcessPoolExecutor(max_workers=config.workers) as pool:
+            for meta in pool.map(_task, jobs):
+                metas.append(meta)
+                if progress:
+                    progress(meta["tree_id"])
+    else:
+        for job in jobs:
+            metas.append(_task(job))
+            if progress:
+                progress(metas[-1]["tree_id"])
+    manifest = {
+        "generator": GENERATOR,
+        "seed": config.seed,
+        "config": config_to_dict(config),
+        "parts": {str(i): name for i, name in enumerate(PARTS)},
+        "labels": {"0": "kept", "1": "removed", "255": "not tree"},
+        "trees": metas,
+        "seconds": time.perf_counter() - t0,
+    }
+    write_json(out_dir / "manifest.json", manifest, overwrite=True)
+    return manifest
+
+

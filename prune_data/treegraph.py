@@ -1,0 +1,202 @@
+"""Tree skeletons as graphs: vertices, parent links and radii, and what can be read off them.
+
+Takes a skeleton (the DESIGN.md layout: vertex positions, parent index with -1 at the
+root, radius per vertex) and gives children lists, per-edge start/end radii, branch
+decomposition (leader, laterals, their sub-branches) and the Parquet table of
+DESIGN.md section 4. Used by the simulator (true trees), the pruning rules, and
+reconstruction.
+
+Usage::
+
+    skel = Skeleton(xyz_m, parent, radius_m)
+    branches = skel.branches()
+    write_skeleton_parquet(skel, "skeleton.parquet")
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from functools import cached_property
+from pathlib import Path
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class Branch:
+    """A chain of vertices from the first vertex after a junction to a tip.
+
+    ``vertices`` in order from base to tip; ``parent_branch`` is -1 for the leader;
+    ``junction`` the vertex on the parent branch it grows from (-1 for the leader).
+    """
+
+    index: int
+    vertices: np.ndarray
+    parent_branch: int
+    junction: int
+    order: int
+
+
+@dataclass(frozen=True, eq=False)
+class Skeleton:
+    """A tree skeleton.
+
+    Attributes
+    ----------
+    xyz_m : (V, 3) float64
+        Vertex positions, metres.
+    parent : (V,) int64
+        Parent vertex index; -1 at the root (exactly one root). Parents precede children.
+    radius_m : (V,) float64
+        Branch radius at each vertex, metres.
+    """
+
+    xyz_m: np.ndarray
+    parent: np.ndarray
+    radius_m: np.ndarray
+    meta: dict = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        v = self.xyz_m.shape[0]
+        assert self.xyz_m.shape == (v, 3), self.xyz_m.shape
+        assert self.parent.shape == (v,) and self.radius_m.shape == (v,)
+        assert (self.parent < np.arange(v)).all(), "parents must precede children"
+        assert (self.parent == -1).sum() == 1 and self.parent[0] == -1, "vertex 0 must be the only root"
+
+    @property
+    def n_vertices(self) -> int:
+        return int(self.xyz_m.shape[0])
+
+    @cached_property
+    def children(self) -> list[list[int]]:
+        out: list[list[int]] = [[] for _ in range(self.n_vertices)]
+        for v, p in enumerate(self.parent):
+            if p >= 0:
+                out[p].append(v)
+        return out
+
+    @cached_property
+    def subtree_length_m(self) -> np.ndarray:
+        """Total edge length of the subtree hanging below each vertex (edge to parent included)."""
+        edge = np.zeros(self.n_vertices)
+        has = self.parent >= 0
+        edge[has] = np.linalg.norm(self.xyz_m[has] - self.xyz_m[self.parent[has]], axis=1)
+        total = edge.copy()
+        for v in range(self.n_vertices - 1, 0, -1):
+            total[self.parent[v]] += total[v]
+        return total
+
+    @cached_property
+    def main_child(self) -> np.ndarray:
+        """For each vertex, the child that continues its branch (largest subtree), or -1 at tips."""
+        out = np.full(self.n_vertices, -1, dtype=np.int64)
+        for v, kids in enumerate(self.children):
+            if kids:
+                out[v] = max(kids, key=lambda c: (self.subtree_length_m[c], self.radius_m[c]))
+        return out
+
+    def edge_radii(self) -> tuple[np.ndarray, np.ndarray]:
+        """Start and end radius of the edge into each vertex (the root's edge has length 0).
+
+        An edge that continues its parent's branch tapers from the parent's radius; the
+        first edge of a side branch starts at the branch's own radius, not the parent's.
+        """
+        r_end = self.radius_m.copy()
+        r_start = self.radius_m.copy()
+        p = self.parent
+        cont = (p >= 0) & (self.main_child[np.maximum(p, 0)] == np.arange(self.n_vertices))
+        r_start[cont] = self.radius_m[p[cont]]
+        return r_start, r_end
+
+    def branches(self) -> list[Branch]:
+        """Decompose into branches: each follows main children from a side child to a tip."""
+        out: list[Branch] = []
+        branch_of = np.full(self.n_vertices, -1, dtype=np.int64)
+        starts = [(0, -1, -1, 0)]
+        while starts:
+            start, parent_branch, junction, order = starts.pop(0)
+            chain = [start]
+            while self.main_child[chain[-1]] >= 0:
+                chain.append(int(self.main_child[chain[-1]]))
+            idx = len(out)
+            branch_of[chain] = idx
+            out.append(Branch(idx, np.asarray(chain, dtype=np.int64), parent_branch, junction, order))
+            for v in chain:
+                for c in self.children[v]:
+                    if c != self.main_child[v]:
+                        starts.append((c, idx, v, order + 1))
+        return out
+
+    def insert_on_edges(self, vertex: np.ndarray, t: np.ndarray, radius_m: np.ndarray) -> tuple[Skeleton, np.ndarray, np.ndarray]:
+        """Insert a vertex on the edge into each ``vertex[k]``, at fraction ``t[k]`` from its parent.
+
+        Returns the new skeleton (parents still precede children), the new index of each
+        inserted vertex, and the new index of every old vertex.
+        """
+        vertex, t, radius_m = np.asarray(vertex), np.asarray(t, float), np.asarray(radius_m, float)
+        n, m = self.n_vertices, len(vertex)
+        xyz = np.concatenate([self.xyz_m, self.xyz_m[self.parent[vertex]] + t[:, None] * (self.xyz_m[vertex] - self.xyz_m[self.parent[vertex]])])
+        parent = np.concatenate([self.parent, self.parent[vertex]])
+        parent[vertex] = n + np.arange(m)
+        radius = np.concatenate([self.radius_m, radius_m])
+        # depth-first renumbering so that parents precede children again
+        kids: list[list[int]] = [[] for _ in range(n + m)]
+        for v in range(1, n + m):
+            kids[parent[v]].append(v)
+        order, stack = [], [0]
+        while stack:
+            v = stack.pop()
+            order.append(v)
+            stack.extend(reversed(kids[v]))
+        new_of = np.empty(n + m, dtype=np.int64)
+        new_of[order] = np.arange(n + m)
+        order = np.asarray(order)
+        new_parent = np.where(parent[order] >= 0, new_of[np.maximum(parent[order], 0)], -1)
+        meta = {k: (np.concatenate([v, v[vertex]])[order] if isinstance(v, np.ndarray) and v.shape[:1] == (n,) else v)
+                for k, v in self.meta.items()}
+        skel = Skeleton(xyz_m=xyz[order], parent=new_parent, radius_m=radius[order], meta=meta)
+        return skel, new_of[n:], new_of[:n]
+
+    def subtree(self, v: int) -> np.ndarray:
+        """Vertex indices of the subtree rooted at ``v`` (``v`` included)."""
+        mask = np.zeros(self.n_vertices, dtype=bool)
+        mask[v] = True
+        for u in range(v + 1, self.n_vertices):
+            if mask[self.parent[u]]:
+                mask[u] = True
+        return np.flatnonzero(mask)
+
+
+def write_skeleton_parquet(skel: Skeleton, path: str | Path, *, extra: dict[str, np.ndarray] | None = None) -> None:
+    """Write ``vertex_id, x, y, z, radius, parent`` (DESIGN.md) plus ``extra`` columns, atomically."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    from prune_data.io import atomic_path
+
+    cols = {
+        "vertex_id": pa.array(np.arange(skel.n_vertices, dtype=np.int32)),
+        "x": pa.array(skel.xyz_m[:, 0]),
+        "y": pa.array(skel.xyz_m[:, 1]),
+        "z": pa.array(skel.xyz_m[:, 2]),
+        "radius": pa.array(skel.radius_m.astype(np.float32)),
+        "parent": pa.array(skel.parent.astype(np.int32)),
+    }
+    for name, values in (extra or {}).items():
+        cols[name] = pa.array(values)
+    with atomic_path(path, overwrite=True) as tmp:
+        pq.write_table(pa.table(cols), tmp)
+
+
+def read_skeleton_parquet(path: str | Path) -> Skeleton:
+    """Read a skeleton written by :func:`write_skeleton_parquet`."""
+    import pyarrow.parquet as pq
+
+    t = pq.read_table(path).to_pandas()
+    order = np.argsort(t["vertex_id"].to_numpy())
+    t = t.iloc[order]
+    return Skeleton(
+        xyz_m=t[["x", "y", "z"]].to_numpy(np.float64),
+        parent=t["parent"].to_numpy(np.int64),
+        radius_m=t["radius"].to_numpy(np.float64),
+    )
