@@ -24,6 +24,7 @@ Usage::
 from __future__ import annotations
 
 import dataclasses
+import multiprocessing
 import shutil
 import time
 from collections.abc import Callable
@@ -319,7 +320,8 @@ def synthesize(config: SynthConfig, out_dir: Path, *, overwrite: bool = False,
     t0 = time.perf_counter()
     metas = []
     if config.workers > 1 and len(jobs) > 1:
-        with ProcessPoolExecutor(max_workers=config.workers) as pool:
+        # spawn, not fork: a forked child of a process that has run open3d's OpenMP threads can hang
+        with ProcessPoolExecutor(max_workers=config.workers, mp_context=multiprocessing.get_context("spawn")) as pool:
             for meta in pool.map(_task, jobs):
                 metas.append(meta)
                 if progress:

@@ -1,0 +1,183 @@
+import hashlib
+import json
+
+import laspy
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+from typer.testing import CliRunner
+
+from prune_data.cli import app
+from prune_data.errors import ConfigError, OutputExistsError
+from prune_data.io import read_cloud
+from prune_data.synth.orchard import SynthConfig, layout, synthesize
+from prune_data.synth.rules import Rule, RuleConfig, propose_cuts
+from prune_data.synth.sensors import TLSConfig
+from prune_data.synth.tree import PIPE_EXPONENT, VARIETIES, make_tree
+from prune_data.treegraph import Skeleton, read_skeleton_parquet
+
+runner = CliRunner()
+COARSE = TLSConfig(angular_step_deg=0.3)
+
+
+@pytest.mark.parametrize("structure", ["2d", "spindle"])
+@pytest.mark.parametrize("variety", ["elshof", "gaia"])
+def test_trees_have_real_sizes(structure, variety):
+    skel = make_tree(np.random.default_rng(3), structure, VARIETIES[variety])
+    height = skel.xyz_m[:, 2].max()
+    assert 2.0 <= height <= 3.6
+    assert 0.03 <= 2 * skel.radius_m[0] <= 0.06
+    laterals = [b for b in skel.branches() if b.order == 1]
+    base_d = np.array([2 * skel.radius_m[b.vertices[0]] for b in laterals])
+    assert len(laterals) >= 8 and 0.006 <= np.median(base_d) <= 0.03 and base_d.max() <= 0.035
+    tips = [v for v in range(skel.n_vertices) if not skel.children[v]]
+    tip_d = 2 * skel.radius_m[tips]
+    assert tip_d.min() >= 0.0035 and abs(np.median(tip_d) - 0.004) < 5e-4  # one-year shoots, about 4 mm
+    # pipe rule at every junction: the parent carries at least its children
+    for v, kids in enumerate(skel.children):
+        if len(kids) > 1:
+            assert skel.radius_m[v] ** PIPE_EXPONENT >= sum(skel.radius_m[k] ** PIPE_EXPONENT for k in kids) * 0.999
+
+
+def test_2d_laterals_lie_in_the_row_plane():
+    skel = make_tree(np.random.default_rng(0), "2d", VARIETIES["elshof"])
+    spindle = make_tree(np.random.default_rng(0), "spindle", VARIETIES["elshof"])
+    spread = lambda s: np.abs(s.xyz_m[:, 1]).mean() / np.abs(s.xyz_m[:, 0]).mean()  # noqa: E731
+    assert spread(skel) < 0.5 < spread(spindle)
+
+
+def _toy(lateral_radius, lateral_z=1.0, lateral_dir=(1.0, 0.0, 0.0)):
+    """A vertical leader (radius 2 cm) with one straight lateral."""
+    leader = [np.array([0.0, 0.0, 0.05 * i]) for i in range(41)]
+    xyz = leader[:]
+    parent = [-1] + list(range(40))
+    radius = [0.02] * 41
+    j = int(round(lateral_z / 0.05))
+    d = np.asarray(lateral_dir) / np.linalg.norm(lateral_dir)
+    for k in range(1, 11):
+        xyz.append(leader[j] + d * 0.04 * k)
+        parent.append(j if k == 1 else len(xyz) - 2)
+        radius.append(lateral_radius)
+    return Skeleton(np.array(xyz), np.array(parent), np.array(radius))
+
+
+def test_rules_choose_thick_low_and_vertical_branches():
+    assert [c.rule for c in propose_cuts(_toy(0.012), RuleConfig.for_structure("2d"))] == [Rule.THICK_LATERAL]
+    assert propose_cuts(_toy(0.006), RuleConfig.for_structure("2d")) == []
+    assert [c.rule for c in propose_cuts(_toy(0.008), RuleConfig.for_structure("spindle"))] == [Rule.THICK_LATERAL]
+    assert [c.rule for c in propose_cuts(_toy(0.004, lateral_z=0.3), RuleConfig.for_structure("2d"))] == [Rule.LOW_LATERAL]
+
+
+def test_cut_lies_just_outside_the_collar():
+    skel = _toy(0.012)
+    (cut,) = propose_cuts(skel, RuleConfig.for_structure("2d", collar_m=0.015))
+    np.testing.assert_allclose(cut.position_m, [0.02 + 0.015, 0.0, 1.0], atol=1e-9)
+    np.testing.assert_allclose(cut.normal, [1.0, 0.0, 0.0], atol=1e-9)
+    assert cut.radius_m == pytest.approx(0.012)
+
+
+def test_layout_is_the_papers_mix():
+    rows = layout(SynthConfig())
+    assert [len(r) for r in rows] == [6, 5, 5, 5]
+    assert [r[0].structure for r in rows] == ["2d", "2d", "2d", "spindle"]
+    assert {r[0].variety for r in rows[:3]} == {"elshof", "gaia"}
+
+
+@pytest.fixture(scope="module")
+def orchard(tmp_path_factory):
+    out = tmp_path_factory.mktemp("orchard")
+    manifest = synthesize(SynthConfig(trees=2, seed=1, tls=COARSE, workers=1), out)
+    return out, manifest
+
+
+def test_orchard_files_and_truth_are_consistent(orchard):
+    out, manifest = orchard
+    assert len(manifest["trees"]) == 2
+    tree_dir = out / manifest["trees"][0]["tree_id"]
+    before = read_cloud(tree_dir / "before.laz")
+    truth = pq.read_table(tree_dir / "truth" / "before_points.parquet").to_pandas()
+    assert len(truth) == before.n_points
+    skel = read_skeleton_parquet(tree_dir / "truth" / "skeleton.parquet")
+    removed = pq.read_table(tree_dir / "truth" / "skeleton.parquet")["removed"].to_numpy()
+    cuts = pq.read_table(tree_dir / "truth" / "cuts.parquet").to_pandas()
+    assert 1 <= len(cuts) <= 10 and len(cuts) == manifest["trees"][0]["cuts"]
+    # cuts lie on the skeleton: each at a vertex inserted on its branch
+    dist = np.linalg.norm(skel.xyz_m[None, :, :] - cuts[["x", "y", "z"]].to_numpy()[:, None, :], axis=2).min(axis=1)
+    assert dist.max() < 1e-6
+    # removed points lie on removed branches: closer to a removed edge's axis than to a kept one's
+    pts = before.points_world[(truth.label == 1).to_numpy() & (truth.part == 0).to_numpy()]
+    assert len(pts) > 50
+    def axis_distance(mask):
+        v = np.flatnonzero(mask & (skel.parent >= 0))
+        a, b = skel.xyz_m[skel.parent[v]], skel.xyz_m[v]
+        ab = b - a
+        t = np.clip(((pts[:, None, :] - a) * ab).sum(-1) / (ab * ab).sum(-1), 0, 1)
+        return np.linalg.norm(pts[:, None, :] - (a + t[..., None] * ab), axis=2).min(axis=1)
+    near_removed, near_kept = axis_distance(removed), axis_distance(~removed)
+    assert (near_removed <= near_kept + 1e-3).mean() > 0.98
+    assert np.median(near_removed) < 0.03
+
+
+def test_truth_transform_aligns_after_onto_before(orchard):
+    from scipy.spatial import cKDTree
+
+    out, manifest = orchard
+    tree_dir = out / manifest["trees"][1]["tree_id"]
+    T = np.asarray(json.loads((tree_dir / "truth" / "T_before_after.json").read_text())["T_before_after"])
+    b, a = read_cloud(tree_dir / "before.laz"), read_cloud(tree_dir / "after.laz")
+    a_in_b = a.in_frame_of(b)
+    T_local = T.copy()
+    T_local[:3, 3] += T[:3, :3] @ b.origin - b.origin
+    aligned = a_in_b @ T_local[:3, :3].T + T_local[:3, 3]
+    d_aligned, _ = cKDTree(b.points_local).query(aligned[::20])
+    d_raw, _ = cKDTree(b.points_local).query(a_in_b[::20])
+    assert np.median(d_aligned) < 0.01 < np.median(d_raw)
+
+
+def test_same_seed_same_files(orchard, tmp_path):
+    out, manifest = orchard
+    again = synthesize(SynthConfig(trees=2, seed=1, tls=COARSE, workers=2), tmp_path / "again")
+    tid = manifest["trees"][0]["tree_id"]
+    for rel in ("before.laz", "after.laz", "truth/before_points.parquet", "truth/cuts.parquet"):
+        h = [hashlib.sha256((root / tid / rel).read_bytes()).hexdigest() for root in (out, tmp_path / "again")]
+        assert h[0] == h[1], rel
+    assert [t["cuts"] for t in again["trees"]] == [t["cuts"] for t in manifest["trees"]]
+
+
+def test_tof_frames_read_back_as_the_label_command_reads_them(tmp_path):
+    manifest = synthesize(SynthConfig(trees=1, sensor="tof", workers=1), tmp_path / "tof")
+    tree_dir = tmp_path / "tof" / manifest["trees"][0]["tree_id"]
+    from prune_data.label import load_input
+
+    from_png = load_input(tree_dir / "before.png", transform=tree_dir / "before_T_world_camera.json", intrinsics=None)
+    from_laz = read_cloud(tree_dir / "before.laz")
+    np.testing.assert_allclose(from_png.points_world, from_laz.points_world, atol=2e-4)
+    truth = pq.read_table(tree_dir / "truth" / "before_points.parquet")
+    assert truth.num_rows == from_laz.n_points and (truth["part"].to_numpy() == 6).any()  # flying pixels
+
+
+def test_bad_parameters(tmp_path):
+    with pytest.raises(ConfigError, match="at least 1"):
+        SynthConfig(trees=0)
+    with pytest.raises(ConfigError, match="mixed, 2d, spindle"):
+        SynthConfig(structure="bush")
+    (tmp_path / "full").mkdir()
+    (tmp_path / "full" / "x").write_text("keep me")
+    with pytest.raises(OutputExistsError):
+        synthesize(SynthConfig(trees=1, tls=COARSE), tmp_path / "full")
+    assert (tmp_path / "full" / "x").read_text() == "keep me"
+    r = runner.invoke(app, ["synth", "--out", str(tmp_path / "full"), "--trees", "1"])
+    assert r.exit_code == 1 and "output exists" in r.output
+    r = runner.invoke(app, ["synth", "--out", str(tmp_path / "n"), "--trees", "-2"])
+    assert r.exit_code == 1 and "--trees" in r.output
+    r = runner.invoke(app, ["synth", "--out", str(tmp_path / "n"), "--structure", "bush"])
+    assert r.exit_code == 2 and "spindle" in r.output
+
+
+def test_synth_cli_writes_manifest(tmp_path):
+    r = runner.invoke(app, ["synth", "--out", str(tmp_path / "o"), "--trees", "1", "--angular-step", "0.3", "--workers", "1"])
+    assert r.exit_code == 0, r.output
+    manifest = json.loads((tmp_path / "o" / "manifest.json").read_text())
+    assert manifest["config"]["tls"]["angular_step_deg"] == 0.3 and manifest["parts"]["5"] == "neighbour"
+    las = laspy.read(tmp_path / "o" / manifest["trees"][0]["tree_id"] / "before.laz")
+    assert las.intensity.max() > 0
