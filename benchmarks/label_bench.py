@@ -11,6 +11,8 @@ georeferenced coordinates), written as LAZ files and labelled through
 - a large pair (1M + 1M points; 250k + 250k with --quick), labelled in a fresh process, against
   the bare work on the same files (read both, one cKDTree query, one open3d ICP), also in a fresh
   process: wall time, peak memory and their ratio;
+- with ``--orchard DIR`` instead: every tree of a ``prune-data synth`` orchard, F1 over all wood
+  (the target tree and the parts of its neighbours in the file) and over the target tree alone;
 - with ``--data ../shared/data``: the real TLS scans in ``real_scans/`` as before clouds, read from
   their own files, with an after cloud made from each by removing three 20 cm balls of crown,
   keeping 70% of the rest with 2 mm of fresh noise, and moving it like a re-scan.
@@ -18,6 +20,7 @@ georeferenced coordinates), written as LAZ files and labelled through
 Usage::
 
     python benchmarks/label_bench.py [--quick] [--pairs N] [--data ../shared/data]
+    python benchmarks/label_bench.py --orchard orchard/
 """
 
 from __future__ import annotations
@@ -174,6 +177,36 @@ def orchard_pairs(orchard: Path, work: Path, console: Console) -> list[dict]:
     return rows
 
 
+def orchard_main(orchard: Path, console: Console) -> None:
+    with tempfile.TemporaryDirectory(prefix="label_bench_") as tmp:
+        rows = orchard_pairs(orchard, Path(tmp), console)
+    ok = [r for r in rows if "error" not in r]
+    table = Table(title=f"labelling the simulated orchard {orchard} (label 1 = removed)")
+    for col in ["tree", "structure", "points", "cuts", "region P/R", "region F1", "region F1 target", "radius P/R",
+                "radius F1", "radius F1 target", "rot err deg", "trans err mm", "s"]:
+        table.add_column(col, justify="right")
+    for r in rows:
+        if "error" in r:
+            table.add_row(r["tree"], r["structure"], f"{r['points']:,}", str(r["cuts"]), r["error"], *[""] * 8)
+            continue
+        table.add_row(
+            r["tree"], r["structure"], f"{r['points']:,}", str(r["cuts"]),
+            f"{r['region_precision']:.3f}/{r['region_recall']:.3f}", f"{r['region_f1']:.3f}", f"{r['region_f1_target']:.3f}",
+            f"{r['radius_precision']:.3f}/{r['radius_recall']:.3f}", f"{r['radius_f1']:.3f}", f"{r['radius_f1_target']:.3f}",
+            f"{r['rot_err_deg']:.3f}", f"{r['trans_err_m'] * 1000:.1f}", f"{r['seconds']:.1f}",
+        )
+    Console(width=220).print(table)
+    med = lambda k: statistics.median(r[k] for r in ok)  # noqa: E731
+    print(json.dumps({
+        "trees": len(rows), "refused": len(rows) - len(ok),
+        "f1_min": min(r["region_f1"] for r in ok), "f1_median": med("region_f1"),
+        "f1_target_min": min(r["region_f1_target"] for r in ok), "f1_target_median": med("region_f1_target"),
+        "f1_radius_min": min(r["radius_f1"] for r in ok), "f1_radius_median": med("radius_f1"),
+        "rot_err_deg_max": max(r["rot_err_deg"] for r in ok), "seconds_median": med("seconds"),
+        "machine": machine(), "quick": False,
+    }))
+
+
 def child_label(before: str, after: str, out: str) -> None:
     t0 = time.perf_counter()
     result, _ = label_files(before, after, out, LabelConfig(), overwrite=True)
@@ -233,6 +266,7 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true", help="3 pairs and a 250k-point large pair, about a minute")
     ap.add_argument("--pairs", type=int, default=None, help="number of accuracy pairs [10, quick 3]")
     ap.add_argument("--data", type=Path, default=None, help="the shared data folder, for the real-scan pairs")
+    ap.add_argument("--orchard", type=Path, default=None, help="a prune-data synth folder: label its trees instead of the pairs")
     ap.add_argument("--child-label", nargs=3, help=argparse.SUPPRESS)
     ap.add_argument("--child-bare", nargs=3, help=argparse.SUPPRESS)
     args = ap.parse_args()
@@ -242,6 +276,8 @@ def main() -> None:
         return child_bare(*args.child_bare)
 
     console = Console(stderr=True)
+    if args.orchard:
+        return orchard_main(args.orchard, console)
     n_pairs = args.pairs or (3 if args.quick else 10)
     with tempfile.TemporaryDirectory(prefix="label_bench_") as tmp:
         work = Path(tmp)

@@ -288,3 +288,7 @@ def synth(
         f"wrote {len(metas)} trees to {out_dir} in {manifest['seconds']:.0f} s: "
         f"{sum(cuts)} cuts ({min(cuts)}-{max(cuts)} per tree), median {int(np.median(pts)):,} points per before scan"
     )
+
+
+if __name__ == "__main__":
+    app()

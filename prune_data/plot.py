@@ -1,0 +1,58 @@
+"""Pictures of labelled clouds: what a person would rather see than read.
+
+Takes points with labels (1 removed, 0 kept, 255 not tree) and gives PNG figures
+(matplotlib, no display needed): a front view (x-z) and a side view (y-z) per cloud.
+
+Usage::
+
+    render_clouds([("before", points, labels)], "tree.png")
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+COLOURS = {0: "#2f6fb3", 1: "#d62728", 255: "#b0b0b0"}
+NAMES = {0: "kept", 1: "removed", 255: "not tree"}
+
+
+def render_clouds(panels: list[tuple[str, np.ndarray, np.ndarray]], path: str | Path, *, max_points: int = 60000,
+                  seed: int = 0, title: str | None = None) -> None:
+    """Draw each (title, (N, 3) points, (N,) labels) panel as front and side views into one PNG."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from prune_data.io import atomic_path
+
+    rng = np.random.default_rng(seed)
+    fig, axes = plt.subplots(2, len(panels), figsize=(3.2 * len(panels), 8.5), squeeze=False)
+    for col, (name, pts, labels) in enumerate(panels):
+        assert pts.ndim == 2 and pts.shape[1] == 3 and labels.shape == (len(pts),)
+        keep = rng.permutation(len(pts))[:max_points]
+        pts, labels = pts[keep], labels[keep]
+        order = np.argsort(labels == 1)  # removed points on top
+        pts, labels = pts[order], labels[order]
+        c = pts.mean(axis=0)
+        for row, (ax_i, lab) in enumerate(((0, "x (m)"), (1, "y (m)"))):
+            ax = axes[row, col]
+            for value in (255, 0, 1):
+                m = labels == value
+                ax.scatter(pts[m, ax_i] - c[ax_i], pts[m, 2] - pts[:, 2].min(), s=0.3 if value != 1 else 0.8,
+                           c=COLOURS[value], label=NAMES[value], linewidths=0, rasterized=True)
+            ax.set_aspect("equal")
+            ax.set_xlabel(lab)
+            ax.set_ylabel("z (m)")
+            ax.set_title(f"{name} ({'front' if row == 0 else 'side'})", fontsize=9)
+    handles = [plt.Line2D([], [], marker="o", ls="", color=COLOURS[v], label=NAMES[v]) for v in (0, 1, 255)]
+    fig.legend(handles=handles, loc="lower center", ncol=3, frameon=False)
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout(rect=(0, 0.03, 1, 0.97 if title else 1))
+    path = Path(path)
+    with atomic_path(path, overwrite=True) as tmp:
+        fig.savefig(tmp, format="png", dpi=110)
+    plt.close(fig)
