@@ -12,9 +12,12 @@ Two methods:
     Hysteresis on the same distances, over the tree's connectivity, then a boundary
     refinement:
 
-    1. Seeds: points farther than ``radius_m`` from the after scan, kept only where
-       at least ``min_region_points`` of them cluster (linked within ``radius_m``),
-       so isolated noise is no seed while the sparse tip of a removed branch is.
+    1. Seeds: points farther than ``seed_m`` (2.5 cm, half the paper's radius; ``None``
+       means ``radius_m``) from the after scan, kept only where at least
+       ``min_region_points`` of them cluster (linked within ``radius_m``), so isolated
+       noise is no seed while the sparse tip of a removed branch is. A short shoot
+       growing towards the leader lies within 5 cm of kept wood all along, so the
+       paper's radius would give it no seed at all.
     2. Candidates: points farther than a weak threshold: ``weak_factor`` times the
        median distance (the scans' own noise-plus-spacing level), but at least
        ``weak_spacing`` times the before scan's median point spacing (closer than that,
@@ -72,6 +75,7 @@ class ChangeConfig:
 
     method: ChangeMethod = ChangeMethod.REGION
     radius_m: float = 0.05
+    seed_m: float | None = 0.025
     weak_factor: float = 2.5
     weak_spacing: float = 1.5
     local_spacing: float = 2.0
@@ -195,6 +199,8 @@ def detect_changes(
     spacing_m = median_spacing(before, seed=seed)
     weak_m = float(min(max(config.weak_factor * np.median(distance_m), config.weak_spacing * spacing_m, config.weak_min_m), config.radius_m))
     connect_m = config.connect_m if config.connect_m is not None else 5.0 * spacing_m
+    if config.seed_m is not None:
+        seeds = distance_m > config.seed_m
     seeds = _valid_seeds(before, seeds, config.radius_m, config.min_region_points)
     weak = distance_m > weak_m
     if after is not None and config.local_spacing > 0 and weak.any():

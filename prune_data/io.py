@@ -325,6 +325,14 @@ def write_json(path: str | Path, data: dict[str, Any], *, overwrite: bool) -> No
         tmp.write_text(json.dumps(data, indent=2, default=_json_default) + "\n")
 
 
+def write_parquet(path: str | Path, table: Any, *, overwrite: bool) -> None:
+    """Write a pyarrow table as Parquet, atomically."""
+    import pyarrow.parquet as pq
+
+    with atomic_path(path, overwrite=overwrite) as tmp:
+        pq.write_table(table, tmp)
+
+
 def _json_default(value: Any) -> Any:
     if isinstance(value, np.ndarray):
         return value.tolist()

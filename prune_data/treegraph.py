@@ -170,9 +170,8 @@ class Skeleton:
 def write_skeleton_parquet(skel: Skeleton, path: str | Path, *, extra: dict[str, np.ndarray] | None = None) -> None:
     """Write ``vertex_id, x, y, z, radius, parent`` (DESIGN.md) plus ``extra`` columns, atomically."""
     import pyarrow as pa
-    import pyarrow.parquet as pq
 
-    from prune_data.io import atomic_path
+    from prune_data.io import write_parquet
 
     cols = {
         "vertex_id": pa.array(np.arange(skel.n_vertices, dtype=np.int32)),
@@ -184,8 +183,7 @@ def write_skeleton_parquet(skel: Skeleton, path: str | Path, *, extra: dict[str,
     }
     for name, values in (extra or {}).items():
         cols[name] = pa.array(values)
-    with atomic_path(path, overwrite=True) as tmp:
-        pq.write_table(pa.table(cols), tmp)
+    write_parquet(path, pa.table(cols), overwrite=True)
 
 
 def read_skeleton_parquet(path: str | Path) -> Skeleton:

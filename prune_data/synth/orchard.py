@@ -37,7 +37,7 @@ import numpy as np
 from prune_data import __version__
 from prune_data.config import config_to_dict
 from prune_data.errors import ConfigError, OutputExistsError
-from prune_data.io import depth_to_points, write_json, write_points_las
+from prune_data.io import depth_to_points, write_json, write_parquet, write_points_las
 from prune_data.synth.mesh import ground_mesh, rod_mesh, skeleton_mesh, write_ply
 from prune_data.synth.pairs import random_misalignment
 from prune_data.synth.rules import Cut, RuleConfig, propose_cuts
@@ -45,7 +45,7 @@ from prune_data.synth.sensors import (
     PART_DRIP, PART_GROUND, PART_NEIGHBOUR, PART_POLE, PART_TREE, PART_WIRE, PARTS, Hits, Scene, TLSConfig, ToFConfig,
     tls_scan, tof_frame,
 )
-from prune_data.synth.tree import VARIETIES, make_tree
+from prune_data.synth.tree import KINDS, VARIETIES, make_tree
 from prune_data.treegraph import Skeleton, write_skeleton_parquet
 
 STRUCTURE_CHOICES = ("mixed", "2d", "spindle")
@@ -204,8 +204,6 @@ def synth_tree(config: SynthConfig, spec: TreeSpec, n_in_row: int, out_dir: Path
             counts["removed"] = int((labels[on_tree] == 1).sum())
             counts["tree"] = int(on_tree.sum())
     kind = me.skeleton.meta["kind"]
-    from prune_data.synth.tree import KINDS
-
     shifted = dataclasses.replace(me.skeleton, xyz_m=me.skeleton.xyz_m + origin)
     write_skeleton_parquet(shifted, tree_dir / "truth" / "skeleton.parquet",
                            extra={"removed": me.removed, "kind": np.array(KINDS)[kind].astype(str)})
@@ -274,19 +272,12 @@ def _tof_capture(scene: Scene, config: SynthConfig, rng, base, tree_dir: Path, p
 
 def _write_points_truth(path: Path, labels: np.ndarray, part: np.ndarray) -> None:
     import pyarrow as pa
-    import pyarrow.parquet as pq
 
-    from prune_data.io import atomic_path
-
-    with atomic_path(path, overwrite=True) as tmp:
-        pq.write_table(pa.table({"label": pa.array(labels), "part": pa.array(part.astype(np.uint8))}), tmp)
+    write_parquet(path, pa.table({"label": pa.array(labels), "part": pa.array(part.astype(np.uint8))}), overwrite=True)
 
 
 def _write_cuts(path: Path, cuts: list[Cut], origin: np.ndarray) -> None:
     import pyarrow as pa
-    import pyarrow.parquet as pq
-
-    from prune_data.io import atomic_path
 
     pos = np.array([c.position_m + origin for c in cuts]).reshape(-1, 3)
     nrm = np.array([c.normal for c in cuts]).reshape(-1, 3)
@@ -298,8 +289,7 @@ def _write_cuts(path: Path, cuts: list[Cut], origin: np.ndarray) -> None:
         "vertex": pa.array(np.array([c.vertex for c in cuts], dtype=np.int32)),
         "rule": pa.array([c.rule.value for c in cuts], type=pa.string()),
     })
-    with atomic_path(path, overwrite=True) as tmp:
-        pq.write_table(table, tmp)
+    write_parquet(path, table, overwrite=True)
 
 
 def _task(args):
