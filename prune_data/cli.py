@@ -159,6 +159,8 @@ def label(
     seed: Optional[int] = typer.Option(None, "--seed", help=f"Seed of every random choice [default: {_D.seed}]."),
     config: Optional[Path] = typer.Option(None, "--config", help="Start from this config JSON (or an earlier run's sidecar); options given here override it."),
     as_json: bool = typer.Option(False, "--json", help="Print the sidecar JSON instead of the table."),
+    dataset: Optional[Path] = typer.Option(None, "--dataset", help="Also add (or replace) this tree's row in a tree dataset, as a new version."),
+    tree_id: Optional[str] = typer.Option(None, "--tree-id", help="The row's tree id with --dataset [default: the before file's folder name]."),
 ) -> None:
     """Label each point of BEFORE: **1** removed by the pruner, **0** kept, **255** not tree.
 
@@ -175,6 +177,10 @@ def label(
             no_outliers=no_outliers, max_yaw=max_yaw, min_fitness=min_fitness, max_rmse=max_rmse,
             force=force, seed=seed,
         )
+        if dataset is not None:
+            from prune_data.dataset import check_tree_id
+
+            tree_id = check_tree_id(tree_id or before.resolve().parent.name)
         with err.status("labelling") as status:
             result, out_path = label_files(
                 before, after, output, cfg,
@@ -182,12 +188,35 @@ def label(
                 intrinsics=intrinsics, intrinsics_after=intrinsics_after,
                 overwrite=overwrite, progress=lambda stage: status.update(f"{stage} ..."),
             )
+            if dataset is not None:
+                status.update(f"writing {tree_id} into {dataset} ...")
+                version = _label_into_dataset(dataset, tree_id, before, after, result, cfg, transform, transform_after, intrinsics, intrinsics_after)
     except PruneDataError as exc:
         fail(exc)
+    if dataset is not None:
+        err.print(f"{dataset}: tree {tree_id} written as version {version}")
     if as_json:
         out.print_json(sidecar_path(out_path).read_text())
     else:
         out.print(summary_table(result, out_path))
+
+
+def _label_into_dataset(dataset, tree_id, before, after, result, cfg, transform, transform_after, intrinsics, intrinsics_after) -> int:
+    from prune_data.config import config_hash, file_sha256
+    from prune_data.dataset import commit_properties, write_records
+    from prune_data.dataset_io import pair_record
+    from prune_data.label import load_input
+
+    b = load_input(before, transform=transform, intrinsics=intrinsics)
+    a = load_input(after, transform=transform_after if transform_after is not None else transform,
+                   intrinsics=intrinsics_after if intrinsics_after is not None else intrinsics)
+    sources = {before.name: file_sha256(before), after.name: file_sha256(after)}
+    meta_path = before.parent / "meta.json"
+    meta = {k: v for k, v in (json.loads(meta_path.read_text()) if meta_path.exists() else {}).items()
+            if k in ("structure", "variety", "site", "row", "source", "captured_before", "captured_after")}
+    record = pair_record(tree_id, b, a, result, cfg, meta=meta, sources=sources)
+    props = commit_properties(f"label {tree_id}", config_sha256=config_hash(cfg), sources=sources)
+    return write_records(dataset, [record], message=f"label {tree_id} from {before.name} and {after.name}", properties=props)
 
 
 class ExampleFormat(str, enum.Enum):
@@ -288,6 +317,11 @@ def synth(
         f"wrote {len(metas)} trees to {out_dir} in {manifest['seconds']:.0f} s: "
         f"{sum(cuts)} cuts ({min(cuts)}-{max(cuts)} per tree), median {int(np.median(pts)):,} points per before scan"
     )
+
+
+from prune_data.cli_dataset import dataset_app  # noqa: E402  (registers the sub-commands on import)
+
+app.add_typer(dataset_app, name="dataset")
 
 
 if __name__ == "__main__":

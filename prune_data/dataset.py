@@ -1,0 +1,459 @@
+"""The versioned tree dataset: one row per tree in a Lance dataset on disk.
+
+Takes labelled trees (clouds, labels, registration, skeletons, cuts, truth) and gives a
+Lance dataset where every write is a new version, releases are tags, and any version
+can be read back (``PATH@3``, ``PATH@v1.0``). Each commit records a message and
+properties: tool version, command, config hash, SHA-256 of every source file. Rows
+carry per-column hashes, so that ``diff`` needs no points and ``verify`` can re-hash
+everything. The schema version is stored in the schema metadata and checked.
+
+Usage::
+
+    build_dataset(Path("orchard"), "trees.lance", LabelConfig())
+    table = read_tree("trees.lance@v1.0", "r0_t00")
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import re
+import shutil
+import sys
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pyarrow as pa
+
+from prune_data import __version__
+from prune_data.errors import ConfigError, InputError, PruneDataError
+
+SCHEMA_VERSION = 1
+POINT_SCALE_M = 1e-4
+"""Scan points are stored as LAS stores them: int32 per axis in units of 0.1 mm, offset by
+the row's float64 ``origin``. Lance compresses integer lists (bitpacking) but not float32
+ones, which made the dataset three times the size of the LAZ files it came from."""
+STORAGE_VERSION = "2.2"
+TREE_ID = re.compile(r"^[A-Za-z0-9_.-]+$")
+STRING_COLUMNS = ("structure", "variety", "site", "row", "source")
+POINTS = pa.list_(pa.list_(pa.float32(), 3))
+CUT = pa.struct([
+    ("position", pa.list_(pa.float32(), 3)), ("normal", pa.list_(pa.float32(), 3)),
+    ("radius", pa.float32()), ("vertex", pa.int32()), ("source", pa.string()),
+])
+FIELDS = [
+    ("tree_id", pa.string()),
+    *[(c, pa.string()) for c in STRING_COLUMNS],
+    ("captured_before", pa.date32()), ("captured_after", pa.date32()),
+    ("origin", pa.list_(pa.float64(), 3)),
+    *[(f"{cloud}_{axis}", pa.list_(pa.int32())) for cloud in ("before", "after") for axis in "xyz"],
+    ("before_label", pa.list_(pa.uint8())),
+    ("T_before_after", pa.list_(pa.float64(), 16)),
+    ("registration_fitness", pa.float64()), ("registration_rmse", pa.float64()),
+    ("skeleton_xyz", POINTS), ("skeleton_parent", pa.list_(pa.int32())), ("skeleton_radius", pa.list_(pa.float32())),
+    ("cuts", pa.list_(CUT)),
+    ("truth_label", pa.list_(pa.uint8())), ("truth_part", pa.list_(pa.uint8())),
+    ("truth_skeleton_xyz", POINTS), ("truth_skeleton_parent", pa.list_(pa.int32())),
+    ("truth_skeleton_radius", pa.list_(pa.float32())), ("truth_cuts", pa.list_(CUT)),
+    ("label_config", pa.string()), ("source_sha256", pa.string()),
+    ("n_before", pa.int64()), ("n_after", pa.int64()), ("n_cuts", pa.int64()),
+    ("column_sha256", pa.string()), ("content_sha256", pa.string()),
+]
+HASHED = [name for name, _ in FIELDS if name not in ("column_sha256", "content_sha256")]
+
+
+class DatasetError(PruneDataError):
+    """A dataset is missing, malformed, of a newer schema, or a write conflicted."""
+
+
+def schema() -> pa.Schema:
+    return pa.schema([pa.field(n, t) for n, t in FIELDS], metadata={"prune_schema_version": str(SCHEMA_VERSION)})
+
+
+def check_tree_id(tree_id: str) -> str:
+    if not isinstance(tree_id, str) or not TREE_ID.match(tree_id):
+        raise ConfigError(f"tree id {tree_id!r} is invalid: use letters, digits, '_', '.', '-' only")
+    if tree_id in (".", ".."):
+        raise ConfigError(f"tree id {tree_id!r} is invalid")
+    return tree_id
+
+
+def parse_ref(ref: str | Path) -> tuple[Path, int | str | None]:
+    """``PATH``, ``PATH@3`` (version) or ``PATH@v1.0`` (tag)."""
+    text = str(ref)
+    if "@" in text and "/" not in text.rsplit("@", 1)[1]:
+        path, version = text.rsplit("@", 1)
+        if not version:
+            raise DatasetError(f"{text}: empty version after '@'")
+        return Path(path), int(version) if version.isdigit() else version
+    return Path(text), None
+
+
+def _is_dataset(path: Path) -> bool:
+    return path.is_dir() and (path / "_versions").is_dir()
+
+
+def open_dataset(ref: str | Path):
+    """Open a dataset version; clear errors for non-datasets, unknown versions/tags and newer schemas."""
+    import lance
+
+    path, version = parse_ref(ref)
+    if not path.exists():
+        raise DatasetError(f"{path}: no such dataset")
+    if not _is_dataset(path):
+        raise DatasetError(f"{path}: not a Lance dataset")
+    try:
+        ds = lance.dataset(str(path), version=version)
+    except (ValueError, OSError, RuntimeError) as exc:
+        known = _known_refs(path)
+        raise DatasetError(f"{path}: unknown version or tag {version!r} (known: {known})") from exc
+    meta = ds.schema.metadata or {}
+    stored = int(meta.get(b"prune_schema_version", b"0"))
+    if stored > SCHEMA_VERSION:
+        raise DatasetError(f"{path}: written by a newer schema (version {stored}); this prune-data reads up to {SCHEMA_VERSION}")
+    if stored < 1:
+        raise DatasetError(f"{path}: not a prune-data tree dataset (no schema version)")
+    return ds
+
+
+def _known_refs(path: Path) -> str:
+    import lance
+
+    try:
+        ds = lance.dataset(str(path))
+        versions = [v["version"] for v in ds.versions()]
+        tags = list(ds.tags.list())
+    except (ValueError, OSError, RuntimeError):
+        return "none readable"
+    return f"versions {versions[0]}-{versions[-1]}" + (f", tags {', '.join(tags)}" if tags else "")
+
+
+def _array_bytes(arr: pa.Array) -> bytes:
+    """Canonical bytes of an arrow array (nested lists and structs included)."""
+    t = arr.type
+    if pa.types.is_list(t) or pa.types.is_fixed_size_list(t):
+        lengths = np.asarray(arr.value_lengths().fill_null(-1), dtype=np.int64).tobytes() if pa.types.is_list(t) else b""
+        return lengths + _array_bytes(arr.flatten())
+    if pa.types.is_struct(t):
+        return b"".join(_array_bytes(arr.field(i)) for i in range(t.num_fields))
+    if pa.types.is_string(t):
+        return "\x1f".join("\x00" if v is None else v for v in arr.to_pylist()).encode()
+    valid = np.asarray(arr.is_valid(), dtype=np.uint8).tobytes()
+    return valid + np.asarray(arr.fill_null(0).to_numpy(zero_copy_only=False)).tobytes()
+
+
+def _hash_columns(table: pa.Table) -> list[dict[str, str]]:
+    out = []
+    for i in range(table.num_rows):
+        row = table.slice(i, 1)
+        out.append({c: hashlib.sha256(_array_bytes(row[c].combine_chunks())).hexdigest() for c in HASHED})
+    return out
+
+
+def _finish(table: pa.Table) -> pa.Table:
+    """Conform to the schema and add the per-column and content hashes."""
+    table = table.select(HASHED).cast(pa.schema([f for f in schema() if f.name in HASHED]))
+    hashes = _hash_columns(table)
+    col = [json.dumps(h, sort_keys=True) for h in hashes]
+    content = [hashlib.sha256(c.encode()).hexdigest() for c in col]
+    table = table.append_column("column_sha256", pa.array(col)).append_column("content_sha256", pa.array(content))
+    return table.select([n for n, _ in FIELDS]).cast(schema())
+
+
+def _points(points_local: np.ndarray | None):
+    if points_local is None:
+        return None
+    return np.asarray(points_local, dtype=np.float32).reshape(-1, 3)
+
+
+def _cut_structs(cuts: list[dict] | None):
+    if cuts is None:
+        return None
+    return [{"position": [float(v) for v in c["position"]], "normal": [float(v) for v in c["normal"]],
+             "radius": float(c["radius"]), "vertex": int(c["vertex"]), "source": str(c["source"])} for c in cuts]
+
+
+@dataclass
+class TreeRecord:
+    """One tree's row before it is written; points are relative to ``origin`` (float64)."""
+
+    tree_id: str
+    origin: np.ndarray
+    before_xyz: np.ndarray
+    before_label: np.ndarray | None = None
+    after_xyz: np.ndarray | None = None
+    T_before_after: np.ndarray | None = None
+    registration_fitness: float | None = None
+    registration_rmse: float | None = None
+    meta: dict | None = None
+    skeleton: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+    cuts: list[dict] | None = None
+    truth: dict | None = None
+    label_config: dict | None = None
+    source_sha256: dict | None = None
+
+    def table(self) -> pa.Table:
+        check_tree_id(self.tree_id)
+        meta = self.meta or {}
+        truth = self.truth or {}
+        n_before = len(self.before_xyz)
+        if self.before_label is not None:
+            assert self.before_label.shape == (n_before,)
+
+        def lst(values, typ):
+            return pa.array([None if values is None else values], type=typ)
+
+        def pts(values):
+            if values is None:
+                return pa.array([None], type=POINTS)
+            flat = pa.FixedSizeListArray.from_arrays(pa.array(_points(values).reshape(-1)), 3)
+            return pa.ListArray.from_arrays(pa.array([0, len(flat)], pa.int32()), flat)
+
+        def scan(values, axis):
+            if values is None:
+                return pa.array([None], type=pa.list_(pa.int32()))
+            q = np.round(np.asarray(values, np.float64)[:, axis] / POINT_SCALE_M)
+            if np.abs(q).max(initial=0) >= 2**31:
+                raise ConfigError(f"{self.tree_id}: points lie more than 214 km from the origin")
+            return pa.ListArray.from_arrays(pa.array([0, len(q)], pa.int32()), pa.array(q.astype(np.int32)))
+
+        skel = self.skeleton
+        tskel = truth.get("skeleton")
+        cols: dict[str, pa.Array] = {
+            "tree_id": pa.array([self.tree_id]),
+            **{c: pa.array([None if meta.get(c) is None else str(meta[c])], pa.string()) for c in STRING_COLUMNS},
+            "captured_before": pa.array([_date(meta.get("captured_before"))], pa.date32()),
+            "captured_after": pa.array([_date(meta.get("captured_after"))], pa.date32()),
+            "origin": pa.array([np.asarray(self.origin, np.float64).tolist()], pa.list_(pa.float64(), 3)),
+            **{f"{cloud}_{a}": scan(values, k) for cloud, values in (("before", self.before_xyz), ("after", self.after_xyz))
+               for k, a in enumerate("xyz")},
+            "before_label": lst(None if self.before_label is None else np.asarray(self.before_label, np.uint8), pa.list_(pa.uint8())),
+            "T_before_after": pa.array([None if self.T_before_after is None else np.asarray(self.T_before_after, float).reshape(-1).tolist()], pa.list_(pa.float64(), 16)),
+            "registration_fitness": pa.array([self.registration_fitness], pa.float64()),
+            "registration_rmse": pa.array([self.registration_rmse], pa.float64()),
+            "skeleton_xyz": pts(None if skel is None else skel[0]),
+            "skeleton_parent": lst(None if skel is None else np.asarray(skel[1], np.int32), pa.list_(pa.int32())),
+            "skeleton_radius": lst(None if skel is None else np.asarray(skel[2], np.float32), pa.list_(pa.float32())),
+            "cuts": pa.array([_cut_structs(self.cuts)], pa.list_(CUT)),
+            "truth_label": lst(truth.get("label"), pa.list_(pa.uint8())),
+            "truth_part": lst(truth.get("part"), pa.list_(pa.uint8())),
+            "truth_skeleton_xyz": pts(None if tskel is None else tskel[0]),
+            "truth_skeleton_parent": lst(None if tskel is None else np.asarray(tskel[1], np.int32), pa.list_(pa.int32())),
+            "truth_skeleton_radius": lst(None if tskel is None else np.asarray(tskel[2], np.float32), pa.list_(pa.float32())),
+            "truth_cuts": pa.array([_cut_structs(truth.get("cuts"))], pa.list_(CUT)),
+            "label_config": pa.array([None if self.label_config is None else json.dumps(self.label_config, sort_keys=True)]),
+            "source_sha256": pa.array([json.dumps(self.source_sha256 or {}, sort_keys=True)]),
+            "n_before": pa.array([n_before], pa.int64()),
+            "n_after": pa.array([None if self.after_xyz is None else len(self.after_xyz)], pa.int64()),
+            "n_cuts": pa.array([None if self.cuts is None else len(self.cuts)], pa.int64()),
+        }
+        return _finish(pa.table(cols))
+
+
+def _date(value):
+    import datetime as dt
+
+    if value in (None, ""):
+        return None
+    try:
+        return dt.date.fromisoformat(str(value)[:10])
+    except ValueError as exc:
+        raise ConfigError(f"capture date {value!r} is not an ISO date (YYYY-MM-DD)") from exc
+
+
+def commit_properties(message: str, *, config_sha256: str | None, sources: dict[str, str]) -> dict[str, str]:
+    """Properties every commit records (all strings, as Lance stores them)."""
+    return {
+        "message": message,
+        "tool": f"prune-data {__version__}",
+        "command": " ".join(sys.argv),
+        "config_sha256": config_sha256 or "",
+        "sources_sha256": json.dumps(sources, sort_keys=True),
+        "prune_schema_version": str(SCHEMA_VERSION),
+    }
+
+
+def write_records(path: str | Path, records: Iterator[TreeRecord] | list[TreeRecord], *, message: str,
+                  properties: dict[str, str], replace_all: bool = False) -> int:
+    """Write rows as one new version: create, upsert by tree_id, or (``replace_all``) overwrite.
+
+    Rows stream from ``records`` (an iterator is consumed lazily, so a build holds one
+    tree in memory at a time); nothing is committed until all rows are written, so an
+    interrupted write leaves the previous version as it was. Returns the new version.
+    """
+    import dataclasses
+
+    import lance
+
+    path = Path(path)
+    props = {**properties, "message": message}
+    if _is_dataset(path) and not replace_all:
+        ds = open_dataset(path)
+        table = pa.concat_tables([r.table() for r in records]) if not isinstance(records, pa.Table) else records
+        ids = table["tree_id"].to_pylist()
+        if len(set(ids)) != len(ids):
+            raise DatasetError(f"{path}: duplicate tree ids in one write: {sorted({i for i in ids if ids.count(i) > 1})}")
+        builder = ds.merge_insert("tree_id").when_matched_update_all().when_not_matched_insert_all()
+        tx, _ = builder.execute_uncommitted(table)
+        tx = dataclasses.replace(tx, transaction_properties={**props, "lance.commit.message": message})
+        try:
+            return lance.LanceDataset.commit(ds, tx, read_version=ds.version).version
+        except (OSError, RuntimeError, ValueError) as exc:
+            raise DatasetError(f"{path}: write conflicted with another writer ({exc}); nothing was written, run it again") from exc
+    if path.exists() and not _is_dataset(path):
+        raise DatasetError(f"{path}: exists and is not a Lance dataset")
+    seen: set[str] = set()
+
+    def batches() -> Iterator[pa.RecordBatch]:
+        for r in records:
+            if r.tree_id in seen:
+                raise DatasetError(f"{path}: tree id {r.tree_id!r} twice in one build")
+            seen.add(r.tree_id)
+            yield from r.table().to_batches()
+
+    reader = pa.RecordBatchReader.from_batches(schema(), batches())
+    mode = "overwrite" if _is_dataset(path) else "create"
+    try:
+        ds = lance.write_dataset(reader, str(path), schema=schema(), mode=mode, commit_message=message,
+                                 transaction_properties=props, max_rows_per_group=64, data_storage_version=STORAGE_VERSION)
+    except OSError as exc:
+        if mode == "create" and _is_dataset(path):  # another writer created it meanwhile: upsert instead
+            return write_records(path, list(records), message=message, properties=properties)
+        raise DatasetError(f"{path}: could not write ({exc})") from exc
+    return ds.version
+
+
+def read_tree(ref: str | Path, tree_id: str) -> dict[str, Any]:
+    """One tree's row (as Python values, points as numpy) at a version."""
+    ds = open_dataset(ref)
+    check_tree_id(tree_id)
+    table = ds.to_table(filter=f"tree_id = '{tree_id}'")
+    if table.num_rows == 0:
+        raise DatasetError(f"{ref}: no tree {tree_id!r}")
+    return row_dict(table, 0)
+
+
+def _points_np(col: pa.ChunkedArray, i: int) -> np.ndarray | None:
+    v = col[i]
+    if not v.is_valid:
+        return None
+    return np.asarray(v.values.flatten().to_numpy(zero_copy_only=False), dtype=np.float32).reshape(-1, 3)
+
+
+def row_dict(table: pa.Table, i: int) -> dict[str, Any]:
+    """A row as Python values; scan points come back as ``before_xyz``/``after_xyz``,
+    (N, 3) float64 metres relative to ``origin``."""
+    out: dict[str, Any] = {}
+    for cloud in ("before", "after"):
+        axes = [table[f"{cloud}_{a}"][i] for a in "xyz"]
+        out[f"{cloud}_xyz"] = None if not axes[0].is_valid else np.column_stack(
+            [np.asarray(v.values.to_numpy(zero_copy_only=False), np.float64) * POINT_SCALE_M for v in axes])
+    for name, typ in FIELDS:
+        if name[:-2] in ("before", "after") and name[-2] == "_":
+            continue
+        col = table[name]
+        if typ == POINTS:
+            out[name] = _points_np(col, i)
+        elif pa.types.is_list(typ) and not pa.types.is_struct(typ.value_type):
+            v = col[i]
+            out[name] = None if not v.is_valid else np.asarray(v.values.to_numpy(zero_copy_only=False))
+        else:
+            out[name] = col[i].as_py()
+    return out
+
+
+def log(path: str | Path) -> list[dict[str, Any]]:
+    """Versions with time, message, rows and tags."""
+    ds = open_dataset(path)
+    tags: dict[int, list[str]] = {}
+    for name, info in ds.tags.list().items():
+        tags.setdefault(int(info["version"]), []).append(name)
+    out = []
+    for v in ds.versions():
+        tx = ds.read_transaction(v["version"])
+        props = dict(tx.transaction_properties or {}) if tx is not None else {}
+        out.append({
+            "version": v["version"], "time": v["timestamp"], "rows": int(v["metadata"].get("total_rows", 0)),
+            "message": props.get("message") or props.get("__lance_commit_message") or "",
+            "tool": props.get("tool", ""), "tags": tags.get(v["version"], []), "properties": props,
+        })
+    return out
+
+
+def tag(path: str | Path, name: str, version: int | None) -> int:
+    """Tag a version (default: the latest); tags are never moved silently."""
+    ds = open_dataset(path)
+    if not re.match(r"^[A-Za-z0-9_.-]+$", name) or name.isdigit():
+        raise ConfigError(f"tag {name!r} is invalid: letters, digits, '_', '.', '-', not a bare number")
+    if name in ds.tags.list():
+        raise DatasetError(f"{path}: tag {name!r} exists (version {ds.tags.list()[name]['version']})")
+    known = [v["version"] for v in ds.versions()]
+    version = known[-1] if version is None else version
+    if version not in known:
+        raise DatasetError(f"{path}: no version {version} (known: {known[0]}-{known[-1]})")
+    ds.tags.create(name, version)
+    return version
+
+
+SUMMARY_COLUMNS = ["tree_id", "structure", "variety", "source", "n_before", "n_after", "n_cuts", "registration_fitness", "content_sha256", "column_sha256"]
+
+
+def summary(ref: str | Path) -> pa.Table:
+    """The light columns of every tree (no points)."""
+    return open_dataset(ref).to_table(columns=SUMMARY_COLUMNS)
+
+
+def diff(ref_a: str | Path, ref_b: str | Path) -> dict[str, Any]:
+    """Trees added, removed and changed (with the changed columns) from A to B."""
+    a = {r["tree_id"]: r for r in summary(ref_a).to_pylist()}
+    b = {r["tree_id"]: r for r in summary(ref_b).to_pylist()}
+    changed = {}
+    for tid in sorted(set(a) & set(b)):
+        if a[tid]["content_sha256"] != b[tid]["content_sha256"]:
+            ca, cb = json.loads(a[tid]["column_sha256"]), json.loads(b[tid]["column_sha256"])
+            changed[tid] = sorted(k for k in set(ca) | set(cb) if ca.get(k) != cb.get(k))
+    return {"added": sorted(set(b) - set(a)), "removed": sorted(set(a) - set(b)), "changed": changed}
+
+
+def verify(ref: str | Path) -> tuple[int, list[str]]:
+    """Re-hash and schema-check every row; returns (rows checked, problems)."""
+    ds = open_dataset(ref)
+    problems = []
+    got = {f.name: f.type for f in ds.schema}
+    for name, typ in FIELDS:
+        if name not in got:
+            problems.append(f"column {name} is missing")
+        elif got[name] != typ:
+            problems.append(f"column {name} has type {got[name]}, expected {typ}")
+    if problems:
+        return 0, problems
+    n = 0
+    for batch in ds.to_batches(batch_size=4):
+        table = pa.Table.from_batches([batch])
+        hashes = _hash_columns(table)
+        for i in range(table.num_rows):
+            n += 1
+            tid = table["tree_id"][i].as_py()
+            if not isinstance(tid, str) or not TREE_ID.match(tid):
+                problems.append(f"row {n}: invalid tree id {tid!r}")
+            stored = json.loads(table["column_sha256"][i].as_py())
+            bad = sorted(c for c in HASHED if stored.get(c) != hashes[i][c])
+            if bad:
+                problems.append(f"{tid}: content does not match its hash in {', '.join(bad)}")
+            if hashlib.sha256(table["column_sha256"][i].as_py().encode()).hexdigest() != table["content_sha256"][i].as_py():
+                problems.append(f"{tid}: content hash does not match its column hashes")
+            labels = table["before_label"][i]
+            if labels.is_valid and len(labels) != table["n_before"][i].as_py():
+                problems.append(f"{tid}: {len(labels)} labels for {table['n_before'][i].as_py()} points")
+            T = table["T_before_after"][i]
+            if T.is_valid:
+                from prune_data.frames import check_rigid
+
+                try:
+                    check_rigid(np.asarray(T.as_py()).reshape(4, 4), source=tid)
+                except PruneDataError as exc:
+                    problems.append(str(exc))
+    return n, problems

@@ -1,0 +1,351 @@
+"""Filling and emptying the tree dataset: build from folders of pairs, hand-annotated clouds,
+cylinder models; export a version to plain files.
+
+Takes a folder of before/after pairs (the ``prune-data synth`` layout, or plain
+``<tree_id>/before.*`` + ``<tree_id>/after.*`` with an optional ``meta.json``), an
+annotated cloud, or a tree model (CearLab 7-column QSM text, TreeQSM cylinder CSV,
+AdTree skeleton PLY), and gives :class:`~prune_data.dataset.TreeRecord` rows; exports
+a version as LAZ per cloud and Parquet tables that DuckDB, Polars and CloudCompare read.
+
+Usage::
+
+    version = build_dataset(Path("orchard"), Path("trees.lance"), LabelConfig())
+    export_dataset("trees.lance@1", Path("export"))
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+from collections.abc import Callable, Iterator
+from pathlib import Path
+
+import numpy as np
+
+from prune_data.config import config_hash, config_to_dict, file_sha256
+from prune_data.dataset import DatasetError, TreeRecord, check_tree_id, commit_properties, open_dataset, row_dict, write_records
+from prune_data.errors import ConfigError, InputError
+from prune_data.io import SUPPORTED_SUFFIXES, PointCloud, read_cloud, write_parquet
+from prune_data.label import LabelConfig, LabelResult, label_pair, load_input
+
+META_KEYS = ("structure", "variety", "site", "row", "source", "captured_before", "captured_after")
+
+
+def _scan(folder: Path, stem: str) -> Path | None:
+    hits = [p for p in sorted(folder.iterdir()) if p.stem == stem and p.suffix.lower() in SUPPORTED_SUFFIXES and p.suffix.lower() != ".png"]
+    return hits[0] if hits else None
+
+
+def find_pairs(src_dir: Path) -> list[tuple[str, Path, Path]]:
+    """(tree id, before, after) for every sub-folder holding a before and an after scan."""
+    if not src_dir.is_dir():
+        raise InputError(src_dir, "is not a folder")
+    pairs = []
+    for folder in sorted(p for p in src_dir.iterdir() if p.is_dir()):
+        before, after = _scan(folder, "before"), _scan(folder, "after")
+        if before and after:
+            pairs.append((check_tree_id(folder.name), before, after))
+    if not pairs:
+        raise InputError(src_dir, "holds no <tree_id>/before.* and <tree_id>/after.* pairs")
+    return pairs
+
+
+def _truth(folder: Path) -> dict | None:
+    import pyarrow.parquet as pq
+
+    t = folder / "truth"
+    if not (t / "before_points.parquet").exists():
+        return None
+    pts = pq.read_table(t / "before_points.parquet")
+    out: dict = {"label": pts["label"].to_numpy(), "part": pts["part"].to_numpy()}
+    if (t / "skeleton.parquet").exists():
+        from prune_data.treegraph import read_skeleton_parquet
+
+        s = read_skeleton_parquet(t / "skeleton.parquet")
+        out["skeleton_world"] = (s.xyz_m, s.parent, s.radius_m)
+    if (t / "cuts.parquet").exists():
+        c = pq.read_table(t / "cuts.parquet").to_pandas()
+        out["cuts_world"] = [
+            {"position": r[["x", "y", "z"]].to_numpy(float), "normal": r[["nx", "ny", "nz"]].to_numpy(float),
+             "radius": r["radius"], "vertex": r["vertex"], "source": f"truth:{r['rule']}"} for _, r in c.iterrows()]
+    return out
+
+
+def _meta(folder: Path) -> dict:
+    path = folder / "meta.json"
+    if not path.exists():
+        return {}
+    try:
+        data = json.loads(path.read_text())
+    except json.JSONDecodeError as exc:
+        raise InputError(path, f"is not valid JSON ({exc})") from exc
+    return {k: data[k] for k in META_KEYS if k in data}
+
+
+def pair_record(tree_id: str, before: PointCloud, after: PointCloud, result: LabelResult, config: LabelConfig,
+                *, meta: dict, sources: dict[str, str], truth: dict | None = None) -> TreeRecord:
+    """A dataset row from a labelled pair; truth geometry moves into the row's local frame."""
+    origin = before.origin
+    t = None
+    if truth is not None:
+        t = {"label": truth["label"], "part": truth["part"]}
+        if "skeleton_world" in truth:
+            xyz, parent, radius = truth["skeleton_world"]
+            t["skeleton"] = (xyz - origin, parent, radius)
+        if "cuts_world" in truth:
+            t["cuts"] = [{**c, "position": c["position"] - origin} for c in truth["cuts_world"]]
+        if len(t["label"]) != before.n_points:
+            raise InputError(before.path, f"truth has {len(t['label'])} labels for {before.n_points} points")
+    return TreeRecord(
+        tree_id=tree_id, origin=origin, before_xyz=before.points_local, before_label=result.labels,
+        after_xyz=after.in_frame_of(before), T_before_after=result.T_before_after,
+        registration_fitness=result.registration.fitness, registration_rmse=result.registration.rmse_m,
+        meta=meta, truth=t, label_config=config_to_dict(config), source_sha256=sources,
+    )
+
+
+def build_dataset(src_dir: Path, out: Path, config: LabelConfig, *, overwrite: bool = False,
+                  progress: Callable[[str], None] | None = None, skip_failed: bool = False) -> tuple[int, list[str]]:
+    """Label every pair under ``src_dir`` into ``out`` as one new version; returns (version, skipped)."""
+    from prune_data.errors import PruneDataError
+
+    pairs = find_pairs(Path(src_dir))
+    out = Path(out)
+    if out.exists() and not overwrite:
+        raise DatasetError(f"{out}: exists; pass --overwrite to write a new version holding only these trees "
+                           "(old versions stay readable), or add trees with 'prune-data label --dataset'")
+    sources: dict[str, str] = {}
+    skipped: list[str] = []
+
+    def records() -> Iterator[TreeRecord]:
+        for tree_id, b_path, a_path in pairs:
+            try:
+                before = load_input(b_path, transform=None, intrinsics=None)
+                after = load_input(a_path, transform=None, intrinsics=None)
+                result = label_pair(before, after, config)
+            except PruneDataError as exc:
+                if not skip_failed:
+                    raise DatasetError(f"{tree_id}: {exc} (nothing was written; --skip-failed leaves such trees out)") from exc
+                skipped.append(f"{tree_id}: {exc}")
+                if progress:
+                    progress(tree_id)
+                continue
+            mine = {f"{tree_id}/{b_path.name}": file_sha256(b_path), f"{tree_id}/{a_path.name}": file_sha256(a_path)}
+            sources.update(mine)
+            yield pair_record(tree_id, before, after, result, config, meta=_meta(b_path.parent), sources=mine,
+                              truth=_truth(b_path.parent))
+            if progress:
+                progress(tree_id)
+
+    props = commit_properties(f"build from {src_dir}", config_sha256=config_hash(config), sources={})
+    version = write_records(out, records(), message=f"build {len(pairs)} trees from {src_dir}", properties=props, replace_all=True)
+    return version, skipped
+
+
+def annotated_record(cloud_path: Path, tree_id: str, label_field: str, *, meta: dict, cut_values: tuple[int, ...] | None = None) -> TreeRecord:
+    """A row from a hand-annotated cloud: ``label_field`` (LAS classification or an extra
+    dimension, PLY scalar property) marks the points to cut (non-zero, or one of ``cut_values``)."""
+    check_tree_id(tree_id)
+    cloud = read_cloud(cloud_path)
+    values = _field_values(cloud_path, cloud, label_field)
+    cut = np.isin(values, cut_values) if cut_values else values != 0
+    if not cut.any():
+        raise InputError(cloud_path, f"field {label_field!r} marks no point to cut")
+    return TreeRecord(tree_id=tree_id, origin=cloud.origin, before_xyz=cloud.points_local, before_label=cut.astype(np.uint8),
+                      meta=meta, source_sha256={cloud_path.name: file_sha256(cloud_path)})
+
+
+def _field_values(path: Path, cloud: PointCloud, field: str) -> np.ndarray:
+    if cloud.las is not None:
+        names = list(cloud.las.point_format.dimension_names)
+        if field not in names:
+            raise InputError(path, f"has no field {field!r}; fields: {', '.join(names)}")
+        return np.asarray(cloud.las[field])
+    if path.suffix.lower() == ".ply":
+        import open3d as o3d
+
+        pcd = o3d.t.io.read_point_cloud(str(path))
+        names = [k for k in pcd.point if k != "positions"]
+        if field not in pcd.point:
+            raise InputError(path, f"has no scalar field {field!r}; fields: {', '.join(names) or 'none'}")
+        return pcd.point[field].numpy().reshape(-1)
+    raise InputError(path, "annotated clouds must be LAS, LAZ or PLY")
+
+
+def read_cylinders(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Cylinders as (start (N,3), axis (N,3) with the cylinder's length, radius (N,), parent (N,) or -1s).
+
+    CearLab QSM text (first line N, then ``x y z vx vy vz r``) or a TreeQSM cylinder table
+    (CSV/TXT with a header naming radius, length, start_x..z, axis_x..z, parent; 1-based parents).
+    """
+    text = path.read_text().strip().splitlines()
+    if not text:
+        raise InputError(path, "is empty")
+    header = text[0].replace(",", " ").split()
+    if header and not _is_number(header[0]):
+        cols = {name.lower(): i for i, name in enumerate(header)}
+        need = ["radius", "length", "start_x", "start_y", "start_z", "axis_x", "axis_y", "axis_z", "parent"]
+        missing = [n for n in need if n not in cols]
+        if missing:
+            raise InputError(path, f"cylinder table lacks columns {', '.join(missing)}")
+        data = np.array([[float(v) for v in ln.replace(",", " ").split()] for ln in text[1:] if ln.strip()])
+        start = data[:, [cols["start_x"], cols["start_y"], cols["start_z"]]]
+        axis = data[:, [cols["axis_x"], cols["axis_y"], cols["axis_z"]]]
+        axis = axis / np.linalg.norm(axis, axis=1, keepdims=True) * data[:, [cols["length"]]]
+        return start, axis, data[:, cols["radius"]], data[:, cols["parent"]].astype(np.int64) - 1
+    try:
+        n = int(float(header[0]))
+        rows = np.array([[float(v) for v in ln.split()] for ln in text[1:1 + n]])
+    except (ValueError, IndexError) as exc:
+        raise InputError(path, f"is not a cylinder model (first line N, then N lines x y z vx vy vz r): {exc}") from exc
+    if rows.shape != (n, 7):
+        raise InputError(path, f"expected {n} cylinder lines of 7 numbers, got {rows.shape}")
+    return rows[:, :3], rows[:, 3:6], rows[:, 6], np.full(n, -2, dtype=np.int64)
+
+
+def _is_number(s: str) -> bool:
+    try:
+        float(s)
+        return True
+    except ValueError:
+        return False
+
+
+def cylinders_to_skeleton(start, axis, radius, parent):
+    """A skeleton from cylinders; parent -2 means: find it as the cylinder whose end meets this start."""
+    from scipy.spatial import cKDTree
+
+    from prune_data.treegraph import Skeleton
+
+    n = len(start)
+    end = start + axis
+    if (parent == -2).all():
+        d, j = cKDTree(end).query(start, k=2)
+        parent = np.where(d[:, 0] < 1e-4, np.where(j[:, 0] == np.arange(n), j[:, 1], j[:, 0]), -1)
+        parent[np.arange(n) == parent] = -1
+    roots = np.flatnonzero(parent < 0)
+    root = roots[np.argmin(start[roots, 2])] if len(roots) else 0
+    # vertices: 0 = the root cylinder's start, then each cylinder's end; order parents first
+    order, seen = [], set()
+    kids: dict[int, list[int]] = {}
+    for c in range(n):
+        kids.setdefault(int(parent[c]), []).append(c)
+    stack = [int(root)] + [int(r) for r in roots if r != root]
+    while stack:
+        c = stack.pop()
+        if c in seen:
+            continue
+        seen.add(c)
+        order.append(c)
+        stack.extend(reversed(kids.get(c, [])))
+    vertex_of = {c: k + 1 for k, c in enumerate(order)}
+    xyz = np.vstack([start[root], end[order]])
+    rad = np.concatenate([[radius[root]], radius[order]])
+    par = np.array([-1] + [vertex_of.get(int(parent[c]), 0) if parent[c] >= 0 else 0 for c in order], dtype=np.int64)
+    return Skeleton(xyz, par, rad)
+
+
+def read_adtree_ply(path: Path):
+    """AdTree's skeleton PLY (vertex x y z radius as float; edge vertex_indices) as a Skeleton."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import breadth_first_order
+
+    from prune_data.treegraph import Skeleton
+
+    raw = path.read_bytes()
+    end = raw.find(b"end_header\n")
+    if not raw.startswith(b"ply") or end < 0:
+        raise InputError(path, "is not a PLY file")
+    header = raw[:end].decode("ascii", "replace").splitlines()
+    if "format binary_little_endian 1.0" not in header:
+        raise InputError(path, "only binary little-endian skeleton PLYs (as AdTree writes) are read")
+    n_v = next(int(ln.split()[2]) for ln in header if ln.startswith("element vertex"))
+    n_e = next(int(ln.split()[2]) for ln in header if ln.startswith("element edge"))
+    body = raw[end + len(b"end_header\n"):]
+    verts = np.frombuffer(body, dtype="<f4", count=n_v * 4).reshape(n_v, 4).astype(np.float64)
+    edges = np.frombuffer(body, dtype=np.dtype([("n", "<u4"), ("a", "<i4"), ("b", "<i4")]), count=n_e, offset=n_v * 16)
+    # AdTree writes disjoint chains whose first vertex repeats a vertex of the parent chain: merge equal positions
+    uniq, inv = np.unique(np.round(verts[:, :3], 6), axis=0, return_inverse=True)
+    inv = inv.reshape(-1)
+    a, b = inv[edges["a"]], inv[edges["b"]]
+    m = len(uniq)
+    graph = coo_matrix((np.ones(len(a)), (a, b)), shape=(m, m))
+    root = int(np.argmin(uniq[:, 2]))
+    order, pred = breadth_first_order(graph, root, directed=False)
+    new = np.full(m, -1)
+    new[order] = np.arange(len(order))
+    radius = np.zeros(m)
+    np.maximum.at(radius, inv, verts[:, 3])
+    parent = np.where(pred[order] >= 0, new[np.maximum(pred[order], 0)], -1)
+    parent[0] = -1
+    return Skeleton(uniq[order], parent.astype(np.int64), radius[order])
+
+
+def model_record(path: Path, tree_id: str, *, meta: dict) -> TreeRecord:
+    """A row for a tree that comes as a model: skeleton only, no scans."""
+    check_tree_id(tree_id)
+    path = Path(path)
+    if not path.exists():
+        raise InputError(path, "no such file")
+    skel = read_adtree_ply(path) if path.suffix.lower() == ".ply" else cylinders_to_skeleton(*read_cylinders(path))
+    origin = np.floor(skel.xyz_m.min(axis=0))
+    return TreeRecord(tree_id=tree_id, origin=origin, before_xyz=np.zeros((0, 3)), meta={"source": "model", **meta},
+                      skeleton=(skel.xyz_m - origin, skel.parent, skel.radius_m), source_sha256={path.name: file_sha256(path)})
+
+
+def export_dataset(ref: str, out_dir: Path, *, overwrite: bool = False) -> dict[str, int]:
+    """Write a version as plain files: ``<tree_id>/before.laz`` (with ``prune_label``), ``after.laz``,
+    and ``trees.parquet``, ``skeletons.parquet``, ``cuts.parquet`` for all trees."""
+    import pyarrow as pa
+
+    from prune_data.io import write_labelled_laz, write_points_las
+
+    ds = open_dataset(ref)
+    out_dir = Path(out_dir)
+    if out_dir.exists() and not overwrite:
+        raise DatasetError(f"{out_dir}: exists; pass --overwrite to replace it")
+    tmp = out_dir.with_name(f".{out_dir.name}.tmp-{os.getpid()}")
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir(parents=True)
+    trees, skel_rows, cut_rows = [], [], []
+    try:
+        for batch in ds.to_batches(batch_size=1):
+            table = pa.Table.from_batches([batch])
+            r = row_dict(table, 0)
+            tid = check_tree_id(r["tree_id"])
+            origin = np.asarray(r["origin"])
+            d = tmp / tid
+            d.mkdir()
+            if r["before_xyz"] is not None and len(r["before_xyz"]):
+                cloud = PointCloud(r["before_xyz"].astype(np.float64), origin, d / "before.laz")
+                labels = r["before_label"] if r["before_label"] is not None else np.zeros(cloud.n_points, np.uint8)
+                write_labelled_laz(d / "before.laz", cloud, labels.astype(np.uint8), np.zeros(cloud.n_points, np.float32))
+            if r["after_xyz"] is not None and len(r["after_xyz"]):
+                write_points_las(d / "after.laz", r["after_xyz"].astype(np.float64) + origin)
+            if r["skeleton_xyz"] is not None:
+                xyz = r["skeleton_xyz"].astype(np.float64) + origin
+                for k in range(len(xyz)):
+                    skel_rows.append((tid, k, *xyz[k], float(r["skeleton_radius"][k]), int(r["skeleton_parent"][k])))
+            for k, c in enumerate(r["cuts"] or []):
+                p = np.asarray(c["position"]) + origin
+                cut_rows.append((tid, k, *p, *c["normal"], c["radius"], c["vertex"], c["source"]))
+            trees.append({k: r[k] for k in ("tree_id", "structure", "variety", "site", "row", "source", "n_before", "n_after",
+                                            "n_cuts", "registration_fitness", "registration_rmse", "content_sha256")}
+                         | {"origin_x": origin[0], "origin_y": origin[1], "origin_z": origin[2],
+                            "T_before_after": None if r["T_before_after"] is None else json.dumps(list(r["T_before_after"]))})
+        write_parquet(tmp / "trees.parquet", pa.Table.from_pylist(trees), overwrite=True)
+        names = ["tree_id", "vertex_id", "x", "y", "z", "radius", "parent"]
+        write_parquet(tmp / "skeletons.parquet", pa.table({n: [row[i] for row in skel_rows] for i, n in enumerate(names)},
+                      schema=pa.schema([("tree_id", pa.string()), ("vertex_id", pa.int32()), ("x", pa.float64()), ("y", pa.float64()),
+                                        ("z", pa.float64()), ("radius", pa.float32()), ("parent", pa.int32())])), overwrite=True)
+        cnames = ["tree_id", "cut_id", "x", "y", "z", "nx", "ny", "nz", "radius", "vertex", "source"]
+        write_parquet(tmp / "cuts.parquet", pa.table({n: [row[i] for row in cut_rows] for i, n in enumerate(cnames)},
+                      schema=pa.schema([("tree_id", pa.string()), ("cut_id", pa.int32()), *[(n, pa.float64()) for n in cnames[2:8]],
+                                        ("radius", pa.float32()), ("vertex", pa.int32()), ("source", pa.string())])), overwrite=True)
+        if out_dir.exists():
+            shutil.rmtree(out_dir)
+        tmp.rename(out_dir)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    return {"trees": len(trees), "skeleton_vertices": len(skel_rows), "cuts": len(cut_rows)}
