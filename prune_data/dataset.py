@@ -18,9 +18,8 @@ from __future__ import annotations
 import hashlib
 import json
 import re
-import shutil
 import sys
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -29,7 +28,7 @@ import numpy as np
 import pyarrow as pa
 
 from prune_data import __version__
-from prune_data.errors import ConfigError, InputError, PruneDataError
+from prune_data.errors import ConfigError, PruneDataError
 
 SCHEMA_VERSION = 1
 POINT_SCALE_M = 1e-4

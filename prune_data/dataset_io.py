@@ -25,7 +25,7 @@ import numpy as np
 
 from prune_data.config import config_hash, config_to_dict, file_sha256
 from prune_data.dataset import DatasetError, TreeRecord, check_tree_id, commit_properties, open_dataset, row_dict, write_records
-from prune_data.errors import ConfigError, InputError
+from prune_data.errors import InputError
 from prune_data.io import SUPPORTED_SUFFIXES, PointCloud, read_cloud, write_parquet
 from prune_data.label import LabelConfig, LabelResult, label_pair, load_input
 
