@@ -1,10 +1,16 @@
 #!/usr/bin/env bash
-# The demo on built-in defaults: make a small synthetic before/after pair with known
-# truth, label it, and print the summary. Outputs go to ./example/ (replaced each run).
+# The demo on built-in defaults, into ./example/ (replaced each run):
+#   1. a small synthetic before/after pair with known truth, labelled, with its summary;
+#   2. a two-tree simulated orchard (2D walls, Elshof and Gaia), built into a
+#      versioned tree dataset, and that dataset's summary.
 set -euo pipefail
 out="${1:-example}"
 prune-data make-example "$out" --overwrite
 prune-data label "$out/before.laz" "$out/after.laz" --overwrite
-echo
 echo "labelled cloud: $out/before.labels.laz (prune_label: 1 removed, 0 kept, 255 not tree)"
 echo "sidecar:        $out/before.labels.laz.json"
+echo
+prune-data synth --out "$out/orchard" --trees 2 --structure mixed --overwrite
+prune-data dataset build "$out/orchard" --out "$out/trees.lance" --overwrite
+prune-data dataset show "$out/trees.lance"
+prune-data dataset log "$out/trees.lance"
