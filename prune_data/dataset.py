@@ -291,7 +291,7 @@ def write_records(path: str | Path, records: Iterator[TreeRecord] | list[TreeRec
     props = {**properties, "message": message}
     if _is_dataset(path) and not replace_all:
         ds = open_dataset(path)
-        table = pa.concat_tables([r.table() for r in records]) if not isinstance(records, pa.Table) else records
+        table = pa.concat_tables([r.table() for r in records])
         ids = table["tree_id"].to_pylist()
         if len(set(ids)) != len(ids):
             raise DatasetError(f"{path}: duplicate tree ids in one write: {sorted({i for i in ids if ids.count(i) > 1})}")
@@ -319,8 +319,9 @@ def write_records(path: str | Path, records: Iterator[TreeRecord] | list[TreeRec
         ds = lance.write_dataset(reader, str(path), schema=schema(), mode=mode, commit_message=message,
                                  transaction_properties=props, max_rows_per_group=64, data_storage_version=STORAGE_VERSION)
     except OSError as exc:
-        if mode == "create" and _is_dataset(path):  # another writer created it meanwhile: upsert instead
-            return write_records(path, list(records), message=message, properties=properties)
+        if mode == "create" and _is_dataset(path) and isinstance(records, list):
+            # another writer created it meanwhile: upsert instead (a list can be read again)
+            return write_records(path, records, message=message, properties=properties)
         raise DatasetError(f"{path}: could not write ({exc})") from exc
     return ds.version
 
