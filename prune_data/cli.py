@@ -27,7 +27,7 @@ from prune_data import __version__
 from prune_data.change import ChangeMethod
 from prune_data.config import load_config
 from prune_data.errors import ConfigError, PruneDataError
-from prune_data.label import LabelConfig, LabelResult, label_files, sidecar_path
+from prune_data.label import LabelConfig, LabelResult, label_files, read_pair, sidecar_path
 from prune_data.segment import GroundMethod
 
 app = typer.Typer(
@@ -182,15 +182,18 @@ def label(
 
             tree_id = check_tree_id(tree_id or before.resolve().parent.name)
         with err.status("labelling") as status:
+            status.update("reading ...")
+            clouds = read_pair(before, after, transform=transform, transform_after=transform_after,
+                               intrinsics=intrinsics, intrinsics_after=intrinsics_after)
             result, out_path = label_files(
                 before, after, output, cfg,
                 transform=transform, transform_after=transform_after,
                 intrinsics=intrinsics, intrinsics_after=intrinsics_after,
-                overwrite=overwrite, progress=lambda stage: status.update(f"{stage} ..."),
+                overwrite=overwrite, progress=lambda stage: status.update(f"{stage} ..."), clouds=clouds,
             )
             if dataset is not None:
                 status.update(f"writing {tree_id} into {dataset} ...")
-                version = _label_into_dataset(dataset, tree_id, before, after, result, cfg, transform, transform_after, intrinsics, intrinsics_after)
+                version = _label_into_dataset(dataset, tree_id, before, after, clouds, result, cfg)
     except PruneDataError as exc:
         fail(exc)
     if dataset is not None:
@@ -201,20 +204,13 @@ def label(
         out.print(summary_table(result, out_path))
 
 
-def _label_into_dataset(dataset, tree_id, before, after, result, cfg, transform, transform_after, intrinsics, intrinsics_after) -> int:
+def _label_into_dataset(dataset, tree_id, before, after, clouds, result, cfg) -> int:
     from prune_data.config import config_hash, file_sha256
     from prune_data.dataset import commit_properties, write_records
-    from prune_data.dataset_io import pair_record
-    from prune_data.label import load_input
+    from prune_data.dataset_io import pair_record, read_meta
 
-    b = load_input(before, transform=transform, intrinsics=intrinsics)
-    a = load_input(after, transform=transform_after if transform_after is not None else transform,
-                   intrinsics=intrinsics_after if intrinsics_after is not None else intrinsics)
     sources = {before.name: file_sha256(before), after.name: file_sha256(after)}
-    meta_path = before.parent / "meta.json"
-    meta = {k: v for k, v in (json.loads(meta_path.read_text()) if meta_path.exists() else {}).items()
-            if k in ("structure", "variety", "site", "row", "source", "captured_before", "captured_after")}
-    record = pair_record(tree_id, b, a, result, cfg, meta=meta, sources=sources)
+    record = pair_record(tree_id, *clouds, result, cfg, meta=read_meta(before.parent), sources=sources)
     props = commit_properties(f"label {tree_id}", config_sha256=config_hash(cfg), sources=sources)
     return write_records(dataset, [record], message=f"label {tree_id} from {before.name} and {after.name}", properties=props)
 

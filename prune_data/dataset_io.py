@@ -72,7 +72,8 @@ def _truth(folder: Path) -> dict | None:
     return out
 
 
-def _meta(folder: Path) -> dict:
+def read_meta(folder: Path) -> dict:
+    """The known keys of ``folder/meta.json`` (empty if there is none)."""
     path = folder / "meta.json"
     if not path.exists():
         return {}
@@ -133,7 +134,7 @@ def build_dataset(src_dir: Path, out: Path, config: LabelConfig, *, overwrite: b
                 continue
             mine = {f"{tree_id}/{b_path.name}": file_sha256(b_path), f"{tree_id}/{a_path.name}": file_sha256(a_path)}
             sources.update(mine)
-            yield pair_record(tree_id, before, after, result, config, meta=_meta(b_path.parent), sources=mine,
+            yield pair_record(tree_id, before, after, result, config, meta=read_meta(b_path.parent), sources=mine,
                               truth=_truth(b_path.parent))
             if progress:
                 progress(tree_id)

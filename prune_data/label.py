@@ -184,6 +184,22 @@ def load_input(path: str | Path, *, transform: str | Path | None, intrinsics: st
     return cloud
 
 
+def read_pair(
+    before_path: str | Path, after_path: str | Path, *, transform: str | Path | None = None,
+    transform_after: str | Path | None = None, intrinsics: str | Path | None = None,
+    intrinsics_after: str | Path | None = None,
+) -> tuple[PointCloud, PointCloud]:
+    """Both clouds, moved into the world frame (``transform_after`` and ``intrinsics_after``
+    replace ``transform`` and ``intrinsics`` for the after cloud when given)."""
+    before = load_input(before_path, transform=transform, intrinsics=intrinsics)
+    after = load_input(
+        after_path,
+        transform=transform_after if transform_after is not None else transform,
+        intrinsics=intrinsics_after if intrinsics_after is not None else intrinsics,
+    )
+    return before, after
+
+
 def label_files(
     before_path: str | Path,
     after_path: str | Path,
@@ -196,11 +212,13 @@ def label_files(
     intrinsics_after: str | Path | None = None,
     overwrite: bool = False,
     progress: Progress | None = None,
+    clouds: tuple[PointCloud, PointCloud] | None = None,
 ) -> tuple[LabelResult, Path]:
     """Read, label and write: the labelled LAZ at ``out_path`` and its JSON sidecar.
 
     ``transform`` moves both clouds into the world frame; ``transform_after``, when
-    given, replaces it for the after cloud. Nothing is written if any stage fails.
+    given, replaces it for the after cloud. ``clouds``, the pair as :func:`read_pair`
+    gave it, saves reading the files again. Nothing is written if any stage fails.
     """
     say = progress or (lambda stage: None)
     out = Path(out_path) if out_path is not None else default_output(before_path)
@@ -208,12 +226,9 @@ def label_files(
     check_can_write(sidecar_path(out), overwrite=overwrite)
     t0 = time.perf_counter()
     say("reading")
-    before = load_input(before_path, transform=transform, intrinsics=intrinsics)
-    after = load_input(
-        after_path,
-        transform=transform_after if transform_after is not None else transform,
-        intrinsics=intrinsics_after if intrinsics_after is not None else intrinsics,
-    )
+    before, after = clouds if clouds is not None else read_pair(
+        before_path, after_path, transform=transform, transform_after=transform_after,
+        intrinsics=intrinsics, intrinsics_after=intrinsics_after)
     t_read = time.perf_counter() - t0
     result = label_pair(before, after, config, progress=progress)
     say("writing")
