@@ -1,0 +1,56 @@
+import numpy as np
+import pytest
+
+from prune_data.cuts import CutMethod, define_cuts, vertex_labels
+from prune_data.errors import InputError
+from prune_data.synth.mesh import skeleton_mesh
+from prune_data.synth.orchard import SynthConfig, _grow
+from prune_data.treegraph import Skeleton
+
+
+def _labelled_surface(grown, rng, n=80000):
+    """Points on the true mesh, labelled by whether their edge is removed."""
+    mesh = skeleton_mesh(grown.skeleton)
+    tri = mesh.vertices[mesh.triangles]
+    area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+    pick = rng.choice(len(tri), n, p=area / area.sum())
+    u, v = rng.random((2, n))
+    flip = u + v > 1
+    u[flip], v[flip] = 1 - u[flip], 1 - v[flip]
+    t = tri[pick]
+    pts = t[:, 0] + u[:, None] * (t[:, 1] - t[:, 0]) + v[:, None] * (t[:, 2] - t[:, 0])
+    return pts, grown.removed[mesh.edge[pick]].astype(np.uint8)
+
+
+def test_algorithm1_on_a_chain():
+    xyz = np.array([[0, 0, z] for z in np.arange(0, 1.01, 0.1)], float)
+    skel = Skeleton(xyz, np.arange(-1, 10), np.full(11, 0.01))
+    pts = np.array([[0.01, 0, z] for z in np.arange(0, 1.0, 0.01)])
+    labels = (pts[:, 2] > 0.55).astype(np.uint8)
+    (cut,) = define_cuts(skel, pts, labels, method=CutMethod.ALGORITHM1)
+    np.testing.assert_allclose(cut.position_m, [0, 0, 0.6])
+    np.testing.assert_allclose(cut.normal, [0, 0, 1])
+    (refined,) = define_cuts(skel, pts, labels)
+    assert abs(refined.position_m[2] - 0.555) < 0.01
+
+
+@pytest.mark.parametrize("index", [0, 1, 2])
+def test_cuts_on_a_true_skeleton_find_the_true_cuts(index):
+    grown = _grow(SynthConfig(), 0, index, "2d" if index != 1 else "spindle", "elshof")
+    pts, labels = _labelled_surface(grown, np.random.default_rng(index))
+    truth = np.array([c.position_m for c in grown.cuts])
+    for method in CutMethod:
+        cuts = np.array([c.position_m for c in define_cuts(grown.skeleton, pts, labels, method=method)])
+        d = np.linalg.norm(cuts[:, None] - truth[None], axis=2)
+        recall = (d.min(axis=0) < 0.05).mean()
+        precision = (d.min(axis=1) < 0.05).mean()
+        if method is CutMethod.REFINED:
+            assert recall == 1.0 and precision == 1.0 and np.median(d.min(axis=1)) < 0.01, (recall, precision)
+        else:
+            assert recall >= 0.8, (method, recall)
+
+
+def test_no_labels_is_an_error():
+    skel = Skeleton(np.array([[0, 0, 0], [0, 0, 1.0]]), np.array([-1, 0]), np.array([0.01, 0.01]))
+    with pytest.raises(InputError, match="labelled 0 or 1"):
+        vertex_labels(skel, np.zeros((3, 3)), np.full(3, 255, np.uint8))
