@@ -315,6 +315,94 @@ def synth(
     )
 
 
+def _tree_points(path: Path):
+    """A cloud's tree points (a labelled LAZ drops its 255s) and labels if it has them."""
+    from prune_data.io import read_cloud
+
+    cloud = read_cloud(path)
+    labels = None
+    if cloud.las is not None and "prune_label" in cloud.las.point_format.extra_dimension_names:
+        labels = np.asarray(cloud.las.prune_label)
+    keep = np.ones(cloud.n_points, bool) if labels is None else labels != 255
+    return cloud, keep, labels
+
+
+@app.command(epilog="**Examples**\n\nprune-data model tree1.xyz -o tree1_model\n\nprune-data model before.labels.laz -o t3 --mesh t3_mesh.ply")
+def model(
+    cloud_path: Path = typer.Argument(..., help="A tree point cloud (a labelled LAZ uses its tree points)."),
+    output: Path = typer.Option(..., "--output", "-o", help="Output stem: writes STEM.parquet and STEM.ply (AdTree's skeleton layout)."),
+    mesh: Optional[Path] = typer.Option(None, "--mesh", help="Also write the cylinder mesh (.ply or .obj)."),
+    overwrite: bool = typer.Option(False, "--overwrite", help="Replace existing outputs."),
+) -> None:
+    """Reconstruct a skeleton with radii from a tree point cloud (the AdTree step)."""
+    from prune_data.skeleton import reconstruct
+    from prune_data.synth.mesh import skeleton_mesh, write_ply
+    from prune_data.treegraph import Skeleton, write_adtree_ply, write_skeleton_parquet
+
+    try:
+        from prune_data.io import check_can_write
+
+        outs = [output.with_name(output.name + ".parquet"), output.with_name(output.name + ".ply")] + ([mesh] if mesh else [])
+        for o in outs:
+            check_can_write(o, overwrite=overwrite)
+        cloud, keep, _ = _tree_points(cloud_path)
+        with err.status("reconstructing"):
+            result = reconstruct(cloud.points_local[keep])
+        world = Skeleton(result.skeleton.xyz_m + cloud.origin, result.skeleton.parent, result.skeleton.radius_m)
+        write_skeleton_parquet(world, outs[0], extra={"radius_fitted": result.fitted})
+        write_adtree_ply(world, outs[1], overwrite=overwrite)
+        if mesh:
+            write_ply(skeleton_mesh(result.skeleton), mesh, overwrite=overwrite)
+    except PruneDataError as exc:
+        fail(exc)
+    if result.dropped_points:
+        err.print(f"[yellow]warning:[/] {result.dropped_points:,} points lay apart from the tree and were left out")
+    out.print(f"{world.n_vertices:,} vertices, {world.subtree_length_m[0]:.1f} m of branches, "
+              f"{result.fitted.mean():.0%} of radii fitted, {len(result.leftover_points):,} points unexplained: {', '.join(map(str, outs))}")
+
+
+@app.command(epilog="**Examples**\n\nprune-data cuts before.labels.laz -o cuts.parquet\n\nprune-data cuts before.labels.laz --skeleton tree.parquet --method algorithm1 -o cuts.parquet")
+def cuts(
+    labelled: Path = typer.Argument(..., help="A labelled LAZ (prune-data label's output)."),
+    output: Path = typer.Option(..., "--output", "-o", help="Cuts as Parquet (x, y, z, nx, ny, nz, radius, vertex, source)."),
+    skeleton: Optional[Path] = typer.Option(None, "--skeleton", help="A skeleton Parquet [default: reconstruct one from the cloud]."),
+    method: str = typer.Option("refined", "--method", help="refined or algorithm1 (the paper's)."),
+    overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing output."),
+) -> None:
+    """Define the cuts where the labels change from kept to removed along the skeleton."""
+    import pyarrow as pa
+
+    from prune_data.cuts import CutMethod, define_cuts
+    from prune_data.io import check_can_write, write_parquet
+    from prune_data.skeleton import reconstruct
+    from prune_data.treegraph import Skeleton, read_skeleton_parquet
+
+    try:
+        if method not in {m.value for m in CutMethod}:
+            raise ConfigError(f"--method must be one of {', '.join(m.value for m in CutMethod)}, got {method!r}")
+        check_can_write(output, overwrite=overwrite)
+        cloud, keep, labels = _tree_points(labelled)
+        if labels is None:
+            raise ConfigError(f"{labelled}: has no prune_label dimension; label it first (prune-data label)")
+        if skeleton is not None:
+            s = read_skeleton_parquet(skeleton)
+            skel = Skeleton(s.xyz_m - cloud.origin, s.parent, s.radius_m)
+        else:
+            with err.status("reconstructing"):
+                skel = reconstruct(cloud.points_local[keep]).skeleton
+        found = define_cuts(skel, cloud.points_local, labels, method=CutMethod(method))
+        pos = np.array([c.position_m + cloud.origin for c in found]).reshape(-1, 3)
+        nrm = np.array([c.normal for c in found]).reshape(-1, 3)
+        write_parquet(output, pa.table({
+            "cut_id": pa.array(np.arange(len(found), dtype=np.int32)), "x": pos[:, 0], "y": pos[:, 1], "z": pos[:, 2],
+            "nx": nrm[:, 0], "ny": nrm[:, 1], "nz": nrm[:, 2],
+            "radius": pa.array([c.radius_m for c in found], pa.float32()), "vertex": pa.array([c.vertex for c in found], pa.int32()),
+            "source": pa.array([c.source for c in found], pa.string())}), overwrite=overwrite)
+    except PruneDataError as exc:
+        fail(exc)
+    out.print(f"{len(found)} cuts ({method}) written to {output}")
+
+
 from prune_data.cli_dataset import dataset_app  # noqa: E402  (registers the sub-commands on import)
 
 app.add_typer(dataset_app, name="dataset")

@@ -198,3 +198,31 @@ def read_skeleton_parquet(path: str | Path) -> Skeleton:
         parent=t["parent"].to_numpy(np.int64),
         radius_m=t["radius"].to_numpy(np.float64),
     )
+
+
+def write_adtree_ply(skel: Skeleton, path: str | Path, *, overwrite: bool = False) -> None:
+    """Write the skeleton in AdTree's layout: binary PLY, ``vertex`` x, y, z, radius (float32)
+    and ``edge`` vertex_indices; one chain per branch, each side chain starting with a copy of
+    its junction vertex, as AdTree writes them."""
+    from prune_data.io import atomic_path
+
+    verts: list[np.ndarray] = []
+    edges: list[tuple[int, int]] = []
+    for br in skel.branches():
+        chain = ([br.junction] if br.junction >= 0 else []) + br.vertices.tolist()
+        base = len(verts)
+        for k, v in enumerate(chain):
+            r = skel.radius_m[chain[1]] if (k == 0 and br.junction >= 0 and len(chain) > 1) else skel.radius_m[v]
+            verts.append(np.array([*skel.xyz_m[v], r], dtype=np.float32))
+        edges.extend((base + k, base + k + 1) for k in range(len(chain) - 1))
+    header = (
+        "ply\nformat binary_little_endian 1.0\ncomment written by prune-data\n"
+        f"element vertex {len(verts)}\nproperty float x\nproperty float y\nproperty float z\nproperty float radius\n"
+        f"element edge {len(edges)}\nproperty list uint32 int vertex_indices\nend_header\n"
+    ).encode()
+    edge_rec = np.zeros(len(edges), dtype=np.dtype([("n", "<u4"), ("a", "<i4"), ("b", "<i4")]))
+    edge_rec["n"] = 2
+    if edges:
+        edge_rec["a"], edge_rec["b"] = np.asarray(edges).T
+    with atomic_path(path, overwrite=overwrite) as tmp:
+        tmp.write_bytes(header + np.asarray(verts, dtype="<f4").tobytes() + edge_rec.tobytes())

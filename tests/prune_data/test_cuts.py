@@ -54,3 +54,36 @@ def test_no_labels_is_an_error():
     skel = Skeleton(np.array([[0, 0, 0], [0, 0, 1.0]]), np.array([-1, 0]), np.array([0.01, 0.01]))
     with pytest.raises(InputError, match="labelled 0 or 1"):
         vertex_labels(skel, np.zeros((3, 3)), np.full(3, 255, np.uint8))
+
+
+def test_model_and_cuts_commands(tmp_path):
+    import pyarrow.parquet as pq
+    from typer.testing import CliRunner
+
+    from prune_data.cli import app
+    from prune_data.dataset_io import read_adtree_ply
+    from prune_data.io import PointCloud, write_labelled_laz
+    from prune_data.treegraph import read_skeleton_parquet
+
+    grown = _grow(SynthConfig(), 0, 1, "spindle", "elshof")
+    pts, labels = _labelled_surface(grown, np.random.default_rng(0), n=60000)
+    origin, low = np.array([1000.0, 2000.0, 0.0]), pts.min(axis=0)
+    write_labelled_laz(tmp_path / "t.laz", PointCloud(pts - low, origin, tmp_path / "t.laz"), labels, np.zeros(len(pts), np.float32))
+    runner = CliRunner()
+    r = runner.invoke(app, ["model", str(tmp_path / "t.laz"), "-o", str(tmp_path / "m"), "--mesh", str(tmp_path / "mesh.ply")])
+    assert r.exit_code == 0, r.output
+    skel = read_skeleton_parquet(tmp_path / "m.parquet")
+    ply = read_adtree_ply(tmp_path / "m.ply")
+    assert ply.n_vertices == skel.n_vertices
+    np.testing.assert_allclose(np.sort(ply.xyz_m[:, 2]), np.sort(skel.xyz_m[:, 2]), atol=1e-3)
+    assert (tmp_path / "mesh.ply").stat().st_size > 0
+    r = runner.invoke(app, ["cuts", str(tmp_path / "t.laz"), "-o", str(tmp_path / "c.parquet"), "--skeleton", str(tmp_path / "m.parquet")])
+    assert r.exit_code == 0, r.output
+    found = pq.read_table(tmp_path / "c.parquet").to_pandas()[["x", "y", "z"]].to_numpy()
+    truth = np.array([c.position_m for c in grown.cuts]) - low + origin
+    d = np.linalg.norm(found[:, None] - truth[None], axis=2)
+    assert (d.min(axis=0) < 0.05).mean() >= 0.75
+    r = runner.invoke(app, ["cuts", str(tmp_path / "t.laz"), "-o", str(tmp_path / "c.parquet")])
+    assert r.exit_code == 1 and "exists" in r.output
+    r = runner.invoke(app, ["cuts", str(tmp_path / "t.laz"), "-o", str(tmp_path / "c2.parquet"), "--method", "magic"])
+    assert r.exit_code == 1 and "algorithm1, refined" in r.output
