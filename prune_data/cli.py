@@ -403,6 +403,44 @@ def cuts(
     out.print(f"{len(found)} cuts ({method}) written to {output}")
 
 
+@app.command("propose-cuts", epilog="**Examples**\n\nprune-data propose-cuts tree1.xyz --structure spindle -o cuts.parquet\n\nprune-data propose-cuts model.parquet --structure 2d -o cuts.parquet")
+def propose_cuts_cmd(
+    source: Path = typer.Argument(..., help="A skeleton Parquet, or a tree point cloud to reconstruct first."),
+    structure: SynthStructure = typer.Option(..., "--structure", help="2d or spindle: sets the thick-lateral ratio (1/2 or 1/3)."),
+    output: Path = typer.Option(..., "--output", "-o", help="Cuts as Parquet (x, y, z, nx, ny, nz, radius, vertex, source = rule)."),
+    overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing output."),
+) -> None:
+    """Propose cuts for a tree without labels, by the simulator's pruning rule engine."""
+    import pyarrow as pa
+
+    from prune_data.io import check_can_write, write_parquet
+    from prune_data.skeleton import reconstruct
+    from prune_data.synth.rules import RuleConfig, propose_cuts
+    from prune_data.treegraph import read_skeleton_parquet
+
+    try:
+        if structure is SynthStructure.MIXED:
+            raise ConfigError("--structure must be 2d or spindle for one tree")
+        check_can_write(output, overwrite=overwrite)
+        if source.suffix.lower() == ".parquet":
+            skel, origin = read_skeleton_parquet(source), np.zeros(3)
+        else:
+            cloud, keep, _ = _tree_points(source)
+            with err.status("reconstructing"):
+                skel, origin = reconstruct(cloud.points_local[keep]).skeleton, cloud.origin
+        found = propose_cuts(skel, RuleConfig.for_structure(structure.value))
+        pos = np.array([c.position_m + origin for c in found]).reshape(-1, 3)
+        nrm = np.array([c.normal for c in found]).reshape(-1, 3)
+        write_parquet(output, pa.table({
+            "cut_id": pa.array(np.arange(len(found), dtype=np.int32)), "x": pos[:, 0], "y": pos[:, 1], "z": pos[:, 2],
+            "nx": nrm[:, 0], "ny": nrm[:, 1], "nz": nrm[:, 2],
+            "radius": pa.array([c.radius_m for c in found], pa.float32()), "vertex": pa.array([c.vertex for c in found], pa.int32()),
+            "source": pa.array([f"rule:{c.rule.value}" for c in found], pa.string())}), overwrite=overwrite)
+    except PruneDataError as exc:
+        fail(exc)
+    out.print(f"{len(found)} cuts proposed ({', '.join(sorted({c.rule.value for c in found})) or 'none'}) written to {output}")
+
+
 from prune_data.cli_dataset import dataset_app  # noqa: E402  (registers the sub-commands on import)
 
 app.add_typer(dataset_app, name="dataset")

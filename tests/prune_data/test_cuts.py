@@ -87,3 +87,23 @@ def test_model_and_cuts_commands(tmp_path):
     assert r.exit_code == 1 and "exists" in r.output
     r = runner.invoke(app, ["cuts", str(tmp_path / "t.laz"), "-o", str(tmp_path / "c2.parquet"), "--method", "magic"])
     assert r.exit_code == 1 and "algorithm1, refined" in r.output
+
+
+def test_propose_cuts_on_a_skeleton(tmp_path):
+    import pyarrow.parquet as pq
+    from typer.testing import CliRunner
+
+    from prune_data.cli import app
+    from prune_data.synth.tree import VARIETIES, make_tree
+    from prune_data.treegraph import write_skeleton_parquet
+
+    skel = make_tree(np.random.default_rng(2), "spindle", VARIETIES["elshof"])
+    write_skeleton_parquet(skel, tmp_path / "s.parquet")
+    r = CliRunner().invoke(app, ["propose-cuts", str(tmp_path / "s.parquet"), "--structure", "spindle", "-o", str(tmp_path / "p.parquet")])
+    assert r.exit_code == 0, r.output
+    table = pq.read_table(tmp_path / "p.parquet").to_pandas()
+    from prune_data.synth.rules import RuleConfig, propose_cuts
+
+    expected = propose_cuts(skel, RuleConfig.for_structure("spindle"))
+    assert len(table) == len(expected) > 0 and all(s.startswith("rule:") for s in table.source)
+    np.testing.assert_allclose(table[["x", "y", "z"]].to_numpy(), [c.position_m for c in expected])
