@@ -106,4 +106,5 @@ def test_propose_cuts_on_a_skeleton(tmp_path):
 
     expected = propose_cuts(skel, RuleConfig.for_structure("spindle"))
     assert len(table) == len(expected) > 0 and all(s.startswith("rule:") for s in table.source)
-    np.testing.assert_allclose(table[["x", "y", "z"]].to_numpy(), [c.position_m for c in expected])
+    # radii pass through float32 in the Parquet: positions agree to well below a millimetre
+    np.testing.assert_allclose(table[["x", "y", "z"]].to_numpy(), [c.position_m for c in expected], atol=1e-4)
