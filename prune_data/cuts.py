@@ -8,11 +8,14 @@ Takes a :class:`~prune_data.treegraph.Skeleton` and labelled points (1 removed, 
     graph from the root, wherever a vertex labelled 0 has a child labelled 1 there is a
     cut with t_c = the child vertex and v_c = child - parent.
 ``refined``
-    a vertex counts as removed where it and most of its subtree are labelled 1 (so a
-    lone mislabelled vertex near a junction neither makes a cut nor hides the cuts below
-    it); the cut goes where the kept points end and the removed points begin along the
-    edge, at least ``collar_m`` past the parent branch's surface when the edge leaves a
-    junction, with the branch radius there; one cut per removed subtree.
+    from the points, not the skeleton: each connected piece of removed points (linked
+    within 4 point spacings, at least 20 points) is one removed branch, and its cut lies
+    where it meets the kept points: at the largest patch of contact (the ring around the
+    stub, not a brush past another branch), with the normal along the piece's principal
+    axis there and the radius as the points' median distance from that axis. A skeleton
+    built from sparse points often joins a thin shoot to its parent centimetres from
+    where it grows, which would move the cut there; the skeleton vertex just past each
+    cut is still reported.
 
 Usage::
 
@@ -30,8 +33,14 @@ from scipy.spatial import cKDTree
 from prune_data.errors import InputError
 from prune_data.treegraph import Skeleton
 
-SUBTREE_SHARE = 0.6
-"""The refined method calls a vertex removed where this share of its subtree is labelled 1."""
+LOCAL_M = 0.04
+"""Removed points within this of the boundary give the cut's normal and radius."""
+LINK_SPACINGS = 4.0
+"""Removed points closer than this many point spacings belong to one removed piece."""
+CONTACT_SPACINGS = 3.0
+"""Removed points this close (in spacings) to a kept point are where the piece was cut."""
+MIN_PIECE_POINTS = 20
+"""Smaller removed pieces are noise or fragments of a piece cut elsewhere."""
 
 
 class CutMethod(str, enum.Enum):
@@ -61,40 +70,58 @@ def vertex_labels(skel: Skeleton, points: np.ndarray, labels: np.ndarray) -> np.
     return labels[use][idx].astype(np.uint8)
 
 
-def define_cuts(skel: Skeleton, points: np.ndarray, labels: np.ndarray, *, method: CutMethod = CutMethod.REFINED,
-                collar_m: float = 0.015) -> list[DefinedCut]:
+def define_cuts(skel: Skeleton, points: np.ndarray, labels: np.ndarray, *, method: CutMethod = CutMethod.REFINED) -> list[DefinedCut]:
     """Cuts where vertex labels change from 0 to 1 along the graph; see the module docstring."""
-    lv = vertex_labels(skel, points, labels).astype(bool)
-    p = skel.parent
     if method is CutMethod.ALGORITHM1:
+        lv = vertex_labels(skel, points, labels).astype(bool)
+        p = skel.parent
         change = np.flatnonzero((p >= 0) & lv & ~lv[np.maximum(p, 0)])
         return [DefinedCut(skel.xyz_m[c].copy(), _unit(skel.xyz_m[c] - skel.xyz_m[p[c]]), float(skel.radius_m[c]),
                            int(c), method.value) for c in change]
-    n_sub = np.ones(skel.n_vertices)
-    n_removed = lv.astype(float)
-    for v in range(skel.n_vertices - 1, 0, -1):
-        n_sub[p[v]] += n_sub[v]
-        n_removed[p[v]] += n_removed[v]
-    removed = lv & (n_removed / n_sub >= SUBTREE_SHARE)
-    change = np.flatnonzero((p >= 0) & removed & ~removed[np.maximum(p, 0)])
-    tree = cKDTree(points)
+    if not ((labels == 0) | (labels == 1)).any():
+        raise InputError("labels", "no point is labelled 0 or 1: cuts need a labelled cloud")
+    cuts = _point_cuts(points, labels, source=method.value)
+    if not cuts:
+        return []
+    # the skeleton vertex just past each cut, for the dataset's cut.vertex
+    _, vertex = cKDTree(skel.xyz_m).query(np.array([c.position_m + 0.01 * c.normal for c in cuts]), k=1)
+    return [DefinedCut(c.position_m, c.normal, c.radius_m, int(v), c.source) for c, v in zip(cuts, vertex, strict=True)]
+
+
+def _point_cuts(points: np.ndarray, labels: np.ndarray, *, source: str) -> list[DefinedCut]:
+    """One cut per connected piece of removed points, where it meets the kept points."""
+    from prune_data.geometry import median_spacing, radius_components
+
+    removed = np.flatnonzero(labels == 1)
+    kept = np.flatnonzero(labels == 0)
+    if removed.size == 0 or kept.size == 0:
+        return []
+    spacing = median_spacing(points[removed])
+    link = max(LINK_SPACINGS * spacing, 0.01)
+    comp = radius_components(points[removed], link, voxel_m=link / 3.0)
+    gap, near = cKDTree(points[kept]).query(points[removed], k=1, workers=-1)
+    contact_m = max(CONTACT_SPACINGS * spacing, 0.005)
     out = []
-    for c in change:
-        a, b = skel.xyz_m[p[c]], skel.xyz_m[c]
-        length = float(np.linalg.norm(b - a))
-        u = (b - a) / max(length, 1e-12)
-        reach = 2.0 * max(skel.radius_m[c], skel.radius_m[p[c]]) + 0.01
-        near = np.asarray(tree.query_ball_point(0.5 * (a + b), 0.5 * length + reach), dtype=np.int64)
-        t = np.clip((points[near] - a) @ u, 0.0, length) if near.size else np.zeros(0)
-        kept_t, removed_t = t[labels[near] == 0], t[labels[near] == 1]
-        s = 0.5 * (np.percentile(kept_t, 95) + np.percentile(removed_t, 5)) if kept_t.size and removed_t.size else 0.5 * length
-        junction = len(skel.children[p[c]]) > 1
-        if junction:
-            s = max(s, skel.radius_m[p[c]] + collar_m)
-        s = float(np.clip(s, 0.0, length))
-        frac = s / max(length, 1e-12)
-        r0 = skel.radius_m[c] if junction else skel.radius_m[p[c]]
-        out.append(DefinedCut(a + s * u, u, float((1 - frac) * r0 + frac * skel.radius_m[c]), int(c), method.value))
+    for k in np.unique(comp):
+        mine = np.flatnonzero(comp == k)
+        if mine.size < MIN_PIECE_POINTS:
+            continue
+        touching = mine[gap[mine] < contact_m]
+        if touching.size == 0:
+            continue
+        # the junction is the largest patch of contact (a ring around the stub), not a brush past another branch
+        patches = radius_components(points[removed[touching]], 2 * link)
+        biggest = touching[patches == np.argmax(np.bincount(patches))]
+        start = 0.5 * (points[removed[biggest]].mean(axis=0) + points[kept[near[biggest]]].mean(axis=0))
+        local = points[removed[mine]][np.linalg.norm(points[removed[mine]] - start, axis=1) < LOCAL_M]
+        if len(local) < 5:
+            continue
+        centred = local - local.mean(axis=0)
+        axis = np.linalg.svd(centred, full_matrices=False)[2][0]
+        if axis @ (local.mean(axis=0) - start) < 0:
+            axis = -axis
+        radial = np.linalg.norm(centred - np.outer(centred @ axis, axis), axis=1)
+        out.append(DefinedCut(start, axis, max(float(np.median(radial)), 0.001), -1, source))
     return out
 
 

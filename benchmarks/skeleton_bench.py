@@ -1,0 +1,179 @@
+"""Reconstruction and cut-defining benchmark, against ground truth and against AdTree.
+
+Synthetic orchard (``prune-data synth`` truth): each tree's before points on the target
+tree (truth part 0) with their true labels go through ``reconstruct`` and ``define_cuts``
+(both methods), so that this measures reconstruction and cut defining alone, not the
+labelling or the per-tree split. Reported: cut precision and recall (a match lies within
+5 cm), median cut position error, normal angle error and relative radius error of
+matched cuts, mean point-to-surface distance, and completeness (the share of the true
+length of branches at least 1 cm thick that lies within 2 cm of the skeleton).
+Real scans (``--data ../shared/data``): run time, total skeleton length and mean
+point-to-surface distance, ours beside AdTree's own output in ``adtree_reference/``
+(AdTree's run time on this machine kind, from the data README: tree1 0.76 s, tree7 1.26 s).
+
+Usage::
+
+    python benchmarks/skeleton_bench.py [--quick] [--orchard DIR] [--data ../shared/data]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+from rich.console import Console
+from rich.table import Table
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from benchmarks._common import machine  # noqa: E402
+
+ADTREE_SECONDS = {"tree1": 0.76, "tree7": 1.26}
+
+
+def axis_samples(skel, min_radius_m: float = 0.0, step_m: float = 0.005) -> np.ndarray:
+    v = np.flatnonzero((skel.parent >= 0) & (skel.radius_m >= min_radius_m))
+    a, b = skel.xyz_m[skel.parent[v]], skel.xyz_m[v]
+    n = np.maximum(1, np.ceil(np.linalg.norm(b - a, axis=1) / step_m).astype(int))
+    seg = np.repeat(np.arange(len(v)), n)
+    t = np.concatenate([(np.arange(k) + 0.5) / k for k in n])
+    return a[seg] + t[:, None] * (b[seg] - a[seg])
+
+
+def evaluate_tree(tree_dir: Path) -> dict:
+    import pyarrow.parquet as pq
+    from scipy.spatial import cKDTree
+
+    from prune_data.cuts import CutMethod, define_cuts
+    from prune_data.io import read_cloud
+    from prune_data.skeleton import cylinder_distance, reconstruct
+    from prune_data.treegraph import read_skeleton_parquet
+
+    cloud = read_cloud(tree_dir / "before.laz")
+    truth = pq.read_table(tree_dir / "truth" / "before_points.parquet").to_pandas()
+    on = (truth.part == 0).to_numpy()
+    pts, labels = cloud.points_local[on], truth.label.to_numpy()[on]
+    t0 = time.perf_counter()
+    rec = reconstruct(pts)
+    seconds = time.perf_counter() - t0
+    skel = rec.skeleton
+    true_skel = read_skeleton_parquet(tree_dir / "truth" / "skeleton.parquet")
+    true_xyz = true_skel.xyz_m - cloud.origin
+    true_skel = type(true_skel)(true_xyz, true_skel.parent, true_skel.radius_m)
+    cuts_t = pq.read_table(tree_dir / "truth" / "cuts.parquet").to_pandas()
+    t_pos = cuts_t[["x", "y", "z"]].to_numpy() - cloud.origin
+    t_nrm = cuts_t[["nx", "ny", "nz"]].to_numpy()
+    t_rad = cuts_t["radius"].to_numpy()
+    row = {"tree": tree_dir.name, "points": int(on.sum()), "vertices": skel.n_vertices, "seconds": seconds,
+           "true_cuts": len(t_pos)}
+    for method in CutMethod:
+        found = define_cuts(skel, pts, labels, method=method)
+        if not found or not len(t_pos):
+            row.update({f"{method.value}_{k}": float("nan") for k in ("precision", "recall", "pos_m", "normal_deg", "radius_rel")})
+            continue
+        pos = np.array([c.position_m for c in found])
+        d = np.linalg.norm(pos[:, None] - t_pos[None], axis=2)
+        match = d.argmin(axis=1)
+        ok = d.min(axis=1) < 0.05
+        cosang = np.abs(np.einsum("ij,ij->i", np.array([c.normal for c in found])[ok], t_nrm[match[ok]]))
+        rad = np.array([c.radius_m for c in found])[ok]
+        row.update({
+            f"{method.value}_precision": float(ok.mean()),
+            f"{method.value}_recall": float((d.min(axis=0) < 0.05).mean()),
+            f"{method.value}_pos_m": float(np.median(d.min(axis=1)[ok])) if ok.any() else float("nan"),
+            f"{method.value}_normal_deg": float(np.median(np.degrees(np.arccos(np.clip(cosang, 0, 1))))) if ok.any() else float("nan"),
+            f"{method.value}_radius_rel": float(np.median(np.abs(rad - t_rad[match[ok]]) / t_rad[match[ok]])) if ok.any() else float("nan"),
+        })
+    row["fit_mean_m"] = float(np.mean(np.abs(cylinder_distance(skel, pts))))
+    thick = axis_samples(true_skel, min_radius_m=0.005)
+    near, _ = cKDTree(axis_samples(skel)).query(thick)
+    row["completeness"] = float((near < 0.02).mean())
+    return row
+
+
+def real_scans(data: Path) -> list[dict]:
+    from prune_data.dataset_io import read_adtree_ply
+    from prune_data.io import read_cloud
+    from prune_data.skeleton import cylinder_distance, reconstruct
+    from prune_data.treegraph import Skeleton
+
+    rows = []
+    for name in ("tree1", "tree7"):
+        path = data / "real_scans" / f"{name}.xyz"
+        if not path.exists():
+            continue
+        cloud = read_cloud(path)
+        times = []
+        for _ in range(3):
+            t0 = time.perf_counter()
+            rec = reconstruct(cloud.points_local)
+            times.append(time.perf_counter() - t0)
+        ad = read_adtree_ply(data / "real_scans" / "adtree_reference" / f"{name}_skeleton.ply")
+        ad = Skeleton(ad.xyz_m - cloud.origin, ad.parent, ad.radius_m)
+        rows.append({
+            "scan": name, "seconds": statistics.median(times), "adtree_seconds": ADTREE_SECONDS[name],
+            "length_m": float(rec.skeleton.subtree_length_m[0]), "adtree_length_m": float(ad.subtree_length_m[0]),
+            "fit_mean_m": float(np.mean(np.abs(cylinder_distance(rec.skeleton, cloud.points_local)))),
+            "adtree_fit_mean_m": float(np.mean(np.abs(cylinder_distance(ad, cloud.points_local)))),
+        })
+    return rows
+
+
+def main() -> None:
+    from prune_data.synth.orchard import SynthConfig, synthesize
+
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--quick", action="store_true", help="a 4-tree orchard")
+    ap.add_argument("--orchard", type=Path, default=None)
+    ap.add_argument("--data", type=Path, default=None)
+    args = ap.parse_args()
+    console = Console(width=200)
+    with tempfile.TemporaryDirectory(prefix="skeleton_bench_") as tmp:
+        orchard = args.orchard or Path(tmp) / "orchard"
+        if args.orchard is None:
+            synthesize(SynthConfig(trees=4 if args.quick else 21), orchard)
+        trees = sorted(p for p in orchard.iterdir() if (p / "truth").is_dir())
+        rows = [evaluate_tree(t) for t in trees]
+    real = real_scans(args.data) if args.data else []
+    t = Table(title="reconstruction and cuts against truth (target tree points, true labels)")
+    cols = ["tree", "points", "vertices", "s", "true cuts", "a1 P/R", "refined P/R", "pos cm", "normal deg", "radius err", "fit mm", "complete"]
+    for c in cols:
+        t.add_column(c, justify="right")
+    for r in rows:
+        t.add_row(r["tree"], f"{r['points']:,}", str(r["vertices"]), f"{r['seconds']:.2f}", str(r["true_cuts"]),
+                  f"{r['algorithm1_precision']:.2f}/{r['algorithm1_recall']:.2f}", f"{r['refined_precision']:.2f}/{r['refined_recall']:.2f}",
+                  f"{r['refined_pos_m'] * 100:.1f}", f"{r['refined_normal_deg']:.0f}", f"{r['refined_radius_rel']:.2f}",
+                  f"{r['fit_mean_m'] * 1000:.1f}", f"{r['completeness']:.2f}")
+    console.print(t)
+    if real:
+        rt = Table(title="real scans: ours beside AdTree's own output")
+        for c in ("scan", "seconds", "AdTree s", "length m", "AdTree length m", "fit mean mm", "AdTree fit mean mm"):
+            rt.add_column(c, justify="right")
+        for r in real:
+            rt.add_row(r["scan"], f"{r['seconds']:.2f}", f"{r['adtree_seconds']:.2f}", f"{r['length_m']:.1f}", f"{r['adtree_length_m']:.1f}",
+                       f"{r['fit_mean_m'] * 1000:.1f}", f"{r['adtree_fit_mean_m'] * 1000:.1f}")
+        console.print(rt)
+    console.print(f"machine: {machine()}")
+    med = lambda k: float(np.nanmedian([r[k] for r in rows]))  # noqa: E731
+    headline = {
+        "cut_recall": med("refined_recall"), "cut_precision": med("refined_precision"),
+        "cut_recall_algorithm1": med("algorithm1_recall"), "cut_precision_algorithm1": med("algorithm1_precision"),
+        "cut_position_error_median_m": med("refined_pos_m"), "normal_error_median_deg": med("refined_normal_deg"),
+        "radius_error_median": med("refined_radius_rel"), "completeness": med("completeness"),
+        "fit_mean_m": med("fit_mean_m"), "trees": len(rows), "machine": machine(), "quick": bool(args.quick),
+    }
+    for r in real:
+        headline[f"seconds_{r['scan']}"] = r["seconds"]
+        headline[f"fit_mean_m_{r['scan']}"] = r["fit_mean_m"]
+        headline[f"adtree_fit_mean_m_{r['scan']}"] = r["adtree_fit_mean_m"]
+    print(json.dumps(headline))
+
+
+if __name__ == "__main__":
+    main()
