@@ -158,10 +158,10 @@ def test_killed_build_leaves_the_previous_version(pairs_dir, tmp_path):
     ds = tmp_path / "trees.lance"
     build_dataset(pairs_dir, ds, LabelConfig())
     big = tmp_path / "big"
-    for k in range(8):
-        write_pair(make_pair(20 + k, density_per_m2=30000.0), big / f"b{k}")
+    for k in range(10):
+        write_pair(make_pair(20 + k, density_per_m2=40000.0), big / f"b{k}")
     proc = _run(["dataset", "build", str(big), "--out", str(ds), "--overwrite"])
-    time.sleep(6.0)
+    time.sleep(4.0)  # past start-up, well before ten pairs are labelled
     proc.send_signal(signal.SIGKILL)
     proc.wait()
     assert proc.returncode != 0, "the build finished before it could be killed"
