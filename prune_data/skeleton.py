@@ -43,6 +43,7 @@ from prune_data.geometry import kdtree, median_spacing, voxel_downsample
 from prune_data.treegraph import Skeleton
 
 PIPE_EXPONENT = 2.5
+STEP_SPACINGS = 1.5
 
 
 @dataclass(frozen=True)
@@ -52,8 +53,8 @@ class ReconstructConfig:
     voxel_m: float = 0.01
     neighbours: int = 10
     link_m: float = 0.08
-    step_m: float = 0.03
-    min_branch_m: float = 0.06
+    step_m: float = 0.02
+    min_branch_m: float = 0.03
     smooth_passes: int = 2
     min_fit_points: int = 12
     min_radius_m: float = 0.002
@@ -89,7 +90,7 @@ def reconstruct(points: np.ndarray, config: ReconstructConfig = ReconstructConfi
     centres, inverse = voxel_downsample(points, config.voxel_m)
     n = len(centres)
     # sparse scans (the AdTree samples have 1.4-2 cm spacing) need wider level sets
-    step_m = max(config.step_m, 2.5 * median_spacing(centres))
+    step_m = max(config.step_m, STEP_SPACINGS * median_spacing(centres))
     k = min(config.neighbours + 1, n)
     dist, idx = kdtree(centres).query(centres, k=k, distance_upper_bound=config.link_m, workers=-1)
     ok = np.isfinite(dist[:, 1:])
