@@ -97,6 +97,25 @@ def evaluate_tree(tree_dir: Path) -> dict:
     return row
 
 
+def picture(tree_dir: Path, path: Path) -> None:
+    import pyarrow.parquet as pq
+
+    from prune_data.cuts import define_cuts
+    from prune_data.io import read_cloud
+    from prune_data.plot import render_reconstruction
+    from prune_data.skeleton import reconstruct
+
+    cloud = read_cloud(tree_dir / "before.laz")
+    truth = pq.read_table(tree_dir / "truth" / "before_points.parquet").to_pandas()
+    on = (truth.part == 0).to_numpy()
+    pts, labels = cloud.points_local[on], truth.label.to_numpy()[on]
+    skel = reconstruct(pts).skeleton
+    found = np.array([c.position_m for c in define_cuts(skel, pts, labels)]).reshape(-1, 3)
+    cuts_t = pq.read_table(tree_dir / "truth" / "cuts.parquet").to_pandas()
+    render_reconstruction(pts, skel, path, found=found, truth=cuts_t[["x", "y", "z"]].to_numpy() - cloud.origin,
+                          title=f"{tree_dir.name}: reconstruction over its points, detected (x) and true (o) cuts")
+
+
 def real_scans(data: Path) -> list[dict]:
     from prune_data.dataset_io import read_adtree_ply
     from prune_data.io import read_cloud
@@ -132,6 +151,7 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true", help="a 4-tree orchard")
     ap.add_argument("--orchard", type=Path, default=None)
     ap.add_argument("--data", type=Path, default=None)
+    ap.add_argument("--picture", type=Path, default=None, help="render the first spindle tree's reconstruction and cuts to this PNG")
     args = ap.parse_args()
     console = Console(width=200)
     with tempfile.TemporaryDirectory(prefix="skeleton_bench_") as tmp:
@@ -140,6 +160,9 @@ def main() -> None:
             synthesize(SynthConfig(trees=4 if args.quick else 21), orchard)
         trees = sorted(p for p in orchard.iterdir() if (p / "truth").is_dir())
         rows = [evaluate_tree(t) for t in trees]
+        if args.picture:
+            spindle = next((t for t in trees if json.loads((t / "meta.json").read_text())["structure"] == "spindle"), trees[0])
+            picture(spindle, args.picture)
     real = real_scans(args.data) if args.data else []
     t = Table(title="reconstruction and cuts against truth (target tree points, true labels)")
     cols = ["tree", "points", "vertices", "s", "true cuts", "a1 P/R", "refined P/R", "pos cm", "normal deg", "radius err", "fit mm", "complete"]

@@ -56,3 +56,40 @@ def render_clouds(panels: list[tuple[str, np.ndarray, np.ndarray]], path: str | 
     with atomic_path(path, overwrite=True) as tmp:
         fig.savefig(tmp, format="png", dpi=110)
     plt.close(fig)
+
+
+def render_reconstruction(points: np.ndarray, skeleton, path: str | Path, *, found: np.ndarray | None = None,
+                          truth: np.ndarray | None = None, title: str | None = None, max_points: int = 40000, seed: int = 0) -> None:
+    """Front (x-z) and side (y-z) views: points in grey, skeleton edges by radius, found cuts
+    as red crosses and true cuts as green circles (both (K, 3), optional)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.collections import LineCollection
+
+    from prune_data.io import atomic_path
+
+    rng = np.random.default_rng(seed)
+    pts = points[rng.permutation(len(points))[:max_points]]
+    v = np.flatnonzero(skeleton.parent >= 0)
+    fig, axes = plt.subplots(1, 2, figsize=(9, 7))
+    for ax, (i, name) in zip(axes, ((0, "x (m)"), (1, "y (m)")), strict=True):
+        ax.scatter(pts[:, i], pts[:, 2], s=0.2, c="#c0c0c0", linewidths=0, rasterized=True)
+        segs = np.stack([skeleton.xyz_m[skeleton.parent[v]][:, [i, 2]], skeleton.xyz_m[v][:, [i, 2]]], axis=1)
+        lc = LineCollection(segs, linewidths=0.5 + 150 * skeleton.radius_m[v], colors="#5b3a1e")
+        ax.add_collection(lc)
+        if truth is not None and len(truth):
+            ax.scatter(truth[:, i], truth[:, 2], s=60, facecolors="none", edgecolors="#2ca02c", linewidths=1.5, label="true cut")
+        if found is not None and len(found):
+            ax.scatter(found[:, i], found[:, 2], s=40, marker="x", c="#d62728", linewidths=1.5, label="detected cut")
+        ax.set_aspect("equal")
+        ax.set_xlabel(name)
+        ax.set_ylabel("z (m)")
+    axes[0].legend(loc="upper right", fontsize=8)
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    with atomic_path(Path(path), overwrite=True) as tmp:
+        fig.savefig(tmp, format="png", dpi=110)
+    plt.close(fig)
