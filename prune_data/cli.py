@@ -370,10 +370,8 @@ def cuts(
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing output."),
 ) -> None:
     """Define the cuts where the labels change from kept to removed along the skeleton."""
-    import pyarrow as pa
-
-    from prune_data.cuts import CutMethod, define_cuts
-    from prune_data.io import check_can_write, write_parquet
+    from prune_data.cuts import CutMethod, define_cuts, write_cuts_parquet
+    from prune_data.io import check_can_write
     from prune_data.skeleton import reconstruct
     from prune_data.treegraph import Skeleton, read_skeleton_parquet
 
@@ -391,13 +389,8 @@ def cuts(
             with err.status("reconstructing"):
                 skel = reconstruct(cloud.points_local[keep]).skeleton
         found = define_cuts(skel, cloud.points_local, labels, method=CutMethod(method))
-        pos = np.array([c.position_m + cloud.origin for c in found]).reshape(-1, 3)
-        nrm = np.array([c.normal for c in found]).reshape(-1, 3)
-        write_parquet(output, pa.table({
-            "cut_id": pa.array(np.arange(len(found), dtype=np.int32)), "x": pos[:, 0], "y": pos[:, 1], "z": pos[:, 2],
-            "nx": nrm[:, 0], "ny": nrm[:, 1], "nz": nrm[:, 2],
-            "radius": pa.array([c.radius_m for c in found], pa.float32()), "vertex": pa.array([c.vertex for c in found], pa.int32()),
-            "source": pa.array([c.source for c in found], pa.string())}), overwrite=overwrite)
+        write_cuts_parquet(output, [c.position_m + cloud.origin for c in found], [c.normal for c in found],
+                           [c.radius_m for c in found], [c.vertex for c in found], [c.source for c in found], overwrite=overwrite)
     except PruneDataError as exc:
         fail(exc)
     out.print(f"{len(found)} cuts ({method}) written to {output}")
@@ -411,9 +404,8 @@ def propose_cuts_cmd(
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing output."),
 ) -> None:
     """Propose cuts for a tree without labels, by the simulator's pruning rule engine."""
-    import pyarrow as pa
-
-    from prune_data.io import check_can_write, write_parquet
+    from prune_data.cuts import write_cuts_parquet
+    from prune_data.io import check_can_write
     from prune_data.skeleton import reconstruct
     from prune_data.synth.rules import RuleConfig, propose_cuts
     from prune_data.treegraph import read_skeleton_parquet
@@ -429,13 +421,8 @@ def propose_cuts_cmd(
             with err.status("reconstructing"):
                 skel, origin = reconstruct(cloud.points_local[keep]).skeleton, cloud.origin
         found = propose_cuts(skel, RuleConfig.for_structure(structure.value))
-        pos = np.array([c.position_m + origin for c in found]).reshape(-1, 3)
-        nrm = np.array([c.normal for c in found]).reshape(-1, 3)
-        write_parquet(output, pa.table({
-            "cut_id": pa.array(np.arange(len(found), dtype=np.int32)), "x": pos[:, 0], "y": pos[:, 1], "z": pos[:, 2],
-            "nx": nrm[:, 0], "ny": nrm[:, 1], "nz": nrm[:, 2],
-            "radius": pa.array([c.radius_m for c in found], pa.float32()), "vertex": pa.array([c.vertex for c in found], pa.int32()),
-            "source": pa.array([f"rule:{c.rule.value}" for c in found], pa.string())}), overwrite=overwrite)
+        write_cuts_parquet(output, [c.position_m + origin for c in found], [c.normal for c in found], [c.radius_m for c in found],
+                           [c.vertex for c in found], [f"rule:{c.rule.value}" for c in found], overwrite=overwrite)
     except PruneDataError as exc:
         fail(exc)
     out.print(f"{len(found)} cuts proposed ({', '.join(sorted({c.rule.value for c in found})) or 'none'}) written to {output}")

@@ -128,3 +128,20 @@ def _point_cuts(points: np.ndarray, labels: np.ndarray, *, source: str) -> list[
 def _unit(v: np.ndarray) -> np.ndarray:
     n = np.linalg.norm(v)
     return v / n if n > 0 else np.array([0.0, 0.0, 1.0])
+
+
+def write_cuts_parquet(path, positions_m: np.ndarray, normals: np.ndarray, radii_m, vertices, sources, *, overwrite: bool) -> None:
+    """Cuts as Parquet: ``cut_id, x, y, z, nx, ny, nz, radius, vertex, source`` (positions in the caller's frame)."""
+    import pyarrow as pa
+
+    from prune_data.io import write_parquet
+
+    positions_m = np.asarray(positions_m, dtype=np.float64).reshape(-1, 3)
+    normals = np.asarray(normals, dtype=np.float64).reshape(-1, 3)
+    write_parquet(path, pa.table({
+        "cut_id": pa.array(np.arange(len(positions_m), dtype=np.int32)),
+        "x": positions_m[:, 0], "y": positions_m[:, 1], "z": positions_m[:, 2],
+        "nx": normals[:, 0], "ny": normals[:, 1], "nz": normals[:, 2],
+        "radius": pa.array(list(radii_m), pa.float32()), "vertex": pa.array(list(vertices), pa.int32()),
+        "source": pa.array(list(sources), pa.string()),
+    }), overwrite=overwrite)
