@@ -44,6 +44,7 @@ from prune_data.treegraph import Skeleton
 
 PIPE_EXPONENT = 2.5
 STEP_SPACINGS = 1.5
+MIN_SPREAD_POINTS = 3
 
 
 @dataclass(frozen=True)
@@ -59,7 +60,7 @@ class ReconstructConfig:
     min_fit_points: int = 12
     min_radius_m: float = 0.002
     leftover_m: float = 0.015
-    bridge_m: float = 0.3
+    bridge_m: float = 0.5
 
     def __post_init__(self) -> None:
         for name in ("voxel_m", "link_m", "step_m", "min_radius_m", "leftover_m"):
@@ -210,16 +211,15 @@ def _radii(xyz, parent, points, vertex_of_point, config: ReconstructConfig):
     """Fitted radii where a vertex has enough points, the pipe rule elsewhere."""
     v_n = len(xyz)
     radius = np.full(v_n, np.nan)
+    spread_r = np.full(v_n, np.nan)
     order = np.argsort(vertex_of_point, kind="stable")
     bounds = np.searchsorted(vertex_of_point[order], np.arange(v_n + 1))
     children = np.full(v_n, -1, dtype=np.int64)
     children[parent[parent >= 0]] = np.flatnonzero(parent >= 0)
     for v in range(v_n):
         idx = order[bounds[v]:bounds[v + 1]]
-        if len(idx) < config.min_fit_points:
-            continue
         other = parent[v] if parent[v] >= 0 else children[v]
-        if other < 0:
+        if len(idx) < MIN_SPREAD_POINTS or other < 0:
             continue
         axis = xyz[v] - xyz[other]
         axis /= np.linalg.norm(axis) + 1e-12
@@ -227,11 +227,17 @@ def _radii(xyz, parent, points, vertex_of_point, config: ReconstructConfig):
         u /= np.linalg.norm(u)
         w = np.cross(axis, u)
         rel = points[idx] - xyz[v]
-        r, rms = _circle_radius(np.column_stack([rel @ u, rel @ w]))
         spread = np.linalg.norm(rel - np.outer(rel @ axis, axis), axis=1)
-        if np.isfinite(r) and rms < 0.3 * max(r, 1e-6) and r < 2.0 * np.percentile(spread, 95):
-            radius[v] = max(r, config.min_radius_m)
+        if len(idx) >= config.min_fit_points:
+            r, rms = _circle_radius(np.column_stack([rel @ u, rel @ w]))
+            if np.isfinite(r) and rms < 0.3 * max(r, 1e-6) and r < 2.0 * np.percentile(spread, 95):
+                radius[v] = max(r, config.min_radius_m)
+                continue
+        # too few points for a circle: their median distance from the axis
+        spread_r[v] = max(float(np.median(spread)), config.min_radius_m)
     fitted = np.isfinite(radius)
+    has_spread = ~fitted & np.isfinite(spread_r)
+    radius[has_spread] = spread_r[has_spread]
     length = Skeleton(xyz, parent, np.ones(v_n)).subtree_length_m
     length = np.maximum(length, config.step_m)
     if fitted.sum() >= 3:
@@ -239,7 +245,8 @@ def _radii(xyz, parent, points, vertex_of_point, config: ReconstructConfig):
     else:
         alpha = np.log(0.02) - np.log(length[0]) / PIPE_EXPONENT
     ruled = np.exp(alpha) * length ** (1.0 / PIPE_EXPONENT)
-    radius[~fitted] = ruled[~fitted]
+    rule = ~np.isfinite(radius)
+    radius[rule] = ruled[rule]
     return np.maximum(radius, config.min_radius_m), fitted
 
 
