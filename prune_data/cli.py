@@ -315,6 +315,12 @@ def synth(
     )
 
 
+def _is_cylinder_model(path: Path) -> bool:
+    """A QSM text starts with a cylinder count alone on its line; a TreeQSM table with a 'radius' header."""
+    first = path.read_text(errors="replace").lstrip().split("\n", 1)[0].replace(",", " ").split()
+    return (len(first) == 1 and first[0].replace(".", "", 1).isdigit()) or "radius" in [w.lower() for w in first]
+
+
 def _tree_points(path: Path):
     """A cloud's tree points (a labelled LAZ drops its 255s) and labels if it has them."""
     from prune_data.io import read_cloud
@@ -396,9 +402,9 @@ def cuts(
     out.print(f"{len(found)} cuts ({method}) written to {output}")
 
 
-@app.command("propose-cuts", epilog="**Examples**\n\nprune-data propose-cuts tree1.xyz --structure spindle -o cuts.parquet\n\nprune-data propose-cuts model.parquet --structure 2d -o cuts.parquet")
+@app.command("propose-cuts", epilog="**Examples**\n\nprune-data propose-cuts tree1.xyz --structure spindle -o cuts.parquet\n\nprune-data propose-cuts Apple_11_10_13.txt --structure spindle -o cuts.parquet\n\nprune-data propose-cuts model.parquet --structure 2d -o cuts.parquet")
 def propose_cuts_cmd(
-    source: Path = typer.Argument(..., help="A skeleton Parquet, or a tree point cloud to reconstruct first."),
+    source: Path = typer.Argument(..., help="A skeleton (Parquet, AdTree PLY), a cylinder model (QSM text, TreeQSM CSV), or a tree point cloud to reconstruct first."),
     structure: SynthStructure = typer.Option(..., "--structure", help="2d or spindle: sets the thick-lateral ratio (1/2 or 1/3)."),
     output: Path = typer.Option(..., "--output", "-o", help="Cuts as Parquet (x, y, z, nx, ny, nz, radius, vertex, source = rule)."),
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing output."),
@@ -414,8 +420,17 @@ def propose_cuts_cmd(
         if structure is SynthStructure.MIXED:
             raise ConfigError("--structure must be 2d or spindle for one tree")
         check_can_write(output, overwrite=overwrite)
-        if source.suffix.lower() == ".parquet":
+        suffix = source.suffix.lower()
+        if suffix == ".parquet":
             skel, origin = read_skeleton_parquet(source), np.zeros(3)
+        elif suffix in (".txt", ".csv") and _is_cylinder_model(source):
+            from prune_data.dataset_io import cylinders_to_skeleton, read_cylinders
+
+            skel, origin = cylinders_to_skeleton(*read_cylinders(source)), np.zeros(3)
+        elif suffix == ".ply" and b"element edge" in source.read_bytes()[:2048]:
+            from prune_data.dataset_io import read_adtree_ply
+
+            skel, origin = read_adtree_ply(source), np.zeros(3)
         else:
             cloud, keep, _ = _tree_points(source)
             with err.status("reconstructing"):

@@ -2,7 +2,8 @@
 cylinder models; export a version to plain files.
 
 Takes a folder of before/after pairs (the ``prune-data synth`` layout, or plain
-``<tree_id>/before.*`` + ``<tree_id>/after.*`` with an optional ``meta.json``), an
+``<tree_id>/before.*`` + ``<tree_id>/after.*`` with an optional ``meta.json``; each pair
+is labelled, reconstructed and cut), an
 annotated cloud, or a tree model (CearLab 7-column QSM text, TreeQSM cylinder CSV,
 AdTree skeleton PLY), and gives :class:`~prune_data.dataset.TreeRecord` rows; exports
 a version as LAZ per cloud and Parquet tables that DuckDB, Polars and CloudCompare read.
@@ -84,9 +85,22 @@ def read_meta(folder: Path) -> dict:
     return {k: data[k] for k in META_KEYS if k in data}
 
 
+def model_and_cuts(before: PointCloud, labels: np.ndarray) -> tuple[tuple[np.ndarray, np.ndarray, np.ndarray], list[dict]]:
+    """The skeleton of the labelled tree points and its refined cuts, in the cloud's local frame."""
+    from prune_data.cuts import define_cuts
+    from prune_data.skeleton import reconstruct
+
+    tree = labels != 255
+    skel = reconstruct(before.points_local[tree]).skeleton
+    cuts = define_cuts(skel, before.points_local[tree], labels[tree])
+    return (skel.xyz_m, skel.parent, skel.radius_m), [
+        {"position": c.position_m, "normal": c.normal, "radius": c.radius_m, "vertex": c.vertex, "source": c.source} for c in cuts]
+
+
 def pair_record(tree_id: str, before: PointCloud, after: PointCloud, result: LabelResult, config: LabelConfig,
                 *, meta: dict, sources: dict[str, str], truth: dict | None = None) -> TreeRecord:
-    """A dataset row from a labelled pair; truth geometry moves into the row's local frame."""
+    """A dataset row from a labelled pair, with its reconstructed skeleton and cuts; truth
+    geometry moves into the row's local frame."""
     origin = before.origin
     t = None
     if truth is not None:
@@ -98,11 +112,12 @@ def pair_record(tree_id: str, before: PointCloud, after: PointCloud, result: Lab
             t["cuts"] = [{**c, "position": c["position"] - origin} for c in truth["cuts_world"]]
         if len(t["label"]) != before.n_points:
             raise InputError(before.path, f"truth has {len(t['label'])} labels for {before.n_points} points")
+    skeleton, cuts = model_and_cuts(before, result.labels)
     return TreeRecord(
         tree_id=tree_id, origin=origin, before_xyz=before.points_local, before_label=result.labels,
         after_xyz=after.in_frame_of(before), T_before_after=result.T_before_after,
         registration_fitness=result.registration.fitness, registration_rmse=result.registration.rmse_m,
-        meta=meta, truth=t, label_config=config_to_dict(config), source_sha256=sources,
+        meta=meta, skeleton=skeleton, cuts=cuts, truth=t, label_config=config_to_dict(config), source_sha256=sources,
     )
 
 

@@ -96,7 +96,9 @@ def test_export_round_trip(pairs_dir, tmp_path):
     trees = pq.read_table(out / "trees.parquet").to_pandas()
     assert sorted(trees.tree_id) == ["model1", "tree0", "tree1", "tree2"]
     skel = pq.read_table(out / "skeletons.parquet").to_pandas()
-    assert set(skel.tree_id) == {"model1"} and len(skel) == 4
+    assert set(skel.tree_id) == {"model1", "tree0", "tree1", "tree2"} and (skel.tree_id == "model1").sum() == 4
+    cuts = pq.read_table(out / "cuts.parquet").to_pandas()
+    assert set(cuts.tree_id) <= {"tree0", "tree1", "tree2"} and (cuts.source == "refined").all()
     r = runner.invoke(app, ["dataset", "export", str(ds), "--out", str(out)])
     assert r.exit_code == 1 and "exists" in r.output
 
