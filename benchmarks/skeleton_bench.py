@@ -83,6 +83,8 @@ def evaluate_tree(tree_dir: Path) -> dict:
         ok = d.min(axis=1) < 0.05
         cosang = np.abs(np.einsum("ij,ij->i", np.array([c.normal for c in found])[ok], t_nrm[match[ok]]))
         rad = np.array([c.radius_m for c in found])[ok]
+        row[f"{method.value}_found"], row[f"{method.value}_found_ok"] = len(found), int(ok.sum())
+        row[f"{method.value}_true_ok"] = int((d.min(axis=0) < 0.05).sum())
         row.update({
             f"{method.value}_precision": float(ok.mean()),
             f"{method.value}_recall": float((d.min(axis=0) < 0.05).mean()),
@@ -184,8 +186,13 @@ def main() -> None:
         console.print(rt)
     console.print(f"machine: {machine()}")
     med = lambda k: float(np.nanmedian([r[k] for r in rows]))  # noqa: E731
+    tot = lambda k: sum(r.get(k, 0) for r in rows)  # noqa: E731
     headline = {
         "cut_recall": med("refined_recall"), "cut_precision": med("refined_precision"),
+        "cut_recall_pooled": tot("refined_true_ok") / max(tot("true_cuts"), 1),
+        "cut_precision_pooled": tot("refined_found_ok") / max(tot("refined_found"), 1),
+        "cut_recall_pooled_algorithm1": tot("algorithm1_true_ok") / max(tot("true_cuts"), 1),
+        "cut_precision_pooled_algorithm1": tot("algorithm1_found_ok") / max(tot("algorithm1_found"), 1),
         "cut_recall_algorithm1": med("algorithm1_recall"), "cut_precision_algorithm1": med("algorithm1_precision"),
         "cut_position_error_median_m": med("refined_pos_m"), "normal_error_median_deg": med("refined_normal_deg"),
         "radius_error_median": med("refined_radius_rel"), "completeness": med("completeness"),

@@ -9,10 +9,11 @@ Takes a :class:`~prune_data.treegraph.Skeleton` and labelled points (1 removed, 
     cut with t_c = the child vertex and v_c = child - parent.
 ``refined``
     from the points, not the skeleton: each connected piece of removed points (linked
-    within 4 point spacings, at least 20 points) is one removed branch, and its cut lies
-    where it meets the kept points: at the largest patch of contact (the ring around the
-    stub, not a brush past another branch), with the normal along the piece's principal
-    axis there and the radius as the points' median distance from that axis. A skeleton
+    within 4 point spacings, at least 20 points) holds one removed branch or a few that
+    touch; a cut lies at each large patch where it meets the kept points (at least half the
+    size of its largest: the ring around a stub, not a brush past another branch), with
+    the normal along the piece's principal axis there and the radius as the points'
+    median distance from that axis. A skeleton
     built from sparse points often joins a thin shoot to its parent centimetres from
     where it grows, which would move the cut there; the skeleton vertex just past each
     cut is still reported.
@@ -40,6 +41,9 @@ LINK_SPACINGS = 4.0
 CONTACT_SPACINGS = 3.0
 """Removed points this close (in spacings) to a kept point are where the piece was cut."""
 MIN_PIECE_POINTS = 20
+MIN_PATCH_POINTS = 5
+PATCH_SHARE = 0.5
+"""A contact patch at least this share of the piece's largest is a junction of its own."""
 """Smaller removed pieces are noise or fragments of a piece cut elsewhere."""
 
 
@@ -109,19 +113,22 @@ def _point_cuts(points: np.ndarray, labels: np.ndarray, *, source: str) -> list[
         touching = mine[gap[mine] < contact_m]
         if touching.size == 0:
             continue
-        # the junction is the largest patch of contact (a ring around the stub), not a brush past another branch
+        # a junction is a large patch of contact (a ring around the stub); a brush past another
+        # branch is a small one. Two removed branches that touch make one piece with two rings.
         patches = radius_components(points[removed[touching]], 2 * link)
-        biggest = touching[patches == np.argmax(np.bincount(patches))]
-        start = 0.5 * (points[removed[biggest]].mean(axis=0) + points[kept[near[biggest]]].mean(axis=0))
-        local = points[removed[mine]][np.linalg.norm(points[removed[mine]] - start, axis=1) < LOCAL_M]
-        if len(local) < 5:
-            continue
-        centred = local - local.mean(axis=0)
-        axis = np.linalg.svd(centred, full_matrices=False)[2][0]
-        if axis @ (local.mean(axis=0) - start) < 0:
-            axis = -axis
-        radial = np.linalg.norm(centred - np.outer(centred @ axis, axis), axis=1)
-        out.append(DefinedCut(start, axis, max(float(np.median(radial)), 0.001), -1, source))
+        sizes = np.bincount(patches)
+        for patch in np.flatnonzero(sizes >= max(MIN_PATCH_POINTS, PATCH_SHARE * sizes.max())):
+            ring = touching[patches == patch]
+            start = 0.5 * (points[removed[ring]].mean(axis=0) + points[kept[near[ring]]].mean(axis=0))
+            local = points[removed[mine]][np.linalg.norm(points[removed[mine]] - start, axis=1) < LOCAL_M]
+            if len(local) < 5:
+                continue
+            centred = local - local.mean(axis=0)
+            axis = np.linalg.svd(centred, full_matrices=False)[2][0]
+            if axis @ (local.mean(axis=0) - start) < 0:
+                axis = -axis
+            radial = np.linalg.norm(centred - np.outer(centred @ axis, axis), axis=1)
+            out.append(DefinedCut(start, axis, max(float(np.median(radial)), 0.001), -1, source))
     return out
 
 
