@@ -43,7 +43,7 @@ CONTACT_SPACINGS = 3.0
 MIN_PIECE_POINTS = 20
 MIN_PATCH_POINTS = 5
 PATCH_SHARE = 0.5
-"""A contact patch at least this share of the piece's largest is a junction of its own."""
+"""Besides the largest, a contact patch this share of it (and 5 points) is a junction of its own."""
 """Smaller removed pieces are noise or fragments of a piece cut elsewhere."""
 
 
@@ -117,7 +117,8 @@ def _point_cuts(points: np.ndarray, labels: np.ndarray, *, source: str) -> list[
         # branch is a small one. Two removed branches that touch make one piece with two rings.
         patches = radius_components(points[removed[touching]], 2 * link)
         sizes = np.bincount(patches)
-        for patch in np.flatnonzero(sizes >= max(MIN_PATCH_POINTS, PATCH_SHARE * sizes.max())):
+        big = (sizes >= max(MIN_PATCH_POINTS, PATCH_SHARE * sizes.max())) | (np.arange(len(sizes)) == np.argmax(sizes))
+        for patch in np.flatnonzero(big):
             ring = touching[patches == patch]
             start = 0.5 * (points[removed[ring]].mean(axis=0) + points[kept[near[ring]]].mean(axis=0))
             local = points[removed[mine]][np.linalg.norm(points[removed[mine]] - start, axis=1) < LOCAL_M]
