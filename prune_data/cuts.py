@@ -11,9 +11,10 @@ Takes a :class:`~prune_data.treegraph.Skeleton` and labelled points (1 removed, 
     from the points, not the skeleton: each connected piece of removed points (linked
     within 4 point spacings, at least 20 points) holds one removed branch or a few that
     touch; a cut lies at each large patch where it meets the kept points (at least half the
-    size of its largest: the ring around a stub, not a brush past another branch), with
-    the normal along the piece's principal axis there and the radius as the points'
-    median distance from that axis. A skeleton
+    size of its largest: the ring around a stub), unless removed points lie on both sides
+    of it (a brush past another branch, not the end of the piece), with the normal along
+    the piece's principal axis there and the radius as the points' median distance from
+    that axis. A skeleton
     built from sparse points often joins a thin shoot to its parent centimetres from
     where it grows, which would move the cut there; the skeleton vertex just past each
     cut is still reported.
@@ -41,6 +42,10 @@ LINK_SPACINGS = 4.0
 CONTACT_SPACINGS = 3.0
 """Removed points this close (in spacings) to a kept point are where the piece was cut."""
 MIN_PIECE_POINTS = 20
+BEHIND_M = 0.01
+MAX_BEHIND_SHARE = 0.25
+"""A contact with more than this share of the nearby removed points 1 cm behind it is a
+brush past another branch, not a cut (the largest contact stands if no other does)."""
 MIN_PATCH_POINTS = 5
 PATCH_SHARE = 0.5
 """Besides the largest, a contact patch this share of it (and 5 points) is a junction of its own."""
@@ -117,7 +122,9 @@ def _point_cuts(points: np.ndarray, labels: np.ndarray, *, source: str) -> list[
         # branch is a small one. Two removed branches that touch make one piece with two rings.
         patches = radius_components(points[removed[touching]], 2 * link)
         sizes = np.bincount(patches)
-        big = (sizes >= max(MIN_PATCH_POINTS, PATCH_SHARE * sizes.max())) | (np.arange(len(sizes)) == np.argmax(sizes))
+        largest = int(np.argmax(sizes))
+        big = (sizes >= max(MIN_PATCH_POINTS, PATCH_SHARE * sizes.max())) | (np.arange(len(sizes)) == largest)
+        piece_cuts = []
         for patch in np.flatnonzero(big):
             ring = touching[patches == patch]
             start = 0.5 * (points[removed[ring]].mean(axis=0) + points[kept[near[ring]]].mean(axis=0))
@@ -129,7 +136,11 @@ def _point_cuts(points: np.ndarray, labels: np.ndarray, *, source: str) -> list[
             if axis @ (local.mean(axis=0) - start) < 0:
                 axis = -axis
             radial = np.linalg.norm(centred - np.outer(centred @ axis, axis), axis=1)
-            out.append(DefinedCut(start, axis, max(float(np.median(radial)), 0.001), -1, source))
+            # a cut ends the removed piece: its points lie beyond the patch, not on both sides of it
+            behind = float(((local - start) @ axis < -BEHIND_M).mean())
+            piece_cuts.append((behind, patch == largest, DefinedCut(start, axis, max(float(np.median(radial)), 0.001), -1, source)))
+        ends = [c for behind, _, c in piece_cuts if behind <= MAX_BEHIND_SHARE]
+        out.extend(ends if ends else [c for _, is_largest, c in piece_cuts if is_largest])
     return out
 
 
