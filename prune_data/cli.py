@@ -20,11 +20,11 @@ from typing import Optional
 
 import numpy as np
 import typer
-from rich.console import Console
 from rich.table import Table
 
 from prune_data import __version__
 from prune_data.change import ChangeMethod
+from prune_data.cli_console import err, fail, out
 from prune_data.config import load_config
 from prune_data.errors import ConfigError, PruneDataError
 from prune_data.label import LabelConfig, LabelResult, label_files, read_pair, sidecar_path
@@ -37,15 +37,7 @@ app = typer.Typer(
     rich_markup_mode="markdown",
     pretty_exceptions_enable=False,
 )
-err = Console(stderr=True)
-out = Console()
 _D = LabelConfig()
-
-
-def fail(exc: Exception) -> None:
-    """Print one red line and exit 1."""
-    err.print(f"[bold red]error:[/] {exc}", highlight=False, soft_wrap=True)
-    raise typer.Exit(1)
 
 
 def _version(value: bool) -> None:
@@ -317,7 +309,8 @@ def synth(
 
 def _is_cylinder_model(path: Path) -> bool:
     """A QSM text starts with a cylinder count alone on its line; a TreeQSM table with a 'radius' header."""
-    first = path.read_text(errors="replace").lstrip().split("\n", 1)[0].replace(",", " ").split()
+    with open(path, errors="replace") as fh:
+        first = next((ln for ln in fh if ln.strip()), "").replace(",", " ").split()
     return (len(first) == 1 and first[0].replace(".", "", 1).isdigit()) or "radius" in [w.lower() for w in first]
 
 

@@ -15,20 +15,13 @@ from pathlib import Path
 from typing import Optional
 
 import typer
-from rich.console import Console
 from rich.table import Table
 
+from prune_data.cli_console import err, fail, out
 from prune_data.errors import PruneDataError
 
 dataset_app = typer.Typer(help="Versioned tree datasets (Lance): build, log, tag, show, diff, export, verify.",
                           no_args_is_help=True, rich_markup_mode="markdown")
-out = Console()
-err = Console(stderr=True)
-
-
-def _fail(exc: Exception) -> None:
-    err.print(f"[bold red]error:[/] {exc}", highlight=False, soft_wrap=True)
-    raise typer.Exit(1)
 
 
 def _meta(structure, variety, site, row, source) -> dict:
@@ -58,7 +51,7 @@ def build(
             version, skipped = build_dataset(src_dir, out_path, cfg, overwrite=overwrite, skip_failed=skip_failed,
                                              progress=lambda tid: bar.update(task, advance=1, description=tid))
     except PruneDataError as exc:
-        _fail(exc)
+        fail(exc)
     for s in skipped:
         err.print(f"[yellow]skipped[/] {s}")
     out.print(f"{out_path}: version {version}, {n - len(skipped)} trees")
@@ -72,7 +65,7 @@ def log(path: Path = typer.Argument(..., help="The dataset.")) -> None:
     try:
         entries = dataset_log(path)
     except PruneDataError as exc:
-        _fail(exc)
+        fail(exc)
     t = Table(title=str(path))
     for c in ("version", "time (UTC)", "rows", "tags", "message", "tool"):
         t.add_column(c)
@@ -93,7 +86,7 @@ def tag_cmd(
     try:
         v = tag(path, name, version)
     except PruneDataError as exc:
-        _fail(exc)
+        fail(exc)
     out.print(f"{path}: tagged version {v} as {name}")
 
 
@@ -105,7 +98,7 @@ def show(ref: str = typer.Argument(..., help="PATH, PATH@VERSION or PATH@TAG."))
     try:
         rows = summary(ref).to_pylist()
     except PruneDataError as exc:
-        _fail(exc)
+        fail(exc)
     t = Table(title=f"{ref}: {len(rows)} trees, {sum(r['n_before'] or 0 for r in rows):,} before points")
     for c in ("tree", "structure", "variety", "source", "before points", "after points", "cuts", "fitness"):
         t.add_column(c, justify="right")
@@ -124,7 +117,7 @@ def diff(ref_a: str = typer.Argument(..., help="PATH@A."), ref_b: str = typer.Ar
     try:
         d = dataset_diff(ref_a, ref_b)
     except PruneDataError as exc:
-        _fail(exc)
+        fail(exc)
     out.print(f"added ({len(d['added'])}): {', '.join(d['added']) or '-'}")
     out.print(f"removed ({len(d['removed'])}): {', '.join(d['removed']) or '-'}")
     out.print(f"changed ({len(d['changed'])}):" + ("" if d["changed"] else " -"))
@@ -145,7 +138,7 @@ def export(
         with err.status("exporting"):
             counts = export_dataset(ref, out_dir, overwrite=overwrite)
     except PruneDataError as exc:
-        _fail(exc)
+        fail(exc)
     out.print(f"{out_dir}: {counts['trees']} trees, {counts['skeleton_vertices']:,} skeleton vertices, {counts['cuts']} cuts")
 
 
@@ -158,7 +151,7 @@ def verify(ref: str = typer.Argument(..., help="PATH, PATH@VERSION or PATH@TAG."
         with err.status("verifying"):
             n, problems = dataset_verify(ref)
     except PruneDataError as exc:
-        _fail(exc)
+        fail(exc)
     for p in problems:
         err.print(f"[red]{p}[/]")
     if problems:
@@ -193,7 +186,7 @@ def add_annotated(
                                cut_values=tuple(cut_value) if cut_value else None)
         version = _write_one(dataset, rec, f"add annotated {tree_id} from {cloud.name}")
     except PruneDataError as exc:
-        _fail(exc)
+        fail(exc)
     out.print(f"{dataset}: {tree_id} ({int(rec.before_label.sum()):,} of {len(rec.before_label):,} points to cut) as version {version}")
 
 
@@ -212,7 +205,7 @@ def import_model(
         rec = model_record(model, tree_id, meta=_meta(structure, variety, site, row, None))
         version = _write_one(dataset, rec, f"import model {tree_id} from {model.name}")
     except PruneDataError as exc:
-        _fail(exc)
+        fail(exc)
     out.print(f"{dataset}: {tree_id} ({len(rec.skeleton[0]):,} skeleton vertices) as version {version}")
 
 

@@ -74,6 +74,18 @@ def skeleton_mesh(skel: Skeleton, *, sides: int = 10, keep: np.ndarray | None = 
     return TriMesh(verts, tris, np.repeat(v, 4 * sides))
 
 
+def sample_surface(mesh: TriMesh, n: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """``n`` points spread uniformly over the mesh's area; returns (n, 3) points and the triangle of each."""
+    tri = mesh.vertices[mesh.triangles]
+    area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+    pick = rng.choice(len(tri), n, p=area / area.sum())
+    u, v = rng.random((2, n))
+    flip = u + v > 1
+    u[flip], v[flip] = 1 - u[flip], 1 - v[flip]
+    t = tri[pick]
+    return t[:, 0] + u[:, None] * (t[:, 1] - t[:, 0]) + v[:, None] * (t[:, 2] - t[:, 0]), pick
+
+
 def merge(meshes: list[TriMesh]) -> TriMesh:
     offsets = np.cumsum([0] + [len(m.vertices) for m in meshes[:-1]])
     return TriMesh(

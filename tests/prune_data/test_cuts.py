@@ -3,7 +3,7 @@ import pytest
 
 from prune_data.cuts import CutMethod, define_cuts, vertex_labels
 from prune_data.errors import InputError
-from prune_data.synth.mesh import skeleton_mesh
+from prune_data.synth.mesh import sample_surface, skeleton_mesh
 from prune_data.synth.orchard import SynthConfig, _grow
 from prune_data.treegraph import Skeleton
 
@@ -11,15 +11,8 @@ from prune_data.treegraph import Skeleton
 def _labelled_surface(grown, rng, n=80000):
     """Points on the true mesh, labelled by whether their edge is removed."""
     mesh = skeleton_mesh(grown.skeleton)
-    tri = mesh.vertices[mesh.triangles]
-    area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
-    pick = rng.choice(len(tri), n, p=area / area.sum())
-    u, v = rng.random((2, n))
-    flip = u + v > 1
-    u[flip], v[flip] = 1 - u[flip], 1 - v[flip]
-    t = tri[pick]
-    pts = t[:, 0] + u[:, None] * (t[:, 1] - t[:, 0]) + v[:, None] * (t[:, 2] - t[:, 0])
-    return pts, grown.removed[mesh.edge[pick]].astype(np.uint8)
+    pts, tri = sample_surface(mesh, n, rng)
+    return pts, grown.removed[mesh.edge[tri]].astype(np.uint8)
 
 
 def test_algorithm1_on_a_chain():

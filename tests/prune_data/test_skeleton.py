@@ -4,21 +4,14 @@ from scipy.spatial import cKDTree
 
 from prune_data.errors import InputError
 from prune_data.skeleton import ReconstructConfig, cylinder_distance, reconstruct
-from prune_data.synth.mesh import skeleton_mesh
+from prune_data.synth.mesh import sample_surface, skeleton_mesh
 from prune_data.synth.tree import VARIETIES, make_tree
 
 
 def _surface_points(skel, rng, n=60000):
     """Points on the tree's cylinder mesh, area-weighted, with 1 mm noise."""
-    mesh = skeleton_mesh(skel)
-    tri = mesh.vertices[mesh.triangles]
-    area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
-    pick = rng.choice(len(tri), n, p=area / area.sum())
-    u, v = rng.random((2, n))
-    flip = u + v > 1
-    u[flip], v[flip] = 1 - u[flip], 1 - v[flip]
-    t = tri[pick]
-    return t[:, 0] + u[:, None] * (t[:, 1] - t[:, 0]) + v[:, None] * (t[:, 2] - t[:, 0]) + rng.normal(0, 0.001, (n, 3))
+    pts, _ = sample_surface(skeleton_mesh(skel), n, rng)
+    return pts + rng.normal(0, 0.001, (n, 3))
 
 
 def test_reconstruction_follows_a_true_tree():
