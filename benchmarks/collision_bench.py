@@ -1,0 +1,138 @@
+"""Collision-checking benchmark: the sphere checker against PyBullet on real orchard tree models.
+
+Each cylinder model in ``qsm_models/`` (CearLab, real trees) stands at the origin; the robot takes
+the 8 base poses of DESIGN.md in front of it. For every (tree, base) the same random
+configurations (uniform within the joint limits) go through our checker (single core, several
+repeats, median) and through PyBullet (``performCollisionDetection`` + ``getContactPoints`` on the
+real collision meshes, the tree as convex round cones). Motions: from a valid configuration
+towards a random one, 1 rad long, checked at 32 states per radian.
+
+Reported: microseconds per configuration check and per motion, the ratio of PyBullet's time to
+ours on the same configurations, PyBullet collisions our checker misses (must be zero) and how
+conservative it is (the share of our collisions that PyBullet finds free).
+
+Usage::
+
+    python benchmarks/collision_bench.py [--quick] --data ../shared/data
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+from rich.console import Console
+from rich.table import Table
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from benchmarks._common import machine  # noqa: E402
+
+
+def _median_us(fn, n_items: int, repeats: int) -> float:
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times) / n_items * 1e6
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--data", type=Path, required=True, help="the shared data folder (holds qsm_models/)")
+    ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--seed", type=int, default=0)
+    args = ap.parse_args()
+
+    from prune_data.dataset_io import read_cylinders
+    from prune_eval.collision import CollisionChecker, World
+    from prune_eval.poses import base_poses
+    from prune_eval.robot import fk_batch, load_robot
+    from prune_eval.scene import Scene
+
+    models = sorted((args.data / "qsm_models").glob("*.txt"))
+    if not models:
+        sys.exit(f"no cylinder models in {args.data / 'qsm_models'}")
+    if args.quick:
+        models = [m for m in models if m.stem == "Apple_11_10_13"] or models[:1]
+    n_cfg = 2000 if args.quick else 20000
+    n_pb = 300 if args.quick else 1500
+    n_edges = 300 if args.quick else 2000
+    repeats = 3 if args.quick else 7
+    bases_used = (0, 5) if args.quick else tuple(range(8))
+    robot = load_robot()
+    rng = np.random.default_rng(args.seed)
+    rows, us_cfg, us_edge, us_fk, ratios = [], [], [], [], []
+    missed = ours_hits = pb_hits = conservative = 0
+    console = Console(stderr=True)
+    for path in models:
+        start, axis, radius, _ = read_cylinders(path)
+        world = World.from_cylinders(start, axis, radius)
+        lo, hi = world.aabb_m
+        for b in bases_used:
+            T_world_base = base_poses(lo, hi)[b]
+            checker = CollisionChecker(world, T_world_base)
+            q = robot.sample(n_cfg, rng)
+            checker.valid(q[:2])
+            valid = checker.valid(q)
+            t_cfg = _median_us(lambda: checker.valid(q), n_cfg, repeats)
+            base34 = np.ascontiguousarray(T_world_base[:3])
+            t_fk = _median_us(lambda: fk_batch(q, base34, robot.step_origin, robot.step_joint), n_cfg, repeats)
+            q_from = q[valid][:n_edges]
+            q_dir = robot.sample(len(q_from), rng) - q_from
+            q_to = q_from + q_dir / np.linalg.norm(q_dir, axis=1, keepdims=True)
+            q_to = np.clip(q_to, robot.q_lower_rad, robot.q_upper_rad)
+            t_edge = _median_us(lambda: checker.valid_motions(q_from, q_to), len(q_from), repeats)
+            edge_ok = checker.valid_motions(q_from, q_to)
+            sub = q[:n_pb]
+            with Scene(world, T_world_base) as scene:
+                t0 = time.perf_counter()
+                pb_coll = scene.in_collision_batch(sub)
+                t_pb = (time.perf_counter() - t0) / len(sub) * 1e6
+            ours_coll = ~valid[:n_pb]
+            m = int((pb_coll & ~ours_coll).sum())
+            missed += m
+            ours_hits += int(ours_coll.sum())
+            pb_hits += int(pb_coll.sum())
+            conservative += int((ours_coll & ~pb_coll).sum())
+            us_cfg.append(t_cfg)
+            us_edge.append(t_edge)
+            us_fk.append(t_fk)
+            ratios.append(t_pb / t_cfg)
+            rows.append((path.stem, b, len(world.capsules), t_cfg, t_fk, t_edge, float(edge_ok.mean()), t_pb,
+                         t_pb / t_cfg, float(pb_coll.mean()), float(ours_coll.mean()), m))
+            console.print(f"{path.stem} base {b}: {t_cfg:.2f} us/config, pybullet {t_pb:.0f} us, missed {m}")
+
+    table = Table(title="Collision checking: sphere checker vs PyBullet (same configurations, one core)")
+    for col in ("tree", "base", "capsules", "us/config", "us FK only", "us/motion (1 rad)", "motions free",
+                "PyBullet us", "ratio", "PyBullet hit", "ours hit", "missed"):
+        table.add_column(col, justify="right")
+    for r in rows:
+        table.add_row(r[0], str(r[1]), str(r[2]), f"{r[3]:.2f}", f"{r[4]:.2f}", f"{r[5]:.1f}", f"{r[6]:.2f}",
+                      f"{r[7]:.0f}", f"{r[8]:.0f}", f"{r[9]:.3f}", f"{r[10]:.3f}", str(r[11]))
+    Console().print(table)
+    result = {
+        "us_per_config": round(statistics.median(us_cfg), 3),
+        "us_per_config_fk_only": round(statistics.median(us_fk), 3),
+        "us_per_edge": round(statistics.median(us_edge), 2),
+        "states_per_edge": 32,
+        "ratio_to_pybullet": round(statistics.median(ratios), 1),
+        "pybullet_collisions_missed": missed,
+        "pybullet_collisions": pb_hits,
+        "conservative_share": round(conservative / max(ours_hits, 1), 3),
+        "trees": len(models),
+        "bases": len(bases_used),
+        "machine": machine(),
+        "quick": args.quick,
+    }
+    print(json.dumps(result))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,538 @@
+"""Vectorized collision checking of the Panda with pruner against a tree, the ground and the stand.
+
+Takes the robot's spheres (``spheres``), a world of tapered capsules (one per skeleton edge or
+model cylinder, plus leftover points as small spheres), the ground height and the stand under the
+base, and the base pose; gives a validity mask for a batch of configurations and for motions
+between configurations, checked at a fixed resolution in a raked (bisection) order so that a
+collision in the middle of a motion is found after few states. All kernels are compiled with
+numba and run without Python per configuration, so the planners call them from their own
+compiled loops (``checker.kernel``).
+
+The broad phase: one bounding sphere per link against a grid over the tree that stores, per cell,
+a lower bound of the distance from the cell centre to the nearest capsule and the capsules close
+enough to matter; the narrow phase: the exact distance from a sphere centre to a round cone
+(the convex hull of a capsule's two end spheres).
+
+Usage::
+
+    world = World.from_skeleton(skel, ground_z_m=0.0)
+    checker = CollisionChecker(world, T_world_base)
+    ok = checker.valid(q_rad)                          # (N,) bool
+    ok_edge = checker.valid_motion(q_a, q_b)           # bool, 32 states per radian by default
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+
+from prune_eval.errors import PruneEvalError
+from prune_eval.robot import FRAME_NAMES, Robot, frames_into, load_robot
+from prune_eval.spheres import SphereModel, load_spheres
+
+STATES_PER_RAD = 32.0
+GRID_CELL_M = 0.04
+CLUSTER_SIZE = 5
+DIST_QUANTUM_M = 0.002
+STAND_HALF_WIDTH_M = 0.12
+FIRST_FRAME_VS_GROUND = 1
+FIRST_FRAME_VS_STAND = 2
+
+
+@dataclass(frozen=True)
+class World:
+    """Obstacles in the world frame.
+
+    Attributes
+    ----------
+    capsules : (M, 8) float64
+        ``x0 y0 z0 x1 y1 z1 r0 r1``: a round cone from end 0 to end 1, radii at each end, metres.
+    ground_z_m : float
+        Height of the ground plane.
+    """
+
+    capsules: np.ndarray
+    ground_z_m: float = 0.0
+
+    def __post_init__(self) -> None:
+        caps = np.asarray(self.capsules, dtype=np.float64).reshape(-1, 8)
+        if not np.isfinite(caps).all():
+            raise PruneEvalError("the tree's capsules hold NaN or infinite values")
+        if (caps[:, 6:] < 0).any():
+            raise PruneEvalError("the tree's capsules have negative radii")
+        object.__setattr__(self, "capsules", np.ascontiguousarray(caps))
+
+    @classmethod
+    def from_skeleton(cls, skeleton, *, ground_z_m: float = 0.0, leftover_points_m: np.ndarray | None = None,
+                      leftover_radius_m: float = 0.01) -> World:
+        """One capsule per edge (child to parent) of a ``prune_data.treegraph.Skeleton``."""
+        child = np.flatnonzero(skeleton.parent >= 0)
+        par = skeleton.parent[child]
+        caps = np.column_stack([skeleton.xyz_m[child], skeleton.xyz_m[par],
+                                skeleton.radius_m[child], skeleton.radius_m[par]])
+        return cls(_with_points(caps, leftover_points_m, leftover_radius_m), ground_z_m)
+
+    @classmethod
+    def from_cylinders(cls, start_m: np.ndarray, axis_m: np.ndarray, radius_m: np.ndarray, *,
+                       ground_z_m: float = 0.0) -> World:
+        """One capsule per cylinder of a QSM model (start, axis with the length, radius)."""
+        caps = np.column_stack([start_m, start_m + axis_m, radius_m, radius_m])
+        return cls(caps, ground_z_m)
+
+    def transformed(self, T_new_old: np.ndarray) -> World:
+        """The same obstacles moved by a rigid transform (the ground height is kept)."""
+        c = self.capsules.copy()
+        for k in (0, 3):
+            c[:, k:k + 3] = c[:, k:k + 3] @ T_new_old[:3, :3].T + T_new_old[:3, 3]
+        return World(c, self.ground_z_m)
+
+    def without(self, drop: np.ndarray) -> World:
+        """The world less the capsules where ``drop`` is True (e.g. the target branch at a cut)."""
+        return World(self.capsules[~np.asarray(drop, bool)], self.ground_z_m)
+
+    def near(self, point_m: np.ndarray, within_m: float) -> np.ndarray:
+        """(M,) bool: capsules whose surface comes within ``within_m`` of a point."""
+        p = np.asarray(point_m, dtype=np.float64)
+        return np.array([capsule_distance(p[0], p[1], p[2], self.capsules, k) < within_m
+                         for k in range(len(self.capsules))], dtype=bool)
+
+    @property
+    def aabb_m(self) -> tuple[np.ndarray, np.ndarray]:
+        """Axis-aligned bounds of the capsules, radii included."""
+        c = self.capsules
+        r = np.maximum(c[:, 6], c[:, 7])[:, None]
+        lo = np.minimum(c[:, :3], c[:, 3:6]) - r
+        hi = np.maximum(c[:, :3], c[:, 3:6]) + r
+        return lo.min(0), hi.max(0)
+
+
+def _with_points(caps: np.ndarray, points: np.ndarray | None, radius_m: float) -> np.ndarray:
+    if points is None or len(points) == 0:
+        return caps
+    p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    return np.vstack([caps, np.column_stack([p, p, np.full(len(p), radius_m), np.full(len(p), radius_m)])])
+
+
+@njit(cache=True, fastmath=True)
+def capsule_distance(px, py, pz, caps, k):
+    """Signed distance from a point to the surface of round cone k (negative inside)."""
+    ax, ay, az = caps[k, 0], caps[k, 1], caps[k, 2]
+    ex, ey, ez = caps[k, 3] - ax, caps[k, 4] - ay, caps[k, 5] - az
+    r0, r1 = caps[k, 6], caps[k, 7]
+    wx, wy, wz = px - ax, py - ay, pz - az
+    L2 = ex * ex + ey * ey + ez * ez
+    dr = r1 - r0
+    if L2 < 1e-18 or L2 <= dr * dr:
+        d0 = np.sqrt(wx * wx + wy * wy + wz * wz) - r0
+        vx, vy, vz = px - caps[k, 3], py - caps[k, 4], pz - caps[k, 5]
+        d1 = np.sqrt(vx * vx + vy * vy + vz * vz) - r1
+        return min(d0, d1)
+    t0 = (wx * ex + wy * ey + wz * ez) / L2
+    hx, hy, hz = wx - t0 * ex, wy - t0 * ey, wz - t0 * ez
+    h = np.sqrt(hx * hx + hy * hy + hz * hz)
+    L = np.sqrt(L2)
+    # the distance to the axis point at t minus the radius there is convex in t: its minimum is
+    # where the slope of the distance equals the slope of the radius, clamped to the segment
+    t = t0 + dr * h / (L * np.sqrt(L2 - dr * dr))
+    t = min(max(t, 0.0), 1.0)
+    s = t - t0
+    return np.sqrt(L2 * s * s + h * h) - (r0 + dr * t)
+
+
+@njit(cache=True)
+def build_grid(caps, lo, cell_m, dims, reach_m, dist_cap_m):
+    """Per cell: the distance from its centre to the capsules (capped at ``dist_cap_m``), and the
+    capsules within ``reach_m``.
+
+    ``reach_m`` = half the cell diagonal + the largest robot sphere radius: any capsule that a
+    sphere centred in the cell can touch is listed. ``dist_cap_m`` >= ``reach_m`` lets the largest
+    link bounding sphere be cleared by one look-up.
+    """
+    nx, ny, nz = dims[0], dims[1], dims[2]
+    ncell = nx * ny * nz
+    dist = np.full(ncell, dist_cap_m)
+    counts = np.zeros(ncell + 1, np.int64)
+    for pass_ in range(2):
+        if pass_ == 1:
+            for c in range(ncell):
+                counts[c + 1] += counts[c]
+            items = np.empty(counts[ncell], np.int32)
+            fill = counts[:ncell].copy()
+        for k in range(caps.shape[0]):
+            rk = max(caps[k, 6], caps[k, 7]) + (reach_m if pass_ == 1 else dist_cap_m)
+            i0 = np.empty(3, np.int64)
+            i1 = np.empty(3, np.int64)
+            for a in range(3):
+                mn = min(caps[k, a], caps[k, 3 + a]) - rk
+                mx = max(caps[k, a], caps[k, 3 + a]) + rk
+                i0[a] = max(int(np.floor((mn - lo[a]) / cell_m)), 0)
+                i1[a] = min(int(np.floor((mx - lo[a]) / cell_m)), dims[a] - 1)
+            for ix in range(i0[0], i1[0] + 1):
+                cx = lo[0] + (ix + 0.5) * cell_m
+                for iy in range(i0[1], i1[1] + 1):
+                    cy = lo[1] + (iy + 0.5) * cell_m
+                    for iz in range(i0[2], i1[2] + 1):
+                        cz = lo[2] + (iz + 0.5) * cell_m
+                        d = capsule_distance(cx, cy, cz, caps, k)
+                        cell = (ix * ny + iy) * nz + iz
+                        if pass_ == 0 and d < dist[cell]:
+                            dist[cell] = d
+                        if d <= reach_m:
+                            if pass_ == 0:
+                                counts[cell + 1] += 1
+                            else:
+                                items[fill[cell]] = k
+                                fill[cell] += 1
+    return dist, counts, items
+
+
+@njit(cache=True, fastmath=True)
+def _tree_lower_bound(x, y, z, tree_box, grid_lo, inv_cell, dims, cell_dist_q, half_diag):
+    """A lower bound of the distance from a point to every capsule.
+
+    Outside the capsules' bounding box the distance to the box is one, with no memory access;
+    inside it, the grid cell's quantized distance (``DIST_QUANTUM_M`` steps, rounded down).
+    """
+    d_box = _box_distance(x, y, z, tree_box)
+    if d_box > 0.0:
+        return d_box
+    ix = int((x - grid_lo[0]) * inv_cell)
+    iy = int((y - grid_lo[1]) * inv_cell)
+    iz = int((z - grid_lo[2]) * inv_cell)
+    return cell_dist_q[(ix * dims[1] + iy) * dims[2] + iz] * DIST_QUANTUM_M - half_diag
+
+
+@njit(cache=True, fastmath=True)
+def _sphere_hits_tree(x, y, z, r, caps, tree_box, grid_lo, inv_cell, dims, cell_dist_q, cell_start, cell_items,
+                      half_diag):
+    if _box_distance(x, y, z, tree_box) >= r:
+        return False
+    ix = int((x - grid_lo[0]) * inv_cell)
+    iy = int((y - grid_lo[1]) * inv_cell)
+    iz = int((z - grid_lo[2]) * inv_cell)
+    cell = (ix * dims[1] + iy) * dims[2] + iz
+    if cell_dist_q[cell] * DIST_QUANTUM_M - half_diag > r:
+        return False
+    for j in range(cell_start[cell], cell_start[cell + 1]):
+        if capsule_distance(x, y, z, caps, cell_items[j]) < r:
+            return True
+    return False
+
+
+@njit(cache=True, fastmath=True)
+def _box_distance(x, y, z, box):
+    dx = max(box[0] - x, 0.0, x - box[3])
+    dy = max(box[1] - y, 0.0, y - box[4])
+    dz = max(box[2] - z, 0.0, z - box[5])
+    return np.sqrt(dx * dx + dy * dy + dz * dz)
+
+
+@njit(cache=True, fastmath=True)
+def _place_spheres(frames, f, sph_c, s0, s1, world_c):
+    """World centres of spheres s0:s1 of frame f (indexing ``frames`` directly: no array views)."""
+    for s in range(s0, s1):
+        cx, cy, cz = sph_c[s, 0], sph_c[s, 1], sph_c[s, 2]
+        for i in range(3):
+            world_c[s, i] = frames[f, i, 0] * cx + frames[f, i, 1] * cy + frames[f, i, 2] * cz + frames[f, i, 3]
+
+
+@njit(cache=True, fastmath=True, inline="always")
+def config_valid(q, K):
+    """True when configuration q is inside the joint limits and touches nothing.
+
+    Frames are placed from the base outwards and each link is tested against the world as soon as
+    it is placed, so a collision near the base ends the test early; a link's spheres are placed
+    only when its bounding sphere is near something.
+    """
+    (q_lo, q_hi, base34, step_origin, step_joint, sph_c, sph_r, frame_start, bs_c, bs_r, self_pairs,
+     cl_c, cl_r, cl_start, frame_cl_start,
+     caps, tree_box, grid_lo, inv_cell, dims, cell_dist_q, cell_start, cell_items, half_diag,
+     ground_z, stand, frames, world_c, bs_w, placed, cl_w) = K
+    for j in range(q.shape[0]):
+        if q[j] < q_lo[j] or q[j] > q_hi[j]:
+            return False
+    frames_into(q, base34, step_origin, step_joint, frames)
+    nf = frame_start.shape[0] - 1
+    has_stand = stand[5] > stand[2]
+    has_tree = caps.shape[0] > 0
+    for f in range(nf):
+        if frame_start[f + 1] == frame_start[f]:
+            continue
+        bx = frames[f, 0, 0] * bs_c[f, 0] + frames[f, 0, 1] * bs_c[f, 1] + frames[f, 0, 2] * bs_c[f, 2] + frames[f, 0, 3]
+        by = frames[f, 1, 0] * bs_c[f, 0] + frames[f, 1, 1] * bs_c[f, 1] + frames[f, 1, 2] * bs_c[f, 2] + frames[f, 1, 3]
+        bz = frames[f, 2, 0] * bs_c[f, 0] + frames[f, 2, 1] * bs_c[f, 1] + frames[f, 2, 2] * bs_c[f, 2] + frames[f, 2, 3]
+        bs_w[f, 0], bs_w[f, 1], bs_w[f, 2] = bx, by, bz
+        br = bs_r[f]
+        near_ground = f >= FIRST_FRAME_VS_GROUND and bz - br < ground_z
+        near_stand = f >= FIRST_FRAME_VS_STAND and has_stand and _box_distance(bx, by, bz, stand) < br
+        near_tree = has_tree and _tree_lower_bound(bx, by, bz, tree_box, grid_lo, inv_cell, dims, cell_dist_q, half_diag) < br
+        if not (near_ground or near_stand or near_tree):
+            continue
+        # second level: clusters of a few spheres each, then the spheres of the clusters that are near
+        for c in range(frame_cl_start[f], frame_cl_start[f + 1]):
+            cx = frames[f, 0, 0] * cl_c[c, 0] + frames[f, 0, 1] * cl_c[c, 1] + frames[f, 0, 2] * cl_c[c, 2] + frames[f, 0, 3]
+            cy = frames[f, 1, 0] * cl_c[c, 0] + frames[f, 1, 1] * cl_c[c, 1] + frames[f, 1, 2] * cl_c[c, 2] + frames[f, 1, 3]
+            cz = frames[f, 2, 0] * cl_c[c, 0] + frames[f, 2, 1] * cl_c[c, 1] + frames[f, 2, 2] * cl_c[c, 2] + frames[f, 2, 3]
+            cr = cl_r[c]
+            g = near_ground and cz - cr < ground_z
+            st = near_stand and _box_distance(cx, cy, cz, stand) < cr
+            tr = near_tree and _tree_lower_bound(cx, cy, cz, tree_box, grid_lo, inv_cell, dims, cell_dist_q, half_diag) < cr
+            if not (g or st or tr):
+                continue
+            _place_spheres(frames, f, sph_c, cl_start[c], cl_start[c + 1], world_c)
+            for s in range(cl_start[c], cl_start[c + 1]):
+                x, y, z, r = world_c[s, 0], world_c[s, 1], world_c[s, 2], sph_r[s]
+                if g and z - r < ground_z:
+                    return False
+                if st and _box_distance(x, y, z, stand) < r:
+                    return False
+                if tr and _sphere_hits_tree(x, y, z, r, caps, tree_box, grid_lo, inv_cell, dims, cell_dist_q,
+                                            cell_start, cell_items, half_diag):
+                    return False
+    for f in range(nf):
+        placed[f] = False
+    for p in range(self_pairs.shape[0]):
+        a, b = self_pairs[p, 0], self_pairs[p, 1]
+        dx = bs_w[a, 0] - bs_w[b, 0]
+        dy = bs_w[a, 1] - bs_w[b, 1]
+        dz = bs_w[a, 2] - bs_w[b, 2]
+        rr = bs_r[a] + bs_r[b]
+        if dx * dx + dy * dy + dz * dz >= rr * rr:
+            continue
+        if not placed[a]:
+            _place_spheres(frames, a, cl_c, frame_cl_start[a], frame_cl_start[a + 1], cl_w)
+            _place_spheres(frames, a, sph_c, frame_start[a], frame_start[a + 1], world_c)
+            placed[a] = True
+        if not placed[b]:
+            _place_spheres(frames, b, cl_c, frame_cl_start[b], frame_cl_start[b + 1], cl_w)
+            _place_spheres(frames, b, sph_c, frame_start[b], frame_start[b + 1], world_c)
+            placed[b] = True
+        for ca in range(frame_cl_start[a], frame_cl_start[a + 1]):
+            dx = cl_w[ca, 0] - bs_w[b, 0]
+            dy = cl_w[ca, 1] - bs_w[b, 1]
+            dz = cl_w[ca, 2] - bs_w[b, 2]
+            rb = cl_r[ca] + bs_r[b]
+            if dx * dx + dy * dy + dz * dz >= rb * rb:
+                continue
+            for cb in range(frame_cl_start[b], frame_cl_start[b + 1]):
+                dx = cl_w[ca, 0] - cl_w[cb, 0]
+                dy = cl_w[ca, 1] - cl_w[cb, 1]
+                dz = cl_w[ca, 2] - cl_w[cb, 2]
+                rc = cl_r[ca] + cl_r[cb]
+                if dx * dx + dy * dy + dz * dz >= rc * rc:
+                    continue
+                for i in range(cl_start[ca], cl_start[ca + 1]):
+                    for j in range(cl_start[cb], cl_start[cb + 1]):
+                        dx = world_c[i, 0] - world_c[j, 0]
+                        dy = world_c[i, 1] - world_c[j, 1]
+                        dz = world_c[i, 2] - world_c[j, 2]
+                        rs = sph_r[i] + sph_r[j]
+                        if dx * dx + dy * dy + dz * dz < rs * rs:
+                            return False
+    return True
+
+
+@njit(cache=True)
+def configs_valid(qs, K):
+    out = np.empty(qs.shape[0], np.bool_)
+    for n in range(qs.shape[0]):
+        out[n] = config_valid(qs[n], K)
+    return out
+
+
+@njit(cache=True, fastmath=True)
+def motion_valid(q0, q1, states_per_rad, K):
+    """True when every interpolated state from q0 (assumed valid) to q1 (included) is valid.
+
+    States are ``ceil(|q1 - q0| * states_per_rad)`` equal steps; they are visited in bisection
+    order (every state i = s * odd for the largest power of two s dividing i), coarse first.
+    """
+    d = 0.0
+    for j in range(q0.shape[0]):
+        d += (q1[j] - q0[j]) ** 2
+    n = max(int(np.ceil(np.sqrt(d) * states_per_rad)), 1)
+    if not config_valid(q1, K):
+        return False
+    q = np.empty(q0.shape[0])
+    stride = 1
+    while stride * 2 <= n:
+        stride *= 2
+    while stride >= 1:
+        i = stride
+        while i < n:
+            t = i / n
+            for j in range(q0.shape[0]):
+                q[j] = q0[j] + t * (q1[j] - q0[j])
+            if not config_valid(q, K):
+                return False
+            i += 2 * stride
+        stride //= 2
+    return True
+
+
+@njit(cache=True)
+def motions_valid(q0s, q1s, states_per_rad, K):
+    out = np.empty(q0s.shape[0], np.bool_)
+    for n in range(q0s.shape[0]):
+        out[n] = motion_valid(q0s[n], q1s[n], states_per_rad, K)
+    return out
+
+
+@njit(cache=True)
+def _tools_free(T_world_tool, s0, s1, K):
+    """(P,) bool: the spheres s0:s1 (the pruner's) at each (3, 4) pose touch no tree capsule."""
+    (q_lo, q_hi, base34, step_origin, step_joint, sph_c, sph_r, frame_start, bs_c, bs_r, self_pairs,
+     cl_c, cl_r, cl_start, frame_cl_start,
+     caps, tree_box, grid_lo, inv_cell, dims, cell_dist_q, cell_start, cell_items, half_diag,
+     ground_z, stand, frames, world_c, bs_w, placed, cl_w) = K
+    out = np.ones(T_world_tool.shape[0], np.bool_)
+    for n in range(T_world_tool.shape[0]):
+        T = T_world_tool[n]
+        for s in range(s0, s1):
+            x = T[0, 0] * sph_c[s, 0] + T[0, 1] * sph_c[s, 1] + T[0, 2] * sph_c[s, 2] + T[0, 3]
+            y = T[1, 0] * sph_c[s, 0] + T[1, 1] * sph_c[s, 1] + T[1, 2] * sph_c[s, 2] + T[1, 3]
+            z = T[2, 0] * sph_c[s, 0] + T[2, 1] * sph_c[s, 1] + T[2, 2] * sph_c[s, 2] + T[2, 3]
+            if z - sph_r[s] < ground_z or _sphere_hits_tree(x, y, z, sph_r[s], caps, tree_box, grid_lo, inv_cell, dims,
+                                                             cell_dist_q, cell_start, cell_items, half_diag):
+                out[n] = False
+                break
+    return out
+
+
+class CollisionChecker:
+    """Validity of configurations and motions of the robot at ``T_world_base`` in ``world``.
+
+    Parameters
+    ----------
+    world : World
+    T_world_base : (4, 4)
+        Pose of ``panda_link0``. When it stands above the ground, a stand (a box of
+        ``2 * STAND_HALF_WIDTH_M`` square from the ground to the base) is an obstacle too.
+    robot, spheres : optional
+        The shipped models by default.
+    states_per_rad : float
+        Resolution of motion checks (VAMP's default of 32 states per radian).
+    """
+
+    def __init__(self, world: World, T_world_base: np.ndarray, *, robot: Robot | None = None,
+                 spheres: SphereModel | None = None, states_per_rad: float = STATES_PER_RAD,
+                 cell_m: float = GRID_CELL_M) -> None:
+        T_world_base = np.asarray(T_world_base, dtype=np.float64)
+        if T_world_base.shape != (4, 4) or not np.isfinite(T_world_base).all():
+            raise PruneEvalError(f"T_world_base must be a finite 4x4 matrix, got shape {T_world_base.shape}")
+        self.robot = robot or load_robot()
+        self.spheres = spheres or load_spheres()
+        self.world = world
+        self.T_world_base = T_world_base
+        self.states_per_rad = float(states_per_rad)
+        self.stand_box_m = stand_box(T_world_base, world.ground_z_m)
+        self.kernel = self._pack(cell_m)
+
+    def _pack(self, cell_m: float) -> tuple:
+        sp = self.spheres
+        n_frames = self.robot.step_origin.shape[0] + 1
+        order, cl_start, frame_cl_start = sphere_clusters(sp.center_link_m, sp.frame, n_frames)
+        sph_c, sph_r, frame = sp.center_link_m[order], sp.radius_m[order], sp.frame[order]
+        frame_start = np.searchsorted(frame, np.arange(n_frames + 1)).astype(np.int64)
+        bs_c, bs_r = bounding_spheres(sph_c, sph_r, frame_start)
+        cl_c, cl_r = bounding_spheres(sph_c, sph_r, cl_start)
+        caps = self.world.capsules
+        half_diag = cell_m * np.sqrt(3) / 2
+        reach = half_diag + float(sph_r.max())
+        dist_cap = half_diag + float(bs_r.max())
+        if len(caps):
+            lo, hi = self.world.aabb_m
+            pad = float(sph_r.max()) + cell_m
+            grid_lo = lo - pad
+            dims = np.ceil((hi + pad - grid_lo) / cell_m).astype(np.int64)
+            cell_dist, cell_start, cell_items = build_grid(caps, grid_lo, cell_m, dims, reach, dist_cap)
+            tree_box = np.concatenate([lo, hi])
+        else:
+            grid_lo, dims = np.zeros(3), np.ones(3, np.int64)
+            cell_dist, cell_start, cell_items = np.full(1, dist_cap), np.zeros(2, np.int64), np.zeros(0, np.int32)
+            tree_box = np.array([np.inf, np.inf, np.inf, -np.inf, -np.inf, -np.inf])
+        # one byte per cell keeps the distance grid in cache; rounding down keeps it a lower bound
+        cell_dist_q = np.floor(np.clip(cell_dist, 0.0, 255 * DIST_QUANTUM_M) / DIST_QUANTUM_M).astype(np.uint8)
+        self.grid_cells = int(np.prod(dims))
+        return (self.robot.q_lower_rad, self.robot.q_upper_rad, np.ascontiguousarray(self.T_world_base[:3]),
+                self.robot.step_origin, self.robot.step_joint, np.ascontiguousarray(sph_c), sph_r, frame_start,
+                bs_c, bs_r, np.ascontiguousarray(sp.self_pairs), cl_c, cl_r, cl_start, frame_cl_start, caps, tree_box, grid_lo, 1.0 / cell_m, dims,
+                cell_dist_q, cell_start.astype(np.int32), cell_items, float(half_diag), float(self.world.ground_z_m),
+                self.stand_box_m, np.zeros((n_frames, 3, 4)), np.zeros((len(sph_r), 3)),
+                np.zeros((n_frames, 3)), np.zeros(n_frames, np.bool_), np.zeros((len(cl_r), 3)))
+
+    def valid(self, q_rad: np.ndarray) -> np.ndarray:
+        """(N,) bool: inside the joint limits and free of collision."""
+        q = np.ascontiguousarray(np.atleast_2d(np.asarray(q_rad, dtype=np.float64)))
+        if q.ndim != 2 or q.shape[1] != self.robot.dof:
+            raise PruneEvalError(f"configurations must be (N, {self.robot.dof}), got {np.shape(q_rad)}")
+        return configs_valid(q, self.kernel)
+
+    def tool_free(self, T_world_tcp: np.ndarray) -> np.ndarray:
+        """(K,) bool: the pruner alone, with its TCP at each pose, touches neither tree nor ground.
+
+        A cheap test of a candidate pose before any inverse kinematics (the arm is ignored).
+        """
+        T = np.asarray(T_world_tcp, dtype=np.float64).reshape(-1, 4, 4)
+        T_pruner_tcp = np.eye(4)
+        T_pruner_tcp[:3] = self.robot.step_origin[-1]
+        T_world_pruner = T @ np.linalg.inv(T_pruner_tcp)
+        f = FRAME_NAMES.index("pruner")
+        s0, s1 = self.kernel[7][f], self.kernel[7][f + 1]
+        return _tools_free(np.ascontiguousarray(T_world_pruner[:, :3]), s0, s1, self.kernel)
+
+    def valid_motion(self, q_from: np.ndarray, q_to: np.ndarray) -> bool:
+        """Whether the straight joint-space motion is free at ``states_per_rad`` (q_from assumed valid)."""
+        return bool(motion_valid(np.asarray(q_from, np.float64), np.asarray(q_to, np.float64),
+                                 self.states_per_rad, self.kernel))
+
+    def valid_motions(self, q_from: np.ndarray, q_to: np.ndarray) -> np.ndarray:
+        """(N,) bool for N motions."""
+        a = np.ascontiguousarray(np.atleast_2d(q_from), dtype=np.float64)
+        b = np.ascontiguousarray(np.atleast_2d(q_to), dtype=np.float64)
+        if a.shape != b.shape:
+            raise PruneEvalError(f"motion ends differ in shape: {a.shape} and {b.shape}")
+        return motions_valid(a, b, self.states_per_rad, self.kernel)
+
+
+def sphere_clusters(center: np.ndarray, frame: np.ndarray, n_frames: int, *, size: int = CLUSTER_SIZE):
+    """Order spheres by frame, then in clusters of at most ``size`` along each frame's main axis.
+
+    Returns the sphere order, the clusters' start offsets (C + 1,) into the ordered spheres, and
+    each frame's first cluster (n_frames + 1,).
+    """
+    order, cl_start, frame_cl_start = [], [0], [0]
+    for f in range(n_frames):
+        idx = np.flatnonzero(frame == f)
+        if len(idx):
+            c = center[idx] - center[idx].mean(0)
+            axis = np.linalg.svd(c, full_matrices=False)[2][0] if len(idx) > 1 else np.array([1.0, 0, 0])
+            idx = idx[np.argsort(c @ axis, kind="stable")]
+            order.extend(idx)
+            for k in range(0, len(idx), size):
+                cl_start.append(cl_start[-1] + min(size, len(idx) - k))
+        frame_cl_start.append(len(cl_start) - 1)
+    return np.array(order, dtype=np.int64), np.array(cl_start, dtype=np.int64), np.array(frame_cl_start, dtype=np.int64)
+
+
+def bounding_spheres(center: np.ndarray, radius: np.ndarray, start: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """One sphere around each group ``start[g]:start[g + 1]`` of spheres (radius 0 when empty)."""
+    n = len(start) - 1
+    c_out, r_out = np.zeros((n, 3)), np.zeros(n)
+    for g in range(n):
+        a, b = start[g], start[g + 1]
+        if b > a:
+            lo, hi = (center[a:b] - radius[a:b, None]).min(0), (center[a:b] + radius[a:b, None]).max(0)
+            c_out[g] = (lo + hi) / 2
+            r_out[g] = (np.linalg.norm(center[a:b] - c_out[g], axis=1) + radius[a:b]).max()
+    return c_out, r_out
+
+
+def stand_box(T_world_base: np.ndarray, ground_z_m: float) -> np.ndarray:
+    """(6,) ``xmin ymin zmin xmax ymax zmax`` of the stand under the base; empty when on the ground."""
+    x, y, z = T_world_base[:3, 3]
+    h = STAND_HALF_WIDTH_M
+    top = z if z > ground_z_m + 1e-3 else ground_z_m
+    return np.array([x - h, y - h, ground_z_m, x + h, y + h, top])

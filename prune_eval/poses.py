@@ -1,0 +1,127 @@
+"""Pose generating around a cut (paper, Section III-B-1) and the 8 base poses in front of a tree.
+
+Takes a cut (position ``t_c`` and normal ``v_c``, the branch direction through the cut), a radius
+and angles; gives TCP poses on the circle of that radius around the cut in the plane normal to
+``v_c``, each with its approach axis z pointing at the cut and its x axis along ``v_c``. Takes a
+tree's bounding box; gives the base poses of DESIGN.md section 5.
+
+The paper writes the rotation as the columns (v_c, v_c x v_a, v_a); that matrix has determinant
+-1 (it is a reflection), so the y column here is v_a x v_c, which makes the frame right-handed and
+leaves the x and z columns exactly as the paper's.
+
+Usage::
+
+    T_world_tcp = pose_generating(t_c, v_c, 0.15, np.linspace(-np.pi, np.pi, 16, endpoint=False))
+    T_world_bases = base_poses(aabb_min, aabb_max)        # (8, 4, 4)
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from prune_eval.errors import PruneEvalError
+from prune_eval.robot import SHOULDER_HEIGHT_M
+
+
+def circle_axes(v_c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Unit vectors v1, v2 spanning the plane normal to ``v_c`` (the paper's v1, v2, normalized).
+
+    v1 = [v_y, -v_x, 0], v2 = [v_x v_z, v_y v_z, -v_x^2 - v_y^2]; when v_x = v_y = 0 (a vertical
+    normal) both vanish and the world x and y axes are used instead.
+    """
+    v = np.asarray(v_c, dtype=np.float64)
+    if v.shape != (3,) or not np.isfinite(v).all() or np.linalg.norm(v) < 1e-12:
+        raise PruneEvalError(f"the cut normal must be a finite non-zero 3-vector, got {v_c!r}")
+    v = v / np.linalg.norm(v)
+    vx, vy, vz = v
+    v1 = np.array([vy, -vx, 0.0])
+    v2 = np.array([vx * vz, vy * vz, -vx * vx - vy * vy])
+    if np.linalg.norm(v1) < 1e-9:
+        return np.array([1.0, 0.0, 0.0]), np.array([0.0, np.sign(vz) if vz else 1.0, 0.0])
+    return v1 / np.linalg.norm(v1), v2 / np.linalg.norm(v2)
+
+
+def pose_generating(t_c: np.ndarray, v_c: np.ndarray, radius_m: float, thetas_rad: np.ndarray) -> np.ndarray:
+    """TCP poses on the circle around the cut.
+
+    Parameters
+    ----------
+    t_c : (3,) cut position, world frame, metres.
+    v_c : (3,) cut normal (branch direction), any length.
+    radius_m : distance of the TCP from the cut (r_a for approach poses, r_c for cut poses).
+    thetas_rad : (K,) angles on the circle.
+
+    Returns
+    -------
+    (K, 4, 4) T_world_tcp.
+    """
+    t_c = np.asarray(t_c, dtype=np.float64)
+    if t_c.shape != (3,) or not np.isfinite(t_c).all():
+        raise PruneEvalError(f"the cut position must be a finite 3-vector, got {t_c!r}")
+    if not radius_m > 0:
+        raise PruneEvalError(f"the pose radius must be positive, got {radius_m}")
+    thetas = np.atleast_1d(np.asarray(thetas_rad, dtype=np.float64))
+    v1, v2 = circle_axes(v_c)
+    x = np.asarray(v_c, dtype=np.float64) / np.linalg.norm(v_c)
+    offset = radius_m * (np.cos(thetas)[:, None] * v1 + np.sin(thetas)[:, None] * v2)
+    t_ee = t_c + offset
+    v_a = -offset / radius_m
+    y = np.cross(v_a, x)
+    T = np.tile(np.eye(4), (len(thetas), 1, 1))
+    T[:, :3, 0] = x
+    T[:, :3, 1] = y / np.linalg.norm(y, axis=1, keepdims=True)
+    T[:, :3, 2] = v_a
+    T[:, :3, 3] = t_ee
+    return T
+
+
+def facing_theta(t_c: np.ndarray, v_c: np.ndarray, base_xyz: np.ndarray) -> float:
+    """The angle on the circle whose TCP position is nearest the robot base ("one pose" of DESIGN.md)."""
+    v1, v2 = circle_axes(v_c)
+    d = np.asarray(base_xyz, dtype=np.float64) - np.asarray(t_c, dtype=np.float64)
+    return float(np.arctan2(d @ v2, d @ v1))
+
+
+@dataclass(frozen=True)
+class BasePoseConfig:
+    """Where the robot stands in front of a tree (DESIGN.md section 5).
+
+    The row runs along the longer horizontal side of the tree's bounding box; the robot stands on
+    the negative side of the other horizontal axis, ``standoff_m`` in front of the box, facing it.
+    """
+
+    standoff_m: float = 0.35
+    along_fractions: tuple[float, ...] = (1 / 3, 2 / 3)
+    shoulder_fractions: tuple[float, ...] = (1 / 8, 3 / 8, 5 / 8, 7 / 8)
+    row_axis: str = "auto"
+
+
+def base_poses(aabb_min: np.ndarray, aabb_max: np.ndarray, config: BasePoseConfig = BasePoseConfig(),
+               *, ground_z_m: float | None = None) -> np.ndarray:
+    """(len(along) * len(shoulder), 4, 4) base poses T_world_base, ordered along-major.
+
+    The base is lifted so that the shoulder (0.333 m above it) is at each fraction of the box
+    height; it never goes below the ground (``ground_z_m``, the box bottom by default).
+    """
+    lo, hi = np.asarray(aabb_min, dtype=np.float64), np.asarray(aabb_max, dtype=np.float64)
+    if lo.shape != (3,) or hi.shape != (3,) or not (hi > lo).all():
+        raise PruneEvalError(f"a tree bounding box needs min < max on every axis, got {lo} and {hi}")
+    if config.row_axis not in ("auto", "x", "y"):
+        raise PruneEvalError(f"row_axis must be one of auto, x, y; got {config.row_axis!r}")
+    size = hi - lo
+    row = config.row_axis if config.row_axis != "auto" else ("x" if size[0] >= size[1] else "y")
+    ground = lo[2] if ground_z_m is None else ground_z_m
+    out = []
+    for fa in config.along_fractions:
+        for fs in config.shoulder_fractions:
+            z = max(lo[2] + fs * size[2] - SHOULDER_HEIGHT_M, ground)
+            T = np.eye(4)
+            if row == "x":
+                T[:3, 3] = [lo[0] + fa * size[0], lo[1] - config.standoff_m, z]
+                T[:3, :3] = [[0, -1, 0], [1, 0, 0], [0, 0, 1]]      # base x axis points at the tree (+y)
+            else:
+                T[:3, 3] = [lo[0] - config.standoff_m, lo[1] + fa * size[1], z]
+            out.append(T)
+    return np.array(out)

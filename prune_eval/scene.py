@@ -1,0 +1,182 @@
+"""The robot's world as a PyBullet scene (DIRECT mode): for execution, ground truth and pictures.
+
+Takes a ``collision.World`` (tapered capsules, ground height) and the base pose; gives a PyBullet
+client with the Panda-with-pruner URDF (its real collision meshes), each capsule as the convex hull
+of its two end spheres, the ground plane and the stand, and contact queries that name what touched
+what. Self-collision uses exactly the link pairs of the sphere model, so that the two checkers
+judge the same question.
+
+Usage::
+
+    with Scene(world, T_world_base) as scene:
+        scene.set_q(q_rad)
+        hits = scene.contacts()          # list of Contact
+        bad = scene.in_collision(q_rad)
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from enum import Enum
+
+import numpy as np
+
+from prune_eval.collision import FIRST_FRAME_VS_GROUND, FIRST_FRAME_VS_STAND, World, stand_box
+from prune_eval.robot import FRAME_NAMES, URDF_PATH, load_robot
+from prune_eval.spheres import load_spheres
+
+
+class Obstacle(Enum):
+    TREE = "tree"
+    GROUND = "ground"
+    STAND = "stand"
+    SELF = "self"
+
+
+@dataclass(frozen=True)
+class Contact:
+    """One penetrating contact: robot frame, what it touched, and the depth (m, negative)."""
+
+    frame: str
+    obstacle: Obstacle
+    index: int
+    distance_m: float
+    position_world: tuple[float, float, float]
+
+
+def _unit_sphere(subdivisions: int = 2) -> np.ndarray:
+    """Vertices of an icosphere inscribed in the unit sphere."""
+    t = (1 + 5 ** 0.5) / 2
+    v = [(-1, t, 0), (1, t, 0), (-1, -t, 0), (1, -t, 0), (0, -1, t), (0, 1, t), (0, -1, -t), (0, 1, -t),
+         (t, 0, -1), (t, 0, 1), (-t, 0, -1), (-t, 0, 1)]
+    f = [(0, 11, 5), (0, 5, 1), (0, 1, 7), (0, 7, 10), (0, 10, 11), (1, 5, 9), (5, 11, 4), (11, 10, 2), (10, 7, 6),
+         (7, 1, 8), (3, 9, 4), (3, 4, 2), (3, 2, 6), (3, 6, 8), (3, 8, 9), (4, 9, 5), (2, 4, 11), (6, 2, 10),
+         (8, 6, 7), (9, 8, 1)]
+    verts = [np.array(p, float) / np.linalg.norm(p) for p in v]
+    for _ in range(subdivisions):
+        cache: dict = {}
+        nf = []
+        for a, b, c in f:
+            m = []
+            for i, j in ((a, b), (b, c), (c, a)):
+                key = (min(i, j), max(i, j))
+                if key not in cache:
+                    mid = verts[i] + verts[j]
+                    verts.append(mid / np.linalg.norm(mid))
+                    cache[key] = len(verts) - 1
+                m.append(cache[key])
+            nf += [(a, m[0], m[2]), (b, m[1], m[0]), (c, m[2], m[1]), (m[0], m[1], m[2])]
+        f = nf
+    return np.array(verts)
+
+
+class Scene:
+    """A PyBullet DIRECT client holding the robot at ``T_world_base`` and the world's obstacles."""
+
+    def __init__(self, world: World, T_world_base: np.ndarray, *, gui: bool = False) -> None:
+        import pybullet as pb
+
+        self.pb = pb
+        self.world = world
+        self.T_world_base = np.asarray(T_world_base, dtype=np.float64)
+        self.client = pb.connect(pb.GUI if gui else pb.DIRECT)
+        c = self.client
+        quat_xyzw = _quat_xyzw(self.T_world_base[:3, :3])
+        self.robot = pb.loadURDF(str(URDF_PATH), basePosition=self.T_world_base[:3, 3].tolist(),
+                                 baseOrientation=quat_xyzw, useFixedBase=True,
+                                 flags=pb.URDF_USE_SELF_COLLISION, physicsClientId=c)
+        self._robot_model = load_robot()
+        self._pb_link_of_frame = {name: i - 1 for i, name in enumerate(FRAME_NAMES)}
+        checked = {tuple(p) for p in load_spheres().self_pairs.tolist()}
+        n_links = pb.getNumJoints(self.robot, physicsClientId=c)
+        for a in range(-1, n_links):
+            for b in range(a + 1, n_links):
+                if (a + 1, b + 1) not in checked:
+                    pb.setCollisionFilterPair(self.robot, self.robot, a, b, 0, physicsClientId=c)
+        self.obstacle_of_body: dict[int, tuple[Obstacle, int]] = {}
+        ground_shape = pb.createCollisionShape(pb.GEOM_PLANE, physicsClientId=c)
+        self.ground = pb.createMultiBody(0, ground_shape, basePosition=[0, 0, world.ground_z_m], physicsClientId=c)
+        self.obstacle_of_body[self.ground] = (Obstacle.GROUND, 0)
+        box = stand_box(self.T_world_base, world.ground_z_m)
+        self.stand = None
+        if box[5] > box[2]:
+            half = (box[3:] - box[:3]) / 2
+            shape = pb.createCollisionShape(pb.GEOM_BOX, halfExtents=half.tolist(), physicsClientId=c)
+            self.stand = pb.createMultiBody(0, shape, basePosition=((box[3:] + box[:3]) / 2).tolist(), physicsClientId=c)
+            self.obstacle_of_body[self.stand] = (Obstacle.STAND, 0)
+        for i in range(-1, n_links):
+            frame = i + 1
+            if frame < FIRST_FRAME_VS_GROUND:
+                pb.setCollisionFilterPair(self.robot, self.ground, i, -1, 0, physicsClientId=c)
+            if self.stand is not None and frame < FIRST_FRAME_VS_STAND:
+                pb.setCollisionFilterPair(self.robot, self.stand, i, -1, 0, physicsClientId=c)
+        sphere = _unit_sphere()
+        self.tree_bodies = []
+        for k, cap in enumerate(world.capsules):
+            p0, p1, r0, r1 = cap[:3], cap[3:6], cap[6], cap[7]
+            if np.linalg.norm(p1 - p0) < 1e-9:
+                shape = pb.createCollisionShape(pb.GEOM_SPHERE, radius=float(max(r0, r1)), physicsClientId=c)
+                pos = p0
+            else:
+                pos = (p0 + p1) / 2
+                verts = np.vstack([p0 + r0 * sphere, p1 + r1 * sphere]) - pos
+                shape = pb.createCollisionShape(pb.GEOM_MESH, vertices=verts.tolist(), physicsClientId=c)
+            body = pb.createMultiBody(0, shape, basePosition=pos.tolist(), physicsClientId=c)
+            self.tree_bodies.append(body)
+            self.obstacle_of_body[body] = (Obstacle.TREE, k)
+
+    def __enter__(self) -> Scene:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def close(self) -> None:
+        if self.client is not None:
+            self.pb.disconnect(self.client)
+            self.client = None
+
+    def set_q(self, q_rad: np.ndarray) -> None:
+        for j, v in enumerate(np.asarray(q_rad, dtype=np.float64)):
+            self.pb.resetJointState(self.robot, j, float(v), physicsClientId=self.client)
+
+    def contacts(self) -> list[Contact]:
+        """Penetrating contacts of the robot at its current configuration."""
+        pb = self.pb
+        pb.performCollisionDetection(physicsClientId=self.client)
+        out = []
+        for c in pb.getContactPoints(bodyA=self.robot, physicsClientId=self.client):
+            if c[8] >= 0:
+                continue
+            frame = FRAME_NAMES[c[3] + 1]
+            if c[2] == self.robot:
+                out.append(Contact(frame, Obstacle.SELF, c[4] + 1, float(c[8]), tuple(c[5])))
+            else:
+                kind, index = self.obstacle_of_body.get(c[2], (Obstacle.TREE, -1))
+                out.append(Contact(frame, kind, index, float(c[8]), tuple(c[5])))
+        return out
+
+    def in_collision(self, q_rad: np.ndarray) -> bool:
+        self.set_q(q_rad)
+        return bool(self.contacts())
+
+    def in_collision_batch(self, q_rad: np.ndarray) -> np.ndarray:
+        """(N,) bool: PyBullet finds a penetrating contact at each configuration."""
+        return np.array([self.in_collision(q) for q in np.atleast_2d(q_rad)])
+
+    def frame_poses(self) -> np.ndarray:
+        """(F, 4, 4) world poses of the robot frames at the current configuration, from PyBullet."""
+        pb = self.pb
+        out = np.tile(np.eye(4), (len(FRAME_NAMES), 1, 1))
+        out[0] = self.T_world_base
+        for i in range(len(FRAME_NAMES) - 1):
+            state = pb.getLinkState(self.robot, i, computeForwardKinematics=True, physicsClientId=self.client)
+            out[i + 1, :3, :3] = np.array(pb.getMatrixFromQuaternion(state[5])).reshape(3, 3)
+            out[i + 1, :3, 3] = state[4]
+        return out
+
+
+def _quat_xyzw(R: np.ndarray) -> list[float]:
+    from scipy.spatial.transform import Rotation
+
+    return Rotation.from_matrix(R).as_quat().tolist()

@@ -1,0 +1,124 @@
+import numpy as np
+import pytest
+
+from prune_eval.collision import CollisionChecker, World, capsule_distance, stand_box
+from prune_eval.errors import PruneEvalError
+from prune_eval.poses import base_poses
+from prune_eval.robot import Q_READY_RAD, load_robot
+from prune_eval.scene import Obstacle, Scene
+
+from .conftest import small_tree_capsules
+
+
+def _brute_distance(p, cap, n=20001):
+    t = np.linspace(0, 1, n)[:, None]
+    axis = cap[:3] + t * (cap[3:6] - cap[:3])
+    return (np.linalg.norm(p - axis, axis=1) - (cap[6] + t[:, 0] * (cap[7] - cap[6]))).min()
+
+
+def test_round_cone_distance_matches_brute_force():
+    rng = np.random.default_rng(0)
+    caps = np.array([[0, 0, 0, 0.3, 0.1, 0.5, 0.06, 0.01], [0, 0, 0, 0.02, 0, 0, 0.05, 0.01],
+                     [0.1, 0.1, 0.1, 0.1, 0.1, 0.1, 0.02, 0.02], [0, 0, 0, 0, 0, 1.0, 0.01, 0.01]])
+    for k, cap in enumerate(caps):
+        for p in rng.uniform(-0.3, 0.8, size=(60, 3)):
+            assert capsule_distance(*p, caps, k) == pytest.approx(_brute_distance(p, cap), abs=2e-6)
+
+
+@pytest.fixture(scope="module")
+def world_and_base():
+    world = World(small_tree_capsules())
+    lo, hi = world.aabb_m
+    return world, base_poses(lo, hi)[1]
+
+
+def test_no_pybullet_collision_is_missed(world_and_base):
+    world, T_world_base = world_and_base
+    robot = load_robot()
+    q = robot.sample(1200, np.random.default_rng(4))
+    ours = ~CollisionChecker(world, T_world_base).valid(q)
+    with Scene(world, T_world_base) as scene:
+        theirs = scene.in_collision_batch(q)
+    assert theirs.sum() > 50, "the test tree must stand in the robot's way"
+    assert not (theirs & ~ours).any()
+    # conservative, but not absurdly so
+    assert (ours & ~theirs).sum() < ours.sum() * 0.6
+
+
+def test_every_obstacle_kind_is_seen(world_and_base):
+    world, T_world_base = world_and_base
+    lifted = T_world_base.copy()
+    lifted[2, 3] = 0.4
+    checker = CollisionChecker(world, lifted)
+    robot = load_robot()
+    q = robot.sample(3000, np.random.default_rng(5))
+    ours = ~checker.valid(q)
+    kinds = set()
+    with Scene(world, lifted) as scene:
+        for k in np.flatnonzero(ours)[:400]:
+            scene.set_q(q[k])
+            kinds |= {c.obstacle for c in scene.contacts()}
+    assert {Obstacle.TREE, Obstacle.SELF, Obstacle.GROUND, Obstacle.STAND} <= kinds
+    assert checker.valid(Q_READY_RAD)[0] == (not Scene(world, lifted).in_collision(Q_READY_RAD))
+
+
+def test_motion_checks_every_state(world_and_base):
+    world, T_world_base = world_and_base
+    checker = CollisionChecker(world, T_world_base)
+    robot = load_robot()
+    rng = np.random.default_rng(6)
+    q = robot.sample(400, rng)
+    ok = checker.valid(q)
+    a, b = q[ok][:-1:2][:60], q[ok][1::2][:60]
+    got = checker.valid_motions(a, b)
+    for k in range(len(a)):
+        n = max(int(np.ceil(np.linalg.norm(b[k] - a[k]) * checker.states_per_rad)), 1)
+        states = a[k] + np.linspace(0, 1, n + 1)[1:, None] * (b[k] - a[k])
+        assert got[k] == checker.valid(states).all()
+    assert got.any() and not got.all()
+
+
+def test_motion_through_an_obstacle_is_invalid():
+    robot = load_robot()
+    checker = CollisionChecker(World(np.zeros((0, 8))), np.eye(4))
+    a, b = Q_READY_RAD.copy(), Q_READY_RAD.copy()
+    a[0], b[0] = -2.5, 2.5
+    mid = Q_READY_RAD.copy()
+    mid[0] = 0.0
+    wall = checker.robot.tcp_pose(mid)[0, :3, 3]
+    blocked = CollisionChecker(World(np.array([[*wall, *(wall + [0, 0, 0.01]), 0.02, 0.02]])), np.eye(4))
+    assert blocked.valid(np.vstack([a, b])).all()
+    assert not blocked.valid_motion(a, b)
+    assert checker.valid_motion(a, b)
+    assert robot.dof == 7
+
+
+def test_world_from_a_skeleton_and_points():
+    from prune_data.treegraph import Skeleton
+
+    skel = Skeleton(np.array([[0, 0, 0], [0, 0, 1.0], [0.3, 0, 1.3]]), np.array([-1, 0, 1]), np.array([0.05, 0.03, 0.01]))
+    world = World.from_skeleton(skel, leftover_points_m=np.array([[1.0, 1.0, 1.0]]))
+    assert world.capsules.shape == (3, 8)
+    np.testing.assert_allclose(world.capsules[0], [0, 0, 1.0, 0, 0, 0, 0.03, 0.05])
+    np.testing.assert_allclose(world.capsules[2], [1, 1, 1, 1, 1, 1, 0.01, 0.01])
+    moved = world.transformed(np.array([[1, 0, 0, 2.0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]]))
+    assert moved.capsules[0, 0] == 2.0
+
+
+def test_bad_worlds_are_refused():
+    with pytest.raises(PruneEvalError, match="NaN"):
+        World(np.full((1, 8), np.nan))
+    with pytest.raises(PruneEvalError, match="negative"):
+        World(np.array([[0, 0, 0, 0, 0, 1, -0.1, 0.1]]))
+    with pytest.raises(PruneEvalError, match="4x4"):
+        CollisionChecker(World(np.zeros((0, 8))), np.eye(3))
+    with pytest.raises(PruneEvalError, match=r"\(N, 7\)"):
+        CollisionChecker(World(np.zeros((0, 8))), np.eye(4)).valid(np.zeros((2, 5)))
+
+
+def test_stand_only_when_lifted():
+    T = np.eye(4)
+    assert stand_box(T, 0.0)[5] == 0.0
+    T[2, 3] = 0.5
+    box = stand_box(T, 0.0)
+    assert box[2] == 0.0 and box[5] == 0.5

@@ -1,0 +1,75 @@
+import numpy as np
+import pytest
+
+from prune_eval.errors import PruneEvalError
+from prune_eval.poses import BasePoseConfig, base_poses, circle_axes, facing_theta, pose_generating
+from prune_eval.robot import SHOULDER_HEIGHT_M
+
+THETAS = np.linspace(-np.pi, np.pi, 12, endpoint=False)
+
+
+@pytest.mark.parametrize("v_c", [[0.3, -0.5, 0.8], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, 0.0, -2.0], [1e-13, 0, 1]])
+def test_poses_are_rotations_pointing_at_the_cut(v_c):
+    t_c = np.array([0.2, 0.4, 1.1])
+    T = pose_generating(t_c, np.array(v_c), 0.15, THETAS)
+    assert T.shape == (12, 4, 4)
+    R = T[:, :3, :3]
+    np.testing.assert_allclose(R @ np.swapaxes(R, 1, 2), np.tile(np.eye(3), (12, 1, 1)), atol=1e-12)
+    np.testing.assert_allclose(np.linalg.det(R), 1.0, atol=1e-12)
+    # the approach axis z reaches the cut after the radius; x is the cut normal
+    np.testing.assert_allclose(T[:, :3, 3] + 0.15 * R[:, :, 2], np.tile(t_c, (12, 1)), atol=1e-12)
+    v = np.array(v_c) / np.linalg.norm(v_c)
+    np.testing.assert_allclose(R[:, :, 0], np.tile(v, (12, 1)), atol=1e-12)
+    np.testing.assert_allclose(np.linalg.norm(T[:, :3, 3] - t_c, axis=1), 0.15, atol=1e-12)
+    # different angles give different positions on the circle
+    assert len(np.unique(np.round(T[:, :3, 3], 9), axis=0)) == 12
+
+
+def test_circle_axes_follow_the_paper():
+    v = np.array([0.3, -0.5, 0.8])
+    v1, v2 = circle_axes(v)
+    np.testing.assert_allclose(v1, np.array([-0.5, -0.3, 0]) / np.linalg.norm([-0.5, -0.3, 0]))
+    p2 = np.array([0.3 * 0.8, -0.5 * 0.8, -0.09 - 0.25])
+    np.testing.assert_allclose(v2, p2 / np.linalg.norm(p2))
+    assert abs(v1 @ v2) < 1e-12 and abs(v1 @ v) < 1e-12 and abs(v2 @ v) < 1e-12
+
+
+def test_facing_theta_points_at_the_base():
+    t_c, v_c = np.array([0.0, 0.0, 1.0]), np.array([0.0, 1.0, 0.2])
+    base = np.array([0.0, -1.0, 0.4])
+    theta = facing_theta(t_c, v_c, base)
+    best = pose_generating(t_c, v_c, 0.1, [theta])[0, :3, 3]
+    others = pose_generating(t_c, v_c, 0.1, THETAS)[:, :3, 3]
+    assert np.linalg.norm(best - base) <= np.linalg.norm(others - base, axis=1).min() + 1e-12
+
+
+def test_bad_cuts_are_refused():
+    with pytest.raises(PruneEvalError, match="normal"):
+        pose_generating(np.zeros(3), np.zeros(3), 0.1, THETAS)
+    with pytest.raises(PruneEvalError, match="position"):
+        pose_generating(np.array([np.nan, 0, 0]), np.ones(3), 0.1, THETAS)
+    with pytest.raises(PruneEvalError, match="radius"):
+        pose_generating(np.zeros(3), np.ones(3), 0.0, THETAS)
+
+
+def test_eight_base_poses_face_the_tree():
+    lo, hi = np.array([-0.5, -0.3, 0.0]), np.array([1.5, 0.4, 3.0])
+    T = base_poses(lo, hi)
+    assert T.shape == (8, 4, 4)
+    np.testing.assert_allclose(T[:, 1, 3], lo[1] - 0.35)
+    np.testing.assert_allclose(sorted(set(np.round(T[:, 0, 3], 9))), [lo[0] + 2 / 3, lo[0] + 4 / 3])
+    shoulders = T[:4, 2, 3] + SHOULDER_HEIGHT_M
+    np.testing.assert_allclose(shoulders, [3 / 8, 9 / 8, 15 / 8, 21 / 8])
+    np.testing.assert_allclose(T[:, :3, 0], np.tile([0, 1, 0], (8, 1)), atol=1e-12)  # base x looks at the row
+
+
+def test_base_never_goes_below_the_ground_and_can_face_x():
+    lo, hi = np.array([0.0, 0.0, 0.0]), np.array([0.5, 1.0, 1.0])
+    T = base_poses(lo, hi, BasePoseConfig(standoff_m=0.5, shoulder_fractions=(0.1, 0.9)))
+    assert T.shape == (4, 4, 4)
+    assert (T[:, 2, 3] >= 0).all() and T[0, 2, 3] == 0
+    np.testing.assert_allclose(T[:, 0, 3], -0.5)
+    with pytest.raises(PruneEvalError, match="row_axis"):
+        base_poses(lo, hi, BasePoseConfig(row_axis="z"))
+    with pytest.raises(PruneEvalError, match="min < max"):
+        base_poses(hi, lo)
