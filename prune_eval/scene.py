@@ -141,19 +141,32 @@ class Scene:
             self.pb.resetJointState(self.robot, j, float(v), physicsClientId=self.client)
 
     def contacts(self) -> list[Contact]:
-        """Penetrating contacts of the robot at its current configuration."""
+        """Penetrating contacts of the robot at its current configuration.
+
+        ``performCollisionDetection`` keeps contact manifolds from earlier configurations and can
+        report a stale contact after a jump; each reported pair is therefore confirmed by a fresh,
+        stateless ``getClosestPoints`` query on that pair of links.
+        """
         pb = self.pb
-        pb.performCollisionDetection(physicsClientId=self.client)
-        out = []
-        for c in pb.getContactPoints(bodyA=self.robot, physicsClientId=self.client):
-            if c[8] >= 0:
+        c_id = self.client
+        pb.performCollisionDetection(physicsClientId=c_id)
+        out, seen = [], set()
+        for c in pb.getContactPoints(bodyA=self.robot, physicsClientId=c_id):
+            key = (c[2], c[3], c[4])
+            if c[8] >= 0 or key in seen:
                 continue
+            seen.add(key)
+            fresh = pb.getClosestPoints(self.robot, c[2], 0.0, linkIndexA=c[3], linkIndexB=c[4], physicsClientId=c_id)
+            fresh = [p for p in fresh if p[8] < 0]
+            if not fresh:
+                continue
+            deepest = min(fresh, key=lambda p: p[8])
             frame = FRAME_NAMES[c[3] + 1]
             if c[2] == self.robot:
-                out.append(Contact(frame, Obstacle.SELF, c[4] + 1, float(c[8]), tuple(c[5])))
+                out.append(Contact(frame, Obstacle.SELF, c[4] + 1, float(deepest[8]), tuple(deepest[5])))
             else:
                 kind, index = self.obstacle_of_body.get(c[2], (Obstacle.TREE, -1))
-                out.append(Contact(frame, kind, index, float(c[8]), tuple(c[5])))
+                out.append(Contact(frame, kind, index, float(deepest[8]), tuple(deepest[5])))
         return out
 
     def in_collision(self, q_rad: np.ndarray) -> bool:

@@ -1,0 +1,134 @@
+"""Inverse-kinematics benchmark: our IKFlow (raw and refined) and TRAC-IK, accuracy, speed, diversity.
+
+Poses: the TCP poses of configurations drawn uniformly within the joint limits (so every pose is
+reachable). Reported: the raw flow's mean position and angle error (IKFlow reports about 7.5 mm
+and 1.6 degrees on the Panda with its own, larger network), the share of poses that get at least
+100 refined solutions when 1,000 are asked for, the time for 1,000 refined solutions on one core,
+TRAC-IK's solve rate and time per call (its README: 99.7 % and 0.38 ms on the Panda), and on a
+subset of poses the coverage of the reference set (the q7 sweep of ``prune_eval.ik.reference``)
+by IKFlow's solutions and by TRAC-IK calls from random seeds given the same wall time.
+
+Usage::
+
+    python benchmarks/ik_bench.py [--quick] [--weights FILE]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+from rich.console import Console
+from rich.table import Table
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from benchmarks._common import machine  # noqa: E402
+
+COVER_WITHIN_RAD = 0.1
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--weights", type=Path, default=None, help="flow weights (the shipped ones by default)")
+    ap.add_argument("--seed", type=int, default=0)
+    args = ap.parse_args()
+
+    import torch
+
+    from prune_eval.ik.flow import WEIGHTS_PATH, load_flow
+    from prune_eval.ik.reference import coverage, reference_set
+    from prune_eval.ik.solvers import FlowSolver, TracIKSolver
+    from prune_eval.robot import load_robot
+
+    torch.set_num_threads(1)
+    robot = load_robot()
+    flow = load_flow(args.weights or WEIGHTS_PATH)
+    solver = FlowSolver(flow)
+    tracik = TracIKSolver()
+    rng = np.random.default_rng(args.seed)
+    n_poses = 100 if args.quick else 1000
+    n_cover = 10 if args.quick else 50
+    q_true = robot.sample(n_poses, rng)
+    poses = robot.tcp_pose(q_true)
+    console = Console(stderr=True)
+
+    raw_pos, raw_ang = [], []
+    for k in range(n_poses):
+        raw = solver.raw(poses[k], 100, seed=k)
+        raw_pos.append(raw.position_error_m.mean())
+        raw_ang.append(raw.angle_error_rad.mean())
+    solver.solve(poses[0], 1000, seed=0)
+    counts, ms = [], []
+    for k in range(n_poses):
+        t0 = time.perf_counter()
+        res = solver.solve(poses[k], 1000, seed=k)
+        dt = time.perf_counter() - t0
+        counts.append(len(res))
+        if len(res):
+            ms.append(dt * 1e3 * 1000 / len(res))
+    console.print(f"flow: {np.mean(np.array(counts) >= 100):.3f} of poses get 100 solutions")
+
+    tr_ok, tr_ms = 0, []
+    for k in range(n_poses):
+        seed_q = robot.sample(1, rng)[0]
+        t0 = time.perf_counter()
+        sol = tracik.solve_one(poses[k], seed_q)
+        tr_ms.append((time.perf_counter() - t0) * 1e3)
+        tr_ok += sol is not None
+
+    cov_flow, cov_tr, ref_sizes, flow_ms_cover = [], [], [], []
+    for k in range(n_cover):
+        ref = reference_set(poses[k], seed=k)
+        if len(ref) == 0:
+            continue
+        t0 = time.perf_counter()
+        res = solver.solve(poses[k], 1000, seed=k)
+        budget = time.perf_counter() - t0
+        flow_ms_cover.append(budget * 1e3)
+        found, t0 = [], time.perf_counter()
+        while time.perf_counter() - t0 < budget:
+            sol = tracik.solve_one(poses[k], robot.sample(1, rng)[0])
+            if sol is not None:
+                found.append(sol)
+        ref_sizes.append(len(ref))
+        cov_flow.append(coverage(ref, res.q_rad, within_rad=COVER_WITHIN_RAD))
+        cov_tr.append(coverage(ref, np.array(found).reshape(-1, 7), within_rad=COVER_WITHIN_RAD))
+        console.print(f"pose {k}: reference {len(ref)}, flow {len(res)} cover {cov_flow[-1]:.2f}, "
+                      f"TRAC-IK {len(found)} cover {cov_tr[-1]:.2f}")
+
+    result = {
+        "raw_position_error_mm": round(float(np.mean(raw_pos)) * 1e3, 2),
+        "raw_angle_error_deg": round(float(np.rad2deg(np.mean(raw_ang))), 2),
+        "share_poses_100_solutions": round(float(np.mean(np.array(counts) >= 100)), 3),
+        "median_refined_solutions_of_1000": int(np.median(counts)),
+        "ms_per_1000_solutions": round(statistics.median(ms), 1) if ms else None,
+        "coverage": round(float(np.mean(cov_flow)), 3),
+        "coverage_tracik_equal_time": round(float(np.mean(cov_tr)), 3),
+        "coverage_within_rad": COVER_WITHIN_RAD,
+        "tracik_solve_rate": round(tr_ok / n_poses, 3),
+        "tracik_ms": round(statistics.median(tr_ms), 3),
+        "poses": n_poses,
+        "coverage_poses": len(cov_flow),
+        "flow_card": flow.card,
+        "machine": machine(),
+        "quick": args.quick,
+    }
+    table = Table(title="IK: our IKFlow (refined) and TRAC-IK, one core")
+    table.add_column("measure")
+    table.add_column("value", justify="right")
+    for key, value in result.items():
+        if key not in ("flow_card", "machine"):
+            table.add_row(key, str(value))
+    Console().print(table)
+    print(json.dumps(result))
+
+
+if __name__ == "__main__":
+    main()

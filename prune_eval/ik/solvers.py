@@ -1,0 +1,246 @@
+"""One API for every IK solver: ``solve(T_base_tcp, n) -> IKResult``.
+
+Takes a TCP pose in the robot's base frame and how many solutions are wanted; gives joint
+configurations with their position and angle errors. ``FlowSolver`` draws from our IKFlow and
+refines the draws as IKFlow's own code does (a few batched damped-least-squares steps, then keep
+the solutions within 1 mm and 0.5 degrees and inside the joint limits, dropping near duplicates).
+``TracIKSolver`` calls TRAC-IK (pytracik) once per solution from seeded random starts.
+
+Usage::
+
+    solver = FlowSolver(load_flow())
+    res = solver.solve(T_base_tcp, 1000, seed=0)   # res.q_rad (K, 7), K <= 1000
+    res = TracIKSolver().solve(T_base_tcp, 1, seed=3)
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+
+from prune_eval.errors import PruneEvalError
+from prune_eval.robot import URDF_PATH, Robot, frames_into, load_robot
+
+POSITION_TOLERANCE_M = 1e-3
+ANGLE_TOLERANCE_RAD = np.deg2rad(0.5)
+DUPLICATE_RAD = 0.01
+
+
+@dataclass(frozen=True)
+class IKResult:
+    """Solutions of one pose: ``q_rad`` (K, 7), ``position_error_m`` (K,), ``angle_error_rad`` (K,)."""
+
+    q_rad: np.ndarray
+    position_error_m: np.ndarray
+    angle_error_rad: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.q_rad)
+
+
+@njit(cache=True, fastmath=True)
+def _pose_error(frames, T_target, err):
+    """6-D error (translation; rotation as angle-axis of R_target R^T) of the TCP frame; returns angle."""
+    tcp = frames.shape[0] - 1
+    for i in range(3):
+        err[i] = T_target[i, 3] - frames[tcp, i, 3]
+    # R_err = R_t R^T, entry (i, j) = row i of R_t . row j of R
+    def re(i, j):
+        return T_target[i, 0] * frames[tcp, j, 0] + T_target[i, 1] * frames[tcp, j, 1] + T_target[i, 2] * frames[tcp, j, 2]
+    c = min(max((re(0, 0) + re(1, 1) + re(2, 2) - 1.0) / 2.0, -1.0), 1.0)
+    angle = np.arccos(c)
+    vx, vy, vz = re(2, 1) - re(1, 2), re(0, 2) - re(2, 0), re(1, 0) - re(0, 1)
+    s = np.sin(angle)
+    f = 0.5 if s < 1e-9 else angle / (2.0 * s)
+    err[3], err[4], err[5] = vx * f, vy * f, vz * f
+    return angle
+
+
+@njit(cache=True, fastmath=True, inline="always")
+def _solve_spd6(A, b, y):
+    """y = A^-1 b for a symmetric positive definite 6x6 A by Cholesky, without allocating."""
+    L = A  # factor in place: A is scratch
+    for j in range(6):
+        s = L[j, j]
+        for k in range(j):
+            s -= L[j, k] * L[j, k]
+        d = np.sqrt(max(s, 1e-300))
+        L[j, j] = d
+        for i in range(j + 1, 6):
+            s = L[i, j]
+            for k in range(j):
+                s -= L[i, k] * L[j, k]
+            L[i, j] = s / d
+    for i in range(6):
+        s = b[i]
+        for k in range(i):
+            s -= L[i, k] * y[k]
+        y[i] = s / L[i, i]
+    for i in range(5, -1, -1):
+        s = y[i]
+        for k in range(i + 1, 6):
+            s -= L[k, i] * y[k]
+        y[i] = s / L[i, i]
+
+
+@njit(cache=True, fastmath=True)
+def refine_dls(q, T_target, steps, damping, q_lo, q_hi, step_origin, step_joint, frozen=-1):
+    """Damped least squares on each row of q (N, 7) towards its pose T_target (N, 4, 4), in place.
+
+    Joint ``frozen`` (if >= 0) keeps its value: the reference set sweeps it.
+
+    Returns (N,) position errors (m) and (N,) angle errors (rad) after the last step.
+    """
+    n, dof = q.shape
+    frames = np.zeros((step_origin.shape[0] + 1, 3, 4))
+    base = np.zeros((3, 4))
+    base[0, 0] = base[1, 1] = base[2, 2] = 1.0
+    err = np.empty(6)
+    J = np.empty((6, dof))
+    A = np.empty((6, 6))
+    y = np.empty(6)
+    pos_err = np.empty(n)
+    ang_err = np.empty(n)
+    for m in range(n):
+        for it in range(steps + 1):
+            frames_into(q[m], base, step_origin, step_joint, frames)
+            angle = _pose_error(frames, T_target[m], err)
+            if it == steps:
+                pos_err[m] = np.sqrt(err[0] ** 2 + err[1] ** 2 + err[2] ** 2)
+                ang_err[m] = angle
+                break
+            tcp = frames.shape[0] - 1
+            col = 0
+            for k in range(step_joint.shape[0]):
+                if step_joint[k] < 0:
+                    continue
+                f = k + 1
+                zx, zy, zz = frames[f, 0, 2], frames[f, 1, 2], frames[f, 2, 2]
+                dx = frames[tcp, 0, 3] - frames[f, 0, 3]
+                dy = frames[tcp, 1, 3] - frames[f, 1, 3]
+                dz = frames[tcp, 2, 3] - frames[f, 2, 3]
+                J[0, col] = zy * dz - zz * dy
+                J[1, col] = zz * dx - zx * dz
+                J[2, col] = zx * dy - zy * dx
+                J[3, col], J[4, col], J[5, col] = zx, zy, zz
+                if col == frozen:
+                    for i in range(6):
+                        J[i, col] = 0.0
+                col += 1
+            for i in range(6):
+                for j in range(6):
+                    s = 0.0
+                    for k in range(dof):
+                        s += J[i, k] * J[j, k]
+                    A[i, j] = s + (damping * damping if i == j else 0.0)
+            _solve_spd6(A, err, y)
+            for k in range(dof):
+                s = 0.0
+                for i in range(6):
+                    s += J[i, k] * y[i]
+                q[m, k] += s
+    return pos_err, ang_err
+
+
+def _check_pose(T_base_tcp: np.ndarray) -> np.ndarray:
+    T = np.asarray(T_base_tcp, dtype=np.float64)
+    if T.shape != (4, 4) or not np.isfinite(T).all():
+        raise PruneEvalError(f"an IK target must be a finite 4x4 pose, got shape {T.shape}")
+    R = T[:3, :3]
+    if np.abs(R @ R.T - np.eye(3)).max() > 1e-6 or np.linalg.det(R) < 0:
+        raise PruneEvalError("an IK target's rotation is not a rotation matrix")
+    return T
+
+
+def drop_duplicates(q: np.ndarray, tol_rad: float = DUPLICATE_RAD) -> np.ndarray:
+    """Indices of rows of q that are not within ``tol_rad`` (on a grid of that size) of an earlier row."""
+    if len(q) == 0:
+        return np.zeros(0, dtype=np.int64)
+    _, first = np.unique(np.round(q / tol_rad).astype(np.int64), axis=0, return_index=True)
+    return np.sort(first)
+
+
+def refine_and_filter(q0: np.ndarray, T_base_tcp: np.ndarray, robot: Robot, *, steps: int = 4,
+                      damping: float = 1e-3) -> IKResult:
+    """Refine seeds towards one pose, keep those within the tolerances and limits, drop duplicates."""
+    q = np.ascontiguousarray(q0, dtype=np.float64).copy()
+    targets = np.ascontiguousarray(np.broadcast_to(T_base_tcp, (len(q), 4, 4)))
+    pos, ang = refine_dls(q, targets, steps, damping, robot.q_lower_rad, robot.q_upper_rad,
+                          robot.step_origin, robot.step_joint)
+    ok = (pos < POSITION_TOLERANCE_M) & (ang < ANGLE_TOLERANCE_RAD) & robot.within_limits(q)
+    q, pos, ang = q[ok], pos[ok], ang[ok]
+    keep = drop_duplicates(q)
+    return IKResult(q[keep], pos[keep], ang[keep])
+
+
+class FlowSolver:
+    """IKFlow draws plus refinement.
+
+    Parameters
+    ----------
+    flow : prune_eval.ik.flow.IKFlow
+    oversample : float
+        Draws per wanted solution (some draws fail the tolerances).
+    refine_steps : int
+        Damped-least-squares steps on each draw.
+    """
+
+    def __init__(self, flow, *, oversample: float = 1.3, refine_steps: int = 4, latent_std: float = 1.0) -> None:
+        self.flow = flow
+        self.robot = flow.robot
+        self.oversample = oversample
+        self.refine_steps = refine_steps
+        self.latent_std = latent_std
+
+    def solve(self, T_base_tcp: np.ndarray, n: int, *, seed: int = 0) -> IKResult:
+        T = _check_pose(T_base_tcp)
+        draws = self.flow.sample(T, max(int(np.ceil(n * self.oversample)), 1), seed=seed, latent_std=self.latent_std)
+        res = refine_and_filter(draws, T, self.robot, steps=self.refine_steps)
+        return IKResult(res.q_rad[:n], res.position_error_m[:n], res.angle_error_rad[:n])
+
+    def raw(self, T_base_tcp: np.ndarray, n: int, *, seed: int = 0) -> IKResult:
+        """Unrefined draws with their errors (to measure the flow itself)."""
+        T = _check_pose(T_base_tcp)
+        q = self.flow.sample(T, n, seed=seed, latent_std=self.latent_std)
+        targets = np.ascontiguousarray(np.broadcast_to(T, (n, 4, 4)))
+        pos, ang = refine_dls(q.copy(), targets, 0, 0.0, self.robot.q_lower_rad, self.robot.q_upper_rad,
+                              self.robot.step_origin, self.robot.step_joint)
+        return IKResult(q, pos, ang)
+
+
+class TracIKSolver:
+    """TRAC-IK on the same URDF and TCP: one solution per call from a seeded random start.
+
+    Parameters
+    ----------
+    timeout_s : float
+        Per call (TRAC-IK's own default is 5 ms).
+    """
+
+    def __init__(self, *, timeout_s: float = 0.005, epsilon: float = 1e-5, robot: Robot | None = None) -> None:
+        import pytracik
+
+        self.robot = robot or load_robot()
+        self._pt = pytracik
+        self._solver = pytracik.TRAC_IK("panda_link0", "pruner_tcp", URDF_PATH.read_text(), timeout_s, epsilon,
+                                        pytracik.SolveType.Speed)
+
+    def solve_one(self, T_base_tcp: np.ndarray, q_seed: np.ndarray) -> np.ndarray | None:
+        from scipy.spatial.transform import Rotation
+
+        qx, qy, qz, qw = Rotation.from_matrix(T_base_tcp[:3, :3]).as_quat()
+        p = T_base_tcp[:3, 3]
+        r = self._pt.ik(self._solver, np.asarray(q_seed, dtype=np.float64), p[0], p[1], p[2], qx, qy, qz, qw)
+        return np.asarray(r[1:]) if r[0] >= 0 else None
+
+    def solve(self, T_base_tcp: np.ndarray, n: int, *, seed: int = 0) -> IKResult:
+        T = _check_pose(T_base_tcp)
+        rng = np.random.default_rng(seed)
+        found = [q for q in (self.solve_one(T, s) for s in self.robot.sample(n, rng)) if q is not None]
+        q = np.array(found).reshape(-1, self.robot.dof)
+        targets = np.ascontiguousarray(np.broadcast_to(T, (len(q), 4, 4)))
+        pos, ang = refine_dls(q.copy(), targets, 0, 0.0, self.robot.q_lower_rad, self.robot.q_upper_rad,
+                              self.robot.step_origin, self.robot.step_joint)
+        return IKResult(q, pos, ang)

@@ -1,0 +1,116 @@
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from prune_eval.cli import app
+from prune_eval.errors import PruneEvalError
+from prune_eval.ik.flow import FlowConfig, IKFlow, load_flow, train_flow
+from prune_eval.ik.reference import coverage, reference_set
+from prune_eval.ik.solvers import (ANGLE_TOLERANCE_RAD, POSITION_TOLERANCE_M, FlowSolver, TracIKSolver,
+                                   drop_duplicates, refine_and_filter)
+from prune_eval.robot import load_robot
+
+TINY = FlowConfig(couplings=3, hidden=32, layers=2, batch=256, steps=40, minutes=1.0, seed=0, threads=1)
+
+
+@pytest.fixture(scope="module")
+def robot():
+    return load_robot()
+
+
+@pytest.fixture(scope="module")
+def pose(robot):
+    q = robot.sample(1, np.random.default_rng(12))[0]
+    return q, robot.tcp_pose(q)[0]
+
+
+@pytest.fixture(scope="module")
+def tiny_flow():
+    return train_flow(TINY)
+
+
+def test_training_lowers_the_loss_and_logs(tmp_path):
+    log = tmp_path / "loss.jsonl"
+    flow = train_flow(TINY, log_path=log)
+    lines = log.read_text().splitlines()
+    assert len(lines) >= 2
+    import json
+
+    first, last = json.loads(lines[0]), json.loads(lines[-1])
+    assert last["loss_avg"] < first["loss"]
+    assert flow.card["steps"] == TINY.steps and flow.card["device"] in ("cpu", "cuda")
+
+
+def test_weights_round_trip_with_weights_only(tmp_path, tiny_flow, pose):
+    path = tmp_path / "flow.pt"
+    tiny_flow.save(path)
+    again = load_flow(path)
+    _, T = pose
+    np.testing.assert_allclose(again.sample(T, 8, seed=3), tiny_flow.sample(T, 8, seed=3))
+    with pytest.raises(PruneEvalError, match="train-ik"):
+        load_flow(tmp_path / "missing.pt")
+
+
+def test_sampling_is_batched_and_seeded(tiny_flow, robot):
+    T = robot.tcp_pose(robot.sample(3, np.random.default_rng(1)))
+    q = tiny_flow.sample(T, 5, seed=1)
+    assert q.shape == (3, 5, 7)
+    np.testing.assert_array_equal(q, tiny_flow.sample(T, 5, seed=1))
+    assert not np.array_equal(q, tiny_flow.sample(T, 5, seed=2))
+
+
+def test_refinement_meets_the_tolerances(robot, pose):
+    q_true, T = pose
+    seeds = q_true + np.random.default_rng(0).normal(0, 0.08, (200, 7))
+    res = refine_and_filter(seeds, T, robot)
+    assert len(res) > 0
+    assert (res.position_error_m < POSITION_TOLERANCE_M).all() and (res.angle_error_rad < ANGLE_TOLERANCE_RAD).all()
+    np.testing.assert_allclose(robot.tcp_pose(res.q_rad)[:, :3, 3], np.tile(T[:3, 3], (len(res), 1)), atol=1e-3)
+    assert robot.within_limits(res.q_rad).all()
+    # near duplicates are dropped
+    assert len(drop_duplicates(res.q_rad)) == len(res)
+
+
+def test_flow_solver_api(tiny_flow, pose):
+    _, T = pose
+    res = FlowSolver(tiny_flow, oversample=4.0, refine_steps=8).solve(T, 50, seed=0)
+    assert res.q_rad.shape[1] == 7 and len(res) <= 50
+    assert len(res.position_error_m) == len(res) == len(res.angle_error_rad)
+    with pytest.raises(PruneEvalError, match="4x4"):
+        FlowSolver(tiny_flow).solve(np.eye(3), 5)
+
+
+def test_tracik_solves_a_reachable_pose(robot, pose):
+    _, T = pose
+    res = TracIKSolver(timeout_s=0.02).solve(T, 3, seed=0)
+    assert len(res) >= 1
+    assert (res.position_error_m < 1e-4).all()
+    with pytest.raises(PruneEvalError, match="rotation"):
+        TracIKSolver().solve(np.diag([1.0, 1.0, -1.0, 1.0]), 1)
+
+
+def test_reference_set_spans_the_self_motion(robot, pose):
+    q_true, T = pose
+    ref = reference_set(T, step_rad=np.deg2rad(4), seed=0)
+    assert len(ref) > 20
+    np.testing.assert_allclose(robot.tcp_pose(ref)[:, :3, 3], np.tile(T[:3, 3], (len(ref), 1)), atol=1e-3)
+    assert np.ptp(ref[:, 6]) > 1.0
+    assert np.linalg.norm(ref - q_true, axis=1).min() < 0.15
+    assert coverage(ref, ref) == 1.0
+    assert coverage(ref, ref[:1], within_rad=1e-9) == pytest.approx(1 / len(ref))
+    assert coverage(ref, np.zeros((0, 7))) == 0.0
+
+
+def test_train_ik_command(tmp_path):
+    runner = CliRunner()
+    out = tmp_path / "f.pt"
+    args = ["train-ik", "-o", str(out), "--steps", "20", "--couplings", "2", "--hidden", "16", "--batch", "64",
+            "--threads", "1"]
+    r = runner.invoke(app, args)
+    assert r.exit_code == 0, r.output
+    assert out.exists() and out.with_suffix(".json").exists() and out.with_suffix(".log.jsonl").exists()
+    assert isinstance(load_flow(out), IKFlow)
+    r = runner.invoke(app, args)
+    assert r.exit_code == 1 and "--overwrite" in r.output
+    r = runner.invoke(app, ["train-ik", "-o", str(tmp_path / "f.bin")])
+    assert r.exit_code == 1 and ".pt" in r.output
