@@ -32,6 +32,13 @@ FRAME_NAMES = tuple(f"panda_link{k}" for k in range(9)) + ("pruner", "pruner_tcp
 TCP = len(FRAME_NAMES) - 1
 SHOULDER_HEIGHT_M = 0.333
 Q_READY_RAD = np.array([0.0, -np.pi / 4, 0.0, -3 * np.pi / 4, 0.0, np.pi / 2, np.pi / 4])
+# joint acceleration limits are not in a URDF; these are Franka's datasheet values (rad/s^2)
+QDD_MAX_RAD_S2 = np.array([15.0, 7.5, 10.0, 12.5, 15.0, 20.0, 20.0])
+# the open jaw in the TCP frame: between the anvil and blade faces (y), from the throat to the
+# tips (z), and within the blade's thickness around the cut plane (x); metres
+JAW_HALF_GAP_M = 0.015
+JAW_HALF_DEPTH_M = 0.0275
+JAW_HALF_THICKNESS_M = 0.005
 
 
 def rpy_matrix(rpy: np.ndarray) -> np.ndarray:

@@ -1,0 +1,95 @@
+"""OMPL's RRT-Connect on the same problems, with the same collision checker and resolution.
+
+Takes what ``plan_rrtc`` takes; gives the same ``PlanResult``. The state validity checker calls our
+compiled configuration check; OMPL's discrete motion validator checks motions at the same 32
+states per radian (OMPL's default resolution, 1 % of the space's extent, is far coarser), and the
+range is the same. Paths are shortcut with the same routine as ours, so only the search differs.
+
+Usage::
+
+    result = plan_ompl_rrtc(checker, q_start, q_goals, config=RRTCConfig(timeout_s=30.0))
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from prune_eval.collision import CollisionChecker, config_valid, motion_valid
+from prune_eval.plan.result import PlanResult, PlanStatus
+from prune_eval.plan.rrtc import RRTCConfig
+from prune_eval.plan.smooth import shortcut
+
+
+def plan_ompl_rrtc(checker: CollisionChecker, q_start: np.ndarray, q_goals: np.ndarray, *,
+                   config: RRTCConfig = RRTCConfig()) -> PlanResult:
+    from ompl import base as ob
+    from ompl import geometric as og
+    from ompl import util as ou
+
+    t0 = time.perf_counter()
+    start = np.ascontiguousarray(q_start, dtype=np.float64).reshape(-1)
+    goals = np.ascontiguousarray(np.atleast_2d(q_goals), dtype=np.float64)
+    K, res = checker.kernel, checker.states_per_rad
+    if not config_valid(start, K):
+        return PlanResult(PlanStatus.INVALID_START, planning_time_s=time.perf_counter() - t0)
+    goal_ok = checker.valid(goals)
+    if not goal_ok.any():
+        return PlanResult(PlanStatus.INVALID_GOAL, planning_time_s=time.perf_counter() - t0)
+    goal_ids = np.flatnonzero(goal_ok)
+    goals = goals[goal_ids]
+    ou.setLogLevel(ou.LogLevel.LOG_WARN)
+    ou.RNG.setSeed(config.seed + 1)
+    dof = len(start)
+    space = ob.RealVectorStateSpace(dof)
+    bounds = ob.RealVectorBounds(dof)
+    for j in range(dof):
+        bounds.setLow(j, float(checker.robot.q_lower_rad[j]))
+        bounds.setHigh(j, float(checker.robot.q_upper_rad[j]))
+    space.setBounds(bounds)
+    setup = og.SimpleSetup(space)
+    buf = np.empty(dof)
+
+    def valid(state) -> bool:
+        for j in range(dof):
+            buf[j] = state[j]
+        return bool(config_valid(buf, K))
+
+    setup.setStateValidityChecker(valid)
+    si = setup.getSpaceInformation()
+    si.setStateValidityCheckingResolution(1.0 / (res * space.getMaximumExtent()))
+    s = space.allocState()
+    for j in range(dof):
+        s[j] = float(start[j])
+    setup.setStartState(s)
+    goal_states = ob.GoalStates(si)
+    for q in goals:
+        g = space.allocState()
+        for j in range(dof):
+            g[j] = float(q[j])
+        goal_states.addState(g)
+    setup.setGoal(goal_states)
+    planner = og.RRTConnect(si)
+    planner.setRange(config.range_rad)
+    setup.setPlanner(planner)
+    for g, q_goal in enumerate(goals):
+        if motion_valid(start, q_goal, res, K):
+            path = np.vstack([start, q_goal])
+            return PlanResult(PlanStatus.SOLVED, path, path, int(goal_ids[g]), 0, time.perf_counter() - t0)
+    remaining = config.timeout_s - (time.perf_counter() - t0)
+    status = setup.solve(max(remaining, 1e-3))
+    t_plan = time.perf_counter() - t0
+    exact = status.asString() == "Exact solution" if hasattr(status, "asString") else str(status) == "Exact solution"
+    data = ob.PlannerData(si)
+    planner.getPlannerData(data)
+    iterations = int(data.numVertices())
+    if not exact:
+        return PlanResult(PlanStatus.TIMEOUT, iterations=iterations, planning_time_s=t_plan)
+    path = setup.getSolutionPath()
+    raw = np.array([[path.getState(i)[j] for j in range(dof)] for i in range(path.getStateCount())])
+    goal_here = int(np.argmin(np.linalg.norm(goals - raw[-1], axis=1)))
+    t1 = time.perf_counter()
+    simple = shortcut(checker, raw, attempts=config.shortcut_attempts, seed=config.seed)
+    return PlanResult(PlanStatus.SOLVED, simple, raw, int(goal_ids[goal_here]), iterations, t_plan,
+                      time.perf_counter() - t1)

@@ -1,0 +1,186 @@
+"""Execution in PyBullet: follow a timed path (moving stage), then position-based servoing to the cut.
+
+Takes a ``Scene`` (the world execution collides against: the true tree where one exists), a timed
+trajectory, the cut pose and cut point; gives an ``ExecutionResult`` that says whether the cut
+point ended inside the jaw or why not, as the paper classifies failures: a joint limit, a joint
+velocity limit (which also catches singularities, where J^+ blows up), a collision, or no
+convergence within the time limit. Contact between the pruner and the target branch within
+``allowed_radius_m`` of the cut is allowed; all other contact is a collision.
+
+Position-based servoing (Haviland and Corke): q_dot = J(q)^+ K e, K = diag(k_t, k_t, k_t, k_r,
+k_r, k_r), e the 6-D pose error (translation, and rotation as angle-axis), with the commanded TCP
+speed capped. The robot is moved kinematically (joint states set every ``dt_s``), so execution is
+deterministic.
+
+Usage::
+
+    result = execute(scene, trajectory, T_world_cut, cut_point_world, target_capsules=ids)
+"""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass
+
+import numpy as np
+
+from prune_eval.plan.smooth import Trajectory
+from prune_eval.robot import JAW_HALF_DEPTH_M, JAW_HALF_GAP_M, JAW_HALF_THICKNESS_M, load_robot
+from prune_eval.scene import Contact, Obstacle, Scene
+
+
+class ExecStatus(enum.Enum):
+    SUCCESS = "success"
+    JOINT_LIMIT = "joint_limit"
+    VELOCITY_LIMIT = "velocity_limit"
+    COLLISION = "collision"
+    NOT_CONVERGED = "not_converged"
+    MISSED_CUT = "missed_cut"
+
+
+@dataclass(frozen=True)
+class ServoConfig:
+    """Gains and limits of the approaching stage (the paper gives none; these are ours)."""
+
+    k_t: float = 2.0
+    k_r: float = 2.0
+    max_speed_m_s: float = 0.1
+    max_angular_rad_s: float = 0.6
+    dt_s: float = 0.01
+    timeout_s: float = 8.0
+    position_tolerance_m: float = 0.002
+    angle_tolerance_rad: float = 0.02
+    damping: float = 1e-4
+    allowed_radius_m: float = 0.05
+
+
+@dataclass(frozen=True)
+class ExecutionResult:
+    """What happened when the plan ran.
+
+    ``t_s``, ``q_rad``, ``qd_rad_s``: the executed samples of both stages; ``approach_start``: index
+    where the approaching stage began (len(t_s) without one); ``contact``: the offending contact.
+    """
+
+    status: ExecStatus
+    t_s: np.ndarray
+    q_rad: np.ndarray
+    qd_rad_s: np.ndarray
+    approach_start: int
+    final_position_error_m: float
+    final_angle_error_rad: float
+    cut_in_jaw: bool
+    contact: Contact | None = None
+    converge_time_s: float = float("nan")
+
+    @property
+    def success(self) -> bool:
+        return self.status is ExecStatus.SUCCESS
+
+
+def pose_error(T_world_tcp: np.ndarray, T_world_target: np.ndarray) -> np.ndarray:
+    """6-D error from the TCP to the target in the world frame: translation, then angle-axis."""
+    from scipy.spatial.transform import Rotation
+
+    e = np.empty(6)
+    e[:3] = T_world_target[:3, 3] - T_world_tcp[:3, 3]
+    e[3:] = Rotation.from_matrix(T_world_target[:3, :3] @ T_world_tcp[:3, :3].T).as_rotvec()
+    return e
+
+
+def pbs_velocity(J: np.ndarray, e: np.ndarray, config: ServoConfig) -> np.ndarray:
+    """q_dot = J^+ K e with the commanded TCP linear and angular speeds capped."""
+    v = np.concatenate([config.k_t * e[:3], config.k_r * e[3:]])
+    speed, ang = np.linalg.norm(v[:3]), np.linalg.norm(v[3:])
+    scale = min(1.0, config.max_speed_m_s / max(speed, 1e-12), config.max_angular_rad_s / max(ang, 1e-12))
+    v = v * scale
+    JJt = J @ J.T + config.damping * np.eye(6)
+    return J.T @ np.linalg.solve(JJt, v)
+
+
+def cut_in_jaw(T_world_tcp: np.ndarray, cut_point_world: np.ndarray) -> bool:
+    """Whether the cut point lies inside the open jaw (between blade and anvil, throat to tips)."""
+    p = np.linalg.inv(T_world_tcp) @ np.append(cut_point_world, 1.0)
+    return bool(abs(p[0]) <= JAW_HALF_THICKNESS_M and abs(p[1]) <= JAW_HALF_GAP_M and abs(p[2]) <= JAW_HALF_DEPTH_M)
+
+
+def _offending(contacts: list[Contact], target: set[int], cut_point: np.ndarray | None, radius: float) -> Contact | None:
+    for c in contacts:
+        allowed = (c.frame == "pruner" and c.obstacle is Obstacle.TREE and c.index in target and cut_point is not None
+                   and np.linalg.norm(np.asarray(c.position_world) - cut_point) <= radius)
+        if not allowed:
+            return c
+    return None
+
+
+def execute(scene: Scene, trajectory: Trajectory | None, T_world_cut: np.ndarray | None,
+            cut_point_world: np.ndarray | None, *, target_capsules: set[int] | frozenset = frozenset(),
+            q_start: np.ndarray | None = None, config: ServoConfig = ServoConfig()) -> ExecutionResult:
+    """Run the moving stage (``trajectory``), then PBS to ``T_world_cut`` when it is given."""
+    robot = load_robot()
+    T_world_base = scene.T_world_base
+    cut_point = None if cut_point_world is None else np.asarray(cut_point_world, dtype=np.float64)
+    ts: list[float] = []
+    qs: list[np.ndarray] = []
+    qds: list[np.ndarray] = []
+
+    def finish(status, contact=None, converge=float("nan")):
+        q_last = qs[-1]
+        T_tcp = robot.tcp_pose(q_last, T_world_base)[0]
+        if T_world_cut is not None:
+            e = pose_error(T_tcp, T_world_cut)
+            pe, ae = float(np.linalg.norm(e[:3])), float(np.linalg.norm(e[3:]))
+        else:
+            pe = ae = float("nan")
+        in_jaw = cut_point is not None and cut_in_jaw(T_tcp, cut_point)
+        if status is ExecStatus.SUCCESS and cut_point is not None and not in_jaw:
+            status = ExecStatus.MISSED_CUT
+        return ExecutionResult(status, np.array(ts), np.array(qs), np.array(qds), approach_start, pe, ae, in_jaw,
+                               contact, converge)
+
+    def check(q, qd, t) -> tuple[ExecStatus | None, Contact | None]:
+        ts.append(t)
+        qs.append(q.copy())
+        qds.append(qd.copy())
+        if not robot.within_limits(q)[0]:
+            return ExecStatus.JOINT_LIMIT, None
+        if (np.abs(qd) > robot.qd_max_rad_s * (1 + 1e-9)).any():
+            return ExecStatus.VELOCITY_LIMIT, None
+        scene.set_q(q)
+        bad = _offending(scene.contacts(), set(target_capsules), cut_point, config.allowed_radius_m)
+        if bad is not None:
+            return ExecStatus.COLLISION, bad
+        return None, None
+
+    approach_start = 0
+    t = 0.0
+    if trajectory is not None and len(trajectory.t_s):
+        for tk, qk, qdk in zip(trajectory.t_s, trajectory.q_rad, trajectory.qd_rad_s):
+            status, contact = check(qk, qdk, float(tk))
+            if status is not None:
+                approach_start = len(ts)
+                return finish(status, contact)
+        t = float(trajectory.t_s[-1])
+        q = trajectory.q_rad[-1].copy()
+    else:
+        q = np.asarray(q_start, dtype=np.float64).copy()
+        status, contact = check(q, np.zeros_like(q), t)
+        if status is not None:
+            return finish(status, contact)
+    approach_start = len(ts)
+    if T_world_cut is None:
+        return finish(ExecStatus.SUCCESS)
+    t_begin = t
+    while True:
+        T_tcp = robot.tcp_pose(q, T_world_base)[0]
+        e = pose_error(T_tcp, T_world_cut)
+        if np.linalg.norm(e[:3]) < config.position_tolerance_m and np.linalg.norm(e[3:]) < config.angle_tolerance_rad:
+            return finish(ExecStatus.SUCCESS, converge=t - t_begin)
+        if t - t_begin > config.timeout_s:
+            return finish(ExecStatus.NOT_CONVERGED)
+        qd = pbs_velocity(robot.jacobian(q, T_world_base)[0], e, config)
+        q = q + qd * config.dt_s
+        t += config.dt_s
+        status, contact = check(q, qd, t)
+        if status is not None:
+            return finish(status, contact)

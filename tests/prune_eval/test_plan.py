@@ -1,0 +1,95 @@
+import numpy as np
+import pytest
+
+from prune_eval.collision import CollisionChecker, World
+from prune_eval.errors import PruneEvalError
+from prune_eval.plan.ompl_rrtc import plan_ompl_rrtc
+from prune_eval.plan.result import PlanStatus
+from prune_eval.plan.rrtc import RRTCConfig, plan_rrtc
+from prune_eval.plan.smooth import shortcut, time_parameterize
+from prune_eval.poses import base_poses
+from prune_eval.robot import Q_READY_RAD, QDD_MAX_RAD_S2, load_robot
+
+from .conftest import small_tree_capsules
+
+
+@pytest.fixture(scope="module")
+def problem():
+    """A start, goals behind obstacles that a straight motion hits, and the checker."""
+    world = World(small_tree_capsules(seed=1, n_branches=20))
+    lo, hi = world.aabb_m
+    checker = CollisionChecker(world, base_poses(lo, hi)[2])
+    robot = load_robot()
+    q = robot.sample(4000, np.random.default_rng(3))
+    ok = q[checker.valid(q)]
+    blocked = [g for g in ok if not checker.valid_motion(Q_READY_RAD, g)]
+    assert len(blocked) >= 4
+    return checker, np.array(blocked[:4])
+
+
+@pytest.mark.parametrize("planner", [plan_rrtc, plan_ompl_rrtc])
+def test_planners_find_collision_free_paths(problem, planner):
+    checker, goals = problem
+    for k, goal in enumerate(goals):
+        res = planner(checker, Q_READY_RAD, goal[None], config=RRTCConfig(timeout_s=10.0, seed=k))
+        assert res.status is PlanStatus.SOLVED, k
+        assert res.iterations > 0
+        np.testing.assert_allclose(res.path_rad[0], Q_READY_RAD)
+        np.testing.assert_allclose(res.path_rad[-1], goal)
+        for a, b in zip(res.path_rad[:-1], res.path_rad[1:]):
+            assert checker.valid_motion(a, b)
+        assert res.path_length_rad <= np.linalg.norm(np.diff(res.raw_path_rad, axis=0), axis=1).sum() + 1e-9
+
+
+def test_vectorized_planner_is_deterministic_for_a_seed(problem):
+    checker, goals = problem
+    a = plan_rrtc(checker, Q_READY_RAD, goals[:1], config=RRTCConfig(seed=5))
+    b = plan_rrtc(checker, Q_READY_RAD, goals[:1], config=RRTCConfig(seed=5))
+    np.testing.assert_array_equal(a.raw_path_rad, b.raw_path_rad)
+    assert a.iterations == b.iterations
+
+
+def test_several_goals_and_invalid_ends(problem):
+    checker, goals = problem
+    res = plan_rrtc(checker, Q_READY_RAD, goals, config=RRTCConfig(seed=1))
+    assert res.solved and 0 <= res.goal_index < len(goals)
+    np.testing.assert_allclose(res.path_rad[-1], goals[res.goal_index])
+    bad = checker.robot.q_upper_rad + 0.1
+    assert plan_rrtc(checker, bad, goals[:1]).status is PlanStatus.INVALID_START
+    assert plan_rrtc(checker, Q_READY_RAD, bad[None]).status is PlanStatus.INVALID_GOAL
+    assert plan_ompl_rrtc(checker, Q_READY_RAD, bad[None]).status is PlanStatus.INVALID_GOAL
+
+
+def test_timeout_is_reported(problem):
+    checker, goals = problem
+    res = plan_rrtc(checker, Q_READY_RAD, goals[:1], config=RRTCConfig(timeout_s=0.0, seed=0))
+    assert res.status is PlanStatus.TIMEOUT and not res.solved and len(res.path_rad) == 0
+    capped = plan_rrtc(checker, Q_READY_RAD, goals[:1], config=RRTCConfig(max_iterations=1, chunk_iterations=1))
+    assert capped.iterations <= 1
+
+
+def test_shortcut_keeps_the_ends_and_shortens(problem):
+    checker, goals = problem
+    res = plan_rrtc(checker, Q_READY_RAD, goals[:1], config=RRTCConfig(seed=2, shortcut_attempts=0))
+    short = shortcut(checker, res.raw_path_rad, attempts=300, seed=0)
+    np.testing.assert_allclose(short[[0, -1]], res.raw_path_rad[[0, -1]])
+    assert len(short) <= len(res.raw_path_rad)
+
+
+def test_time_parameterization_respects_the_limits():
+    robot = load_robot()
+    path = np.array([Q_READY_RAD, Q_READY_RAD + [1.0, -0.5, 0.3, 0.2, -1.0, 0.5, 1.5], Q_READY_RAD + [0.01, 0, 0, 0, 0, 0, 0]])
+    traj = time_parameterize(path, robot.qd_max_rad_s, QDD_MAX_RAD_S2, dt_s=0.005)
+    assert (np.abs(traj.qd_rad_s) <= robot.qd_max_rad_s + 1e-9).all()
+    acc = np.diff(traj.qd_rad_s, axis=0) / np.diff(traj.t_s)[:, None]
+    assert (np.abs(acc) <= QDD_MAX_RAD_S2 * 1.001 + 1e-6).all()
+    np.testing.assert_allclose(traj.q_rad[-1], path[-1], atol=1e-9)
+    np.testing.assert_allclose(traj.qd_rad_s[[0, -1]], 0.0, atol=1e-9)
+    # the waypoint in the middle is passed through at rest
+    mid = np.argmin(np.linalg.norm(traj.q_rad - path[1], axis=1))
+    assert np.linalg.norm(traj.q_rad[mid] - path[1]) < 1e-9
+    assert np.all(np.diff(traj.t_s) > 0)
+    half = time_parameterize(path, robot.qd_max_rad_s, QDD_MAX_RAD_S2, speed_fraction=0.5)
+    assert half.duration_s > traj.duration_s * 1.5
+    with pytest.raises(PruneEvalError, match="speed_fraction"):
+        time_parameterize(path, robot.qd_max_rad_s, QDD_MAX_RAD_S2, speed_fraction=0.0)
