@@ -8,7 +8,7 @@ TORCH ?= torch==2.13.0
 SYSTEM_PACKAGES = libusb-1.0-0 libgl1 libgomp1
 BIN = $(VENV)/bin
 
-.PHONY: install system-deps test demo bench clean
+.PHONY: install system-deps test demo bench ci-report clean
 
 system-deps:
 	@if dpkg -s $(SYSTEM_PACKAGES) >/dev/null 2>&1; then \
@@ -32,6 +32,9 @@ install: $(BIN)/.installed
 
 test: install
 	$(BIN)/pytest -q
+
+ci-report: install
+	PATH="$(abspath $(BIN)):$$PATH" bash pipelines/ci_report.sh reports/ci
 
 demo: install
 	PATH="$(abspath $(BIN)):$$PATH" bash pipelines/demo.sh

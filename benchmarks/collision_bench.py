@@ -116,7 +116,7 @@ def main() -> None:
     for r in rows:
         table.add_row(r[0], str(r[1]), str(r[2]), f"{r[3]:.2f}", f"{r[4]:.2f}", f"{r[5]:.1f}", f"{r[6]:.2f}",
                       f"{r[7]:.0f}", f"{r[8]:.0f}", f"{r[9]:.3f}", f"{r[10]:.3f}", str(r[11]))
-    Console().print(table)
+    Console(width=200).print(table)
     result = {
         "us_per_config": round(statistics.median(us_cfg), 3),
         "us_per_config_fk_only": round(statistics.median(us_fk), 3),

@@ -126,7 +126,7 @@ def main() -> None:
     for key, value in result.items():
         if key not in ("flow_card", "machine"):
             table.add_row(key, str(value))
-    Console().print(table)
+    Console(width=200).print(table)
     print(json.dumps(result))
 
 

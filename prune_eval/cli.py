@@ -141,3 +141,127 @@ def train_ik(
     tmp.write_text(json.dumps({"config": asdict(config), "card": flow.card}, indent=2))
     tmp.replace(output.with_suffix(".json"))
     out.print(f"trained {flow.card['steps']} steps in {flow.card['train_minutes']} min, loss {flow.card['final_loss']}: {output}")
+
+
+def _fail(exc: Exception) -> None:
+    err.print(f"[bold red]error:[/] {exc}")
+    raise typer.Exit(1)
+
+
+@app.command("run", epilog="**Examples**\n\nprune-eval run --method holistic\n\n"
+             "prune-eval run --method ompl-rrtc --dataset trees.lance@v1.0 --bases 0-3 --workers 2\n\n"
+             "prune-eval run --method holistic --executor ray --record all\n\n"
+             "prune-eval run --resume runs/20261213-140000_holistic")
+def run_cmd(
+    method: str = typer.Option("holistic", "--method", help="One of: " + ", ".join(
+        ["ompl-rrtc", "ompl-rrtc-pbs", "vamp-rrtc", "vamp-rrtc-pbs", "ae1", "ae2", "holistic", "holistic-plus"])),
+    dataset: str = typer.Option(None, "--dataset", help="PATH[@VERSION]; without it, the built-in example "
+                                "(two simulated trees, made on first use and cached)."),
+    trees: str = typer.Option("", "--trees", help="Comma-separated tree ids (default: all)."),
+    bases: str = typer.Option("0-7", "--bases", help="Base poses, e.g. 0-7 or 0,3,5."),
+    timeout: float = typer.Option(30.0, "--timeout", help="Planning time limit per trial, seconds."),
+    workers: int = typer.Option(2, "--workers", help="Parallel trials."),
+    executor: str = typer.Option("local", "--executor", help="local (processes) or ray."),
+    ray_address: str = typer.Option(None, "--ray-address", help="Ray cluster address (default: a local Ray)."),
+    record: str = typer.Option("failures", "--record", help="Trials in the recording: failures, all or none."),
+    out_dir: Path = typer.Option(Path("runs"), "--out", help="Where run folders go."),
+    max_cuts: int = typer.Option(0, "--max-cuts", help="At most this many cuts per tree (0: all)."),
+    seed: int = typer.Option(0, "--seed", help="Run seed; each trial's seed derives from it."),
+    ik_weights: Path = typer.Option(None, "--ik-weights", help="IK flow weights (default: the shipped ones)."),
+    resume: Path = typer.Option(None, "--resume", help="Finish an interrupted run folder."),
+) -> None:
+    """Run a method over every (tree, base pose, cut) of a dataset version; results, recording, runs/latest."""
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    from prune_data.errors import PruneDataError
+    from prune_eval.errors import PruneEvalError
+    from prune_eval.runner import RunConfig, parse_bases
+    from prune_eval.runner import resume as resume_run
+    from prune_eval.runner import run as start_run
+
+    try:
+        with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
+                      TextColumn("success {task.fields[success]}"), TimeElapsedColumn(), console=err) as bar:
+            task = bar.add_task("trials", total=None, success=0)
+
+            def progress(stats: dict) -> None:
+                bar.update(task, completed=stats["done"], total=stats["total"], success=stats["success"])
+
+            if resume is not None:
+                run_dir = resume_run(resume, progress=progress)
+            else:
+                if dataset is None:
+                    from prune_eval.trees import example_dataset
+
+                    bar.update(task, description="making the example dataset (once)")
+                    ref = example_dataset()
+                    bar.update(task, description="trials")
+                else:
+                    ref = dataset
+                config = RunConfig(method=method, dataset=ref, trees=tuple(t for t in trees.split(",") if t),
+                                   bases=parse_bases(bases), timeout_s=timeout, workers=workers, executor=executor,
+                                   ray_address=ray_address, record=record, out=str(out_dir), seed=seed,
+                                   max_cuts=max_cuts, ik_weights=str(ik_weights) if ik_weights else None)
+                run_dir = start_run(config, progress=progress)
+    except (PruneEvalError, PruneDataError) as exc:
+        _fail(exc)
+    import pandas as pd
+
+    df = pd.read_parquet(run_dir / "results.parquet")
+    reach = df[df["reachable"]]
+    out.print(f"{run_dir}: {len(df)} trials, {len(reach)} reachable; planning success "
+              f"{reach['planning_success'].mean():.2f}, overall success {reach['overall_success'].mean():.2f}")
+
+
+@app.command("view", epilog="**Examples**\n\nprune-eval view runs/latest\n\nprune-eval view runs/latest --trial 12")
+def view_cmd(
+    run_dir: Path = typer.Argument(..., help="A run folder."),
+    trial: int = typer.Option(None, "--trial", help="Open at this trial index."),
+    print_only: bool = typer.Option(False, "--print", help="Print the viewer command instead of starting it."),
+) -> None:
+    """Open the run's recording in the rerun viewer (or, without a display, print the command)."""
+    import os
+    import shutil
+    import subprocess
+
+    rrd = run_dir / "recording.rrd"
+    if not rrd.exists():
+        _fail(f"{run_dir}: no recording.rrd (was the run made with --record none?)")
+    cmd = ["rerun", str(rrd)]
+    if trial is not None:
+        from prune_eval.record import text_logs
+
+        logs = text_logs(rrd)
+        match = [t for t in logs if t.startswith(f"trial {trial}:")]
+        if not match:
+            _fail(f"{rrd}: no trial {trial} in the recording (it holds {len(logs)} trials)")
+        typer.echo(match[0])
+    headless = not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
+    if print_only or headless or shutil.which("rerun") is None:
+        typer.echo(" ".join(cmd) + ("   # then scrub the 'trial' timeline to " + str(trial) if trial is not None else ""))
+        return
+    subprocess.run(cmd, check=False)
+
+
+@app.command("report", epilog="**Examples**\n\nprune-eval report runs/latest -o reports/now\n\n"
+             "prune-eval report runs/*_holistic runs/*_ompl-rrtc -o reports/compare --overwrite")
+def report_cmd(
+    runs: list[Path] = typer.Argument(..., help="Run folders."),
+    output: Path = typer.Option(Path("reports/latest"), "-o", "--output", help="Report folder."),
+    overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing report."),
+) -> None:
+    """The comparison figure, the failure diagnosis and a Markdown/HTML report from one or more runs."""
+    from prune_eval.errors import PruneEvalError
+    from prune_eval.report import write_report
+
+    try:
+        summary = write_report(runs, output, overwrite=overwrite)
+    except PruneEvalError as exc:
+        _fail(exc)
+    table = Table(title=f"report: {output}")
+    for col in ("method", "trials", "planning success", "overall success", "median planning s"):
+        table.add_column(col)
+    for m, row in summary.items():
+        table.add_row(m, str(row["trials"]), f"{row['planning_success']:.2f}", f"{row['overall_success']:.2f}",
+                      f"{row['planning_time_median_s']:.3f}")
+    out.print(table)

@@ -33,6 +33,7 @@ from prune_eval.robot import FRAME_NAMES, Robot, frames_into, load_robot
 from prune_eval.spheres import SphereModel, load_spheres
 
 STATES_PER_RAD = 32.0
+CAPS_SLOT = 15  # position of the capsules in the kernel tuple
 GRID_CELL_M = 0.04
 CLUSTER_SIZE = 5
 DIST_QUANTUM_M = 0.002
@@ -88,6 +89,14 @@ class World:
             c[:, k:k + 3] = c[:, k:k + 3] @ T_new_old[:3, :3].T + T_new_old[:3, 3]
         return World(c, self.ground_z_m)
 
+    def with_points(self, points_m: np.ndarray, radius_m: float = 0.01) -> World:
+        """The world plus small spheres at points (twigs the cylinder model missed)."""
+        return World(_with_points(self.capsules, points_m, radius_m), self.ground_z_m)
+
+    def around(self, point_m: np.ndarray, radius_m: float) -> World:
+        """Only the capsules that come within ``radius_m`` of a point (what an arm there can touch)."""
+        return self.without(~self.near(point_m, radius_m))
+
     def without(self, drop: np.ndarray) -> World:
         """The world less the capsules where ``drop`` is True (e.g. the target branch at a cut)."""
         return World(self.capsules[~np.asarray(drop, bool)], self.ground_z_m)
@@ -95,8 +104,7 @@ class World:
     def near(self, point_m: np.ndarray, within_m: float) -> np.ndarray:
         """(M,) bool: capsules whose surface comes within ``within_m`` of a point."""
         p = np.asarray(point_m, dtype=np.float64)
-        return np.array([capsule_distance(p[0], p[1], p[2], self.capsules, k) < within_m
-                         for k in range(len(self.capsules))], dtype=bool)
+        return _near(p[0], p[1], p[2], self.capsules, float(within_m))
 
     @property
     def aabb_m(self) -> tuple[np.ndarray, np.ndarray]:
@@ -139,6 +147,14 @@ def capsule_distance(px, py, pz, caps, k):
     t = min(max(t, 0.0), 1.0)
     s = t - t0
     return np.sqrt(L2 * s * s + h * h) - (r0 + dr * t)
+
+
+@njit(cache=True)
+def _near(x, y, z, caps, within_m):
+    out = np.empty(caps.shape[0], np.bool_)
+    for k in range(caps.shape[0]):
+        out[k] = capsule_distance(x, y, z, caps, k) < within_m
+    return out
 
 
 @njit(cache=True)
@@ -249,12 +265,14 @@ def config_valid(q, K):
     (q_lo, q_hi, base34, step_origin, step_joint, sph_c, sph_r, frame_start, bs_c, bs_r, self_pairs,
      cl_c, cl_r, cl_start, frame_cl_start,
      caps, tree_box, grid_lo, inv_cell, dims, cell_dist_q, cell_start, cell_items, half_diag,
-     ground_z, stand, frames, world_c, bs_w, placed, cl_w) = K
+     ground_z, stand, frames, world_c, bs_w, placed, cl_w, cl_placed) = K
     for j in range(q.shape[0]):
         if q[j] < q_lo[j] or q[j] > q_hi[j]:
             return False
     frames_into(q, base34, step_origin, step_joint, frames)
     nf = frame_start.shape[0] - 1
+    for c in range(cl_placed.shape[0]):
+        cl_placed[c] = False
     has_stand = stand[5] > stand[2]
     has_tree = caps.shape[0] > 0
     for f in range(nf):
@@ -282,6 +300,7 @@ def config_valid(q, K):
             if not (g or st or tr):
                 continue
             _place_spheres(frames, f, sph_c, cl_start[c], cl_start[c + 1], world_c)
+            cl_placed[c] = True
             for s in range(cl_start[c], cl_start[c + 1]):
                 x, y, z, r = world_c[s, 0], world_c[s, 1], world_c[s, 2], sph_r[s]
                 if g and z - r < ground_z:
@@ -301,13 +320,12 @@ def config_valid(q, K):
         rr = bs_r[a] + bs_r[b]
         if dx * dx + dy * dy + dz * dz >= rr * rr:
             continue
+        # cluster centres of both links, then the spheres of only the clusters that come close
         if not placed[a]:
             _place_spheres(frames, a, cl_c, frame_cl_start[a], frame_cl_start[a + 1], cl_w)
-            _place_spheres(frames, a, sph_c, frame_start[a], frame_start[a + 1], world_c)
             placed[a] = True
         if not placed[b]:
             _place_spheres(frames, b, cl_c, frame_cl_start[b], frame_cl_start[b + 1], cl_w)
-            _place_spheres(frames, b, sph_c, frame_start[b], frame_start[b + 1], world_c)
             placed[b] = True
         for ca in range(frame_cl_start[a], frame_cl_start[a + 1]):
             dx = cl_w[ca, 0] - bs_w[b, 0]
@@ -323,6 +341,12 @@ def config_valid(q, K):
                 rc = cl_r[ca] + cl_r[cb]
                 if dx * dx + dy * dy + dz * dz >= rc * rc:
                     continue
+                if not cl_placed[ca]:
+                    _place_spheres(frames, a, sph_c, cl_start[ca], cl_start[ca + 1], world_c)
+                    cl_placed[ca] = True
+                if not cl_placed[cb]:
+                    _place_spheres(frames, b, sph_c, cl_start[cb], cl_start[cb + 1], world_c)
+                    cl_placed[cb] = True
                 for i in range(cl_start[ca], cl_start[ca + 1]):
                     for j in range(cl_start[cb], cl_start[cb + 1]):
                         dx = world_c[i, 0] - world_c[j, 0]
@@ -386,7 +410,7 @@ def _tools_free(T_world_tool, s0, s1, K):
     (q_lo, q_hi, base34, step_origin, step_joint, sph_c, sph_r, frame_start, bs_c, bs_r, self_pairs,
      cl_c, cl_r, cl_start, frame_cl_start,
      caps, tree_box, grid_lo, inv_cell, dims, cell_dist_q, cell_start, cell_items, half_diag,
-     ground_z, stand, frames, world_c, bs_w, placed, cl_w) = K
+     ground_z, stand, frames, world_c, bs_w, placed, cl_w, cl_placed) = K
     out = np.ones(T_world_tool.shape[0], np.bool_)
     for n in range(T_world_tool.shape[0]):
         T = T_world_tool[n]
@@ -461,7 +485,8 @@ class CollisionChecker:
                 bs_c, bs_r, np.ascontiguousarray(sp.self_pairs), cl_c, cl_r, cl_start, frame_cl_start, caps, tree_box, grid_lo, 1.0 / cell_m, dims,
                 cell_dist_q, cell_start.astype(np.int32), cell_items, float(half_diag), float(self.world.ground_z_m),
                 self.stand_box_m, np.zeros((n_frames, 3, 4)), np.zeros((len(sph_r), 3)),
-                np.zeros((n_frames, 3)), np.zeros(n_frames, np.bool_), np.zeros((len(cl_r), 3)))
+                np.zeros((n_frames, 3)), np.zeros(n_frames, np.bool_), np.zeros((len(cl_r), 3)),
+                np.zeros(len(cl_r), np.bool_))
 
     def valid(self, q_rad: np.ndarray) -> np.ndarray:
         """(N,) bool: inside the joint limits and free of collision."""
@@ -469,6 +494,22 @@ class CollisionChecker:
         if q.ndim != 2 or q.shape[1] != self.robot.dof:
             raise PruneEvalError(f"configurations must be (N, {self.robot.dof}), got {np.shape(q_rad)}")
         return configs_valid(q, self.kernel)
+
+    def ignoring(self, drop: np.ndarray) -> CollisionChecker:
+        """The same checker, blind to the capsules where ``drop`` is True (no grid rebuild).
+
+        Used for cut configurations, where the target branch belongs in the jaw: the dropped
+        capsules get a radius of minus a kilometre, so no sphere ever touches them.
+        """
+        import copy
+
+        other = copy.copy(self)
+        caps = self.world.capsules.copy()
+        caps[np.asarray(drop, bool), 6:] = -1e3
+        k = list(self.kernel)
+        k[CAPS_SLOT] = caps
+        other.kernel = tuple(k)
+        return other
 
     def tool_free(self, T_world_tcp: np.ndarray) -> np.ndarray:
         """(K,) bool: the pruner alone, with its TCP at each pose, touches neither tree nor ground.

@@ -109,6 +109,64 @@ def render_pose_candidates(path: Path, world, t_c: np.ndarray, v_c: np.ndarray, 
     return path
 
 
+def render_execution(path: Path, result, *, title: str = "") -> Path:
+    """Joint positions and velocities of an execution against their limits; the approach shaded."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    robot = load_robot()
+    fig, axes = plt.subplots(2, 7, figsize=(18, 5), sharex=True)
+    t0 = result.t_s[result.approach_start] if result.approach_start < len(result.t_s) else None
+    for j in range(7):
+        for row, (values, lo, hi, unit) in enumerate([
+                (result.q_rad[:, j], robot.q_lower_rad[j], robot.q_upper_rad[j], "rad"),
+                (result.qd_rad_s[:, j], -robot.qd_max_rad_s[j], robot.qd_max_rad_s[j], "rad/s")]):
+            ax = axes[row, j]
+            ax.plot(result.t_s, values, color="C0", lw=1.2)
+            ax.axhline(lo, color="r", ls="--", lw=0.8)
+            ax.axhline(hi, color="r", ls="--", lw=0.8)
+            if t0 is not None:
+                ax.axvspan(t0, result.t_s[-1], color="C2", alpha=0.12)
+            ax.set_title(f"joint {j + 1} ({unit})", fontsize=8)
+            ax.tick_params(labelsize=7)
+        axes[1, j].set_xlabel("t (s)", fontsize=8)
+    fig.suptitle(title or f"moving stage (white) then PBS approach (green): {result.status.value}")
+    fig.savefig(path, dpi=100, bbox_inches="tight")
+    plt.close(fig)
+    return path
+
+
+def render_ik_solutions(path: Path, q_rad: np.ndarray, T_base_tcp: np.ndarray, *, max_arms: int = 60) -> Path:
+    """Many IK solutions of one pose, the arms overlaid (link origins joined), coloured by q7."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    robot = load_robot()
+    pick = np.linspace(0, len(q_rad) - 1, min(max_arms, len(q_rad))).astype(int)
+    q = q_rad[pick]
+    frames = robot.fk(q)
+    cmap = plt.get_cmap("viridis")
+    colors = cmap((q[:, 6] - robot.q_lower_rad[6]) / (robot.q_upper_rad[6] - robot.q_lower_rad[6]))
+    fig = plt.figure(figsize=(11, 5.5))
+    for i, (elev, azim) in enumerate([(20, -60), (20, 30)]):
+        ax = fig.add_subplot(1, 2, i + 1, projection="3d")
+        for f, c in zip(frames, colors):
+            chain = f[:, :3, 3]
+            ax.plot(*chain.T, color=c, lw=1.0, alpha=0.7)
+        ax.scatter(*T_base_tcp[:3, 3], color="r", s=40)
+        ax.quiver(*T_base_tcp[:3, 3], *(0.1 * T_base_tcp[:3, 2]), color="r")
+        _equal_axes(ax, frames[:, :, :3, 3].reshape(-1, 3))
+        ax.view_init(elev=elev, azim=azim)
+    fig.suptitle(f"{len(q_rad)} refined IKFlow solutions of one TCP pose (red); {len(q)} drawn, colour = q7")
+    fig.savefig(path, dpi=110, bbox_inches="tight")
+    plt.close(fig)
+    return path
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description="Draw the robot's spheres and generated poses around a real cut.")
     ap.add_argument("--data", type=Path, required=True, help="shared data folder with qsm_models/")
@@ -133,7 +191,47 @@ def main() -> None:
     k = side[np.argmin(np.linalg.norm(start[side] + axis[side] / 3 - front, axis=1))]
     render_pose_candidates(args.out / "pose_candidates.png", world, start[k] + axis[k] / 3, axis[k], radius[k],
                            T_world_base)
-    print(f"wrote {args.out / 'robot_spheres.png'} and {args.out / 'pose_candidates.png'}")
+    render_execution(args.out / "execution.png", example_execution())
+    from prune_eval.ik.flow import load_flow
+    from prune_eval.ik.solvers import FlowSolver
+
+    robot = load_robot()
+    q_true = np.array([0.4, 0.3, -0.3, -1.9, 0.2, 2.0, 0.5])
+    T = robot.tcp_pose(q_true)[0]
+    res = FlowSolver(load_flow()).solve(T, 1000, seed=0)
+    render_ik_solutions(args.out / "ik_solutions.png", res.q_rad, T)
+    print(f"wrote robot_spheres, pose_candidates, execution and ik_solutions (.png) to {args.out}")
+
+
+def example_execution():
+    """Plan and execute one cut on a small tree (the one of the servo test): the execution result."""
+    from prune_eval.collision import CollisionChecker, World
+    from prune_eval.ik.solvers import TracIKSolver
+    from prune_eval.plan.rrtc import RRTCConfig, plan_rrtc
+    from prune_eval.plan.smooth import time_parameterize
+    from prune_eval.poses import BasePoseConfig, base_poses, facing_theta, pose_generating
+    from prune_eval.robot import QDD_MAX_RAD_S2
+    from prune_eval.scene import Scene
+    from prune_eval.servo import execute
+
+    caps = np.array([[0, 0, 0, 0, 0, 0.8, 0.05, 0.04], [0, 0, 0.8, 0, 0, 1.6, 0.04, 0.02],
+                     [0, 0, 0.8, 0, -0.4, 0.9, 0.015, 0.008], [0, 0, 1.1, 0.4, 0, 1.3, 0.015, 0.008]])
+    cut, normal = np.array([0.0, -0.2, 0.85]), np.array([0.0, -0.4, 0.1]) / np.linalg.norm([0.0, -0.4, 0.1])
+    world = World(caps)
+    lo, hi = world.aabb_m
+    T_world_base = base_poses(lo, hi, BasePoseConfig(shoulder_fractions=(0.5,)))[0]
+    theta = facing_theta(cut, normal, T_world_base[:3, 3])
+    T_a = pose_generating(cut, normal, 0.12, [theta])[0]
+    T_c = pose_generating(cut, normal, 0.01, [theta])[0]
+    checker = CollisionChecker(world, T_world_base)
+    sols = TracIKSolver(timeout_s=0.02).solve(np.linalg.inv(T_world_base) @ T_a, 10, seed=0)
+    q_a = sols.q_rad[checker.valid(sols.q_rad)][0]
+    robot = load_robot()
+    plan = plan_rrtc(checker, Q_READY_RAD, q_a[None], config=RRTCConfig(seed=0))
+    traj = time_parameterize(plan.path_rad, robot.qd_max_rad_s, QDD_MAX_RAD_S2, speed_fraction=0.5)
+    target = set(np.flatnonzero(world.near(cut, 0.015 + 0.03)).tolist())
+    with Scene(world, T_world_base) as scene:
+        return execute(scene, traj, T_c, cut, target_capsules=target)
 
 
 if __name__ == "__main__":

@@ -110,18 +110,26 @@ class Scene:
                 pb.setCollisionFilterPair(self.robot, self.ground, i, -1, 0, physicsClientId=c)
             if self.stand is not None and frame < FIRST_FRAME_VS_STAND:
                 pb.setCollisionFilterPair(self.robot, self.stand, i, -1, 0, physicsClientId=c)
-        sphere = _unit_sphere()
+        sphere = _unit_sphere(1)
         self.tree_bodies = []
         for k, cap in enumerate(world.capsules):
             p0, p1, r0, r1 = cap[:3], cap[3:6], cap[6], cap[7]
-            if np.linalg.norm(p1 - p0) < 1e-9:
+            axis = p1 - p0
+            length = float(np.linalg.norm(axis))
+            pos = (p0 + p1) / 2
+            orientation = [0.0, 0.0, 0.0, 1.0]
+            if length < 1e-9:
                 shape = pb.createCollisionShape(pb.GEOM_SPHERE, radius=float(max(r0, r1)), physicsClientId=c)
-                pos = p0
+            elif abs(r0 - r1) < 1e-6:
+                # an untapered capsule is one of PyBullet's primitives (along its z axis)
+                shape = pb.createCollisionShape(pb.GEOM_CAPSULE, radius=float(r0), height=length, physicsClientId=c)
+                orientation = _quat_z_to(axis / length)
             else:
-                pos = (p0 + p1) / 2
+                # a round cone: the convex hull of its two end spheres (icospheres inside them)
                 verts = np.vstack([p0 + r0 * sphere, p1 + r1 * sphere]) - pos
                 shape = pb.createCollisionShape(pb.GEOM_MESH, vertices=verts.tolist(), physicsClientId=c)
-            body = pb.createMultiBody(0, shape, basePosition=pos.tolist(), physicsClientId=c)
+            body = pb.createMultiBody(0, shape, basePosition=pos.tolist(), baseOrientation=orientation,
+                                      physicsClientId=c)
             self.tree_bodies.append(body)
             self.obstacle_of_body[body] = (Obstacle.TREE, k)
 
@@ -187,6 +195,17 @@ class Scene:
             out[i + 1, :3, :3] = np.array(pb.getMatrixFromQuaternion(state[5])).reshape(3, 3)
             out[i + 1, :3, 3] = state[4]
         return out
+
+
+def _quat_z_to(direction: np.ndarray) -> list[float]:
+    """quat_xyzw of the shortest rotation taking +z to ``direction`` (a unit vector)."""
+    z = np.array([0.0, 0.0, 1.0])
+    c = float(z @ direction)
+    if c < -1 + 1e-12:
+        return [1.0, 0.0, 0.0, 0.0]
+    v = np.cross(z, direction)
+    q = np.array([v[0], v[1], v[2], 1.0 + c])
+    return (q / np.linalg.norm(q)).tolist()
 
 
 def _quat_xyzw(R: np.ndarray) -> list[float]:

@@ -27,3 +27,43 @@ def small_tree_capsules(seed: int = 0, n_branches: int = 14) -> np.ndarray:
 @pytest.fixture
 def small_world() -> World:
     return World(small_tree_capsules())
+
+
+CUTS = [
+    {"position": np.array([0.0, -0.2, 0.85]), "normal": np.array([0.0, -0.4, 0.1]) / np.linalg.norm([0.0, -0.4, 0.1]),
+     "radius": 0.0115, "vertex": 3, "source": "test"},
+    {"position": np.array([0.2, 0.0, 1.05]), "normal": np.array([0.4, 0.0, 0.5]) / np.linalg.norm([0.4, 0.0, 0.5]),
+     "radius": 0.012, "vertex": 5, "source": "test"},
+]
+
+
+def tree_record(tree_id: str = "t0"):
+    """A dataset row: a trunk and two side branches with one cut each; the truth has an extra twig."""
+    from prune_data.dataset import TreeRecord
+
+    xyz = np.array([[0, 0, 0], [0, 0, 0.8], [0, 0, 1.6], [0, -0.2, 0.85], [0, -0.4, 0.9], [0.2, 0, 1.05], [0.4, 0, 1.3]])
+    parent = np.array([-1, 0, 1, 1, 3, 1, 5])
+    radius = np.array([0.05, 0.04, 0.02, 0.0115, 0.008, 0.012, 0.008])
+    t_xyz = np.vstack([xyz, [[0.0, 0.25, 1.2]]])
+    t_parent = np.append(parent, 1)
+    t_radius = np.append(radius, 0.006)
+    rng = np.random.default_rng(0)
+    pts = []
+    for v in range(1, len(xyz)):
+        a, b = xyz[parent[v]], xyz[v]
+        t = rng.uniform(0, 1, 200)[:, None]
+        pts.append(a + t * (b - a) + rng.normal(0, radius[v] / 2, (200, 3)))
+    points = np.vstack(pts)
+    return TreeRecord(tree_id=tree_id, origin=np.array([1000.0, 2000.0, 0.0]), before_xyz=points,
+                      before_label=np.zeros(len(points), np.uint8), skeleton=(xyz, parent, radius), cuts=CUTS,
+                      truth={"skeleton": (t_xyz, t_parent, t_radius), "cuts": CUTS}, meta={"source": "synthetic"})
+
+
+@pytest.fixture(scope="session")
+def tiny_dataset(tmp_path_factory) -> str:
+    """A Lance tree dataset on disk holding two copies of the test tree."""
+    from prune_data.dataset import write_records
+
+    path = tmp_path_factory.mktemp("ds") / "trees.lance"
+    write_records(path, [tree_record("t0"), tree_record("t1")], message="test trees", properties={"tool": "test"})
+    return str(path)

@@ -1,0 +1,435 @@
+"""The seven methods of the paper (DESIGN.md section 5) and ours beyond it, and one trial of a method.
+
+Takes a tree (planning model, optional true model, cuts), a base pose, one cut and a method; gives
+a ``TrialResult`` (one row of ``results.parquet``) and a ``TrialTrace`` (what the recording shows).
+
+A trial, for the two-stage methods (Algorithm 2 of the paper): approach poses on the circle of
+radius r_a around the cut (or the one pose facing the base), an IK set for each, the cost
+L = H + J over all configurations (H infinite when colliding, J = 1 / translational manipulability),
+the best configuration q*, a path from the ready pose to q*, then PBS to the cut pose at the same
+angle. The elementary methods plan straight to an IK solution of the cut pose, where the target
+branch is allowed in the jaw. ``holistic-plus`` also collides against the points the cylinder
+model leaves unexplained, checks the approach stage of each candidate kinematically with the
+sphere checker before choosing it, and falls back to the next candidates when planning fails.
+
+Usage::
+
+    config = METHODS["holistic"]
+    result, trace = run_trial(tree, base_index=0, cut_index=3, config=config, solvers=Solvers.load(), seed=7)
+"""
+
+from __future__ import annotations
+
+import enum
+import time
+from dataclasses import dataclass, field, replace
+from functools import lru_cache
+from pathlib import Path
+
+import numpy as np
+
+from prune_eval.collision import CollisionChecker, World
+from prune_eval.errors import PruneEvalError
+from prune_eval.plan.result import PlanStatus
+from prune_eval.plan.rrtc import RRTCConfig
+from prune_eval.plan.smooth import time_parameterize
+from prune_eval.poses import BasePoseConfig, base_poses, facing_theta, pose_generating
+from prune_eval.robot import Q_READY_RAD, QDD_MAX_RAD_S2, SHOULDER_HEIGHT_M, load_robot
+from prune_eval.servo import ExecStatus, ServoConfig
+
+# farthest the TCP gets from the shoulder (max over 200k random configurations: 0.993 m); a cut
+# farther than that is unreachable from this base
+REACH_M = 0.995
+# nothing of the robot (links, pruner, spheres) gets farther than this from the shoulder; obstacles
+# beyond it are left out of a trial's checker and scene
+BODY_REACH_M = 1.3
+
+
+class Failure(enum.Enum):
+    NONE = "none"
+    NO_IK = "no_ik"
+    NO_VALID_CONFIG = "no_valid_config"
+    PLAN_TIMEOUT = "plan_timeout"
+    JOINT_LIMIT = "joint_limit"
+    VELOCITY_LIMIT = "velocity_limit"
+    COLLISION = "collision"
+    NOT_CONVERGED = "not_converged"
+    UNREACHABLE = "unreachable"
+
+
+class PoseMode(enum.Enum):
+    CIRCLE = "circle"
+    ONE = "one"
+
+
+class IKMode(enum.Enum):
+    FLOW = "ikflow"
+    TRACIK = "tracik"
+
+
+class PlannerName(enum.Enum):
+    VAMP = "vamp"
+    OMPL = "ompl"
+
+
+@dataclass(frozen=True)
+class MethodConfig:
+    """Parameters of one method. The paper's choices where it gives them (timeout 30 s); ours elsewhere.
+
+    r_approach_m, r_cut_m: circle radii of approach and cut poses (r_a >= r_c).
+    n_theta: angles on the circle. ik_set: IKFlow solutions per approach pose.
+    tracik_seeds: TRAC-IK calls (random seeds) per pose until one solution is found.
+    approach: PBS to the cut pose (two-stage) or plan straight to the cut configuration.
+    fallback: candidates tried in cost order when planning or the approach pre-check fails.
+    leftovers: collide against unexplained points as well as the cylinders.
+    """
+
+    name: str
+    pose_mode: PoseMode = PoseMode.CIRCLE
+    ik: IKMode = IKMode.FLOW
+    planner: PlannerName = PlannerName.VAMP
+    approach: bool = True
+    r_approach_m: float = 0.12
+    r_cut_m: float = 0.01
+    n_theta: int = 16
+    ik_set: int = 256
+    tracik_seeds: int = 8
+    timeout_s: float = 30.0
+    fallback: int = 1
+    precheck_approach: bool = False
+    leftovers: bool = False
+    speed_fraction: float = 0.5
+    range_rad: float = 1.0
+    servo: ServoConfig = field(default_factory=ServoConfig)
+
+
+METHODS: dict[str, MethodConfig] = {
+    "ompl-rrtc": MethodConfig("ompl-rrtc", PoseMode.ONE, IKMode.TRACIK, PlannerName.OMPL, approach=False),
+    "ompl-rrtc-pbs": MethodConfig("ompl-rrtc-pbs", PoseMode.ONE, IKMode.TRACIK, PlannerName.OMPL),
+    "vamp-rrtc": MethodConfig("vamp-rrtc", PoseMode.ONE, IKMode.TRACIK, PlannerName.VAMP, approach=False),
+    "vamp-rrtc-pbs": MethodConfig("vamp-rrtc-pbs", PoseMode.ONE, IKMode.TRACIK, PlannerName.VAMP),
+    "ae1": MethodConfig("ae1", PoseMode.ONE, IKMode.FLOW, PlannerName.VAMP),
+    "ae2": MethodConfig("ae2", PoseMode.CIRCLE, IKMode.TRACIK, PlannerName.VAMP),
+    "holistic": MethodConfig("holistic"),
+    "holistic-plus": MethodConfig("holistic-plus", fallback=5, precheck_approach=True, leftovers=True),
+}
+PAPER_METHODS = ("ompl-rrtc", "ompl-rrtc-pbs", "vamp-rrtc", "vamp-rrtc-pbs", "ae1", "ae2", "holistic")
+
+
+def method_config(name: str, **overrides) -> MethodConfig:
+    """The named method's config with overrides; a clear error lists the valid names."""
+    if name not in METHODS:
+        raise PruneEvalError(f"--method must be one of {', '.join(METHODS)}; got {name!r}")
+    return replace(METHODS[name], **overrides)
+
+
+@dataclass(frozen=True)
+class Cut:
+    position_m: np.ndarray
+    normal: np.ndarray
+    radius_m: float
+
+
+@dataclass
+class TreeModel:
+    """One tree as the evaluator sees it (local frame of the dataset, metres).
+
+    ``planning`` is the reconstructed model the planner collides against; ``truth`` (synthetic
+    trees) is what execution collides against; ``leftover_points_m`` are points no cylinder explains.
+    """
+
+    tree_id: str
+    planning: World
+    cuts: list[Cut]
+    truth: World | None = None
+    leftover_points_m: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+
+    @property
+    def execution(self) -> World:
+        return self.truth if self.truth is not None else self.planning
+
+    def extent_aabb(self) -> tuple[np.ndarray, np.ndarray]:
+        """Bounding box of the tree being pruned.
+
+        A scanned orchard tree's model often holds some of its neighbours' wood; the tree being
+        pruned is the one with the cuts, so the box covers the capsules within a horizontal radius
+        of the cuts' centre (the farthest cut plus 0.3 m), from the ground up.
+        """
+        caps = self.planning.capsules
+        if not self.cuts:
+            return self.planning.aabb_m
+        pos = np.array([c.position_m for c in self.cuts])
+        centre = np.median(pos[:, :2], axis=0)
+        radius = float(np.linalg.norm(pos[:, :2] - centre, axis=1).max()) + 0.3
+        ends = caps[:, :6].reshape(-1, 3)
+        near = np.linalg.norm(ends[:, :2] - centre, axis=1) <= radius
+        lo, hi = ends[near].min(0), ends[near].max(0)
+        lo[2] = min(lo[2], self.planning.ground_z_m)
+        return lo, hi
+
+    def bases(self, config: BasePoseConfig = BasePoseConfig()) -> np.ndarray:
+        lo, hi = self.extent_aabb()
+        return base_poses(lo, hi, config, ground_z_m=self.planning.ground_z_m)
+
+
+@dataclass
+class TrialResult:
+    """One row of ``results.parquet`` (DESIGN.md section 4), failure as an enum."""
+
+    tree_id: str
+    base_pose: int
+    cut_id: int
+    method: str
+    seed: int
+    reachable: bool = True
+    planning_success: bool = False
+    overall_success: bool = False
+    failure: Failure = Failure.NONE
+    planning_time_s: float = float("nan")
+    ik_solutions: int = 0
+    valid_configs: int = 0
+    theta_rad: float = float("nan")
+    manipulability: float = float("nan")
+    path_length_rad: float = float("nan")
+    execution_time_s: float = float("nan")
+    final_position_error_m: float = float("nan")
+    final_angle_error_rad: float = float("nan")
+
+    def row(self) -> dict:
+        d = dict(self.__dict__)
+        d["failure"] = self.failure.value
+        return d
+
+
+@dataclass
+class TrialTrace:
+    """What the recording shows of a trial: candidates, the choice, the path and the execution."""
+
+    T_world_base: np.ndarray
+    approach_poses: np.ndarray = field(default_factory=lambda: np.zeros((0, 4, 4)))
+    approach_valid: np.ndarray = field(default_factory=lambda: np.zeros(0, bool))
+    cut_poses: np.ndarray = field(default_factory=lambda: np.zeros((0, 4, 4)))
+    cut_valid: np.ndarray = field(default_factory=lambda: np.zeros(0, bool))
+    q_chosen: np.ndarray | None = None
+    path_rad: np.ndarray = field(default_factory=lambda: np.zeros((0, 7)))
+    exec_t_s: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    exec_q_rad: np.ndarray = field(default_factory=lambda: np.zeros((0, 7)))
+    message: str = ""
+
+
+class Solvers:
+    """The IK solvers a worker loads once: our flow (shipped weights) and TRAC-IK."""
+
+    def __init__(self, weights: str | None = None) -> None:
+        from prune_eval.ik.solvers import TracIKSolver
+
+        self.weights = weights
+        self._flow = None
+        self.tracik = TracIKSolver(timeout_s=0.005)
+
+    @property
+    def flow(self):
+        """The flow solver, loaded on first use (the TRAC-IK methods never need it)."""
+        if self._flow is None:
+            from prune_eval.ik.flow import WEIGHTS_PATH, load_flow
+            from prune_eval.ik.solvers import FlowSolver
+
+            self._flow = FlowSolver(load_flow(Path(self.weights) if self.weights else WEIGHTS_PATH))
+        return self._flow
+
+    @classmethod
+    @lru_cache(maxsize=2)
+    def load(cls, weights: str | None = None) -> Solvers:
+        return cls(weights)
+
+
+def _exec_failure(status: ExecStatus) -> Failure:
+    return {ExecStatus.JOINT_LIMIT: Failure.JOINT_LIMIT, ExecStatus.VELOCITY_LIMIT: Failure.VELOCITY_LIMIT,
+            ExecStatus.COLLISION: Failure.COLLISION, ExecStatus.NOT_CONVERGED: Failure.NOT_CONVERGED,
+            ExecStatus.MISSED_CUT: Failure.NOT_CONVERGED}.get(status, Failure.NONE)
+
+
+def _approach_precheck(checker: CollisionChecker, q: np.ndarray, T_base_cut: np.ndarray, robot, steps: int = 12) -> bool:
+    """Kinematic dry run of the approach stage with the sphere checker: move the TCP in a straight line
+    to the cut pose by small damped-least-squares steps; fail on a joint limit or a collision."""
+    from prune_eval.ik.solvers import refine_dls
+
+    T0 = robot.tcp_pose(q)[0]
+    qk = q.copy()
+    for k in range(1, steps + 1):
+        T = T0.copy()
+        T[:3, 3] = T0[:3, 3] + (T_base_cut[:3, 3] - T0[:3, 3]) * k / steps
+        q_next = qk[None].copy()
+        refine_dls(q_next, T[None], 3, 1e-3, robot.q_lower_rad, robot.q_upper_rad, robot.step_origin, robot.step_joint)
+        if not robot.within_limits(q_next)[0] or np.abs(q_next[0] - qk).max() > 0.5:
+            return False
+        if not checker.valid_motion(qk, q_next[0]):
+            return False
+        qk = q_next[0]
+    return True
+
+
+_CACHE: dict = {}
+
+
+def _cached(key, make):
+    """One checker and one scene per (tree, base): trials of the same pose share them."""
+    if key not in _CACHE:
+        for old in [k for k in _CACHE if k[0] == key[0] and k[1:] != key[1:]]:
+            stale = _CACHE.pop(old)
+            if hasattr(stale, "close"):
+                stale.close()
+        _CACHE[key] = make()
+    return _CACHE[key]
+
+
+def _checker(tree_id: str, base: int, leftovers: bool, world: World, T_world_base: np.ndarray) -> CollisionChecker:
+    return _cached(("checker", tree_id, base, leftovers), lambda: CollisionChecker(world, T_world_base))
+
+
+def _scene(tree_id: str, base: int, world: World, T_world_base: np.ndarray):
+    from prune_eval.scene import Scene
+
+    return _cached(("scene", tree_id, base), lambda: Scene(world, T_world_base))
+
+
+def run_trial(tree: TreeModel, base_index: int, cut_index: int, config: MethodConfig, solvers: Solvers, *,
+              seed: int, execute_trial: bool = True) -> tuple[TrialResult, TrialTrace]:
+    """Plan and execute one cut from one base pose with one method."""
+    from prune_eval.plan.ompl_rrtc import plan_ompl_rrtc
+    from prune_eval.plan.rrtc import plan_rrtc
+
+    robot = load_robot()
+    T_world_base = tree.bases()[base_index]
+    cut = tree.cuts[cut_index]
+    result = TrialResult(tree.tree_id, base_index, cut_index, config.name, seed)
+    trace = TrialTrace(T_world_base)
+    shoulder = T_world_base[:3, 3] + [0, 0, SHOULDER_HEIGHT_M]
+    if np.linalg.norm(cut.position_m - shoulder) > REACH_M:
+        result.reachable = False
+        result.failure = Failure.UNREACHABLE
+        trace.message = "cut beyond the arm's reach"
+        return result, trace
+    t0 = time.perf_counter()
+    world = tree.planning.around(shoulder, BODY_REACH_M)
+    if config.leftovers and len(tree.leftover_points_m):
+        world = world.with_points(tree.leftover_points_m)
+    checker = _checker(tree.tree_id, base_index, config.leftovers, world, T_world_base)
+    target = world.near(cut.position_m, cut.radius_m + 0.03)
+    cut_checker = checker.ignoring(target)
+    if config.pose_mode is PoseMode.CIRCLE:
+        thetas = np.linspace(-np.pi, np.pi, config.n_theta, endpoint=False)
+    else:
+        thetas = np.array([facing_theta(cut.position_m, cut.normal, T_world_base[:3, 3])])
+    T_app = pose_generating(cut.position_m, cut.normal, config.r_approach_m, thetas)
+    T_cut = pose_generating(cut.position_m, cut.normal, config.r_cut_m, thetas)
+    trace.approach_poses, trace.cut_poses = T_app, T_cut
+    trace.approach_valid = checker.tool_free(T_app)
+    trace.cut_valid = cut_checker.tool_free(T_cut)
+    T_base_world = np.linalg.inv(T_world_base)
+    goal_poses = T_app if config.approach else T_cut
+    goal_checker = checker if config.approach else cut_checker
+    q_all, theta_of = [], []
+    rng_seed = seed
+    for k, T in enumerate(goal_poses):
+        T_b = T_base_world @ T
+        if config.ik is IKMode.FLOW:
+            res = solvers.flow.solve(T_b, config.ik_set, seed=rng_seed + k)
+        else:
+            res = solvers.tracik.solve(T_b, 1, seed=rng_seed + k)
+            if len(res) == 0:
+                res = solvers.tracik.solve(T_b, config.tracik_seeds, seed=rng_seed + 1000 + k)
+                res = type(res)(res.q_rad[:1], res.position_error_m[:1], res.angle_error_rad[:1])
+        q_all.append(res.q_rad)
+        theta_of.append(np.full(len(res), k))
+    q_all = np.vstack(q_all) if q_all else np.zeros((0, 7))
+    theta_idx = np.concatenate(theta_of) if theta_of else np.zeros(0, int)
+    result.ik_solutions = len(q_all)
+    if len(q_all) == 0:
+        result.failure = Failure.NO_IK
+        result.planning_time_s = time.perf_counter() - t0
+        trace.message = "no IK solution for any pose"
+        return result, trace
+    valid = goal_checker.valid(q_all)
+    result.valid_configs = int(valid.sum())
+    if not valid.any():
+        result.failure = Failure.NO_VALID_CONFIG
+        result.planning_time_s = time.perf_counter() - t0
+        trace.message = f"{len(q_all)} IK solutions, none collision-free"
+        return result, trace
+    manip = robot.manipulability(q_all)
+    cost = np.where(valid, 1.0 / np.maximum(manip, 1e-12), np.inf)
+    order = np.argsort(cost, kind="stable")[: max(config.fallback, 1) * (4 if config.precheck_approach else 1)]
+    order = order[np.isfinite(cost[order])]
+    plan = None
+    chosen = -1
+    rrtc_config = RRTCConfig(range_rad=config.range_rad, seed=seed)
+    tried = 0
+    for idx in order:
+        if tried >= max(config.fallback, 1):
+            break
+        k = int(theta_idx[idx])
+        if config.precheck_approach and config.approach and not _approach_precheck(
+                cut_checker, q_all[idx], T_base_world @ T_cut[k], robot):
+            continue
+        tried += 1
+        remaining = config.timeout_s - (time.perf_counter() - t0)
+        if remaining <= 0:
+            break
+        cfg = replace(rrtc_config, timeout_s=remaining)
+        planner = plan_rrtc if config.planner is PlannerName.VAMP else plan_ompl_rrtc
+        plan = planner(checker if config.approach else cut_checker, Q_READY_RAD, q_all[idx][None], config=cfg)
+        if plan.status is PlanStatus.SOLVED:
+            chosen = int(idx)
+            break
+    result.planning_time_s = time.perf_counter() - t0
+    if chosen < 0:
+        if plan is None and config.precheck_approach:
+            result.failure = Failure.NO_VALID_CONFIG
+            trace.message = "no candidate passed the approach pre-check"
+        else:
+            result.failure = Failure.PLAN_TIMEOUT
+            trace.message = f"planning failed ({plan.status.value if plan else 'no time left'})"
+        return result, trace
+    k = int(theta_idx[chosen])
+    result.planning_success = result.planning_time_s <= config.timeout_s
+    result.theta_rad = float(thetas[k])
+    result.manipulability = float(manip[chosen])
+    result.path_length_rad = plan.path_length_rad
+    trace.q_chosen = q_all[chosen]
+    trace.path_rad = plan.path_rad
+    if not result.planning_success:
+        result.failure = Failure.PLAN_TIMEOUT
+        return result, trace
+    if not execute_trial:
+        return result, trace
+    from prune_eval.servo import execute
+
+    traj = time_parameterize(plan.path_rad, robot.qd_max_rad_s, QDD_MAX_RAD_S2, dt_s=0.02,
+                             speed_fraction=config.speed_fraction)
+    exec_world = tree.execution.around(shoulder, BODY_REACH_M)
+    exec_target = set(np.flatnonzero(exec_world.near(cut.position_m, cut.radius_m + 0.03)).tolist())
+    scene = _scene(tree.tree_id, base_index, exec_world, T_world_base)
+    ex = execute(scene, traj, T_cut[k] if config.approach else None, cut.position_m,
+                 target_capsules=exec_target, config=config.servo)
+    if not config.approach and ex.status is ExecStatus.SUCCESS:
+        # straight to the cut configuration: the end pose is the cut pose up to the IK tolerance
+        final = robot.tcp_pose(ex.q_rad[-1], T_world_base)[0]
+        from prune_eval.servo import cut_in_jaw, pose_error
+
+        e = pose_error(final, T_cut[k])
+        result.final_position_error_m = float(np.linalg.norm(e[:3]))
+        result.final_angle_error_rad = float(np.linalg.norm(e[3:]))
+        ok = cut_in_jaw(final, cut.position_m)
+    else:
+        result.final_position_error_m = ex.final_position_error_m
+        result.final_angle_error_rad = ex.final_angle_error_rad
+        ok = ex.success
+    result.execution_time_s = float(ex.t_s[-1]) if len(ex.t_s) else 0.0
+    result.failure = Failure.NONE if ok else (_exec_failure(ex.status) if ex.status is not ExecStatus.SUCCESS
+                                              else Failure.NOT_CONVERGED)
+    result.overall_success = ok
+    trace.exec_t_s, trace.exec_q_rad = ex.t_s, ex.q_rad
+    contact = f" ({ex.contact.frame} touched {ex.contact.obstacle.value} {ex.contact.index})" if ex.contact else ""
+    trace.message = f"{'success' if ok else result.failure.value}{contact}"
+    return result, trace

@@ -1,0 +1,182 @@
+"""Reports over runs: the paper's comparison figure, its failure diagnosis, and Markdown/HTML tables.
+
+Takes one or more run folders; gives in the output folder ``comparison.png`` (planning success
+ratio, overall success ratio and planning time of successful trials; per method the mean, the
+standard deviation over trees and every tree's value as a dot), ``failures.png`` (the paper's
+Figure 9: the share of reachable trials per failure type), ``report.md`` and ``report.html`` with
+the tables, each run's dataset version and config.
+
+Ratios are over reachable trials only (DESIGN.md section 5). Methods appear in the paper's order,
+then ours.
+
+Usage::
+
+    write_report([Path("runs/latest")], Path("reports/now"))
+"""
+
+from __future__ import annotations
+
+import html
+import json
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from prune_eval.errors import PruneEvalError
+from prune_eval.methods import METHODS
+
+FAILURE_ORDER = ["no_ik", "no_valid_config", "plan_timeout", "joint_limit", "velocity_limit", "collision", "not_converged"]
+
+
+def load_runs(run_dirs: list[Path]) -> tuple[pd.DataFrame, list[dict]]:
+    frames, configs = [], []
+    for d in run_dirs:
+        d = Path(d)
+        if not (d / "results.parquet").exists():
+            raise PruneEvalError(f"{d}: no results.parquet (is it a finished run? `prune-eval run --resume {d}`)")
+        frames.append(pd.read_parquet(d / "results.parquet"))
+        configs.append(json.loads((d / "config.json").read_text()))
+    return pd.concat(frames, ignore_index=True), configs
+
+
+def _order(methods) -> list[str]:
+    known = [m for m in METHODS if m in set(methods)]
+    return known + sorted(set(methods) - set(known))
+
+
+def summarize(results: pd.DataFrame) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """Per method and per (method, tree): planning and overall success ratios and planning time."""
+    r = results[results["reachable"]].copy()
+    per_tree = r.groupby(["method", "tree_id"]).agg(
+        trials=("overall_success", "size"), planning_success=("planning_success", "mean"),
+        overall_success=("overall_success", "mean")).reset_index()
+    times = r[r["planning_success"]].groupby(["method", "tree_id"])["planning_time_s"].mean().rename("planning_time_s")
+    per_tree = per_tree.merge(times.reset_index(), on=["method", "tree_id"], how="left")
+    rows = []
+    for m in _order(per_tree["method"].unique()):
+        t = per_tree[per_tree["method"] == m]
+        rm = r[r["method"] == m]
+        ok_times = rm.loc[rm["planning_success"], "planning_time_s"]
+        rows.append({
+            "method": m, "trials": len(rm), "trees": len(t),
+            "planning_success": rm["planning_success"].mean(), "planning_success_sd_trees": t["planning_success"].std(ddof=0),
+            "overall_success": rm["overall_success"].mean(), "overall_success_sd_trees": t["overall_success"].std(ddof=0),
+            "planning_time_median_s": ok_times.median() if len(ok_times) else np.nan,
+            "planning_time_mean_s": ok_times.mean() if len(ok_times) else np.nan,
+            "unreachable": int((results["method"] == m).sum() - len(rm)),
+        })
+    return pd.DataFrame(rows), per_tree
+
+
+def failures(results: pd.DataFrame) -> pd.DataFrame:
+    """Share of reachable trials per failure type, per method."""
+    r = results[results["reachable"]]
+    table = pd.crosstab(r["method"], r["failure"], normalize="index")
+    for f in FAILURE_ORDER:
+        if f not in table:
+            table[f] = 0.0
+    return table.reindex(_order(table.index))[FAILURE_ORDER]
+
+
+def plot_comparison(summary: pd.DataFrame, per_tree: pd.DataFrame, path: Path) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    methods = list(summary["method"])
+    fig, axes = plt.subplots(1, 3, figsize=(15, 4.2))
+    panels = [("planning_success", "planning success ratio"), ("overall_success", "overall success ratio"),
+              ("planning_time_s", "planning time of successful trials (s)")]
+    rng = np.random.default_rng(0)
+    for ax, (col, title) in zip(axes, panels):
+        for i, m in enumerate(methods):
+            vals = per_tree.loc[per_tree["method"] == m, col].dropna().to_numpy()
+            if len(vals) == 0:
+                continue
+            ax.bar(i, vals.mean(), yerr=vals.std(), color=f"C{i % 10}", alpha=0.55, capsize=4)
+            ax.scatter(i + rng.uniform(-0.18, 0.18, len(vals)), vals, color="k", s=9, zorder=3)
+        ax.set_xticks(range(len(methods)))
+        ax.set_xticklabels(methods, rotation=35, ha="right", fontsize=8)
+        ax.set_title(title, fontsize=10)
+        if col != "planning_time_s":
+            ax.set_ylim(0, 1.05)
+        else:
+            ax.set_yscale("log")
+    fig.suptitle("Methods compared (bars: mean over trees, whiskers: SD over trees, dots: trees)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def plot_failures(table: pd.DataFrame, path: Path) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(10, 4))
+    bottom = np.zeros(len(table))
+    for k, f in enumerate(FAILURE_ORDER):
+        ax.bar(range(len(table)), table[f].to_numpy(), bottom=bottom, label=f, color=f"C{k}")
+        bottom += table[f].to_numpy()
+    ax.set_xticks(range(len(table)))
+    ax.set_xticklabels(table.index, rotation=35, ha="right", fontsize=8)
+    ax.set_ylabel("share of reachable trials")
+    ax.set_ylim(0, 1)
+    ax.legend(fontsize=8, ncol=4)
+    ax.set_title("Failure diagnosis (planning: no_ik, no_valid_config, plan_timeout; execution: the rest)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def _md_table(df: pd.DataFrame) -> str:
+    cols = list(df.columns)
+    lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
+    for _, row in df.iterrows():
+        cells = [f"{v:.3f}" if isinstance(v, float) else str(v) for v in row]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def write_report(run_dirs: list[Path], out_dir: Path, *, overwrite: bool = False) -> dict:
+    """Write the figures and the Markdown and HTML report; returns the summary as a dict per method."""
+    out_dir = Path(out_dir)
+    if (out_dir / "report.md").exists() and not overwrite:
+        raise PruneEvalError(f"{out_dir}: a report exists (pass --overwrite to replace it)")
+    results, configs = load_runs(run_dirs)
+    if results.empty:
+        raise PruneEvalError(f"{', '.join(map(str, run_dirs))}: the runs hold no trials")
+    out_dir.mkdir(parents=True, exist_ok=True)
+    summary, per_tree = summarize(results)
+    fail = failures(results)
+    plot_comparison(summary, per_tree, out_dir / "comparison.png")
+    plot_failures(fail, out_dir / "failures.png")
+    runs_table = pd.DataFrame([{
+        "run": Path(d).resolve().name, "method": c["run"]["method"], "dataset": c["dataset"],
+        "version": c["dataset_version"], "bases": ",".join(map(str, c["run"]["bases"])),
+        "timeout_s": c["run"]["timeout_s"], "seconds": c.get("seconds", ""), "git": (c.get("git_sha") or "")[:10],
+    } for d, c in zip(run_dirs, configs)])
+    md = ["# Pruning evaluation report", "", "![comparison](comparison.png)", "", "## Per method (reachable trials)", "",
+          _md_table(summary), "", "## Failures (share of reachable trials)", "", "![failures](failures.png)", "",
+          _md_table(fail.reset_index()), "", "## Runs", "", _md_table(runs_table), "", "## Method configs", ""]
+    for c in configs:
+        md += [f"### {c['run']['method']}", "", "```json", json.dumps(c["method"], indent=1), "```", ""]
+    text = "\n".join(md)
+    tmp = out_dir / "report.md.tmp"
+    tmp.write_text(text)
+    tmp.replace(out_dir / "report.md")
+    body = (f"<h1>Pruning evaluation report</h1><img src='comparison.png' width='100%'>"
+            f"<h2>Per method (reachable trials)</h2>{summary.to_html(index=False, float_format='%.3f')}"
+            f"<h2>Failures</h2><img src='failures.png' width='80%'>{fail.to_html(float_format='%.3f')}"
+            f"<h2>Runs</h2>{runs_table.to_html(index=False)}"
+            + "".join(f"<h3>{html.escape(c['run']['method'])}</h3><pre>{html.escape(json.dumps(c['method'], indent=1))}</pre>"
+                      for c in configs))
+    tmp = out_dir / "report.html.tmp"
+    tmp.write_text(f"<!doctype html><html><head><meta charset='utf-8'><title>prune-eval report</title></head><body>{body}</body></html>")
+    tmp.replace(out_dir / "report.html")
+    return {row["method"]: row for row in summary.to_dict("records")}

@@ -1,0 +1,123 @@
+"""Trees for the evaluation, from a dataset version (``prune_data``'s Lance dataset) or the built-in example.
+
+Takes a dataset reference (``PATH``, ``PATH@3``, ``PATH@v1.0``); gives ``TreeModel``s: the
+reconstructed skeleton as capsules for planning, the true skeleton (synthetic trees) for
+execution, the cuts (the dataset's defined cuts), and the points no cylinder explains. Without a
+dataset, ``example_dataset()`` makes a small one with the simulator on first use and caches it.
+
+Usage::
+
+    ref = example_dataset()                       # ~/.cache/prune-toolchain/example-v1/dataset
+    trees = load_trees(ref, tree_ids=None)        # list[TreeModel]
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+
+from prune_eval.collision import World
+from prune_eval.errors import PruneEvalError
+from prune_eval.methods import Cut, TreeModel
+
+EXAMPLE_TREES = 2
+EXAMPLE_VERSION = "example-v1"
+LEFTOVER_M = 0.015
+LEFTOVER_VOXEL_M = 0.02
+
+
+def cache_dir() -> Path:
+    return Path(os.environ.get("PRUNE_CACHE", Path.home() / ".cache" / "prune-toolchain"))
+
+
+def example_dataset(*, progress=None) -> str:
+    """The built-in example dataset (2 simulated trees, labelled and reconstructed), made once."""
+    from prune_data.label import LabelConfig
+    from prune_data.dataset_io import build_dataset
+    from prune_data.synth.orchard import SynthConfig, synthesize
+
+    root = cache_dir() / EXAMPLE_VERSION
+    ds = root / "dataset"
+    if (ds / "_versions").is_dir():
+        return str(ds)
+    root.mkdir(parents=True, exist_ok=True)
+    orchard = root / "orchard"
+    tmp = root / "dataset.tmp"
+    if progress:
+        progress("simulating the example orchard")
+    synthesize(SynthConfig(trees=EXAMPLE_TREES, seed=0, workers=1), orchard, overwrite=True)
+    if progress:
+        progress("labelling and reconstructing the example trees")
+    import shutil
+
+    shutil.rmtree(tmp, ignore_errors=True)
+    build_dataset(orchard, tmp, LabelConfig(), overwrite=True)
+    tmp.rename(ds)
+    return str(ds)
+
+
+def _skeleton_world(xyz, parent, radius, ground_z_m: float) -> World | None:
+    if xyz is None or parent is None or radius is None or len(xyz) < 2:
+        return None
+    from prune_data.treegraph import Skeleton
+
+    skel = Skeleton(np.asarray(xyz, np.float64), np.asarray(parent, np.int64), np.asarray(radius, np.float64))
+    return World.from_skeleton(skel, ground_z_m=ground_z_m)
+
+
+def leftover_points(row: dict) -> np.ndarray:
+    """Tree points (kept or removed) farther than ``LEFTOVER_M`` from every cylinder, voxel-thinned."""
+    from prune_data.geometry import voxel_downsample
+    from prune_data.skeleton import cylinder_distance
+    from prune_data.treegraph import Skeleton
+
+    pts, lab = row.get("before_xyz"), row.get("before_label")
+    if pts is None or lab is None or row.get("skeleton_xyz") is None:
+        return np.zeros((0, 3))
+    tree_pts = pts[lab != 255]
+    skel = Skeleton(np.asarray(row["skeleton_xyz"], np.float64), np.asarray(row["skeleton_parent"], np.int64),
+                    np.asarray(row["skeleton_radius"], np.float64))
+    far = tree_pts[cylinder_distance(skel, tree_pts) > LEFTOVER_M]
+    if len(far) == 0:
+        return np.zeros((0, 3))
+    return voxel_downsample(far, LEFTOVER_VOXEL_M)[0]
+
+
+def tree_from_row(row: dict, *, with_leftovers: bool = False) -> TreeModel:
+    tree_id = row["tree_id"]
+    cuts_raw = row.get("cuts") or []
+    cuts = [Cut(np.asarray(c["position"], np.float64), np.asarray(c["normal"], np.float64), float(c["radius"]))
+            for c in cuts_raw]
+    if row.get("skeleton_xyz") is None:
+        raise PruneEvalError(f"tree {tree_id}: no skeleton in the dataset (run the dataset build with reconstruction)")
+    ground = float(np.min(row["skeleton_xyz"][:, 2]))
+    planning = _skeleton_world(row["skeleton_xyz"], row["skeleton_parent"], row["skeleton_radius"], ground)
+    truth = _skeleton_world(row.get("truth_skeleton_xyz"), row.get("truth_skeleton_parent"),
+                            row.get("truth_skeleton_radius"), ground)
+    left = leftover_points(row) if with_leftovers else np.zeros((0, 3))
+    return TreeModel(tree_id, planning, cuts, truth, left)
+
+
+def list_tree_ids(ref: str) -> list[str]:
+    from prune_data.dataset import open_dataset
+
+    return sorted(open_dataset(ref).to_table(columns=["tree_id"])["tree_id"].to_pylist())
+
+
+def load_tree(ref: str, tree_id: str, *, with_leftovers: bool = False) -> TreeModel:
+    from prune_data.dataset import read_tree
+    from prune_data.errors import PruneDataError
+
+    try:
+        row = read_tree(ref, tree_id)
+    except PruneDataError as exc:
+        raise PruneEvalError(str(exc)) from exc
+    return tree_from_row(row, with_leftovers=with_leftovers)
+
+
+def dataset_version(ref: str) -> int:
+    from prune_data.dataset import open_dataset
+
+    return int(open_dataset(ref).version)

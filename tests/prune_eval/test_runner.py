@@ -1,0 +1,141 @@
+import json
+
+import numpy as np
+import pandas as pd
+import pytest
+from typer.testing import CliRunner
+
+from prune_eval.cli import app
+from prune_eval.errors import PruneEvalError
+from prune_eval.methods import METHODS, PAPER_METHODS, Failure, method_config
+from prune_eval.record import read_recording, text_logs
+from prune_eval.report import write_report
+from prune_eval.runner import RESULT_COLUMNS, RunConfig, parse_bases, resume, run, trial_keys
+from prune_eval.trees import load_tree
+
+FAST = {"ik_set": 48, "n_theta": 6}
+COMPARED = ["planning_success", "overall_success", "failure", "ik_solutions", "valid_configs", "theta_rad", "reachable"]
+
+
+def test_method_table_follows_the_design():
+    assert set(PAPER_METHODS) <= set(METHODS) and len(PAPER_METHODS) == 7
+    assert METHODS["ompl-rrtc"].approach is False and METHODS["vamp-rrtc-pbs"].approach is True
+    assert METHODS["ae1"].pose_mode.value == "one" and METHODS["ae1"].ik.value == "ikflow"
+    assert METHODS["ae2"].pose_mode.value == "circle" and METHODS["ae2"].ik.value == "tracik"
+    assert METHODS["holistic"].timeout_s == 30.0
+    with pytest.raises(PruneEvalError, match="must be one of ompl-rrtc, "):
+        method_config("rrt-star")
+
+
+def test_tree_from_the_dataset(tiny_dataset):
+    tree = load_tree(tiny_dataset, "t0", with_leftovers=True)
+    assert len(tree.cuts) == 2 and tree.truth is not None
+    assert len(tree.truth.capsules) == len(tree.planning.capsules) + 1
+    assert tree.bases().shape == (8, 4, 4)
+    with pytest.raises(PruneEvalError, match="no tree"):
+        load_tree(tiny_dataset, "nope")
+
+
+def test_a_run_writes_results_recording_and_latest(tiny_dataset, tmp_path):
+    config = RunConfig(method="vamp-rrtc-pbs", dataset=tiny_dataset, bases=(0, 1, 2), workers=1, out=str(tmp_path),
+                       record="all")
+    run_dir = run(config)
+    df = pd.read_parquet(run_dir / "results.parquet")
+    assert list(df.columns) == RESULT_COLUMNS
+    assert len(df) == len(trial_keys(config)) == 2 * 3 * 2
+    assert set(df["failure"]) <= {f.value for f in Failure}
+    assert df["overall_success"].any(), df[["failure", "reachable"]]
+    assert (df.loc[df["overall_success"], "failure"] == "none").all()
+    assert (tmp_path / "latest").resolve() == run_dir.resolve()
+    cfg = json.loads((run_dir / "config.json").read_text())
+    assert cfg["dataset_version"] >= 1 and cfg["method"]["name"] == "vamp-rrtc-pbs"
+    entities = read_recording(run_dir / "recording.rrd")
+    for e in ("/world", "/world/tree/skeleton", "/world/cuts/0", "/world/candidates/approach", "/world/candidates/cut",
+              "/log/trial"):
+        assert e in entities, sorted(entities)
+    reachable = df[df["reachable"]]
+    if reachable["planning_success"].any():
+        assert "/world/path" in entities and "/world/robot/spheres" in entities
+    logs = text_logs(run_dir / "recording.rrd")
+    assert len(logs) == len(df)
+    assert all(("success" in t) or ("failure" in t) for t in logs)
+
+
+def test_resume_finishes_without_redoing(tiny_dataset, tmp_path):
+    config = RunConfig(method="holistic", dataset=tiny_dataset, trees=("t0",), bases=(1, 2), workers=1,
+                       out=str(tmp_path), overrides=FAST, record="failures")
+    run_dir = run(config)
+    full = pd.read_parquet(run_dir / "results.parquet")
+    lines = (run_dir / "trials.jsonl").read_text().splitlines()
+    # a run killed after two trials, in the middle of writing the third line
+    (run_dir / "trials.jsonl").write_text("\n".join(lines[:2]) + "\n" + lines[2][:20])
+    (run_dir / "results.parquet").unlink()
+    done_before = [json.loads(x) for x in lines[:2]]
+    again = pd.read_parquet(resume(run_dir) / "results.parquet")
+    assert len(again) == len(full)
+    journal = [json.loads(x) for x in (run_dir / "trials.jsonl").read_text().splitlines() if x.startswith("{") and x.endswith("}")]
+    assert journal[:2] == done_before
+    key = ["tree_id", "base_pose", "cut_id"]
+    merged = full.merge(again, on=key, suffixes=("_a", "_b"))
+    for col in COMPARED:
+        pd.testing.assert_series_equal(merged[col + "_a"], merged[col + "_b"], check_names=False)
+
+
+def test_ray_gives_the_same_trials_as_local(tiny_dataset, tmp_path):
+    pytest.importorskip("ray")
+    base = dict(method="holistic", dataset=tiny_dataset, trees=("t1",), bases=(1,), out=str(tmp_path), overrides=FAST,
+                record="none")
+    local = pd.read_parquet(run(RunConfig(workers=1, **base)) / "results.parquet")
+    remote = pd.read_parquet(run(RunConfig(workers=1, executor="ray", **base)) / "results.parquet")
+    import ray
+
+    ray.shutdown()
+    for col in COMPARED:
+        pd.testing.assert_series_equal(local[col], remote[col])
+
+
+def test_config_errors_list_the_choices(tiny_dataset):
+    with pytest.raises(PruneEvalError, match="failures, all, none"):
+        RunConfig(method="holistic", dataset=tiny_dataset, record="some")
+    with pytest.raises(PruneEvalError, match="local, ray"):
+        RunConfig(method="holistic", dataset=tiny_dataset, executor="slurm")
+    with pytest.raises(PruneEvalError, match="0-7"):
+        RunConfig(method="holistic", dataset=tiny_dataset, bases=(9,))
+    assert parse_bases("0-2,5") == (0, 1, 2, 5)
+    with pytest.raises(PruneEvalError, match="--bases"):
+        parse_bases("a-b")
+
+
+def test_cli_run_report_and_view(tiny_dataset, tmp_path):
+    runner = CliRunner()
+    r = runner.invoke(app, ["run", "--method", "vamp-rrtc", "--dataset", tiny_dataset, "--bases", "1", "--workers", "1",
+                            "--out", str(tmp_path / "runs"), "--record", "all"])
+    assert r.exit_code == 0, r.output
+    assert "planning success" in r.output
+    latest = tmp_path / "runs" / "latest"
+    r = runner.invoke(app, ["report", str(latest), "-o", str(tmp_path / "rep")])
+    assert r.exit_code == 0, r.output
+    for name in ("comparison.png", "failures.png", "report.md", "report.html"):
+        assert (tmp_path / "rep" / name).exists()
+    assert "vamp-rrtc" in (tmp_path / "rep" / "report.md").read_text()
+    r = runner.invoke(app, ["report", str(latest), "-o", str(tmp_path / "rep")])
+    assert r.exit_code == 1 and "--overwrite" in r.output
+    r = runner.invoke(app, ["view", str(latest), "--trial", "0", "--print"])
+    assert r.exit_code == 0 and "recording.rrd" in r.output
+    r = runner.invoke(app, ["view", str(latest), "--trial", "99", "--print"])
+    assert r.exit_code == 1
+    r = runner.invoke(app, ["run", "--method", "nope", "--dataset", tiny_dataset])
+    assert r.exit_code == 1 and "must be one of" in r.output
+    r = runner.invoke(app, ["run", "--dataset", str(tmp_path / "missing.lance")])
+    assert r.exit_code == 1 and "missing.lance" in r.output
+
+
+def test_report_numbers_match_the_results(tiny_dataset, tmp_path):
+    run_dir = run(RunConfig(method="vamp-rrtc", dataset=tiny_dataset, bases=(1, 2), workers=1, out=str(tmp_path),
+                            record="none"))
+    summary = write_report([run_dir], tmp_path / "rep")
+    df = pd.read_parquet(run_dir / "results.parquet")
+    reach = df[df["reachable"]]
+    assert summary["vamp-rrtc"]["trials"] == len(reach)
+    assert summary["vamp-rrtc"]["overall_success"] == pytest.approx(reach["overall_success"].mean())
+    assert np.isfinite(summary["vamp-rrtc"]["planning_success"])
