@@ -1,8 +1,10 @@
 """Pictures of the robot model and of generated poses (matplotlib, no display needed).
 
-Takes the sphere model, a world and a cut; gives PNG files: the robot's spheres over its frames
-at a few configurations, and the approach and cut poses on the circle around a cut, green where
-the pruner is free and red where it collides (as the paper's Figure 1c).
+Takes the sphere model, a world and a cut, an execution, IK solutions; gives PNG files: the
+robot's spheres over its frames at a few configurations; the approach and cut poses on the circle
+around a cut, green where the pruner is free and red where it collides (as the paper's Figure 1c);
+an execution's joint positions and velocities against their limits; and many IK solutions of one
+pose with the arms overlaid.
 
 Usage::
 

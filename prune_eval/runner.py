@@ -192,8 +192,19 @@ def _journal(run_dir: Path) -> list[dict]:
         try:
             rows.append(json.loads(line))
         except json.JSONDecodeError:
-            break  # a line cut short by a kill: the trial runs again
+            continue  # a line cut short by a kill: the trial runs again
     return rows
+
+
+def _drop_partial_line(path: Path) -> None:
+    """Cut a journal back to its last complete line (a kill can leave half a line at the end)."""
+    if not path.exists():
+        return
+    data = path.read_bytes()
+    end = data.rfind(b"\n") + 1
+    if end < len(data):
+        with open(path, "r+b") as f:
+            f.truncate(end)
 
 
 def _execute(config: RunConfig, todo: list[tuple[str, int, int]], method: MethodConfig,
@@ -257,6 +268,7 @@ def run(config: RunConfig, *, run_dir: Path | None = None, progress=None) -> Pat
     done = {(r["tree_id"], r["base_pose"], r["cut_id"]) for r in _journal(run_dir)}
     todo = [k for k in keys if k not in done]
     version = json.loads((run_dir / "config.json").read_text())["dataset_version"]
+    _drop_partial_line(run_dir / "trials.jsonl")
     journal = open(run_dir / "trials.jsonl", "a")
     stats = {"done": len(done), "success": sum(r["overall_success"] for r in _journal(run_dir)), "total": len(keys)}
 

@@ -187,7 +187,7 @@ class FlowSolver:
         Damped-least-squares steps on each draw.
     """
 
-    def __init__(self, flow, *, oversample: float = 1.3, refine_steps: int = 4, latent_std: float = 1.0) -> None:
+    def __init__(self, flow, *, oversample: float = 1.3, refine_steps: int = 6, latent_std: float = 1.0) -> None:
         self.flow = flow
         self.robot = flow.robot
         self.oversample = oversample

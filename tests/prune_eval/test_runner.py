@@ -82,7 +82,6 @@ def test_resume_finishes_without_redoing(tiny_dataset, tmp_path):
 
 
 def test_ray_gives_the_same_trials_as_local(tiny_dataset, tmp_path):
-    pytest.importorskip("ray")
     base = dict(method="holistic", dataset=tiny_dataset, trees=("t1",), bases=(1,), out=str(tmp_path), overrides=FAST,
                 record="none")
     local = pd.read_parquet(run(RunConfig(workers=1, **base)) / "results.parquet")

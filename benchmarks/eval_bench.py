@@ -1,0 +1,78 @@
+"""Evaluation benchmark: every method over a dataset version, with the runner, and the report.
+
+Runs ``prune-eval run`` for each method (the paper's seven and ours) on the same trials, then
+``prune-eval report`` over them. Reported per method: planning success, overall success and the
+median planning time of successful trials (reachable trials only), and the wall time of the
+holistic run in minutes (the issue's target: the 21-tree orchard in at most 20 minutes on 2 cores).
+
+Usage::
+
+    python benchmarks/eval_bench.py --quick                               # the built-in example
+    python benchmarks/eval_bench.py --dataset /tmp/orchard21.lance [--bases 0-7] [--timeout 30]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from benchmarks._common import machine  # noqa: E402
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--dataset", default=None, help="PATH[@VERSION] (default: the built-in example)")
+    ap.add_argument("--bases", default="0-7")
+    ap.add_argument("--timeout", type=float, default=30.0)
+    ap.add_argument("--max-cuts", type=int, default=0)
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--methods", default="ompl-rrtc,ompl-rrtc-pbs,vamp-rrtc,vamp-rrtc-pbs,ae1,ae2,holistic,holistic-plus")
+    ap.add_argument("--out", type=Path, default=Path(".bench/eval"))
+    ap.add_argument("--quick", action="store_true")
+    args = ap.parse_args()
+
+    from rich.console import Console
+
+    from prune_eval.report import write_report
+    from prune_eval.runner import RunConfig, parse_bases, run
+    from prune_eval.trees import example_dataset, list_tree_ids
+
+    ref = args.dataset or example_dataset()
+    bases = parse_bases("1,5" if args.quick else args.bases)
+    timeout = 5.0 if args.quick else args.timeout
+    max_cuts = 4 if args.quick and not args.max_cuts else args.max_cuts
+    console = Console(stderr=True)
+    runs, minutes = [], {}
+    for method in args.methods.split(","):
+        t0 = time.perf_counter()
+        run_dir = run(RunConfig(method=method, dataset=ref, bases=bases, timeout_s=timeout, workers=args.workers,
+                                record="failures", out=str(args.out / "runs"), max_cuts=max_cuts))
+        minutes[method] = (time.perf_counter() - t0) / 60
+        console.print(f"{method}: {minutes[method]:.1f} min -> {run_dir}")
+        runs.append(run_dir)
+    summary = write_report(runs, args.out / "report", overwrite=True)
+    Console(width=200).print((args.out / "report" / "report.md").read_text())
+    result = {}
+    for method, row in summary.items():
+        result[f"planning_success_{method}"] = round(float(row["planning_success"]), 3)
+        result[f"overall_success_{method}"] = round(float(row["overall_success"]), 3)
+        result[f"planning_time_median_s_{method}"] = round(float(row["planning_time_median_s"]), 3)
+        result[f"minutes_{method}"] = round(minutes[method], 2)
+    n_trees = len(list_tree_ids(ref))
+    result["trees"] = n_trees
+    result["bases"] = list(bases)
+    result["timeout_s"] = timeout
+    if "holistic" in minutes:
+        result[f"minutes_holistic_{n_trees}_trees"] = round(minutes["holistic"], 2)
+    result["machine"] = machine()
+    result["quick"] = args.quick
+    print(json.dumps(result))
+
+
+if __name__ == "__main__":
+    main()

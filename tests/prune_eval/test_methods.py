@@ -1,0 +1,54 @@
+import numpy as np
+
+from prune_eval.collision import CollisionChecker, World
+from prune_eval.ik.solvers import TracIKSolver
+from prune_eval.methods import _approach_precheck
+from prune_eval.poses import BasePoseConfig, base_poses, facing_theta, pose_generating
+from prune_eval.robot import load_robot
+
+from .test_servo import CAPS, CUT, NORMAL
+
+
+def _setup(caps):
+    world = World(caps)
+    lo, hi = World(CAPS).aabb_m
+    T_world_base = base_poses(lo, hi, BasePoseConfig(shoulder_fractions=(0.5,)))[0]
+    theta = facing_theta(CUT, NORMAL, T_world_base[:3, 3])
+    T_a = pose_generating(CUT, NORMAL, 0.12, [theta])[0]
+    T_c = pose_generating(CUT, NORMAL, 0.01, [theta])[0]
+    return world, T_world_base, T_a, T_c
+
+
+def test_approach_precheck_sees_an_obstacle_on_the_way():
+    robot = load_robot()
+    world, T_world_base, T_a, T_c = _setup(CAPS)
+    checker = CollisionChecker(world, T_world_base)
+    target = world.near(CUT, 0.015 + 0.03)
+    sols = TracIKSolver(timeout_s=0.02).solve(np.linalg.inv(T_world_base) @ T_a, 10, seed=0)
+    q_a = sols.q_rad[checker.valid(sols.q_rad)][0]
+    T_base_cut = np.linalg.inv(T_world_base) @ T_c
+    assert _approach_precheck(checker.ignoring(target), q_a, T_base_cut, robot)
+    # a twig across the approach line, half way between the approach and the cut pose
+    mid = (T_a[:3, 3] + T_c[:3, 3]) / 2
+    across = np.cross(T_a[:3, 2], NORMAL)
+    twig = np.array([[*(mid - 0.08 * across), *(mid + 0.08 * across), 0.006, 0.006]])
+    blocked = World(np.vstack([CAPS, twig]))
+    checker_b = CollisionChecker(blocked, T_world_base)
+    assert checker_b.valid(q_a[None])[0]
+    assert not _approach_precheck(checker_b.ignoring(blocked.near(CUT, 0.015 + 0.03)), q_a, T_base_cut, robot)
+
+
+def test_ignoring_and_cropping():
+    world, T_world_base, _, T_c = _setup(CAPS)
+    checker = CollisionChecker(world, T_world_base)
+    target = world.near(CUT, 0.045)
+    assert target.sum() == 1
+    assert not checker.tool_free(T_c[None])[0] and checker.ignoring(target).tool_free(T_c[None])[0]
+    blind = checker.ignoring(np.ones(len(CAPS), bool))
+    q = load_robot().sample(300, np.random.default_rng(0))
+    free_world = CollisionChecker(World(np.zeros((0, 8))), T_world_base)
+    np.testing.assert_array_equal(blind.valid(q), free_world.valid(q))
+    assert (checker.valid(q) <= blind.valid(q)).all()
+    near = world.around(CUT, 0.3)
+    assert len(near.capsules) == 3  # the far side branch ends 0.305 m from the cut
+    assert len(world.around(np.array([10.0, 10, 10]), 0.5).capsules) == 0
