@@ -43,6 +43,8 @@ REACH_M = 0.995
 # nothing of the robot (links, pruner, spheres) gets farther than this from the shoulder; obstacles
 # beyond it are left out of a trial's checker and scene
 BODY_REACH_M = 1.3
+# candidates (cheapest first) whose approach stage holistic-plus dry-runs before giving up
+PRECHECK_POOL = 64
 
 
 class Failure(enum.Enum):
@@ -359,7 +361,7 @@ def run_trial(tree: TreeModel, base_index: int, cut_index: int, config: MethodCo
         return result, trace
     manip = robot.manipulability(q_all)
     cost = np.where(valid, 1.0 / np.maximum(manip, 1e-12), np.inf)
-    order = np.argsort(cost, kind="stable")[: max(config.fallback, 1) * (4 if config.precheck_approach else 1)]
+    order = np.argsort(cost, kind="stable")[: PRECHECK_POOL if config.precheck_approach else max(config.fallback, 1)]
     order = order[np.isfinite(cost[order])]
     plan = None
     chosen = -1

@@ -26,6 +26,7 @@ EXAMPLE_TREES = 2
 EXAMPLE_VERSION = "example-v1"
 LEFTOVER_M = 0.015
 LEFTOVER_VOXEL_M = 0.02
+LEFTOVER_MIN_POINTS = 8
 
 
 def cache_dir() -> Path:
@@ -68,7 +69,8 @@ def _skeleton_world(xyz, parent, radius, ground_z_m: float) -> World | None:
 
 
 def leftover_points(row: dict) -> np.ndarray:
-    """Tree points (kept or removed) farther than ``LEFTOVER_M`` from every cylinder, voxel-thinned."""
+    """Tree points (kept or removed) farther than ``LEFTOVER_M`` from every cylinder: the centres of
+    the 2 cm voxels that hold at least ``LEFTOVER_MIN_POINTS`` of them."""
     from prune_data.geometry import voxel_downsample
     from prune_data.skeleton import cylinder_distance
     from prune_data.treegraph import Skeleton
@@ -82,7 +84,9 @@ def leftover_points(row: dict) -> np.ndarray:
     far = tree_pts[cylinder_distance(skel, tree_pts) > LEFTOVER_M]
     if len(far) == 0:
         return np.zeros((0, 3))
-    return voxel_downsample(far, LEFTOVER_VOXEL_M)[0]
+    centers, inverse = voxel_downsample(far, LEFTOVER_VOXEL_M)
+    # a twig leaves many points in a voxel; scanner noise and stray returns leave one or two
+    return centers[np.bincount(inverse) >= LEFTOVER_MIN_POINTS]
 
 
 def tree_from_row(row: dict, *, with_leftovers: bool = False) -> TreeModel:

@@ -210,6 +210,14 @@ class FlowSolver:
         return IKResult(q, pos, ang)
 
 
+def _kdl_urdf() -> str:
+    """The URDF without the root link's inertia, which KDL cannot use (and warns about)."""
+    import re
+
+    text = URDF_PATH.read_text()
+    return re.sub(r'(<link name="panda_link0">\s*)<inertial>.*?</inertial>', r"\1", text, count=1, flags=re.S)
+
+
 class TracIKSolver:
     """TRAC-IK on the same URDF and TCP: one solution per call from a seeded random start.
 
@@ -224,7 +232,7 @@ class TracIKSolver:
 
         self.robot = robot or load_robot()
         self._pt = pytracik
-        self._solver = pytracik.TRAC_IK("panda_link0", "pruner_tcp", URDF_PATH.read_text(), timeout_s, epsilon,
+        self._solver = pytracik.TRAC_IK("panda_link0", "pruner_tcp", _kdl_urdf(), timeout_s, epsilon,
                                         pytracik.SolveType.Speed)
 
     def solve_one(self, T_base_tcp: np.ndarray, q_seed: np.ndarray) -> np.ndarray | None:
