@@ -22,6 +22,9 @@ from prune_eval.plan.rrtc import RRTCConfig
 from prune_eval.plan.smooth import shortcut
 
 
+_SEEDED = False
+
+
 def plan_ompl_rrtc(checker: CollisionChecker, q_start: np.ndarray, q_goals: np.ndarray, *,
                    config: RRTCConfig = RRTCConfig()) -> PlanResult:
     from ompl import base as ob
@@ -40,7 +43,11 @@ def plan_ompl_rrtc(checker: CollisionChecker, q_start: np.ndarray, q_goals: np.n
     goal_ids = np.flatnonzero(goal_ok)
     goals = goals[goal_ids]
     ou.setLogLevel(ou.LogLevel.LOG_WARN)
-    ou.RNG.setSeed(config.seed + 1)
+    global _SEEDED
+    if not _SEEDED:
+        # OMPL's generator is process-wide and takes a seed only before its first use
+        ou.RNG.setSeed(config.seed + 1)
+        _SEEDED = True
     dof = len(start)
     space = ob.RealVectorStateSpace(dof)
     bounds = ob.RealVectorBounds(dof)
