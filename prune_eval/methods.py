@@ -366,15 +366,19 @@ def run_trial(tree: TreeModel, base_index: int, cut_index: int, config: MethodCo
     plan = None
     chosen = -1
     rrtc_config = RRTCConfig(range_rad=config.range_rad, seed=seed)
-    tried = 0
-    for idx in order:
-        if tried >= max(config.fallback, 1):
-            break
-        k = int(theta_idx[idx])
-        if config.precheck_approach and config.approach and not _approach_precheck(
-                cut_checker, q_all[idx], T_base_world @ T_cut[k], robot):
-            continue
-        tried += 1
+    candidates = [int(i) for i in order[: max(config.fallback, 1)]]
+    if config.precheck_approach and config.approach:
+        passing = []
+        for idx in order:
+            if len(passing) >= max(config.fallback, 1):
+                break
+            k = int(theta_idx[idx])
+            if _approach_precheck(cut_checker, q_all[idx], T_base_world @ T_cut[k], robot):
+                passing.append(int(idx))
+        # when no candidate's approach passes the dry run, try the cheapest ones anyway
+        candidates = passing or candidates
+        trace.message = "" if passing else "no candidate passed the approach dry run; tried the cheapest"
+    for idx in candidates:
         remaining = config.timeout_s - (time.perf_counter() - t0)
         if remaining <= 0:
             break
@@ -386,12 +390,8 @@ def run_trial(tree: TreeModel, base_index: int, cut_index: int, config: MethodCo
             break
     result.planning_time_s = time.perf_counter() - t0
     if chosen < 0:
-        if plan is None and config.precheck_approach:
-            result.failure = Failure.NO_VALID_CONFIG
-            trace.message = "no candidate passed the approach pre-check"
-        else:
-            result.failure = Failure.PLAN_TIMEOUT
-            trace.message = f"planning failed ({plan.status.value if plan else 'no time left'})"
+        result.failure = Failure.PLAN_TIMEOUT
+        trace.message = f"planning failed ({plan.status.value if plan else 'no time left'})"
         return result, trace
     k = int(theta_idx[chosen])
     result.planning_success = result.planning_time_s <= config.timeout_s
@@ -433,5 +433,6 @@ def run_trial(tree: TreeModel, base_index: int, cut_index: int, config: MethodCo
     result.overall_success = ok
     trace.exec_t_s, trace.exec_q_rad = ex.t_s, ex.q_rad
     contact = f" ({ex.contact.frame} touched {ex.contact.obstacle.value} {ex.contact.index})" if ex.contact else ""
-    trace.message = f"{'success' if ok else result.failure.value}{contact}"
+    note = f"; {trace.message}" if trace.message else ""
+    trace.message = f"{'success' if ok else result.failure.value}{contact}{note}"
     return result, trace
