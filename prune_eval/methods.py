@@ -332,15 +332,14 @@ def run_trial(tree: TreeModel, base_index: int, cut_index: int, config: MethodCo
     goal_poses = T_app if config.approach else T_cut
     goal_checker = checker if config.approach else cut_checker
     q_all, theta_of = [], []
-    rng_seed = seed
     for k, T in enumerate(goal_poses):
         T_b = T_base_world @ T
         if config.ik is IKMode.FLOW:
-            res = solvers.flow.solve(T_b, config.ik_set, seed=rng_seed + k)
+            res = solvers.flow.solve(T_b, config.ik_set, seed=seed + k)
         else:
-            res = solvers.tracik.solve(T_b, 1, seed=rng_seed + k)
+            res = solvers.tracik.solve(T_b, 1, seed=seed + k)
             if len(res) == 0:
-                res = solvers.tracik.solve(T_b, config.tracik_seeds, seed=rng_seed + 1000 + k)
+                res = solvers.tracik.solve(T_b, config.tracik_seeds, seed=seed + 1000 + k)
                 res = type(res)(res.q_rad[:1], res.position_error_m[:1], res.angle_error_rad[:1])
         q_all.append(res.q_rad)
         theta_of.append(np.full(len(res), k))

@@ -31,7 +31,7 @@ from typing import Callable
 import numpy as np
 
 from prune_eval.errors import PruneEvalError
-from prune_eval.methods import METHODS, Failure, MethodConfig, PoseMode, TrialResult, TrialTrace, method_config
+from prune_eval.methods import METHODS, MethodConfig, TrialTrace, method_config
 
 RECORD_CHOICES = ("failures", "all", "none")
 EXECUTOR_CHOICES = ("local", "ray")
