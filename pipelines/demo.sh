@@ -16,6 +16,7 @@ prune-data dataset build "$out/orchard" --out "$out/trees.lance" --overwrite
 prune-data dataset show "$out/trees.lance"
 prune-data dataset log "$out/trees.lance"
 echo
+rm -rf "$out/runs"
 prune-eval run --method holistic --dataset "$out/trees.lance" --bases 1,5 --timeout 10 --out "$out/runs"
 prune-eval run --method vamp-rrtc-pbs --dataset "$out/trees.lance" --bases 1,5 --timeout 10 --out "$out/runs"
 prune-eval report "$out"/runs/2*_* -o "$out/report" --overwrite
