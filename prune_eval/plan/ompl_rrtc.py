@@ -16,9 +16,9 @@ import time
 
 import numpy as np
 
-from prune_eval.collision import CollisionChecker, config_valid, motion_valid
+from prune_eval.collision import CollisionChecker, config_valid
 from prune_eval.plan.result import PlanResult, PlanStatus
-from prune_eval.plan.rrtc import RRTCConfig
+from prune_eval.plan.rrtc import RRTCConfig, direct_path, validated_ends
 from prune_eval.plan.smooth import shortcut
 
 
@@ -32,16 +32,10 @@ def plan_ompl_rrtc(checker: CollisionChecker, q_start: np.ndarray, q_goals: np.n
     from ompl import util as ou
 
     t0 = time.perf_counter()
-    start = np.ascontiguousarray(q_start, dtype=np.float64).reshape(-1)
-    goals = np.ascontiguousarray(np.atleast_2d(q_goals), dtype=np.float64)
+    start, goals, goal_ids, done = validated_ends(checker, q_start, q_goals, t0)
+    if done is not None:
+        return done
     K, res = checker.kernel, checker.states_per_rad
-    if not config_valid(start, K):
-        return PlanResult(PlanStatus.INVALID_START, planning_time_s=time.perf_counter() - t0)
-    goal_ok = checker.valid(goals)
-    if not goal_ok.any():
-        return PlanResult(PlanStatus.INVALID_GOAL, planning_time_s=time.perf_counter() - t0)
-    goal_ids = np.flatnonzero(goal_ok)
-    goals = goals[goal_ids]
     ou.setLogLevel(ou.LogLevel.LOG_WARN)
     global _SEEDED
     if not _SEEDED:
@@ -80,10 +74,9 @@ def plan_ompl_rrtc(checker: CollisionChecker, q_start: np.ndarray, q_goals: np.n
     planner = og.RRTConnect(si)
     planner.setRange(config.range_rad)
     setup.setPlanner(planner)
-    for g, q_goal in enumerate(goals):
-        if motion_valid(start, q_goal, res, K):
-            path = np.vstack([start, q_goal])
-            return PlanResult(PlanStatus.SOLVED, path, path, int(goal_ids[g]), 0, time.perf_counter() - t0)
+    done = direct_path(checker, start, goals, goal_ids, t0)
+    if done is not None:
+        return done
     remaining = config.timeout_s - (time.perf_counter() - t0)
     status = setup.solve(max(remaining, 1e-3))
     t_plan = time.perf_counter() - t0

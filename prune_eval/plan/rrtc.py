@@ -149,24 +149,44 @@ def _grow(a: np.ndarray, fill) -> np.ndarray:
     return out
 
 
+def validated_ends(checker: CollisionChecker, q_start: np.ndarray, q_goals: np.ndarray, t0: float):
+    """The first step of both planners: (start, valid goals, their indices in q_goals, result).
+
+    The result is ``INVALID_START`` or ``INVALID_GOAL`` when the query cannot be planned, else None.
+    """
+    start = np.ascontiguousarray(q_start, dtype=np.float64).reshape(-1)
+    goals = np.ascontiguousarray(np.atleast_2d(q_goals), dtype=np.float64)
+    if not config_valid(start, checker.kernel):
+        return start, goals, np.zeros(0, np.int64), PlanResult(PlanStatus.INVALID_START,
+                                                               planning_time_s=time.perf_counter() - t0)
+    goal_ok = checker.valid(goals)
+    if not goal_ok.any():
+        return start, goals, np.zeros(0, np.int64), PlanResult(PlanStatus.INVALID_GOAL,
+                                                               planning_time_s=time.perf_counter() - t0)
+    goal_ids = np.flatnonzero(goal_ok)
+    return start, goals[goal_ids], goal_ids, None
+
+
+def direct_path(checker: CollisionChecker, start: np.ndarray, goals: np.ndarray, goal_ids: np.ndarray,
+                t0: float) -> PlanResult | None:
+    """The straight motion to the first goal it reaches, as a solved result (VAMP tries it first too)."""
+    for g, q_goal in enumerate(goals):
+        if motion_valid(start, q_goal, checker.states_per_rad, checker.kernel):
+            path = np.vstack([start, q_goal])
+            return PlanResult(PlanStatus.SOLVED, path, path, int(goal_ids[g]), 0, time.perf_counter() - t0)
+    return None
+
+
 def plan_rrtc(checker: CollisionChecker, q_start: np.ndarray, q_goals: np.ndarray, *,
               config: RRTCConfig = RRTCConfig()) -> PlanResult:
     """Plan from ``q_start`` (7,) to any of ``q_goals`` (G, 7) with RRT-Connect; see ``PlanResult``."""
     t0 = time.perf_counter()
-    start = np.ascontiguousarray(q_start, dtype=np.float64).reshape(-1)
-    goals = np.ascontiguousarray(np.atleast_2d(q_goals), dtype=np.float64)
+    start, goals, goal_ids, done = validated_ends(checker, q_start, q_goals, t0)
+    if done is None:
+        done = direct_path(checker, start, goals, goal_ids, t0)
+    if done is not None:
+        return done
     K, res = checker.kernel, checker.states_per_rad
-    if not config_valid(start, K):
-        return PlanResult(PlanStatus.INVALID_START, planning_time_s=time.perf_counter() - t0)
-    goal_ok = checker.valid(goals)
-    if not goal_ok.any():
-        return PlanResult(PlanStatus.INVALID_GOAL, planning_time_s=time.perf_counter() - t0)
-    goal_ids = np.flatnonzero(goal_ok)
-    goals = goals[goal_ids]
-    for g, q_goal in enumerate(goals):
-        if motion_valid(start, q_goal, res, K):
-            path = np.vstack([start, q_goal])
-            return PlanResult(PlanStatus.SOLVED, path, path, int(goal_ids[g]), 0, time.perf_counter() - t0)
     cap = max(config.capacity, 2 * len(goals) + 2)
     nodes_s, parent_s = np.zeros((cap, 7)), np.full(cap, -1, np.int64)
     nodes_g, parent_g = np.zeros((cap, 7)), np.full(cap, -1, np.int64)
