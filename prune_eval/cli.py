@@ -81,9 +81,9 @@ def panda_urdf() -> Path | None:
 
 @app.command(epilog="**Examples**\n\nprune-eval info\n\nprune-eval info --strict")
 def info(
-    strict: bool = typer.Option(False, "--strict", help="Exit 1 unless every package imports and the Panda URDF is found."),
+    strict: bool = typer.Option(False, "--strict", help="Exit 1 unless every package imports and the URDFs and weights are found."),
 ) -> None:
-    """Show which parts of the evaluation stack import, their versions, and the Panda URDF."""
+    """Show which parts of the evaluation stack import, their versions, the Panda URDFs and the IK weights."""
     status = stack_status()
     urdf = panda_urdf()
     table = Table(title=f"prune-eval {__version__}", title_justify="left")
@@ -92,8 +92,15 @@ def info(
     for name, ver in status.items():
         table.add_row(name, ver or "[red]missing[/]")
     table.add_row("panda.urdf", str(urdf) if urdf else "[red]missing[/]")
+    from prune_eval.ik.flow import WEIGHTS_PATH
+    from prune_eval.robot import URDF_PATH
+
+    shipped = {"panda_pruner.urdf": URDF_PATH, "IK flow weights": WEIGHTS_PATH}
+    for name, path in shipped.items():
+        table.add_row(name, str(path) if path.exists() else "[red]missing[/]")
     out.print(table)
     missing = [n for n, v in status.items() if v is None] + ([] if urdf else ["panda.urdf"])
+    missing += [n for n, path in shipped.items() if not path.exists()]
     if strict and missing:
         err.print(f"[bold red]error:[/] missing: {', '.join(missing)}")
         raise typer.Exit(1)

@@ -12,6 +12,7 @@ def test_info_lists_the_stack():
     assert (r.exit_code == 0) == (not missing and panda_urdf() is not None), r.output
     for name in status:
         assert name in r.output
+    assert "panda_pruner.urdf" in r.output and "IK flow weights" in r.output
 
 
 def test_panda_urdf_is_found():
