@@ -245,13 +245,29 @@ def _box_distance(x, y, z, box):
     return np.sqrt(dx * dx + dy * dy + dz * dz)
 
 
+@njit(cache=True, fastmath=True, inline="always")
+def _to_world(frames, f, points, k):
+    """Point k of ``points`` (in frame f's coordinates) in the world, for (F, 3, 4) ``frames``."""
+    x, y, z = points[k, 0], points[k, 1], points[k, 2]
+    return (frames[f, 0, 0] * x + frames[f, 0, 1] * y + frames[f, 0, 2] * z + frames[f, 0, 3],
+            frames[f, 1, 0] * x + frames[f, 1, 1] * y + frames[f, 1, 2] * z + frames[f, 1, 3],
+            frames[f, 2, 0] * x + frames[f, 2, 1] * y + frames[f, 2, 2] * z + frames[f, 2, 3])
+
+
+@njit(cache=True, fastmath=True, inline="always")
+def _apart(P, i, Q, j, r):
+    """Whether row i of P and row j of Q are at least r apart."""
+    dx = P[i, 0] - Q[j, 0]
+    dy = P[i, 1] - Q[j, 1]
+    dz = P[i, 2] - Q[j, 2]
+    return dx * dx + dy * dy + dz * dz >= r * r
+
+
 @njit(cache=True, fastmath=True)
 def _place_spheres(frames, f, sph_c, s0, s1, world_c):
     """World centres of spheres s0:s1 of frame f (indexing ``frames`` directly: no array views)."""
     for s in range(s0, s1):
-        cx, cy, cz = sph_c[s, 0], sph_c[s, 1], sph_c[s, 2]
-        for i in range(3):
-            world_c[s, i] = frames[f, i, 0] * cx + frames[f, i, 1] * cy + frames[f, i, 2] * cz + frames[f, i, 3]
+        world_c[s, 0], world_c[s, 1], world_c[s, 2] = _to_world(frames, f, sph_c, s)
 
 
 @njit(cache=True, fastmath=True, inline="always")
@@ -278,9 +294,7 @@ def config_valid(q, K):
     for f in range(nf):
         if frame_start[f + 1] == frame_start[f]:
             continue
-        bx = frames[f, 0, 0] * bs_c[f, 0] + frames[f, 0, 1] * bs_c[f, 1] + frames[f, 0, 2] * bs_c[f, 2] + frames[f, 0, 3]
-        by = frames[f, 1, 0] * bs_c[f, 0] + frames[f, 1, 1] * bs_c[f, 1] + frames[f, 1, 2] * bs_c[f, 2] + frames[f, 1, 3]
-        bz = frames[f, 2, 0] * bs_c[f, 0] + frames[f, 2, 1] * bs_c[f, 1] + frames[f, 2, 2] * bs_c[f, 2] + frames[f, 2, 3]
+        bx, by, bz = _to_world(frames, f, bs_c, f)
         bs_w[f, 0], bs_w[f, 1], bs_w[f, 2] = bx, by, bz
         br = bs_r[f]
         near_ground = f >= FIRST_FRAME_VS_GROUND and bz - br < ground_z
@@ -290,9 +304,7 @@ def config_valid(q, K):
             continue
         # second level: clusters of a few spheres each, then the spheres of the clusters that are near
         for c in range(frame_cl_start[f], frame_cl_start[f + 1]):
-            cx = frames[f, 0, 0] * cl_c[c, 0] + frames[f, 0, 1] * cl_c[c, 1] + frames[f, 0, 2] * cl_c[c, 2] + frames[f, 0, 3]
-            cy = frames[f, 1, 0] * cl_c[c, 0] + frames[f, 1, 1] * cl_c[c, 1] + frames[f, 1, 2] * cl_c[c, 2] + frames[f, 1, 3]
-            cz = frames[f, 2, 0] * cl_c[c, 0] + frames[f, 2, 1] * cl_c[c, 1] + frames[f, 2, 2] * cl_c[c, 2] + frames[f, 2, 3]
+            cx, cy, cz = _to_world(frames, f, cl_c, c)
             cr = cl_r[c]
             g = near_ground and cz - cr < ground_z
             st = near_stand and _box_distance(cx, cy, cz, stand) < cr
@@ -314,11 +326,7 @@ def config_valid(q, K):
         placed[f] = False
     for p in range(self_pairs.shape[0]):
         a, b = self_pairs[p, 0], self_pairs[p, 1]
-        dx = bs_w[a, 0] - bs_w[b, 0]
-        dy = bs_w[a, 1] - bs_w[b, 1]
-        dz = bs_w[a, 2] - bs_w[b, 2]
-        rr = bs_r[a] + bs_r[b]
-        if dx * dx + dy * dy + dz * dz >= rr * rr:
+        if _apart(bs_w, a, bs_w, b, bs_r[a] + bs_r[b]):
             continue
         # cluster centres of both links, then the spheres of only the clusters that come close
         if not placed[a]:
@@ -328,18 +336,10 @@ def config_valid(q, K):
             _place_spheres(frames, b, cl_c, frame_cl_start[b], frame_cl_start[b + 1], cl_w)
             placed[b] = True
         for ca in range(frame_cl_start[a], frame_cl_start[a + 1]):
-            dx = cl_w[ca, 0] - bs_w[b, 0]
-            dy = cl_w[ca, 1] - bs_w[b, 1]
-            dz = cl_w[ca, 2] - bs_w[b, 2]
-            rb = cl_r[ca] + bs_r[b]
-            if dx * dx + dy * dy + dz * dz >= rb * rb:
+            if _apart(cl_w, ca, bs_w, b, cl_r[ca] + bs_r[b]):
                 continue
             for cb in range(frame_cl_start[b], frame_cl_start[b + 1]):
-                dx = cl_w[ca, 0] - cl_w[cb, 0]
-                dy = cl_w[ca, 1] - cl_w[cb, 1]
-                dz = cl_w[ca, 2] - cl_w[cb, 2]
-                rc = cl_r[ca] + cl_r[cb]
-                if dx * dx + dy * dy + dz * dz >= rc * rc:
+                if _apart(cl_w, ca, cl_w, cb, cl_r[ca] + cl_r[cb]):
                     continue
                 if not cl_placed[ca]:
                     _place_spheres(frames, a, sph_c, cl_start[ca], cl_start[ca + 1], world_c)
@@ -349,11 +349,7 @@ def config_valid(q, K):
                     cl_placed[cb] = True
                 for i in range(cl_start[ca], cl_start[ca + 1]):
                     for j in range(cl_start[cb], cl_start[cb + 1]):
-                        dx = world_c[i, 0] - world_c[j, 0]
-                        dy = world_c[i, 1] - world_c[j, 1]
-                        dz = world_c[i, 2] - world_c[j, 2]
-                        rs = sph_r[i] + sph_r[j]
-                        if dx * dx + dy * dy + dz * dz < rs * rs:
+                        if not _apart(world_c, i, world_c, j, sph_r[i] + sph_r[j]):
                             return False
     return True
 
@@ -413,11 +409,8 @@ def _tools_free(T_world_tool, s0, s1, K):
      ground_z, stand, frames, world_c, bs_w, placed, cl_w, cl_placed) = K
     out = np.ones(T_world_tool.shape[0], np.bool_)
     for n in range(T_world_tool.shape[0]):
-        T = T_world_tool[n]
         for s in range(s0, s1):
-            x = T[0, 0] * sph_c[s, 0] + T[0, 1] * sph_c[s, 1] + T[0, 2] * sph_c[s, 2] + T[0, 3]
-            y = T[1, 0] * sph_c[s, 0] + T[1, 1] * sph_c[s, 1] + T[1, 2] * sph_c[s, 2] + T[1, 3]
-            z = T[2, 0] * sph_c[s, 0] + T[2, 1] * sph_c[s, 1] + T[2, 2] * sph_c[s, 2] + T[2, 3]
+            x, y, z = _to_world(T_world_tool, n, sph_c, s)
             if z - sph_r[s] < ground_z or _sphere_hits_tree(x, y, z, sph_r[s], caps, tree_box, grid_lo, inv_cell, dims,
                                                              cell_dist_q, cell_start, cell_items, half_diag):
                 out[n] = False
@@ -479,7 +472,6 @@ class CollisionChecker:
             tree_box = np.array([np.inf, np.inf, np.inf, -np.inf, -np.inf, -np.inf])
         # one byte per cell keeps the distance grid in cache; rounding down keeps it a lower bound
         cell_dist_q = np.floor(np.clip(cell_dist, 0.0, 255 * DIST_QUANTUM_M) / DIST_QUANTUM_M).astype(np.uint8)
-        self.grid_cells = int(np.prod(dims))
         return (self.robot.q_lower_rad, self.robot.q_upper_rad, np.ascontiguousarray(self.T_world_base[:3]),
                 self.robot.step_origin, self.robot.step_joint, np.ascontiguousarray(sph_c), sph_r, frame_start,
                 bs_c, bs_r, np.ascontiguousarray(sp.self_pairs), cl_c, cl_r, cl_start, frame_cl_start, caps, tree_box, grid_lo, 1.0 / cell_m, dims,

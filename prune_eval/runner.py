@@ -152,11 +152,11 @@ def trial_keys(config: RunConfig) -> list[tuple[str, int, int]]:
     """Every (tree, base, cut) of the run, in a fixed order."""
     from prune_eval.trees import list_tree_ids
 
-    ids = list(config.trees) if config.trees else list_tree_ids(config.dataset)
-    known = set(list_tree_ids(config.dataset))
+    known = list_tree_ids(config.dataset)
+    ids = list(config.trees) if config.trees else known
     missing = [t for t in ids if t not in known]
     if missing:
-        raise PruneEvalError(f"{config.dataset}: no trees {', '.join(missing)} (it has {', '.join(sorted(known))})")
+        raise PruneEvalError(f"{config.dataset}: no trees {', '.join(missing)} (it has {', '.join(known)})")
     keys = []
     for tree_id in ids:
         n_cuts = len(_tree(config.dataset, tree_id, False).cuts)
@@ -265,12 +265,13 @@ def run(config: RunConfig, *, run_dir: Path | None = None, progress=None) -> Pat
     run_dir = Path(run_dir)
     (run_dir / "traces").mkdir(exist_ok=True)
     keys = trial_keys(config)
-    done = {(r["tree_id"], r["base_pose"], r["cut_id"]) for r in _journal(run_dir)}
+    finished = _journal(run_dir)
+    done = {(r["tree_id"], r["base_pose"], r["cut_id"]) for r in finished}
     todo = [k for k in keys if k not in done]
     version = json.loads((run_dir / "config.json").read_text())["dataset_version"]
     _drop_partial_line(run_dir / "trials.jsonl")
     journal = open(run_dir / "trials.jsonl", "a")
-    stats = {"done": len(done), "success": sum(r["overall_success"] for r in _journal(run_dir)), "total": len(keys)}
+    stats = {"done": len(done), "success": sum(r["overall_success"] for r in finished), "total": len(keys)}
 
     def on_done(row: dict, trace: TrialTrace | None) -> None:
         row = {**row, "run_id": run_dir.name, "dataset": config.dataset, "dataset_version": version}

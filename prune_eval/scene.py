@@ -22,7 +22,7 @@ from enum import Enum
 import numpy as np
 
 from prune_eval.collision import FIRST_FRAME_VS_GROUND, FIRST_FRAME_VS_STAND, World, stand_box
-from prune_eval.robot import FRAME_NAMES, URDF_PATH, load_robot
+from prune_eval.robot import FRAME_NAMES, URDF_PATH
 from prune_eval.spheres import load_spheres
 
 
@@ -85,8 +85,6 @@ class Scene:
         self.robot = pb.loadURDF(str(URDF_PATH), basePosition=self.T_world_base[:3, 3].tolist(),
                                  baseOrientation=quat_xyzw, useFixedBase=True,
                                  flags=pb.URDF_USE_SELF_COLLISION, physicsClientId=c)
-        self._robot_model = load_robot()
-        self._pb_link_of_frame = {name: i - 1 for i, name in enumerate(FRAME_NAMES)}
         checked = {tuple(p) for p in load_spheres().self_pairs.tolist()}
         n_links = pb.getNumJoints(self.robot, physicsClientId=c)
         for a in range(-1, n_links):
@@ -184,17 +182,6 @@ class Scene:
     def in_collision_batch(self, q_rad: np.ndarray) -> np.ndarray:
         """(N,) bool: PyBullet finds a penetrating contact at each configuration."""
         return np.array([self.in_collision(q) for q in np.atleast_2d(q_rad)])
-
-    def frame_poses(self) -> np.ndarray:
-        """(F, 4, 4) world poses of the robot frames at the current configuration, from PyBullet."""
-        pb = self.pb
-        out = np.tile(np.eye(4), (len(FRAME_NAMES), 1, 1))
-        out[0] = self.T_world_base
-        for i in range(len(FRAME_NAMES) - 1):
-            state = pb.getLinkState(self.robot, i, computeForwardKinematics=True, physicsClientId=self.client)
-            out[i + 1, :3, :3] = np.array(pb.getMatrixFromQuaternion(state[5])).reshape(3, 3)
-            out[i + 1, :3, 3] = state[4]
-        return out
 
 
 def _quat_z_to(direction: np.ndarray) -> list[float]:

@@ -62,10 +62,6 @@ class SphereModel:
     self_pairs: np.ndarray
     margin_m: dict
 
-    @property
-    def frames_with_spheres(self) -> np.ndarray:
-        return np.unique(self.frame)
-
     def world(self, T_world_frames: np.ndarray) -> np.ndarray:
         """(S, 3) sphere centres in the world for one configuration's (F, 4, 4) frames."""
         T = T_world_frames[self.frame]
