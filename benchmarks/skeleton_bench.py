@@ -93,6 +93,7 @@ def evaluate_tree(tree_dir: Path) -> dict:
             f"{method.value}_radius_rel": float(np.median(np.abs(rad - t_rad[match[ok]]) / t_rad[match[ok]])) if ok.any() else float("nan"),
         })
     row["fit_mean_m"] = float(np.mean(np.abs(cylinder_distance(skel, pts))))
+    row["length_ratio"] = float(skel.subtree_length_m[0] / true_skel.subtree_length_m[0])
     thick = axis_samples(true_skel, min_radius_m=0.005)
     near, _ = cKDTree(axis_samples(skel)).query(thick)
     row["completeness"] = float((near < 0.02).mean())
@@ -167,14 +168,14 @@ def main() -> None:
             picture(spindle, args.picture)
     real = real_scans(args.data) if args.data else []
     t = Table(title="reconstruction and cuts against truth (target tree points, true labels)")
-    cols = ["tree", "points", "vertices", "s", "true cuts", "a1 P/R", "refined P/R", "pos cm", "normal deg", "radius err", "fit mm", "complete"]
+    cols = ["tree", "points", "vertices", "s", "true cuts", "a1 P/R", "refined P/R", "pos cm", "normal deg", "radius err", "fit mm", "length", "complete"]
     for c in cols:
         t.add_column(c, justify="right")
     for r in rows:
         t.add_row(r["tree"], f"{r['points']:,}", str(r["vertices"]), f"{r['seconds']:.2f}", str(r["true_cuts"]),
                   f"{r['algorithm1_precision']:.2f}/{r['algorithm1_recall']:.2f}", f"{r['refined_precision']:.2f}/{r['refined_recall']:.2f}",
                   f"{r['refined_pos_m'] * 100:.1f}", f"{r['refined_normal_deg']:.0f}", f"{r['refined_radius_rel']:.2f}",
-                  f"{r['fit_mean_m'] * 1000:.1f}", f"{r['completeness']:.2f}")
+                  f"{r['fit_mean_m'] * 1000:.1f}", f"{r['length_ratio']:.2f}", f"{r['completeness']:.2f}")
     console.print(t)
     if real:
         rt = Table(title="real scans: ours beside AdTree's own output")
@@ -196,7 +197,7 @@ def main() -> None:
         "cut_recall_algorithm1": med("algorithm1_recall"), "cut_precision_algorithm1": med("algorithm1_precision"),
         "cut_position_error_median_m": med("refined_pos_m"), "normal_error_median_deg": med("refined_normal_deg"),
         "radius_error_median": med("refined_radius_rel"), "completeness": med("completeness"),
-        "fit_mean_m": med("fit_mean_m"), "trees": len(rows), "machine": machine(), "quick": bool(args.quick),
+        "fit_mean_m": med("fit_mean_m"), "length_ratio": med("length_ratio"), "trees": len(rows), "machine": machine(), "quick": bool(args.quick),
     }
     for r in real:
         headline[f"seconds_{r['scan']}"] = r["seconds"]

@@ -9,12 +9,16 @@ Takes a :class:`~prune_data.treegraph.Skeleton` and labelled points (1 removed, 
     cut with t_c = the child vertex and v_c = child - parent.
 ``refined``
     from the points, not the skeleton: each connected piece of removed points (linked
-    within 4 point spacings, at least 20 points) holds one removed branch or a few that
-    touch; a cut lies at each large patch where it meets the kept points (at least half the
-    size of its largest: the ring around a stub), unless removed points lie on both sides
-    of it (a brush past another branch, not the end of the piece), with the normal along
-    the piece's principal axis there and the radius as the points' median distance from
-    that axis. A skeleton
+    within 4 point spacings, at least 20 points) is one removed branch; candidate cuts lie
+    at the large patches where it meets the kept points (at least half the size of its
+    largest: the ring around a stub), unless removed points lie on both sides of a patch
+    (a brush past another branch, not the end of the piece), with the normal along the
+    piece's principal axis there and the radius as the points' median distance from that
+    axis. The piece's cut is the thickest candidate (a tip resting on another branch is an
+    end too, but a thin one); a piece with no candidate is searched again with a three
+    times wider contact distance (a junction the scan saw only from afar), and gets no cut
+    if it still has none. Two removed branches that touch each other make one piece and
+    get one cut: the price of not cutting at every brush. A skeleton
     built from sparse points often joins a thin shoot to its parent centimetres from
     where it grows, which would move the cut there; the skeleton vertex just past each
     cut is still reported.
@@ -33,6 +37,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from prune_data.errors import InputError
+from prune_data.geometry import median_spacing, radius_components
 from prune_data.treegraph import Skeleton
 
 LOCAL_M = 0.04
@@ -45,7 +50,10 @@ MIN_PIECE_POINTS = 20
 BEHIND_M = 0.01
 MAX_BEHIND_SHARE = 0.25
 """A contact with more than this share of the nearby removed points 1 cm behind it is a
-brush past another branch, not a cut (the largest contact stands if no other does)."""
+brush past another branch, not a cut."""
+OCCLUDED_CONTACT_SHARE = 3.0
+"""A piece with no ending contact is searched again with this many times the contact distance
+(the junction was occluded); a piece that still has none gets no cut."""
 MIN_PATCH_POINTS = 5
 PATCH_SHARE = 0.5
 """Besides the largest, a contact patch this share of it (and 5 points) is a junction of its own."""
@@ -99,8 +107,6 @@ def define_cuts(skel: Skeleton, points: np.ndarray, labels: np.ndarray, *, metho
 
 def _point_cuts(points: np.ndarray, labels: np.ndarray, *, source: str) -> list[DefinedCut]:
     """One cut per connected piece of removed points, where it meets the kept points."""
-    from prune_data.geometry import median_spacing, radius_components
-
     removed = np.flatnonzero(labels == 1)
     kept = np.flatnonzero(labels == 0)
     if removed.size == 0 or kept.size == 0:
@@ -115,32 +121,43 @@ def _point_cuts(points: np.ndarray, labels: np.ndarray, *, source: str) -> list[
         mine = np.flatnonzero(comp == k)
         if mine.size < MIN_PIECE_POINTS:
             continue
-        touching = mine[gap[mine] < contact_m]
-        if touching.size == 0:
+        # a junction the scan did not see up close leaves a gap: look wider before giving up
+        for reach_m in (contact_m, OCCLUDED_CONTACT_SHARE * contact_m):
+            ends = _piece_ends(points, removed, kept, mine, gap, near, reach_m, link, source)
+            if ends:
+                # a shoot whose tip rests on another branch ends there too, but with its thin
+                # tip; its junction shows its base
+                out.append(max(ends, key=lambda c: c.radius_m))
+                break
+    return out
+
+
+def _piece_ends(points, removed, kept, mine, gap, near, contact_m, link, source) -> list[DefinedCut]:
+    """The candidate cuts of one removed piece: its contact patches with the kept points that end it."""
+    touching = mine[gap[mine] < contact_m]
+    if touching.size == 0:
+        return []
+    # a junction is a large patch of contact (a ring around the stub); a brush past another
+    # branch is a small one
+    patches = radius_components(points[removed[touching]], 2 * link)
+    sizes = np.bincount(patches)
+    big = np.flatnonzero((sizes >= max(MIN_PATCH_POINTS, PATCH_SHARE * sizes.max())) | (sizes == sizes.max()))
+    ends = []
+    for patch in big:
+        ring = touching[patches == patch]
+        start = 0.5 * (points[removed[ring]].mean(axis=0) + points[kept[near[ring]]].mean(axis=0))
+        local = points[removed[mine]][np.linalg.norm(points[removed[mine]] - start, axis=1) < LOCAL_M]
+        if len(local) < 5:
             continue
-        # a junction is a large patch of contact (a ring around the stub); a brush past another
-        # branch is a small one. Two removed branches that touch make one piece with two rings.
-        patches = radius_components(points[removed[touching]], 2 * link)
-        sizes = np.bincount(patches)
-        largest = int(np.argmax(sizes))
-        big = (sizes >= max(MIN_PATCH_POINTS, PATCH_SHARE * sizes.max())) | (np.arange(len(sizes)) == largest)
-        piece_cuts = []
-        for patch in np.flatnonzero(big):
-            ring = touching[patches == patch]
-            start = 0.5 * (points[removed[ring]].mean(axis=0) + points[kept[near[ring]]].mean(axis=0))
-            local = points[removed[mine]][np.linalg.norm(points[removed[mine]] - start, axis=1) < LOCAL_M]
-            if len(local) < 5:
-                continue
-            centred = local - local.mean(axis=0)
-            axis = np.linalg.svd(centred, full_matrices=False)[2][0]
-            if axis @ (local.mean(axis=0) - start) < 0:
-                axis = -axis
-            radial = np.linalg.norm(centred - np.outer(centred @ axis, axis), axis=1)
-            # a cut ends the removed piece: its points lie beyond the patch, not on both sides of it
-            behind = float(((local - start) @ axis < -BEHIND_M).mean())
-            piece_cuts.append((behind, patch == largest, DefinedCut(start, axis, max(float(np.median(radial)), 0.001), -1, source)))
-        ends = [c for behind, _, c in piece_cuts if behind <= MAX_BEHIND_SHARE]
-        out.extend(ends if ends else [c for _, is_largest, c in piece_cuts if is_largest])
+        centred = local - local.mean(axis=0)
+        axis = np.linalg.svd(centred, full_matrices=False)[2][0]
+        if axis @ (local.mean(axis=0) - start) < 0:
+            axis = -axis
+        radial = np.linalg.norm(centred - np.outer(centred @ axis, axis), axis=1)
+        # a cut ends the removed piece: its points lie beyond the patch, not on both sides of it
+        if float(((local - start) @ axis < -BEHIND_M).mean()) <= MAX_BEHIND_SHARE:
+            ends.append(DefinedCut(start, axis, max(float(np.median(radial)), 0.001), -1, source))
+    return ends
     return out
 
 

@@ -52,11 +52,11 @@ class ReconstructConfig:
     """Parameters of :func:`reconstruct` (metres)."""
 
     voxel_m: float = 0.01
-    neighbours: int = 10
-    link_m: float = 0.08
+    neighbours: int = 6
+    link_m: float = 0.05
     step_m: float = 0.02
     min_branch_m: float = 0.03
-    smooth_passes: int = 2
+    smooth_passes: int = 1
     min_fit_points: int = 12
     min_radius_m: float = 0.002
     leftover_m: float = 0.015

@@ -108,7 +108,8 @@ def info(
 
 @app.command("train-ik", epilog="**Examples**\n\nprune-eval train-ik -o runs/ik/flow.pt\n\n"
              "prune-eval train-ik --minutes 5 --steps 2000 -o /tmp/flow.pt\n\n"
-             "prune-eval train-ik --minutes 55 -o prune_eval/assets/ikflow/panda_pruner_flow.pt --overwrite")
+             "prune-eval train-ik --minutes 55 -o prune_eval/assets/ikflow/panda_pruner_flow.pt --overwrite\n\n"
+             "prune-eval train-ik --init runs/ik/flow.pt --lr 2e-4 --steps 20000 -o runs/ik/flow2.pt")
 def train_ik(
     output: Path = typer.Option(Path("runs/ik/flow.pt"), "-o", "--output", help="Where the weights go (a .pt file); "
                                 "the config goes beside it as .json and the loss log as .log.jsonl."),
@@ -118,15 +119,19 @@ def train_ik(
     couplings: int = typer.Option(8, "--couplings", min=2, help="Affine coupling layers."),
     hidden: int = typer.Option(160, "--hidden", min=8, help="Units per hidden layer of each coupling's network."),
     seed: int = typer.Option(0, "--seed", help="Seed of the samples and the initial weights."),
+    lr: float = typer.Option(5e-4, "--lr", min=1e-7, help="Initial learning rate (a cosine takes it to 5 % of this)."),
+    init: Path = typer.Option(None, "--init", help="Continue from these weights (their couplings and hidden "
+                              "units are kept) instead of starting from scratch."),
     threads: int = typer.Option(0, "--threads", min=0, help="torch CPU threads (0: torch's default)."),
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing output."),
 ) -> None:
-    """Train the IK flow from scratch on forward-kinematics samples (uses a GPU when there is one)."""
+    """Train the IK flow on forward-kinematics samples, from scratch or on from --init (uses a GPU when there is one)."""
     from dataclasses import asdict
 
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
-    from prune_eval.ik.flow import FlowConfig, train_flow
+    from prune_eval.errors import PruneEvalError
+    from prune_eval.ik.flow import FlowConfig, load_flow, train_flow
 
     if output.exists() and not overwrite:
         err.print(f"[bold red]error:[/] {output}: exists (pass --overwrite to replace it)")
@@ -134,15 +139,24 @@ def train_ik(
     if output.suffix != ".pt":
         err.print(f"[bold red]error:[/] {output}: the weights file must end in .pt")
         raise typer.Exit(1)
+    try:
+        start = load_flow(init) if init is not None else None
+    except PruneEvalError as exc:
+        _fail(exc)
+    if start is not None:
+        couplings, hidden = start.config.couplings, start.config.hidden
     config = FlowConfig(couplings=couplings, hidden=hidden, batch=batch, steps=steps, minutes=minutes, seed=seed,
-                        threads=threads)
+                        threads=threads, lr=lr)
     output.parent.mkdir(parents=True, exist_ok=True)
     log_path = output.with_suffix(".log.jsonl")
     with Progress(TextColumn("training IK flow"), BarColumn(), TextColumn("step {task.completed}/{task.total}"),
                   TextColumn("loss {task.fields[loss]:.3f}"), TimeElapsedColumn(), console=err) as bar:
         task = bar.add_task("train", total=steps, loss=float("nan"))
-        flow = train_flow(config, log_path=log_path,
-                          progress=lambda step, loss, _: bar.update(task, completed=step, loss=loss))
+        try:
+            flow = train_flow(config, log_path=log_path, init=start,
+                              progress=lambda step, loss, _: bar.update(task, completed=step, loss=loss))
+        except PruneEvalError as exc:
+            _fail(exc)
     flow.save(output)
     tmp = output.with_suffix(".json.tmp")
     tmp.write_text(json.dumps({"config": asdict(config), "card": flow.card}, indent=2))

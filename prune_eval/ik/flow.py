@@ -189,8 +189,11 @@ def load_flow(path: Path = WEIGHTS_PATH) -> IKFlow:
 
 
 def train_flow(config: FlowConfig, *, progress: Callable[[int, float, float], None] | None = None,
-               log_path: Path | None = None) -> IKFlow:
-    """Train a flow from scratch by maximum likelihood on uniform joint samples and their FK.
+               log_path: Path | None = None, init: IKFlow | None = None) -> IKFlow:
+    """Train a flow by maximum likelihood on uniform joint samples and their FK.
+
+    From scratch, or, with ``init``, on from a trained flow of the same architecture (its card goes
+    into the new card's ``continued_from``, so the weights' whole history stays on record).
 
     Stops after ``config.steps`` steps or ``config.minutes`` minutes, whichever comes first; the
     learning rate follows a cosine from ``lr`` to ``lr * lr_final_fraction`` over the steps.
@@ -203,7 +206,12 @@ def train_flow(config: FlowConfig, *, progress: Callable[[int, float, float], No
         torch.set_num_threads(config.threads)
     torch.manual_seed(config.seed)
     robot = load_robot()
-    flow = IKFlow(config, robot=robot)
+    if init is not None:
+        shape = ("couplings", "hidden", "layers")
+        if any(getattr(init.config, k) != getattr(config, k) for k in shape):
+            raise PruneEvalError("a continued training must keep the flow's couplings, hidden units and layers: "
+                                 + ", ".join(f"{k}={getattr(init.config, k)}" for k in shape))
+    flow = IKFlow(config, init.model.state_dict() if init is not None else None, robot=robot)
     model = flow.model
     model.train()
     device = "cuda" if torch.cuda.is_available() else "cpu"
@@ -248,4 +256,6 @@ def train_flow(config: FlowConfig, *, progress: Callable[[int, float, float], No
     flow.card = {"steps": step, "batch": config.batch, "samples_seen": step * config.batch,
                  "train_minutes": round((time.perf_counter() - t0) / 60, 1), "final_loss": round(loss_avg, 4),
                  "device": device, "torch": str(torch.__version__)}
+    if init is not None:
+        flow.card["continued_from"] = init.card
     return flow

@@ -87,7 +87,8 @@ def _solve_spd6(A, b, y):
 
 @njit(cache=True, fastmath=True)
 def refine_dls(q, T_target, steps, damping, q_lo, q_hi, step_origin, step_joint, frozen=-1):
-    """Damped least squares on each row of q (N, 7) towards its pose T_target (N, 4, 4), in place.
+    """Damped least squares on each row of q (N, 7) towards its pose T_target (N, 4, 4), in place,
+    each step projected onto the joint limits [q_lo, q_hi].
 
     Joint ``frozen`` (if >= 0) keeps its value: the reference set sweeps it.
 
@@ -136,11 +137,13 @@ def refine_dls(q, T_target, steps, damping, q_lo, q_hi, step_origin, step_joint,
                         s += J[i, k] * J[j, k]
                     A[i, j] = s + (damping * damping if i == j else 0.0)
             _solve_spd6(A, err, y)
+            # Projected onto the joint limits after each step: a draw a little outside a limit
+            # converges to the solution on the boundary instead of being thrown away at the end.
             for k in range(dof):
                 s = 0.0
                 for i in range(6):
                     s += J[i, k] * y[i]
-                q[m, k] += s
+                q[m, k] = min(max(q[m, k] + s, q_lo[k]), q_hi[k])
     return pos_err, ang_err
 
 

@@ -103,3 +103,50 @@ def test_propose_cuts_on_a_skeleton(tmp_path):
     assert len(table) == len(expected) > 0 and all(s.startswith("rule:") for s in table.source)
     # radii pass through float32 in the Parquet: positions agree to well below a millimetre
     np.testing.assert_allclose(table[["x", "y", "z"]].to_numpy(), [c.position_m for c in expected], atol=1e-4)
+
+
+def _cylinder_points(a, b, r0, r1, spacing_m, rng):
+    """Points on the surface of a tapered cylinder from a to b, about ``spacing_m`` apart."""
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    axis = b - a
+    length = np.linalg.norm(axis)
+    axis /= length
+    u = np.cross(axis, [0.0, 0.0, 1.0] if abs(axis[2]) < 0.9 else [1.0, 0.0, 0.0])
+    u /= np.linalg.norm(u)
+    w = np.cross(axis, u)
+    n = int(2 * np.pi * max(r0, r1) * length / spacing_m**2)
+    t, phi = rng.random(n), rng.random(n) * 2 * np.pi
+    r = r0 + (r1 - r0) * t
+    return a + np.outer(t * length, axis) + (r * np.cos(phi))[:, None] * u + (r * np.sin(phi))[:, None] * w
+
+
+def _shoot_resting_on_a_branch(rng, *, junction_gap_m=0.0, tip_rests=True):
+    """A kept leader (r 2 cm) with a kept stub, a removed shoot from 1.5 cm outside it whose
+    thin tip rests on a second kept branch 30 cm away (or ends in the air 2 cm short of it);
+    optionally no points near the junction."""
+    leader = _cylinder_points([0, 0, 0.5], [0, 0, 1.5], 0.02, 0.02, 0.003, rng)
+    stub = _cylinder_points([0.02, 0, 1.0], [0.035, 0, 1.0], 0.005, 0.005, 0.003, rng)
+    shoot = _cylinder_points([0.035, 0, 1.0], [0.30, 0, 1.0], 0.005, 0.002, 0.003, rng)
+    shoot = shoot[shoot[:, 0] > 0.035 + junction_gap_m]
+    x_other = 0.312 if tip_rests else 0.332
+    other = _cylinder_points([x_other, -0.3, 0.7], [x_other, 0.3, 1.3], 0.01, 0.01, 0.003, rng)
+    kept = np.vstack([leader, stub, other])
+    pts = np.vstack([kept, shoot])
+    labels = np.r_[np.zeros(len(kept), np.uint8), np.ones(len(shoot), np.uint8)]
+    skel = Skeleton(np.array([[0, 0, 0.5], [0, 0, 1.0], [0.035, 0, 1.0], [0.3, 0, 1.0]]), np.array([-1, 0, 1, 2]),
+                    np.array([0.02, 0.02, 0.005, 0.002]))
+    return skel, pts, labels
+
+
+def test_a_shoot_resting_on_another_branch_gets_one_cut_at_its_junction():
+    skel, pts, labels = _shoot_resting_on_a_branch(np.random.default_rng(0))
+    (cut,) = define_cuts(skel, pts, labels)
+    assert abs(cut.position_m[0] - 0.035) < 0.01 and abs(cut.position_m[2] - 1.0) < 0.01, cut.position_m
+    assert cut.normal[0] > 0.95
+    assert 0.003 < cut.radius_m < 0.007
+
+
+def test_a_junction_seen_only_from_afar_is_still_found():
+    skel, pts, labels = _shoot_resting_on_a_branch(np.random.default_rng(1), junction_gap_m=0.012, tip_rests=False)
+    (cut,) = define_cuts(skel, pts, labels)
+    assert abs(cut.position_m[0] - 0.035) < 0.02 and cut.normal[0] > 0.95, cut.position_m
