@@ -37,7 +37,7 @@ R_CUT_M = 0.01
 REACH_M = 0.85
 
 
-def qsm_trees(data: Path) -> list[tuple[str, np.ndarray, np.ndarray, np.ndarray, np.ndarray]]:
+def qsm_trees(data: Path) -> list[tuple[str, np.ndarray, np.ndarray, np.ndarray]]:
     from prune_data.dataset_io import read_cylinders
     from prune_eval.collision import World
 
@@ -46,11 +46,11 @@ def qsm_trees(data: Path) -> list[tuple[str, np.ndarray, np.ndarray, np.ndarray,
         start, axis, radius, _ = read_cylinders(path)
         world = World.from_cylinders(start, axis, radius)
         side = np.flatnonzero((radius >= 0.005) & (radius <= 0.025) & (np.linalg.norm(axis, axis=1) > 0.03))
-        out.append((path.stem, world.capsules, start[side] + axis[side] / 3, axis[side], radius[side]))
+        out.append((path.stem, world.capsules, start[side] + axis[side] / 3, axis[side]))
     return out
 
 
-def orchard_trees(orchard: Path, limit: int) -> list[tuple[str, np.ndarray, np.ndarray, np.ndarray, np.ndarray]]:
+def orchard_trees(orchard: Path, limit: int) -> list[tuple[str, np.ndarray, np.ndarray, np.ndarray]]:
     import pandas as pd
 
     from prune_data.treegraph import read_skeleton_parquet
@@ -64,7 +64,7 @@ def orchard_trees(orchard: Path, limit: int) -> list[tuple[str, np.ndarray, np.n
         cuts = pd.read_parquet(tree / "truth" / "cuts.parquet")
         world = World.from_skeleton(skel)
         out.append((tree.name, world.capsules, cuts[["x", "y", "z"]].to_numpy() - origin,
-                    cuts[["nx", "ny", "nz"]].to_numpy(), cuts["radius"].to_numpy()))
+                    cuts[["nx", "ny", "nz"]].to_numpy()))
     return out
 
 
@@ -99,7 +99,7 @@ def main() -> None:
     rng = np.random.default_rng(args.seed)
     console = Console(stderr=True)
     rows = []
-    for name, caps, cut_pos, cut_normal, cut_radius in trees:
+    for name, caps, cut_pos, cut_normal in trees:
         world = World(caps)
         lo, hi = world.aabb_m
         bases = base_poses(lo, hi)
@@ -133,7 +133,7 @@ def main() -> None:
                 if vec.solved:
                     traj = time_parameterize(vec.path_rad, robot.qd_max_rad_s, QDD_MAX_RAD_S2, dt_s=0.01,
                                              speed_fraction=0.5)
-                    target = set(np.flatnonzero(world.near(t_c, cut_radius[c] + 0.03)).tolist())
+                    target = set(np.flatnonzero(world.cut_branch(t_c)).tolist())
                     with Scene(world, T_world_base) as scene:
                         ex = execute(scene, traj, T_c, t_c, target_capsules=target)
                     pbs_status, converge = ex.status.value, ex.converge_time_s

@@ -40,6 +40,9 @@ DIST_QUANTUM_M = 0.002
 STAND_HALF_WIDTH_M = 0.12
 FIRST_FRAME_VS_GROUND = 1
 FIRST_FRAME_VS_STAND = 2
+CUT_BRANCH_WITHIN_M = 0.005
+"""Capsules whose surface passes this close to a cut point are the branch being cut; its parent,
+which a cut leaves a stub's length away, is not."""
 
 
 @dataclass(frozen=True)
@@ -100,6 +103,10 @@ class World:
     def without(self, drop: np.ndarray) -> World:
         """The world less the capsules where ``drop`` is True (e.g. the target branch at a cut)."""
         return World(self.capsules[~np.asarray(drop, bool)], self.ground_z_m)
+
+    def cut_branch(self, cut_point_m: np.ndarray) -> np.ndarray:
+        """(M,) bool: the capsules of the branch being cut at ``cut_point_m`` (the jaw may touch them)."""
+        return self.near(cut_point_m, CUT_BRANCH_WITHIN_M)
 
     def near(self, point_m: np.ndarray, within_m: float) -> np.ndarray:
         """(M,) bool: capsules whose surface comes within ``within_m`` of a point."""

@@ -317,7 +317,7 @@ def run_trial(tree: TreeModel, base_index: int, cut_index: int, config: MethodCo
     if config.leftovers and len(tree.leftover_points_m):
         world = world.with_points(tree.leftover_points_m)
     checker = _checker(tree.tree_id, base_index, config.leftovers, world, T_world_base)
-    target = world.near(cut.position_m, cut.radius_m + 0.03)
+    target = world.cut_branch(cut.position_m)
     cut_checker = checker.ignoring(target)
     if config.pose_mode is PoseMode.CIRCLE:
         thetas = np.linspace(-np.pi, np.pi, config.n_theta, endpoint=False)
@@ -409,7 +409,7 @@ def run_trial(tree: TreeModel, base_index: int, cut_index: int, config: MethodCo
     traj = time_parameterize(plan.path_rad, robot.qd_max_rad_s, QDD_MAX_RAD_S2, dt_s=0.02,
                              speed_fraction=config.speed_fraction)
     exec_world = tree.execution.around(shoulder, BODY_REACH_M)
-    exec_target = set(np.flatnonzero(exec_world.near(cut.position_m, cut.radius_m + 0.03)).tolist())
+    exec_target = set(np.flatnonzero(exec_world.cut_branch(cut.position_m)).tolist())
     scene = _scene(tree.tree_id, base_index, exec_world, T_world_base)
     ex = execute(scene, traj, T_cut[k] if config.approach else None, cut.position_m,
                  target_capsules=exec_target, config=config.servo)

@@ -66,9 +66,8 @@ def render_spheres(path: Path, configurations: list[np.ndarray] | None = None) -
     return path
 
 
-def render_pose_candidates(path: Path, world, t_c: np.ndarray, v_c: np.ndarray, radius_m: float,
-                           T_world_base: np.ndarray, *, r_approach_m: float = 0.15, r_cut_m: float = 0.01,
-                           n_theta: int = 24, view_m: float = 0.35) -> Path:
+def render_pose_candidates(path: Path, world, t_c: np.ndarray, v_c: np.ndarray, T_world_base: np.ndarray, *,
+                           r_approach_m: float = 0.15, r_cut_m: float = 0.01, n_theta: int = 24, view_m: float = 0.35) -> Path:
     """Approach and cut poses on the circle around a cut: green free, red colliding (pruner alone)."""
     import matplotlib
 
@@ -83,7 +82,7 @@ def render_pose_candidates(path: Path, world, t_c: np.ndarray, v_c: np.ndarray, 
     cut = pose_generating(t_c, v_c, r_cut_m, thetas)
     free_a = CollisionChecker(world, T_world_base).tool_free(approach)
     # at the cut pose the target branch is in the jaw by design: leave it out
-    target = world.near(t_c, radius_m + 0.03)
+    target = world.cut_branch(t_c)
     free_c = CollisionChecker(world.without(target), T_world_base).tool_free(cut)
     fig = plt.figure(figsize=(11, 5.5))
     for i, (elev, azim) in enumerate([(20, -70), (70, -90)]):
@@ -191,8 +190,7 @@ def main() -> None:
     front = T_world_base[:3, 3] + [0, 0, 0.333] + 0.5 * T_world_base[:3, 0]
     side = np.flatnonzero((radius >= 0.01) & (radius <= 0.025))
     k = side[np.argmin(np.linalg.norm(start[side] + axis[side] / 3 - front, axis=1))]
-    render_pose_candidates(args.out / "pose_candidates.png", world, start[k] + axis[k] / 3, axis[k], radius[k],
-                           T_world_base)
+    render_pose_candidates(args.out / "pose_candidates.png", world, start[k] + axis[k] / 3, axis[k], T_world_base)
     render_execution(args.out / "execution.png", example_execution())
     from prune_eval.ik.flow import load_flow
     from prune_eval.ik.solvers import FlowSolver
@@ -231,7 +229,7 @@ def example_execution():
     robot = load_robot()
     plan = plan_rrtc(checker, Q_READY_RAD, q_a[None], config=RRTCConfig(seed=0))
     traj = time_parameterize(plan.path_rad, robot.qd_max_rad_s, QDD_MAX_RAD_S2, speed_fraction=0.5)
-    target = set(np.flatnonzero(world.near(cut, 0.015 + 0.03)).tolist())
+    target = set(np.flatnonzero(world.cut_branch(cut)).tolist())
     with Scene(world, T_world_base) as scene:
         return execute(scene, traj, T_c, cut, target_capsules=target)
 

@@ -4,8 +4,9 @@ Takes a ``Scene`` (the world execution collides against: the true tree where one
 trajectory, the cut pose and cut point; gives an ``ExecutionResult`` that says whether the cut
 point ended inside the jaw or why not, as the paper classifies failures: a joint limit, a joint
 velocity limit (which also catches singularities, where J^+ blows up), a collision, or no
-convergence within the time limit. Contact between the pruner and the target branch within
-``allowed_radius_m`` of the cut is allowed; all other contact is a collision.
+convergence within the time limit. Contact between the pruner and the branch being cut (the
+``target_capsules``, normally ``World.cut_branch``) within ``allowed_radius_m`` of the cut is
+allowed; all other contact is a collision.
 
 Position-based servoing (Haviland and Corke): q_dot = J(q)^+ K e, K = diag(k_t, k_t, k_t, k_r,
 k_r, k_r), e the 6-D pose error (translation, and rotation as angle-axis), with the commanded TCP

@@ -23,7 +23,7 @@ def test_approach_precheck_sees_an_obstacle_on_the_way():
     robot = load_robot()
     world, T_world_base, T_a, T_c = _setup(CAPS)
     checker = CollisionChecker(world, T_world_base)
-    target = world.near(CUT, 0.015 + 0.03)
+    target = world.cut_branch(CUT)
     sols = TracIKSolver(timeout_s=0.02).solve(np.linalg.inv(T_world_base) @ T_a, 10, seed=0)
     q_a = sols.q_rad[checker.valid(sols.q_rad)][0]
     T_base_cut = np.linalg.inv(T_world_base) @ T_c
@@ -35,13 +35,13 @@ def test_approach_precheck_sees_an_obstacle_on_the_way():
     blocked = World(np.vstack([CAPS, twig]))
     checker_b = CollisionChecker(blocked, T_world_base)
     assert checker_b.valid(q_a[None])[0]
-    assert not _approach_precheck(checker_b.ignoring(blocked.near(CUT, 0.015 + 0.03)), q_a, T_base_cut, robot)
+    assert not _approach_precheck(checker_b.ignoring(blocked.cut_branch(CUT)), q_a, T_base_cut, robot)
 
 
 def test_ignoring_and_cropping():
     world, T_world_base, _, T_c = _setup(CAPS)
     checker = CollisionChecker(world, T_world_base)
-    target = world.near(CUT, 0.045)
+    target = world.cut_branch(CUT)
     assert target.sum() == 1
     assert not checker.tool_free(T_c[None])[0] and checker.ignoring(target).tool_free(T_c[None])[0]
     blind = checker.ignoring(np.ones(len(CAPS), bool))

@@ -28,7 +28,7 @@ def setup():
     checker = CollisionChecker(world, T_world_base)
     sols = TracIKSolver(timeout_s=0.02).solve(np.linalg.inv(T_world_base) @ T_a, 10, seed=0)
     q_a = sols.q_rad[checker.valid(sols.q_rad)][0]
-    target = set(np.flatnonzero(world.near(CUT, 0.015 + 0.03)).tolist())
+    target = set(np.flatnonzero(world.cut_branch(CUT)).tolist())
     return world, T_world_base, checker, q_a, T_a, T_c, target
 
 
@@ -52,7 +52,7 @@ def test_contact_with_the_target_is_allowed_only_near_the_cut(setup):
     thick = CAPS.copy()
     thick[2, 6:] = 0.02  # a branch wider than the 3 cm jaw: the blade and anvil touch it
     world = World(thick)
-    target = set(np.flatnonzero(world.near(CUT, 0.02 + 0.03)).tolist())
+    target = set(np.flatnonzero(world.cut_branch(CUT)).tolist())
     with Scene(world, T_world_base) as scene:
         allowed = execute(scene, None, T_c, CUT, q_start=q_a, target_capsules=target)
         assert allowed.status is ExecStatus.SUCCESS, allowed.contact

@@ -100,15 +100,15 @@
     <child link="panda_link8"/>
   </joint>
   <link name="pruner">
-    <inertial><origin rpy="0 0 0" xyz="0 0 0.06"/><mass value="0.8"/><inertia ixx="0.002" ixy="0" ixz="0" iyy="0.002" iyz="0" izz="0.001"/></inertial>
-    <visual><origin rpy="0 0 0" xyz="0 0 0.0525"/><geometry><box size="0.06 0.08 0.105"/></geometry><material name="orange"><color rgba="0.95 0.45 0.1 1"/></material></visual>
-    <collision><origin rpy="0 0 0" xyz="0 0 0.0525"/><geometry><box size="0.06 0.08 0.105"/></geometry></collision>
-    <visual><origin rpy="0 0 0" xyz="0 0 0.115"/><geometry><box size="0.04 0.07 0.02"/></geometry><material name="grey"><color rgba="0.3 0.3 0.3 1"/></material></visual>
-    <collision><origin rpy="0 0 0" xyz="0 0 0.115"/><geometry><box size="0.04 0.07 0.02"/></geometry></collision>
+    <inertial><origin rpy="0 0 0" xyz="0.025 0 0.06"/><mass value="0.8"/><inertia ixx="0.002" ixy="0" ixz="0" iyy="0.002" iyz="0" izz="0.001"/></inertial>
+    <visual><origin rpy="0 0 0" xyz="0.028 0 0.0525"/><geometry><box size="0.06 0.08 0.105"/></geometry><material name="orange"><color rgba="0.95 0.45 0.1 1"/></material></visual>
+    <collision><origin rpy="0 0 0" xyz="0.028 0 0.0525"/><geometry><box size="0.06 0.08 0.105"/></geometry></collision>
+    <visual><origin rpy="0 0 0" xyz="0.018 0 0.115"/><geometry><box size="0.04 0.07 0.02"/></geometry><material name="grey"><color rgba="0.3 0.3 0.3 1"/></material></visual>
+    <collision><origin rpy="0 0 0" xyz="0.018 0 0.115"/><geometry><box size="0.04 0.07 0.02"/></geometry></collision>
     <visual><origin rpy="0 0 0" xyz="0 0.021 0.1525"/><geometry><box size="0.004 0.012 0.055"/></geometry><material name="steel"><color rgba="0.75 0.75 0.8 1"/></material></visual>
     <collision><origin rpy="0 0 0" xyz="0 0.021 0.1525"/><geometry><box size="0.004 0.012 0.055"/></geometry></collision>
-    <visual><origin rpy="0 0 0" xyz="0 -0.021 0.1525"/><geometry><box size="0.010 0.012 0.055"/></geometry><material name="grey"><color rgba="0.3 0.3 0.3 1"/></material></visual>
-    <collision><origin rpy="0 0 0" xyz="0 -0.021 0.1525"/><geometry><box size="0.010 0.012 0.055"/></geometry></collision>
+    <visual><origin rpy="0 0 0" xyz="0.003 -0.021 0.1525"/><geometry><box size="0.010 0.012 0.055"/></geometry><material name="grey"><color rgba="0.3 0.3 0.3 1"/></material></visual>
+    <collision><origin rpy="0 0 0" xyz="0.003 -0.021 0.1525"/><geometry><box size="0.010 0.012 0.055"/></geometry></collision>
   </link>
   <joint name="pruner_mount" type="fixed">
     <origin rpy="0 0 -0.785398163397" xyz="0 0 0"/>
