@@ -251,7 +251,8 @@ def _exec_failure(status: ExecStatus) -> Failure:
             ExecStatus.MISSED_CUT: Failure.NOT_CONVERGED}.get(status, Failure.NONE)
 
 
-def _approach_precheck(checker: CollisionChecker, q: np.ndarray, T_base_cut: np.ndarray, robot, steps: int = 12) -> bool:
+def _approach_precheck(checker: CollisionChecker, q: np.ndarray, T_base_cut: np.ndarray, robot, steps: int = 12,
+                       servo: ServoConfig = ServoConfig()) -> bool:
     """Kinematic dry run of the approach stage with the sphere checker: move the TCP in a straight line
     to the cut pose by small damped-least-squares steps; fail on a joint limit or a collision."""
     from prune_eval.ik.solvers import refine_dls
@@ -262,8 +263,12 @@ def _approach_precheck(checker: CollisionChecker, q: np.ndarray, T_base_cut: np.
         T = T0.copy()
         T[:3, 3] = T0[:3, 3] + (T_base_cut[:3, 3] - T0[:3, 3]) * k / steps
         q_next = qk[None].copy()
-        refine_dls(q_next, T[None], 3, 1e-3, robot.q_lower_rad, robot.q_upper_rad, robot.step_origin, robot.step_joint)
-        if not robot.within_limits(q_next)[0] or np.abs(q_next[0] - qk).max() > 0.5:
+        pos_err, ang_err = refine_dls(q_next, T[None], 3, 1e-3, robot.q_lower_rad, robot.q_upper_rad,
+                                      robot.step_origin, robot.step_joint)
+        # the steps stay inside the joint limits, so a limit in the way shows as a pose not reached
+        if pos_err[0] > servo.position_tolerance_m or ang_err[0] > servo.angle_tolerance_rad:
+            return False
+        if np.abs(q_next[0] - qk).max() > 0.5:
             return False
         if not checker.valid_motion(qk, q_next[0]):
             return False
@@ -372,7 +377,7 @@ def run_trial(tree: TreeModel, base_index: int, cut_index: int, config: MethodCo
             if len(passing) >= max(config.fallback, 1):
                 break
             k = int(theta_idx[idx])
-            if _approach_precheck(cut_checker, q_all[idx], T_base_world @ T_cut[k], robot):
+            if _approach_precheck(cut_checker, q_all[idx], T_base_world @ T_cut[k], robot, servo=config.servo):
                 passing.append(int(idx))
         # when no candidate's approach passes the dry run, try the cheapest ones anyway
         candidates = passing or candidates

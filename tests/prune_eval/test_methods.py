@@ -52,3 +52,30 @@ def test_ignoring_and_cropping():
     near = world.around(CUT, 0.3)
     assert len(near.capsules) == 3  # the far side branch ends 0.305 m from the cut
     assert len(world.around(np.array([10.0, 10, 10]), 0.5).capsules) == 0
+
+
+def test_approach_precheck_sees_a_joint_limit_on_the_way():
+    import dataclasses
+
+    from prune_eval.ik.solvers import refine_dls
+
+    robot = load_robot()
+    world, T_world_base, T_a, T_c = _setup(CAPS)
+    checker = CollisionChecker(world, T_world_base)
+    sols = TracIKSolver(timeout_s=0.02).solve(np.linalg.inv(T_world_base) @ T_a, 10, seed=0)
+    q_a = sols.q_rad[checker.valid(sols.q_rad)][0]
+    T_base_cut = np.linalg.inv(T_world_base) @ T_c
+    q_end = q_a[None].copy()
+    refine_dls(q_end, T_base_cut[None], 20, 1e-3, robot.q_lower_rad, robot.q_upper_rad, robot.step_origin,
+               robot.step_joint)
+    # the joint that moves most on the way gets a limit a little past its start
+    j = int(np.argmax(np.abs(q_end[0] - q_a)))
+    lower, upper = robot.q_lower_rad.copy(), robot.q_upper_rad.copy()
+    if q_end[0, j] > q_a[j]:
+        upper[j] = q_a[j] + 0.2 * (q_end[0, j] - q_a[j])
+    else:
+        lower[j] = q_a[j] - 0.2 * (q_a[j] - q_end[0, j])
+    limited = dataclasses.replace(robot, q_lower_rad=lower, q_upper_rad=upper)
+    target = world.cut_branch(CUT)
+    assert _approach_precheck(checker.ignoring(target), q_a, T_base_cut, robot)
+    assert not _approach_precheck(checker.ignoring(target), q_a, T_base_cut, limited)
