@@ -6,7 +6,8 @@ tree (truth part 0) with their true labels go through ``reconstruct`` and ``defi
 labelling or the per-tree split. Reported: cut precision and recall (a match lies within
 5 cm), median cut position error, normal angle error and relative radius error of
 matched cuts, mean point-to-surface distance, and completeness (the share of the true
-length of branches at least 1 cm thick that lies within 2 cm of the skeleton).
+length of branches at least 1 cm thick that lies within 2 cm of the skeleton), the ratio of
+the skeleton's length to the true one, and the time for a tree resampled to 1M points.
 Real scans (``--data ../shared/data``): run time, total skeleton length and mean
 point-to-surface distance, ours beside AdTree's own output in ``adtree_reference/``
 (AdTree's run time on this machine kind, from the data README: tree1 0.76 s, tree7 1.26 s).
@@ -100,6 +101,23 @@ def evaluate_tree(tree_dir: Path) -> dict:
     return row
 
 
+def million_points(tree_dir: Path, n: int = 1_000_000) -> dict:
+    """Reconstruction time at 1M points: a tree's target points repeated with 1 mm of noise."""
+    import pyarrow.parquet as pq
+
+    from prune_data.io import read_cloud
+    from prune_data.skeleton import reconstruct
+
+    cloud = read_cloud(tree_dir / "before.laz")
+    on = (pq.read_table(tree_dir / "truth" / "before_points.parquet").to_pandas().part == 0).to_numpy()
+    pts = cloud.points_local[on]
+    rng = np.random.default_rng(0)
+    big = pts[rng.integers(0, len(pts), n)] + rng.normal(0, 0.001, (n, 3))
+    t0 = time.perf_counter()
+    rec = reconstruct(big)
+    return {"seconds_1m": time.perf_counter() - t0, "vertices_1m": rec.skeleton.n_vertices}
+
+
 def picture(tree_dir: Path, path: Path) -> None:
     import pyarrow.parquet as pq
 
@@ -163,6 +181,7 @@ def main() -> None:
             synthesize(SynthConfig(trees=4 if args.quick else 21), orchard)
         trees = sorted(p for p in orchard.iterdir() if (p / "truth").is_dir())
         rows = [evaluate_tree(t) for t in trees]
+        large = million_points(trees[0])
         if args.picture:
             spindle = next((t for t in trees if json.loads((t / "meta.json").read_text())["structure"] == "spindle"), trees[0])
             picture(spindle, args.picture)
@@ -185,6 +204,7 @@ def main() -> None:
             rt.add_row(r["scan"], f"{r['seconds']:.2f}", f"{r['adtree_seconds']:.2f}", f"{r['length_m']:.1f}", f"{r['adtree_length_m']:.1f}",
                        f"{r['fit_mean_m'] * 1000:.1f}", f"{r['adtree_fit_mean_m'] * 1000:.1f}")
         console.print(rt)
+    console.print(f"1,000,000 points ({trees[0].name} resampled): {large['seconds_1m']:.2f} s, {large['vertices_1m']} vertices")
     console.print(f"machine: {machine()}")
     med = lambda k: float(np.nanmedian([r[k] for r in rows]))  # noqa: E731
     tot = lambda k: sum(r.get(k, 0) for r in rows)  # noqa: E731
@@ -197,7 +217,7 @@ def main() -> None:
         "cut_recall_algorithm1": med("algorithm1_recall"), "cut_precision_algorithm1": med("algorithm1_precision"),
         "cut_position_error_median_m": med("refined_pos_m"), "normal_error_median_deg": med("refined_normal_deg"),
         "radius_error_median": med("refined_radius_rel"), "completeness": med("completeness"),
-        "fit_mean_m": med("fit_mean_m"), "length_ratio": med("length_ratio"), "trees": len(rows), "machine": machine(), "quick": bool(args.quick),
+        "fit_mean_m": med("fit_mean_m"), "length_ratio": med("length_ratio"), **large, "trees": len(rows), "machine": machine(), "quick": bool(args.quick),
     }
     for r in real:
         headline[f"seconds_{r['scan']}"] = r["seconds"]

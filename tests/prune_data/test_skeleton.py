@@ -38,3 +38,21 @@ def test_bad_config():
 
     with pytest.raises(ConfigError):
         ReconstructConfig(step_m=0)
+
+
+def test_a_disconnected_cloud_keeps_the_largest_part_and_says_so(tmp_path):
+    from typer.testing import CliRunner
+
+    from prune_data.cli import app
+
+    rng = np.random.default_rng(2)
+    pts = _surface_points(make_tree(rng, "spindle", VARIETIES["elshof"]), rng, n=30000)
+    blob = rng.normal(0, 0.02, (500, 3)) + pts.mean(axis=0) + [3.0, 0.0, 0.0]
+    result = reconstruct(np.vstack([pts, blob]))
+    assert result.dropped_points == len(blob)
+    assert np.abs(result.skeleton.xyz_m[:, 0] - pts[:, 0].mean()).max() < 1.5
+    path = tmp_path / "two.xyz"
+    np.savetxt(path, np.vstack([pts, blob]), fmt="%.4f")
+    r = CliRunner().invoke(app, ["model", str(path), "-o", str(tmp_path / "m")])
+    assert r.exit_code == 0, r.output
+    assert "500 points lay apart from the tree" in r.output
