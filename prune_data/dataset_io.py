@@ -228,38 +228,105 @@ def _is_number(s: str) -> bool:
         return False
 
 
+JOIN_M = 1e-4
+"""A cylinder whose start lies this close to another's end continues it."""
+
+
 def cylinders_to_skeleton(start, axis, radius, parent):
-    """A skeleton from cylinders; parent -2 means: find it as the cylinder whose end meets this start."""
+    """A skeleton from cylinders, each lateral joined where it starts along its parent.
+
+    ``parent`` -2 (the CearLab text format, which has no parents) means: the cylinder whose end
+    meets this start, else the cylinder whose axis passes nearest to it. A cylinder that starts
+    part way along its parent (QSM laterals do) splits the parent there, so that the junction
+    keeps its height instead of falling to the parent's end or to the root.
+    """
     from scipy.spatial import cKDTree
 
     from prune_data.treegraph import Skeleton
 
+    start = np.asarray(start, np.float64)
+    end = start + np.asarray(axis, np.float64)
+    radius = np.asarray(radius, np.float64)
+    parent = np.asarray(parent, np.int64).copy()
     n = len(start)
-    end = start + axis
+    root = int(np.argmin(start[:, 2]))
+    at_t = np.ones(n)  # where along its parent each cylinder starts (1 = the parent's end)
     if (parent == -2).all():
         d, j = cKDTree(end).query(start, k=2)
-        parent = np.where(d[:, 0] < 1e-4, np.where(j[:, 0] == np.arange(n), j[:, 1], j[:, 0]), -1)
+        parent = np.where(d[:, 0] < JOIN_M, np.where(j[:, 0] == np.arange(n), j[:, 1], j[:, 0]), -1)
         parent[np.arange(n) == parent] = -1
-    roots = np.flatnonzero(parent < 0)
-    root = roots[np.argmin(start[roots, 2])] if len(roots) else 0
-    # vertices: 0 = the root cylinder's start, then each cylinder's end; order parents first
-    order, seen = [], set()
+        _join_pieces(parent, at_t, start, end, root)
+    else:
+        for c in np.flatnonzero(parent >= 0):
+            at_t[c] = _along(start[c], start[parent[c]], end[parent[c]])
+    parent[root] = -1
     kids: dict[int, list[int]] = {}
     for c in range(n):
-        kids.setdefault(int(parent[c]), []).append(c)
-    stack = [int(root)] + [int(r) for r in roots if r != root]
+        if parent[c] >= 0 and c != root:
+            kids.setdefault(int(parent[c]), []).append(c)
+    # vertex 0 is the root's start; each cylinder is a chain through the points where its
+    # children start, ending at its own end; parents precede children (depth first)
+    xyz, rad, par = [start[root]], [radius[root]], [-1]
+    stack = [(root, 0)]
+    seen = set()
     while stack:
-        c = stack.pop()
+        c, first_parent = stack.pop()
         if c in seen:
             continue
         seen.add(c)
-        order.append(c)
-        stack.extend(reversed(kids.get(c, [])))
-    vertex_of = {c: k + 1 for k, c in enumerate(order)}
-    xyz = np.vstack([start[root], end[order]])
-    rad = np.concatenate([[radius[root]], radius[order]])
-    par = np.array([-1] + [vertex_of.get(int(parent[c]), 0) if parent[c] >= 0 else 0 for c in order], dtype=np.int64)
-    return Skeleton(xyz, par, rad)
+        children = sorted(kids.get(c, []), key=lambda k: at_t[k])
+        stops = sorted({float(at_t[k]) for k in children if at_t[k] < 1.0} | {1.0})
+        vertex_at, prev = {}, first_parent
+        for t in stops:
+            xyz.append(start[c] + t * (end[c] - start[c]))
+            rad.append(radius[c])
+            par.append(prev)
+            prev = vertex_at[t] = len(xyz) - 1
+        for k in reversed(children):
+            stack.append((k, vertex_at[min(float(at_t[k]), 1.0)]))
+    return Skeleton(np.array(xyz), np.array(par, dtype=np.int64), np.array(rad))
+
+
+def _along(p, a, b) -> float:
+    """Where the point nearest to p lies on segment a-b (0 at a, 1 at b)."""
+    ab = b - a
+    L2 = float(ab @ ab)
+    return 1.0 if L2 == 0 else float(np.clip((p - a) @ ab / L2, 0.0, 1.0))
+
+
+def _axis_distance(p, start, end) -> tuple[np.ndarray, np.ndarray]:
+    """(P, M) distances from points p (P, 3) to cylinder axes, and where along each axis (0..1)."""
+    ab = end - start
+    w = p[:, None, :] - start[None]
+    t = np.clip((w * ab).sum(axis=2) / np.maximum((ab * ab).sum(axis=1), 1e-18), 0.0, 1.0)
+    return np.linalg.norm(w - t[..., None] * ab, axis=2), t
+
+
+def _join_pieces(parent, at_t, start, end, root: int) -> None:
+    """Join the chains that end-matching left apart, in place: nearest first (as Prim's tree
+    grows), each piece's first cylinder to the nearest axis of the pieces already joined."""
+    n = len(start)
+    piece = np.arange(n)
+    for c in range(n):
+        seen, p = {c}, c
+        while parent[p] >= 0 and parent[p] not in seen:
+            seen.add(parent[p])
+            p = parent[p]
+        piece[c] = p
+    firsts = np.array([c for c in np.unique(piece) if c != piece[root]], dtype=np.int64)
+    best_d, best_host, best_t = np.full(len(firsts), np.inf), np.full(len(firsts), -1), np.ones(len(firsts))
+    left = np.ones(len(firsts), bool)
+    new = np.flatnonzero(piece == piece[root])
+    while left.any():
+        d, t = _axis_distance(start[firsts], start[new], end[new])
+        k = d.argmin(axis=1)
+        dk = d[np.arange(len(firsts)), k]
+        better = left & (dk < best_d)
+        best_d[better], best_host[better], best_t[better] = dk[better], new[k[better]], t[better, k[better]]
+        i = int(np.argmin(np.where(left, best_d, np.inf)))
+        left[i] = False
+        parent[firsts[i]], at_t[firsts[i]] = best_host[i], best_t[i]
+        new = np.flatnonzero(piece == piece[firsts[i]])
 
 
 def read_adtree_ply(path: Path):

@@ -210,6 +210,18 @@ def test_cylinder_models(tmp_path):
     csv.write_text("radius,length,start_x,start_y,start_z,axis_x,axis_y,axis_z,parent\n0.03,0.5,0,0,0,0,0,1,0\n0.02,0.5,0,0,0.5,0,0,1,1\n")
     skel = cylinders_to_skeleton(*read_cylinders(csv))
     assert skel.n_vertices == 3 and list(skel.parent) == [-1, 0, 1]
+    # a lateral starting part way up its parent (no parents in the CearLab format) splits it there
+    (tmp_path / "mid.txt").write_text("3\n0 0 0 0 0 1.0 0.03\n0.01 0 0.4 0.3 0 0.1 0.01\n0 0 1.0 0 0 0.5 0.02\n")
+    skel = cylinders_to_skeleton(*read_cylinders(tmp_path / "mid.txt"))
+    assert skel.n_vertices == 5
+    lateral_tip = int(np.argmax(skel.xyz_m[:, 0]))
+    np.testing.assert_allclose(skel.xyz_m[skel.parent[lateral_tip]], [0, 0, 0.4])
+    assert skel.subtree_length_m[0] == pytest.approx(1.5 + np.hypot(0.31, 0.1))
+    csv.write_text("radius,length,start_x,start_y,start_z,axis_x,axis_y,axis_z,parent\n0.03,1.0,0,0,0,0,0,1,0\n"
+                   "0.01,0.3,0,0,0.25,1,0,0,1\n")
+    skel = cylinders_to_skeleton(*read_cylinders(csv))
+    assert skel.n_vertices == 4
+    np.testing.assert_allclose(skel.xyz_m[skel.parent[np.argmax(skel.xyz_m[:, 0])]], [0, 0, 0.25])
     (tmp_path / "bad.txt").write_text("5\n1 2 3\n")
     with pytest.raises(InputError, match="cylinder"):
         read_cylinders(tmp_path / "bad.txt")
