@@ -18,7 +18,7 @@ import typer
 from rich.table import Table
 
 from prune_data.cli_console import err, fail, out
-from prune_data.errors import PruneDataError
+from prune_data.errors import ConfigError, PruneDataError
 
 dataset_app = typer.Typer(help="Versioned tree datasets (Lance): build, log, tag, show, diff, export, verify.",
                           no_args_is_help=True, rich_markup_mode="markdown")
@@ -190,22 +190,28 @@ def add_annotated(
     out.print(f"{dataset}: {tree_id} ({int(rec.before_label.sum()):,} of {len(rec.before_label):,} points to cut) as version {version}")
 
 
-@dataset_app.command("import-model", epilog="**Examples**\n\nprune-data dataset import-model Apple_11_10_13.txt --tree-id apple11 --dataset trees.lance\n\nprune-data dataset import-model tree1_skeleton.ply --tree-id adtree1 --dataset trees.lance")
+@dataset_app.command("import-model", epilog="**Examples**\n\nprune-data dataset import-model Apple_11_10_13.txt --tree-id apple11 --dataset trees.lance\n\nprune-data dataset import-model tree1_skeleton.ply --tree-id adtree1 --dataset trees.lance\n\nprune-data dataset import-model Apple_1_TallSpindle.txt --tree-id apple1 --structure spindle --propose-cuts --dataset models.lance")
 def import_model(
     model: Path = typer.Argument(..., help="CearLab QSM text (N, then x y z vx vy vz r), TreeQSM cylinder CSV, or AdTree skeleton PLY."),
     tree_id: str = typer.Option(..., "--tree-id", help="The row's tree id."),
     dataset: Path = typer.Option(..., "--dataset", help="The dataset to add to (created if missing)."),
     structure: Optional[str] = typer.Option(None, "--structure"), variety: Optional[str] = typer.Option(None, "--variety"),
     site: Optional[str] = typer.Option(None, "--site"), row: Optional[str] = typer.Option(None, "--row"),
+    propose: bool = typer.Option(False, "--propose-cuts", help="Fill the cuts column with the pruning rule "
+                                 "engine's proposals for --structure (2d or spindle)."),
 ) -> None:
     """Add a tree that comes as a cylinder model or skeleton: a row with a skeleton and no scans."""
     from prune_data.dataset_io import model_record
 
     try:
-        rec = model_record(model, tree_id, meta=_meta(structure, variety, site, row, None))
+        if propose and structure not in ("2d", "spindle"):
+            raise ConfigError(f"--propose-cuts needs --structure 2d or spindle, got {structure!r}")
+        rec = model_record(model, tree_id, meta=_meta(structure, variety, site, row, None),
+                           propose_for=structure if propose else None)
         version = _write_one(dataset, rec, f"import model {tree_id} from {model.name}")
     except PruneDataError as exc:
         fail(exc)
-    out.print(f"{dataset}: {tree_id} ({len(rec.skeleton[0]):,} skeleton vertices) as version {version}")
+    cuts = f", {len(rec.cuts)} proposed cuts" if rec.cuts is not None else ""
+    out.print(f"{dataset}: {tree_id} ({len(rec.skeleton[0]):,} skeleton vertices{cuts}) as version {version}")
 
 

@@ -365,16 +365,27 @@ def read_adtree_ply(path: Path):
     return Skeleton(uniq[order], parent.astype(np.int64), radius[order])
 
 
-def model_record(path: Path, tree_id: str, *, meta: dict) -> TreeRecord:
-    """A row for a tree that comes as a model: skeleton only, no scans."""
+def model_record(path: Path, tree_id: str, *, meta: dict, propose_for: str | None = None) -> TreeRecord:
+    """A row for a tree that comes as a model: skeleton only, no scans.
+
+    With ``propose_for`` (``2d`` or ``spindle``), the cuts column holds the pruning rule engine's
+    proposals for that structure (source ``rule:<rule>``), so that the evaluator has cuts to plan.
+    """
     check_tree_id(tree_id)
     path = Path(path)
     if not path.exists():
         raise InputError(path, "no such file")
     skel = read_adtree_ply(path) if path.suffix.lower() == ".ply" else cylinders_to_skeleton(*read_cylinders(path))
     origin = np.floor(skel.xyz_m.min(axis=0))
+    cuts = None
+    if propose_for is not None:
+        from prune_data.synth.rules import RuleConfig, propose_cuts
+
+        cuts = [{"position": c.position_m - origin, "normal": c.normal, "radius": c.radius_m, "vertex": c.vertex,
+                 "source": f"rule:{c.rule.value}"} for c in propose_cuts(skel, RuleConfig.for_structure(propose_for))]
     return TreeRecord(tree_id=tree_id, origin=origin, before_xyz=np.zeros((0, 3)), meta={"source": "model", **meta},
-                      skeleton=(skel.xyz_m - origin, skel.parent, skel.radius_m), source_sha256={path.name: file_sha256(path)})
+                      skeleton=(skel.xyz_m - origin, skel.parent, skel.radius_m), cuts=cuts,
+                      source_sha256={path.name: file_sha256(path)})
 
 
 def export_dataset(ref: str, out_dir: Path, *, overwrite: bool = False) -> dict[str, int]:

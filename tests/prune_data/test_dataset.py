@@ -267,3 +267,21 @@ def test_add_annotated_las_and_ply(tmp_path):
     r = runner.invoke(app, ["dataset", "add-annotated", str(tmp_path / "a.laz"), "--tree-id", "ann3", "--label-field", "nope", "--dataset", str(ds)])
     assert r.exit_code == 1 and "classification" in r.output
     assert [e["version"] for e in log(ds)] == [1, 2]
+
+
+def test_import_model_with_proposed_cuts(tmp_path):
+    # a 1.5 m leader (r 3 cm) with a low lateral, a thick one and a thin one, each starting part way up
+    model = tmp_path / "spindle.txt"
+    model.write_text("4\n0 0 0 0 0 1.5 0.03\n0 0 0.2 0.4 0 0.05 0.008\n0 0 0.8 0 0.4 0.05 0.015\n0 0 1.0 -0.4 0 0.05 0.004\n")
+    ds = tmp_path / "models.lance"
+    r = runner.invoke(app, ["dataset", "import-model", str(model), "--tree-id", "m1", "--structure", "spindle",
+                            "--propose-cuts", "--dataset", str(ds)])
+    assert r.exit_code == 0, r.output
+    row = read_tree(ds, "m1")
+    cuts = sorted(row["cuts"], key=lambda c: c["position"][2])
+    assert [c["source"] for c in cuts] == ["rule:low_lateral", "rule:thick_lateral"]
+    # just outside the collar: the leader's radius plus 1.5 cm from the junction, along the lateral
+    np.testing.assert_allclose(np.asarray(cuts[0]["position"]) + row["origin"], [0.045, 0, 0.2056], atol=2e-3)
+    assert cuts[1]["normal"][1] > 0.99
+    r = runner.invoke(app, ["dataset", "import-model", str(model), "--tree-id", "m2", "--propose-cuts", "--dataset", str(ds)])
+    assert r.exit_code == 1 and "--structure 2d or spindle" in r.output
