@@ -1,8 +1,9 @@
 """Trees for the evaluation, from a dataset version (``prune_data``'s Lance dataset) or the built-in example.
 
 Takes a dataset reference (``PATH``, ``PATH@3``, ``PATH@v1.0``); gives ``TreeModel``s: the
-reconstructed skeleton as capsules for planning, the true skeleton (synthetic trees) for
-execution, the cuts (the dataset's defined cuts), and the points no cylinder explains. Without a
+reconstructed skeleton as capsules for planning, the true skeleton (synthetic trees, with the
+neighbours' wood as modelled) for execution, the cuts (the dataset's defined cuts, on the tree
+being pruned where a truth tells which that is), and the points no cylinder explains. Without a
 dataset, ``example_dataset()`` makes a small one with the simulator on first use and caches it.
 
 Usage::
@@ -27,6 +28,8 @@ EXAMPLE_VERSION = "example-v1"
 LEFTOVER_M = 0.015
 LEFTOVER_VOXEL_M = 0.02
 LEFTOVER_MIN_POINTS = 8
+ON_TRUTH_M = 0.01
+NEIGHBOUR_M = 0.05
 
 
 def cache_dir() -> Path:
@@ -90,6 +93,15 @@ def leftover_points(row: dict) -> np.ndarray:
 
 
 def tree_from_row(row: dict, *, with_leftovers: bool = False) -> TreeModel:
+    """The evaluator's view of one dataset row.
+
+    Where the row has a true skeleton (simulated trees), it describes the tree being pruned and
+    not the neighbours' wood that the scan (and so the model) also holds. Then the trials are the
+    cuts on that tree (their point within ``ON_TRUTH_M`` of its true surface; a cut on a
+    neighbour's wood is a trial of the neighbour's own row), and execution collides against the
+    true tree plus the modelled capsules that lie away from it (``NEIGHBOUR_M``): the neighbours as
+    reconstructed, since nothing truer of them is at hand.
+    """
     tree_id = row["tree_id"]
     cuts_raw = row.get("cuts") or []
     cuts = [Cut(np.asarray(c["position"], np.float64), np.asarray(c["normal"], np.float64), float(c["radius"]))
@@ -100,6 +112,11 @@ def tree_from_row(row: dict, *, with_leftovers: bool = False) -> TreeModel:
     planning = _skeleton_world(row["skeleton_xyz"], row["skeleton_parent"], row["skeleton_radius"], ground)
     truth = _skeleton_world(row.get("truth_skeleton_xyz"), row.get("truth_skeleton_parent"),
                             row.get("truth_skeleton_radius"), ground)
+    if truth is not None:
+        cuts = [c for c in cuts if truth.near(c.position_m, ON_TRUTH_M).any()]
+        mid = (planning.capsules[:, :3] + planning.capsules[:, 3:6]) / 2
+        away = np.array([not truth.near(p, NEIGHBOUR_M).any() for p in mid], dtype=bool)
+        truth = World(np.vstack([truth.capsules, planning.capsules[away]]), ground)
     left = leftover_points(row) if with_leftovers else np.zeros((0, 3))
     return TreeModel(tree_id, planning, cuts, truth, left)
 

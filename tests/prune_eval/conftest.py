@@ -37,8 +37,13 @@ CUTS = [
 ]
 
 
+NEIGHBOUR_CUT = {"position": np.array([0.85, 0.0, 1.0]), "normal": np.array([1.0, 0.0, 0.0]), "radius": 0.008,
+                 "vertex": 8, "source": "test"}
+
+
 def tree_record(tree_id: str = "t0"):
-    """A dataset row: a trunk and two side branches with one cut each; the truth has an extra twig."""
+    """A dataset row: a trunk and two side branches with one cut each; the truth has an extra twig,
+    the model a neighbour's branch (with a cut of the neighbour's) that the truth does not hold."""
     from prune_data.dataset import TreeRecord
 
     xyz = np.array([[0, 0, 0], [0, 0, 0.8], [0, 0, 1.6], [0, -0.2, 0.85], [0, -0.4, 0.9], [0.2, 0, 1.05], [0.4, 0, 1.3]])
@@ -47,6 +52,11 @@ def tree_record(tree_id: str = "t0"):
     t_xyz = np.vstack([xyz, [[0.0, 0.25, 1.2]]])
     t_parent = np.append(parent, 1)
     t_radius = np.append(radius, 0.006)
+    # the neighbour's wood, as the scan and so the model have it: not connected in truth, a
+    # branch of the model's one skeleton here
+    xyz = np.vstack([xyz, [[0.7, 0.0, 1.0], [1.0, 0.0, 1.0]]])
+    parent = np.append(parent, [1, 7])
+    radius = np.append(radius, [0.01, 0.008])
     rng = np.random.default_rng(0)
     pts = []
     for v in range(1, len(xyz)):
@@ -55,7 +65,8 @@ def tree_record(tree_id: str = "t0"):
         pts.append(a + t * (b - a) + rng.normal(0, radius[v] / 2, (200, 3)))
     points = np.vstack(pts)
     return TreeRecord(tree_id=tree_id, origin=np.array([1000.0, 2000.0, 0.0]), before_xyz=points,
-                      before_label=np.zeros(len(points), np.uint8), skeleton=(xyz, parent, radius), cuts=CUTS,
+                      before_label=np.zeros(len(points), np.uint8), skeleton=(xyz, parent, radius),
+                      cuts=[*CUTS, NEIGHBOUR_CUT],
                       truth={"skeleton": (t_xyz, t_parent, t_radius), "cuts": CUTS}, meta={"source": "synthetic"})
 
 

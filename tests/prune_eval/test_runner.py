@@ -12,6 +12,7 @@ from prune_eval.record import read_recording, text_logs
 from prune_eval.report import write_report
 from prune_eval.runner import RESULT_COLUMNS, RunConfig, parse_bases, resume, run, trial_keys
 from prune_eval.trees import load_tree
+from tests.prune_eval.conftest import CUTS, NEIGHBOUR_CUT
 
 FAST = {"ik_set": 48, "n_theta": 6}
 COMPARED = ["planning_success", "overall_success", "failure", "ik_solutions", "valid_configs", "theta_rad", "reachable"]
@@ -29,8 +30,13 @@ def test_method_table_follows_the_design():
 
 def test_tree_from_the_dataset(tiny_dataset):
     tree = load_tree(tiny_dataset, "t0", with_leftovers=True)
+    # the neighbour's cut is not a trial of this tree
     assert len(tree.cuts) == 2 and tree.truth is not None
-    assert len(tree.truth.capsules) == len(tree.planning.capsules) + 1
+    np.testing.assert_allclose([c.position_m for c in tree.cuts], [c["position"] for c in CUTS])
+    # execution: the true tree (its twig included) and the neighbour's branch as modelled
+    assert len(tree.planning.capsules) == 8 and len(tree.truth.capsules) == 7 + 2
+    assert tree.truth.near(NEIGHBOUR_CUT["position"], 0.0).any()
+    assert tree.truth.near(np.array([0.0, 0.25, 1.2]), 0.0).any() and not tree.planning.near(np.array([0.0, 0.25, 1.2]), 0.0).any()
     assert tree.bases().shape == (8, 4, 4)
     with pytest.raises(PruneEvalError, match="no tree"):
         load_tree(tiny_dataset, "nope")
