@@ -38,6 +38,10 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--weights", type=Path, default=None, help="flow weights (the shipped ones by default)")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--oversample", type=float, default=None, help="draws per wanted solution (FlowSolver's default)")
+    ap.add_argument("--refine-steps", type=int, default=None, help="DLS steps per draw (FlowSolver's default)")
+    ap.add_argument("--latent-std", type=float, default=None, help="latent scale (FlowSolver's default)")
+    ap.add_argument("--damping", type=float, default=None, help="DLS damping (FlowSolver's default)")
     args = ap.parse_args()
 
     import torch
@@ -50,7 +54,9 @@ def main() -> None:
     torch.set_num_threads(1)
     robot = load_robot()
     flow = load_flow(args.weights or WEIGHTS_PATH)
-    solver = FlowSolver(flow)
+    tuning = {k: v for k, v in (("oversample", args.oversample), ("refine_steps", args.refine_steps),
+                                 ("latent_std", args.latent_std), ("damping", args.damping)) if v is not None}
+    solver = FlowSolver(flow, **tuning)
     tracik = TracIKSolver()
     rng = np.random.default_rng(args.seed)
     n_poses = 100 if args.quick else 1000
@@ -116,6 +122,8 @@ def main() -> None:
         "tracik_ms": round(statistics.median(tr_ms), 3),
         "poses": n_poses,
         "coverage_poses": len(cov_flow),
+        "solver": {"oversample": solver.oversample, "refine_steps": solver.refine_steps, "latent_std": solver.latent_std,
+                   "damping": solver.damping},
         "flow_card": flow.card,
         "machine": machine(),
         "quick": args.quick,

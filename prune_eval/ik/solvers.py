@@ -188,19 +188,26 @@ class FlowSolver:
         Draws per wanted solution (some draws fail the tolerances).
     refine_steps : int
         Damped-least-squares steps on each draw.
+    damping : float
+        The steps' damping lambda (lambda^2 is added to J J^T); 1e-2 lets more far-off draws
+        converge than 1e-3 (measured in docs/ik.md).
+    latent_std : float
+        Scale of the latent draws (< 1: more accurate, less diverse).
     """
 
-    def __init__(self, flow, *, oversample: float = 1.3, refine_steps: int = 6, latent_std: float = 1.0) -> None:
+    def __init__(self, flow, *, oversample: float = 1.3, refine_steps: int = 6, damping: float = 1e-2,
+                 latent_std: float = 1.0) -> None:
         self.flow = flow
         self.robot = flow.robot
         self.oversample = oversample
         self.refine_steps = refine_steps
+        self.damping = damping
         self.latent_std = latent_std
 
     def solve(self, T_base_tcp: np.ndarray, n: int, *, seed: int = 0) -> IKResult:
         T = _check_pose(T_base_tcp)
         draws = self.flow.sample(T, max(int(np.ceil(n * self.oversample)), 1), seed=seed, latent_std=self.latent_std)
-        res = refine_and_filter(draws, T, self.robot, steps=self.refine_steps)
+        res = refine_and_filter(draws, T, self.robot, steps=self.refine_steps, damping=self.damping)
         return IKResult(res.q_rad[:n], res.position_error_m[:n], res.angle_error_rad[:n])
 
     def raw(self, T_base_tcp: np.ndarray, n: int, *, seed: int = 0) -> IKResult:

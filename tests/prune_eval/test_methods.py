@@ -62,19 +62,25 @@ def test_approach_precheck_sees_a_joint_limit_on_the_way():
     robot = load_robot()
     world, T_world_base, T_a, T_c = _setup(CAPS)
     checker = CollisionChecker(world, T_world_base)
-    sols = TracIKSolver(timeout_s=0.02).solve(np.linalg.inv(T_world_base) @ T_a, 10, seed=0)
-    q_a = sols.q_rad[checker.valid(sols.q_rad)][0]
+
+    def dls(q0, T_base, steps):
+        q = np.asarray(q0, float)[None].copy()
+        pos, _ = refine_dls(q, T_base[None], steps, 1e-2, robot.q_lower_rad, robot.q_upper_rad, robot.step_origin,
+                            robot.step_joint)
+        return q[0], pos[0]
+
+    from prune_eval.ik.flow import load_flow
+    from prune_eval.ik.solvers import FlowSolver
+
+    # the seeded flow, not TRAC-IK, whose answer depends on the time it gets
+    sols = FlowSolver(load_flow()).solve(np.linalg.inv(T_world_base) @ T_a, 64, seed=0).q_rad
+    q_a = sols[checker.valid(sols)][0]
     T_base_cut = np.linalg.inv(T_world_base) @ T_c
-    q_end = q_a[None].copy()
-    refine_dls(q_end, T_base_cut[None], 20, 1e-3, robot.q_lower_rad, robot.q_upper_rad, robot.step_origin,
-               robot.step_joint)
-    # the joint that moves most on the way gets a limit a little past its start
-    j = int(np.argmax(np.abs(q_end[0] - q_a)))
-    lower, upper = robot.q_lower_rad.copy(), robot.q_upper_rad.copy()
-    if q_end[0, j] > q_a[j]:
-        upper[j] = q_a[j] + 0.2 * (q_end[0, j] - q_a[j])
-    else:
-        lower[j] = q_a[j] - 0.2 * (q_a[j] - q_end[0, j])
+    q_end, _ = dls(q_a, T_base_cut, 60)
+    # every joint may move only a quarter of the way it has to go: the cut pose is out of reach
+    step = 0.25 * (q_end - q_a)
+    lower = np.where(step < 0, q_a + step, robot.q_lower_rad)
+    upper = np.where(step > 0, q_a + step, robot.q_upper_rad)
     limited = dataclasses.replace(robot, q_lower_rad=lower, q_upper_rad=upper)
     target = world.cut_branch(CUT)
     assert _approach_precheck(checker.ignoring(target), q_a, T_base_cut, robot)
