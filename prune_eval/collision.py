@@ -108,6 +108,13 @@ class World:
         """(M,) bool: the capsules of the branch being cut at ``cut_point_m`` (the jaw may touch them)."""
         return self.near(cut_point_m, CUT_BRANCH_WITHIN_M)
 
+    def distance_m(self, point_m: np.ndarray) -> float:
+        """Signed distance from a point to the nearest capsule surface (inf with no capsules)."""
+        if len(self.capsules) == 0:
+            return float("inf")
+        p = np.asarray(point_m, dtype=np.float64)
+        return float(_distance(p[0], p[1], p[2], self.capsules))
+
     def near(self, point_m: np.ndarray, within_m: float) -> np.ndarray:
         """(M,) bool: capsules whose surface comes within ``within_m`` of a point."""
         p = np.asarray(point_m, dtype=np.float64)
@@ -154,6 +161,14 @@ def capsule_distance(px, py, pz, caps, k):
     t = min(max(t, 0.0), 1.0)
     s = t - t0
     return np.sqrt(L2 * s * s + h * h) - (r0 + dr * t)
+
+
+@njit(cache=True)
+def _distance(x, y, z, caps):
+    d = np.inf
+    for k in range(caps.shape[0]):
+        d = min(d, capsule_distance(x, y, z, caps, k))
+    return d
 
 
 @njit(cache=True)

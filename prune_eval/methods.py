@@ -35,6 +35,7 @@ from prune_eval.plan.rrtc import RRTCConfig
 from prune_eval.plan.smooth import time_parameterize
 from prune_eval.poses import BasePoseConfig, base_poses, facing_theta, pose_generating
 from prune_eval.robot import Q_READY_RAD, QDD_MAX_RAD_S2, SHOULDER_HEIGHT_M, load_robot
+from prune_eval.scene import Obstacle
 from prune_eval.servo import ExecStatus, ServoConfig
 
 # farthest the TCP gets from the shoulder (max over 200k random configurations: 0.993 m); a cut
@@ -436,7 +437,14 @@ def run_trial(tree: TreeModel, base_index: int, cut_index: int, config: MethodCo
                                               else Failure.NOT_CONVERGED)
     result.overall_success = ok
     trace.exec_t_s, trace.exec_q_rad = ex.t_s, ex.q_rad
-    contact = f" ({ex.contact.frame} touched {ex.contact.obstacle.value} {ex.contact.index})" if ex.contact else ""
+    contact = ""
+    if ex.contact is not None:
+        contact = f" ({ex.contact.frame} touched {ex.contact.obstacle.value} {ex.contact.index}"
+        if ex.contact.obstacle is Obstacle.TREE:
+            # whether the plan could have known: the planning model's surface at the contact point
+            gap_mm = world.distance_m(np.asarray(ex.contact.position_world)) * 1e3
+            contact += f"; the planning model's surface is {gap_mm:.0f} mm from there"
+        contact += ")"
     note = f"; {trace.message}" if trace.message else ""
     trace.message = f"{'success' if ok else result.failure.value}{contact}{note}"
     return result, trace

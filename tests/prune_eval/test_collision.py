@@ -122,3 +122,10 @@ def test_stand_only_when_lifted():
     T[2, 3] = 0.5
     box = stand_box(T, 0.0)
     assert box[2] == 0.0 and box[5] == 0.5
+
+
+def test_world_distance():
+    world = World(np.array([[0, 0, 0, 0, 0, 1.0, 0.05, 0.02]]))
+    assert world.distance_m(np.array([0.1, 0, 0])) == pytest.approx(0.05, abs=1e-3)
+    assert world.distance_m(np.array([0, 0, 0.5])) < -0.02
+    assert World(np.zeros((0, 8))).distance_m(np.zeros(3)) == np.inf
