@@ -275,8 +275,9 @@ def cylinders_to_skeleton(start, axis, radius, parent):
             continue
         seen.add(c)
         children = sorted(kids.get(c, []), key=lambda k: at_t[k])
-        stops = sorted({float(at_t[k]) for k in children if at_t[k] < 1.0} | {1.0})
-        vertex_at, prev = {}, first_parent
+        stops = sorted({float(at_t[k]) for k in children if 0.0 < at_t[k] < 1.0} | {1.0})
+        # a child starting at this cylinder's very start hangs from the vertex this one hangs from
+        vertex_at, prev = {0.0: first_parent}, first_parent
         for t in stops:
             xyz.append(start[c] + t * (end[c] - start[c]))
             rad.append(radius[c])
