@@ -1,3 +1,5 @@
+import json
+
 import numpy as np
 import pytest
 from typer.testing import CliRunner
@@ -114,3 +116,17 @@ def test_train_ik_command(tmp_path):
     assert r.exit_code == 1 and "--overwrite" in r.output
     r = runner.invoke(app, ["train-ik", "-o", str(tmp_path / "f.bin")])
     assert r.exit_code == 1 and ".pt" in r.output
+    # on from the weights: the architecture comes from them, the old card is kept
+    on = tmp_path / "g.pt"
+    r = runner.invoke(app, ["train-ik", "--init", str(out), "-o", str(on), "--steps", "10", "--batch", "64",
+                            "--threads", "1", "--lr", "1e-4"])
+    assert r.exit_code == 0, r.output
+    card = json.loads(on.with_suffix(".json").read_text())
+    assert card["config"]["couplings"] == 2 and card["config"]["hidden"] == 16
+    assert card["card"]["steps"] == 10 and card["card"]["continued_from"]["steps"] == 20
+    import torch
+
+    before, after = load_flow(out).model.state_dict(), load_flow(on).model.state_dict()
+    assert any(not torch.equal(before[k], after[k]) for k in before)
+    r = runner.invoke(app, ["train-ik", "--init", str(tmp_path / "none.pt"), "-o", str(tmp_path / "h.pt")])
+    assert r.exit_code == 1 and "none.pt" in r.output
