@@ -46,6 +46,8 @@ REACH_M = 0.995
 BODY_REACH_M = 1.3
 # candidates (cheapest first) whose approach stage holistic-plus dry-runs before giving up
 PRECHECK_POOL = 64
+PRECHECK_STEPS = 12
+EXACT_PRECHECK_STEPS = 24  # 5 mm of TCP travel a step over the 11 cm approach: twigs are 4 mm and up
 
 
 class Failure(enum.Enum):
@@ -85,6 +87,9 @@ class MethodConfig:
     approach: PBS to the cut pose (two-stage) or plan straight to the cut configuration.
     fallback: candidates tried in cost order when planning or the approach pre-check fails.
     leftovers: collide against unexplained points as well as the cylinders.
+    precheck_approach: dry-run the approach stage of the cheapest candidates first; with
+    precheck_exact, on PyBullet's exact geometry of the planning model rather than the spheres,
+    whose margins (up to 1 cm at the jaw) close the narrow approaches there are.
     """
 
     name: str
@@ -100,6 +105,7 @@ class MethodConfig:
     timeout_s: float = 30.0
     fallback: int = 1
     precheck_approach: bool = False
+    precheck_exact: bool = False
     leftovers: bool = False
     speed_fraction: float = 0.5
     range_rad: float = 1.0
@@ -114,7 +120,8 @@ METHODS: dict[str, MethodConfig] = {
     "ae1": MethodConfig("ae1", PoseMode.ONE, IKMode.FLOW, PlannerName.VAMP),
     "ae2": MethodConfig("ae2", PoseMode.CIRCLE, IKMode.TRACIK, PlannerName.VAMP),
     "holistic": MethodConfig("holistic"),
-    "holistic-plus": MethodConfig("holistic-plus", fallback=5, precheck_approach=True, leftovers=True),
+    "holistic-plus": MethodConfig("holistic-plus", fallback=5, precheck_approach=True, precheck_exact=True,
+                                  leftovers=True),
 }
 PAPER_METHODS = ("ompl-rrtc", "ompl-rrtc-pbs", "vamp-rrtc", "vamp-rrtc-pbs", "ae1", "ae2", "holistic")
 
@@ -252,10 +259,11 @@ def _exec_failure(status: ExecStatus) -> Failure:
             ExecStatus.MISSED_CUT: Failure.NOT_CONVERGED}.get(status, Failure.NONE)
 
 
-def _approach_precheck(checker: CollisionChecker, q: np.ndarray, T_base_cut: np.ndarray, robot, steps: int = 12,
+def _approach_precheck(free, q: np.ndarray, T_base_cut: np.ndarray, robot, steps: int = 12,
                        servo: ServoConfig = ServoConfig()) -> bool:
-    """Kinematic dry run of the approach stage with the sphere checker: move the TCP in a straight line
-    to the cut pose by small damped-least-squares steps; fail on a joint limit or a collision."""
+    """Kinematic dry run of the approach stage: move the TCP in a straight line to the cut pose by
+    small damped-least-squares steps; fail on a joint limit, a jump, or a step that
+    ``free(q_from, q_to)`` finds blocked."""
     from prune_eval.ik.solvers import refine_dls
 
     T0 = robot.tcp_pose(q)[0]
@@ -271,10 +279,22 @@ def _approach_precheck(checker: CollisionChecker, q: np.ndarray, T_base_cut: np.
             return False
         if np.abs(q_next[0] - qk).max() > 0.5:
             return False
-        if not checker.valid_motion(qk, q_next[0]):
+        if not free(qk, q_next[0]):
             return False
         qk = q_next[0]
     return True
+
+
+def exact_step_free(scene, target_capsules: set[int], cut_point_m: np.ndarray, servo: ServoConfig = ServoConfig()):
+    """``free(q_from, q_to)`` for the dry run on PyBullet's exact geometry: the arriving configuration
+    touches nothing but the branch being cut, near the cut (the execution's own rule)."""
+    from prune_eval.servo import offending_contact
+
+    def free(q_from: np.ndarray, q_to: np.ndarray) -> bool:
+        scene.set_q(q_to)
+        return offending_contact(scene.contacts(), target_capsules, cut_point_m, servo.allowed_radius_m) is None
+
+    return free
 
 
 _CACHE: dict = {}
@@ -295,10 +315,11 @@ def _checker(tree_id: str, base: int, leftovers: bool, world: World, T_world_bas
     return _cached(("checker", tree_id, base, leftovers), lambda: CollisionChecker(world, T_world_base))
 
 
-def _scene(tree_id: str, base: int, world: World, T_world_base: np.ndarray):
+def _scene(tree_id: str, base: int, world: World, T_world_base: np.ndarray, kind: str = "scene"):
+    """The PyBullet scene of a world (``kind``: "scene" for execution, "plan-scene" for the model)."""
     from prune_eval.scene import Scene
 
-    return _cached(("scene", tree_id, base), lambda: Scene(world, T_world_base))
+    return _cached((kind, tree_id, base), lambda: Scene(world, T_world_base))
 
 
 def run_trial(tree: TreeModel, base_index: int, cut_index: int, config: MethodConfig, solvers: Solvers, *,
@@ -373,12 +394,18 @@ def run_trial(tree: TreeModel, base_index: int, cut_index: int, config: MethodCo
     rrtc_config = RRTCConfig(range_rad=config.range_rad, seed=seed)
     candidates = [int(i) for i in order[: max(config.fallback, 1)]]
     if config.precheck_approach and config.approach:
+        if config.precheck_exact:
+            model_scene = _scene(tree.tree_id, base_index, world, T_world_base, kind="plan-scene")
+            free = exact_step_free(model_scene, set(np.flatnonzero(target).tolist()), cut.position_m, config.servo)
+            steps = EXACT_PRECHECK_STEPS
+        else:
+            free, steps = cut_checker.valid_motion, PRECHECK_STEPS
         passing = []
         for idx in order:
             if len(passing) >= max(config.fallback, 1):
                 break
             k = int(theta_idx[idx])
-            if _approach_precheck(cut_checker, q_all[idx], T_base_world @ T_cut[k], robot, servo=config.servo):
+            if _approach_precheck(free, q_all[idx], T_base_world @ T_cut[k], robot, steps, config.servo):
                 passing.append(int(idx))
         # when no candidate's approach passes the dry run, try the cheapest ones anyway
         candidates = passing or candidates

@@ -105,7 +105,9 @@ def cut_in_jaw(T_world_tcp: np.ndarray, cut_point_world: np.ndarray) -> bool:
     return bool(abs(p[0]) <= JAW_HALF_THICKNESS_M and abs(p[1]) <= JAW_HALF_GAP_M and abs(p[2]) <= JAW_HALF_DEPTH_M)
 
 
-def _offending(contacts: list[Contact], target: set[int], cut_point: np.ndarray | None, radius: float) -> Contact | None:
+def offending_contact(contacts: list[Contact], target: set[int], cut_point: np.ndarray | None,
+                      radius: float) -> Contact | None:
+    """The first contact that is not the pruner on a target capsule within ``radius`` of the cut."""
     for c in contacts:
         allowed = (c.frame == "pruner" and c.obstacle is Obstacle.TREE and c.index in target and cut_point is not None
                    and np.linalg.norm(np.asarray(c.position_world) - cut_point) <= radius)
@@ -148,7 +150,7 @@ def execute(scene: Scene, trajectory: Trajectory | None, T_world_cut: np.ndarray
         if (np.abs(qd) > robot.qd_max_rad_s * (1 + 1e-9)).any():
             return ExecStatus.VELOCITY_LIMIT, None
         scene.set_q(q)
-        bad = _offending(scene.contacts(), set(target_capsules), cut_point, config.allowed_radius_m)
+        bad = offending_contact(scene.contacts(), set(target_capsules), cut_point, config.allowed_radius_m)
         if bad is not None:
             return ExecStatus.COLLISION, bad
         return None, None

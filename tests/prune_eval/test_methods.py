@@ -2,9 +2,10 @@ import numpy as np
 
 from prune_eval.collision import CollisionChecker, World
 from prune_eval.ik.solvers import TracIKSolver
-from prune_eval.methods import _approach_precheck
+from prune_eval.methods import _approach_precheck, exact_step_free
 from prune_eval.poses import BasePoseConfig, base_poses, facing_theta, pose_generating
 from prune_eval.robot import load_robot
+from prune_eval.scene import Scene
 
 from .test_servo import CAPS, CUT, NORMAL
 
@@ -27,7 +28,7 @@ def test_approach_precheck_sees_an_obstacle_on_the_way():
     sols = TracIKSolver(timeout_s=0.02).solve(np.linalg.inv(T_world_base) @ T_a, 10, seed=0)
     q_a = sols.q_rad[checker.valid(sols.q_rad)][0]
     T_base_cut = np.linalg.inv(T_world_base) @ T_c
-    assert _approach_precheck(checker.ignoring(target), q_a, T_base_cut, robot)
+    assert _approach_precheck(checker.ignoring(target).valid_motion, q_a, T_base_cut, robot)
     # a twig across the approach line, half way between the approach and the cut pose
     mid = (T_a[:3, 3] + T_c[:3, 3]) / 2
     across = np.cross(T_a[:3, 2], NORMAL)
@@ -35,7 +36,12 @@ def test_approach_precheck_sees_an_obstacle_on_the_way():
     blocked = World(np.vstack([CAPS, twig]))
     checker_b = CollisionChecker(blocked, T_world_base)
     assert checker_b.valid(q_a[None])[0]
-    assert not _approach_precheck(checker_b.ignoring(blocked.cut_branch(CUT)), q_a, T_base_cut, robot)
+    assert not _approach_precheck(checker_b.ignoring(blocked.cut_branch(CUT)).valid_motion, q_a, T_base_cut, robot)
+    # the same on PyBullet's exact geometry
+    for w, clear in ((world, True), (blocked, False)):
+        with Scene(w, T_world_base) as scene:
+            free = exact_step_free(scene, set(np.flatnonzero(w.cut_branch(CUT)).tolist()), CUT)
+            assert _approach_precheck(free, q_a, T_base_cut, robot, 24) is clear
 
 
 def test_ignoring_and_cropping():
@@ -83,5 +89,5 @@ def test_approach_precheck_sees_a_joint_limit_on_the_way():
     upper = np.where(step > 0, q_a + step, robot.q_upper_rad)
     limited = dataclasses.replace(robot, q_lower_rad=lower, q_upper_rad=upper)
     target = world.cut_branch(CUT)
-    assert _approach_precheck(checker.ignoring(target), q_a, T_base_cut, robot)
-    assert not _approach_precheck(checker.ignoring(target), q_a, T_base_cut, limited)
+    assert _approach_precheck(checker.ignoring(target).valid_motion, q_a, T_base_cut, robot)
+    assert not _approach_precheck(checker.ignoring(target).valid_motion, q_a, T_base_cut, limited)
