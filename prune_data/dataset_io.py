@@ -257,8 +257,8 @@ def cylinders_to_skeleton(start, axis, radius, parent):
         parent[np.arange(n) == parent] = -1
         _join_pieces(parent, at_t, start, end, root)
     else:
-        for c in np.flatnonzero(parent >= 0):
-            at_t[c] = _along(start[c], start[parent[c]], end[parent[c]])
+        has = np.flatnonzero(parent >= 0)
+        at_t[has] = _on_axis(start[has], start[parent[has]], end[parent[has]])[1]
     parent[root] = -1
     kids: dict[int, list[int]] = {}
     for c in range(n):
@@ -288,19 +288,13 @@ def cylinders_to_skeleton(start, axis, radius, parent):
     return Skeleton(np.array(xyz), np.array(par, dtype=np.int64), np.array(rad))
 
 
-def _along(p, a, b) -> float:
-    """Where the point nearest to p lies on segment a-b (0 at a, 1 at b)."""
+def _on_axis(p, a, b) -> tuple[np.ndarray, np.ndarray]:
+    """Distance from points p to the segments a-b and where the nearest point lies on each (0 at a,
+    1 at b); all three broadcast over their leading axes, the last is xyz."""
     ab = b - a
-    L2 = float(ab @ ab)
-    return 1.0 if L2 == 0 else float(np.clip((p - a) @ ab / L2, 0.0, 1.0))
-
-
-def _axis_distance(p, start, end) -> tuple[np.ndarray, np.ndarray]:
-    """(P, M) distances from points p (P, 3) to cylinder axes, and where along each axis (0..1)."""
-    ab = end - start
-    w = p[:, None, :] - start[None]
-    t = np.clip((w * ab).sum(axis=2) / np.maximum((ab * ab).sum(axis=1), 1e-18), 0.0, 1.0)
-    return np.linalg.norm(w - t[..., None] * ab, axis=2), t
+    w = p - a
+    t = np.clip((w * ab).sum(axis=-1) / np.maximum((ab * ab).sum(axis=-1), 1e-18), 0.0, 1.0)
+    return np.linalg.norm(w - t[..., None] * ab, axis=-1), t
 
 
 def _join_pieces(parent, at_t, start, end, root: int) -> None:
@@ -319,7 +313,7 @@ def _join_pieces(parent, at_t, start, end, root: int) -> None:
     left = np.ones(len(firsts), bool)
     new = np.flatnonzero(piece == piece[root])
     while left.any():
-        d, t = _axis_distance(start[firsts], start[new], end[new])
+        d, t = _on_axis(start[firsts][:, None], start[new][None], end[new][None])
         k = d.argmin(axis=1)
         dk = d[np.arange(len(firsts)), k]
         better = left & (dk < best_d)

@@ -108,12 +108,14 @@ class World:
         """(M,) bool: the capsules of the branch being cut at ``cut_point_m`` (the jaw may touch them)."""
         return self.near(cut_point_m, CUT_BRANCH_WITHIN_M)
 
+    def distances_m(self, points_m: np.ndarray) -> np.ndarray:
+        """(P,) signed distance from each point to the nearest capsule surface (inf with no capsules)."""
+        p = np.ascontiguousarray(np.asarray(points_m, dtype=np.float64).reshape(-1, 3))
+        return _distances(p, self.capsules)
+
     def distance_m(self, point_m: np.ndarray) -> float:
-        """Signed distance from a point to the nearest capsule surface (inf with no capsules)."""
-        if len(self.capsules) == 0:
-            return float("inf")
-        p = np.asarray(point_m, dtype=np.float64)
-        return float(_distance(p[0], p[1], p[2], self.capsules))
+        """Signed distance from one point to the nearest capsule surface (inf with no capsules)."""
+        return float(self.distances_m(point_m)[0])
 
     def near(self, point_m: np.ndarray, within_m: float) -> np.ndarray:
         """(M,) bool: capsules whose surface comes within ``within_m`` of a point."""
@@ -164,11 +166,12 @@ def capsule_distance(px, py, pz, caps, k):
 
 
 @njit(cache=True)
-def _distance(x, y, z, caps):
-    d = np.inf
-    for k in range(caps.shape[0]):
-        d = min(d, capsule_distance(x, y, z, caps, k))
-    return d
+def _distances(points, caps):
+    out = np.full(points.shape[0], np.inf)
+    for n in range(points.shape[0]):
+        for k in range(caps.shape[0]):
+            out[n] = min(out[n], capsule_distance(points[n, 0], points[n, 1], points[n, 2], caps, k))
+    return out
 
 
 @njit(cache=True)

@@ -36,7 +36,7 @@ from prune_eval.plan.smooth import time_parameterize
 from prune_eval.poses import BasePoseConfig, base_poses, facing_theta, pose_generating
 from prune_eval.robot import Q_READY_RAD, QDD_MAX_RAD_S2, SHOULDER_HEIGHT_M, load_robot
 from prune_eval.scene import Obstacle
-from prune_eval.servo import ExecStatus, ServoConfig
+from prune_eval.servo import ExecStatus, ServoConfig, offending_contact
 
 # farthest the TCP gets from the shoulder (max over 200k random configurations: 0.993 m); a cut
 # farther than that is unreachable from this base
@@ -288,7 +288,6 @@ def _approach_precheck(free, q: np.ndarray, T_base_cut: np.ndarray, robot, steps
 def exact_step_free(scene, target_capsules: set[int], cut_point_m: np.ndarray, servo: ServoConfig = ServoConfig()):
     """``free(q_from, q_to)`` for the dry run on PyBullet's exact geometry: the arriving configuration
     touches nothing but the branch being cut, near the cut (the execution's own rule)."""
-    from prune_eval.servo import offending_contact
 
     def free(q_from: np.ndarray, q_to: np.ndarray) -> bool:
         scene.set_q(q_to)

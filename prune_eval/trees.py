@@ -113,9 +113,11 @@ def tree_from_row(row: dict, *, with_leftovers: bool = False) -> TreeModel:
     truth = _skeleton_world(row.get("truth_skeleton_xyz"), row.get("truth_skeleton_parent"),
                             row.get("truth_skeleton_radius"), ground)
     if truth is not None:
-        cuts = [c for c in cuts if truth.near(c.position_m, ON_TRUTH_M).any()]
+        if cuts:
+            on_truth = truth.distances_m(np.array([c.position_m for c in cuts])) < ON_TRUTH_M
+            cuts = [c for c, keep in zip(cuts, on_truth, strict=True) if keep]
         mid = (planning.capsules[:, :3] + planning.capsules[:, 3:6]) / 2
-        away = np.array([not truth.near(p, NEIGHBOUR_M).any() for p in mid], dtype=bool)
+        away = truth.distances_m(mid) >= NEIGHBOUR_M
         truth = World(np.vstack([truth.capsules, planning.capsules[away]]), ground)
     left = leftover_points(row) if with_leftovers else np.zeros((0, 3))
     return TreeModel(tree_id, planning, cuts, truth, left)
