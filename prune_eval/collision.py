@@ -139,7 +139,7 @@ def _with_points(caps: np.ndarray, points: np.ndarray | None, radius_m: float) -
     return np.vstack([caps, np.column_stack([p, p, np.full(len(p), radius_m), np.full(len(p), radius_m)])])
 
 
-@njit(cache=True, fastmath=True)
+@njit(cache=True, fastmath=True, _nrt=False)
 def capsule_distance(px, py, pz, caps, k):
     """Signed distance from a point to the surface of round cone k (negative inside)."""
     ax, ay, az = caps[k, 0], caps[k, 1], caps[k, 2]
@@ -229,7 +229,7 @@ def build_grid(caps, lo, cell_m, dims, reach_m, dist_cap_m):
     return dist, counts, items
 
 
-@njit(cache=True, fastmath=True)
+@njit(cache=True, fastmath=True, _nrt=False)
 def _tree_lower_bound(x, y, z, tree_box, grid_lo, inv_cell, dims, cell_dist_q, half_diag):
     """A lower bound of the distance from a point to every capsule.
 
@@ -245,7 +245,7 @@ def _tree_lower_bound(x, y, z, tree_box, grid_lo, inv_cell, dims, cell_dist_q, h
     return cell_dist_q[(ix * dims[1] + iy) * dims[2] + iz] * DIST_QUANTUM_M - half_diag
 
 
-@njit(cache=True, fastmath=True)
+@njit(cache=True, fastmath=True, _nrt=False)
 def _sphere_hits_tree(x, y, z, r, caps, tree_box, grid_lo, inv_cell, dims, cell_dist_q, cell_start, cell_items,
                       half_diag):
     if _box_distance(x, y, z, tree_box) >= r:
@@ -262,7 +262,7 @@ def _sphere_hits_tree(x, y, z, r, caps, tree_box, grid_lo, inv_cell, dims, cell_
     return False
 
 
-@njit(cache=True, fastmath=True)
+@njit(cache=True, fastmath=True, _nrt=False)
 def _box_distance(x, y, z, box):
     dx = max(box[0] - x, 0.0, x - box[3])
     dy = max(box[1] - y, 0.0, y - box[4])
@@ -288,14 +288,17 @@ def _apart(P, i, Q, j, r):
     return dx * dx + dy * dy + dz * dz >= r * r
 
 
-@njit(cache=True, fastmath=True)
+@njit(cache=True, fastmath=True, _nrt=False)
 def _place_spheres(frames, f, sph_c, s0, s1, world_c):
     """World centres of spheres s0:s1 of frame f (indexing ``frames`` directly: no array views)."""
     for s in range(s0, s1):
         world_c[s, 0], world_c[s, 1], world_c[s, 2] = _to_world(frames, f, sph_c, s)
 
 
-@njit(cache=True, fastmath=True, inline="always")
+# Compiled without numba's reference counting (``_nrt=False``; nothing here allocates): unpacking
+# the kernel's 32 arrays otherwise costs an increment and a decrement of each on every call, 0.45 of
+# 2.7 us per configuration (docs/robot.md). The helpers it calls per sphere are compiled the same way.
+@njit(cache=True, fastmath=True, _nrt=False)
 def config_valid(q, K):
     """True when configuration q is inside the joint limits and touches nothing.
 
