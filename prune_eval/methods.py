@@ -44,7 +44,7 @@ REACH_M = 0.995
 # nothing of the robot (links, pruner, spheres) gets farther than this from the shoulder; obstacles
 # beyond it are left out of a trial's checker and scene
 BODY_REACH_M = 1.3
-# candidates (cheapest first) whose approach stage holistic-plus dry-runs before giving up
+# candidates (the cheapest of each angle first) whose approach stage holistic-plus dry-runs before giving up
 PRECHECK_POOL = 64
 PRECHECK_STEPS = 12
 EXACT_PRECHECK_STEPS = 24  # 5 mm of TCP travel a step over the 11 cm approach: twigs are 4 mm and up
@@ -87,9 +87,11 @@ class MethodConfig:
     approach: PBS to the cut pose (two-stage) or plan straight to the cut configuration.
     fallback: candidates tried in cost order when planning or the approach pre-check fails.
     leftovers: collide against unexplained points as well as the cylinders.
-    precheck_approach: dry-run the approach stage of the cheapest candidates first; with
+    precheck_approach: dry-run the approach stage of the candidates, the cheapest of each angle first; with
     precheck_exact, on PyBullet's exact geometry of the planning model rather than the spheres,
     whose margins (up to 1 cm at the jaw) close the narrow approaches there are.
+    widen: when no candidate's approach passes the dry run, search again at the angles halfway
+    between, then at all of them on a circle of two thirds of r_a.
     """
 
     name: str
@@ -106,6 +108,7 @@ class MethodConfig:
     fallback: int = 1
     precheck_approach: bool = False
     precheck_exact: bool = False
+    widen: bool = False
     leftovers: bool = False
     speed_fraction: float = 0.5
     range_rad: float = 1.0
@@ -121,7 +124,7 @@ METHODS: dict[str, MethodConfig] = {
     "ae2": MethodConfig("ae2", PoseMode.CIRCLE, IKMode.TRACIK, PlannerName.VAMP),
     "holistic": MethodConfig("holistic"),
     "holistic-plus": MethodConfig("holistic-plus", fallback=5, precheck_approach=True, precheck_exact=True,
-                                  leftovers=True),
+                                  widen=True, leftovers=True),
 }
 PAPER_METHODS = ("ompl-rrtc", "ompl-rrtc-pbs", "vamp-rrtc", "vamp-rrtc-pbs", "ae1", "ae2", "holistic")
 
@@ -296,6 +299,106 @@ def exact_step_free(scene, target_capsules: set[int], cut_point_m: np.ndarray, s
     return free
 
 
+@dataclass
+class _Candidates:
+    """Approach and cut poses on the circle, and the IK set of each with its cost L = H + J.
+
+    ``pose_idx[i]`` is the pose (row of ``thetas``, ``T_app``, ``T_cut``) of configuration i.
+    """
+
+    thetas: np.ndarray
+    T_app: np.ndarray
+    T_cut: np.ndarray
+    q_rad: np.ndarray
+    pose_idx: np.ndarray
+    manipulability: np.ndarray
+    cost: np.ndarray
+
+    def extended(self, more: _Candidates) -> _Candidates:
+        return _Candidates(np.concatenate([self.thetas, more.thetas]), np.concatenate([self.T_app, more.T_app]),
+                           np.concatenate([self.T_cut, more.T_cut]), np.vstack([self.q_rad, more.q_rad]),
+                           np.concatenate([self.pose_idx, more.pose_idx + len(self.thetas)]),
+                           np.concatenate([self.manipulability, more.manipulability]),
+                           np.concatenate([self.cost, more.cost]))
+
+
+def _candidates(cut: Cut, thetas: np.ndarray, r_approach_m: float, config: MethodConfig, solvers: Solvers,
+                T_base_world: np.ndarray, goal_checker: CollisionChecker, seed: int) -> _Candidates:
+    """Lines 1-8 of Algorithm 2: poses at the angles, an IK set for each goal pose, and the cost."""
+    robot = load_robot()
+    T_app = pose_generating(cut.position_m, cut.normal, r_approach_m, thetas)
+    T_cut = pose_generating(cut.position_m, cut.normal, config.r_cut_m, thetas)
+    q_all, pose_of = [], []
+    for k, T in enumerate(T_app if config.approach else T_cut):
+        T_b = T_base_world @ T
+        if config.ik is IKMode.FLOW:
+            res = solvers.flow.solve(T_b, config.ik_set, seed=seed + k)
+        else:
+            res = solvers.tracik.solve(T_b, 1, seed=seed + k)
+            if len(res) == 0:
+                res = solvers.tracik.solve(T_b, config.tracik_seeds, seed=seed + 1000 + k)
+                res = type(res)(res.q_rad[:1], res.position_error_m[:1], res.angle_error_rad[:1])
+        q_all.append(res.q_rad)
+        pose_of.append(np.full(len(res), k))
+    q = np.vstack(q_all) if q_all else np.zeros((0, 7))
+    pose_idx = np.concatenate(pose_of).astype(np.int64) if pose_of else np.zeros(0, np.int64)
+    if len(q) == 0:
+        return _Candidates(thetas, T_app, T_cut, q, pose_idx, np.zeros(0), np.zeros(0))
+    valid = goal_checker.valid(q)
+    manip = robot.manipulability(q)
+    cost = np.where(valid, 1.0 / np.maximum(manip, 1e-12), np.inf)
+    return _Candidates(thetas, T_app, T_cut, q, pose_idx, manip, cost)
+
+
+def _show(trace: TrialTrace, cands: _Candidates, checker: CollisionChecker, cut_checker: CollisionChecker) -> None:
+    trace.approach_poses, trace.cut_poses = cands.T_app, cands.T_cut
+    trace.approach_valid = checker.tool_free(cands.T_app)
+    trace.cut_valid = cut_checker.tool_free(cands.T_cut)
+
+
+def _dry_run(cands: _Candidates, first: int, free, T_base_world: np.ndarray, robot, steps: int,
+             config: MethodConfig, wanted: int) -> list[int]:
+    """Up to ``wanted`` candidates from index ``first`` on whose approach passes the dry run,
+    visited the cheapest of each angle first (at most ``PRECHECK_POOL`` of them)."""
+    passing: list[int] = []
+    tail = np.arange(first, len(cands.q_rad))
+    for j in angle_diverse_order(cands.cost[first:], cands.pose_idx[first:])[:PRECHECK_POOL]:
+        if len(passing) >= wanted:
+            break
+        idx = int(tail[j])
+        T_cut_b = T_base_world @ cands.T_cut[int(cands.pose_idx[idx])]
+        if _approach_precheck(free, cands.q_rad[idx], T_cut_b, robot, steps, config.servo):
+            passing.append(idx)
+    return passing
+
+
+def _wider(thetas: np.ndarray, config: MethodConfig):
+    """The searches ``widen`` adds, in order, when no candidate's approach passes: the angles halfway
+    between the first ones at the same radius, then all of them at two thirds of the radius."""
+    step = 2 * np.pi / max(len(thetas), 1)
+    between = thetas + step / 2
+    yield between, config.r_approach_m
+    yield np.concatenate([thetas, between]), config.r_approach_m * 2 / 3
+
+
+def angle_diverse_order(cost: np.ndarray, theta_idx: np.ndarray) -> np.ndarray:
+    """Finite-cost candidates: the cheapest of every angle (cheapest angle first), then every angle's
+    second cheapest, and so on.
+
+    The candidates of one angle share its approach corridor, so a dry run in plain cost order can
+    spend its whole pool on the two or three angles whose wood blocks the way.
+    """
+    finite = np.flatnonzero(np.isfinite(cost))
+    by_cost = finite[np.argsort(cost[finite], kind="stable")]
+    rank = np.empty(len(by_cost), np.int64)
+    seen: dict[int, int] = {}
+    for n, i in enumerate(by_cost):
+        k = int(theta_idx[i])
+        rank[n] = seen.get(k, 0)
+        seen[k] = rank[n] + 1
+    return by_cost[np.argsort(rank, kind="stable")]
+
+
 _CACHE: dict = {}
 
 
@@ -349,49 +452,28 @@ def run_trial(tree: TreeModel, base_index: int, cut_index: int, config: MethodCo
         thetas = np.linspace(-np.pi, np.pi, config.n_theta, endpoint=False)
     else:
         thetas = np.array([facing_theta(cut.position_m, cut.normal, T_world_base[:3, 3])])
-    T_app = pose_generating(cut.position_m, cut.normal, config.r_approach_m, thetas)
-    T_cut = pose_generating(cut.position_m, cut.normal, config.r_cut_m, thetas)
-    trace.approach_poses, trace.cut_poses = T_app, T_cut
-    trace.approach_valid = checker.tool_free(T_app)
-    trace.cut_valid = cut_checker.tool_free(T_cut)
     T_base_world = np.linalg.inv(T_world_base)
-    goal_poses = T_app if config.approach else T_cut
     goal_checker = checker if config.approach else cut_checker
-    q_all, theta_of = [], []
-    for k, T in enumerate(goal_poses):
-        T_b = T_base_world @ T
-        if config.ik is IKMode.FLOW:
-            res = solvers.flow.solve(T_b, config.ik_set, seed=seed + k)
-        else:
-            res = solvers.tracik.solve(T_b, 1, seed=seed + k)
-            if len(res) == 0:
-                res = solvers.tracik.solve(T_b, config.tracik_seeds, seed=seed + 1000 + k)
-                res = type(res)(res.q_rad[:1], res.position_error_m[:1], res.angle_error_rad[:1])
-        q_all.append(res.q_rad)
-        theta_of.append(np.full(len(res), k))
-    q_all = np.vstack(q_all) if q_all else np.zeros((0, 7))
-    theta_idx = np.concatenate(theta_of) if theta_of else np.zeros(0, int)
-    result.ik_solutions = len(q_all)
-    if len(q_all) == 0:
+    cands = _candidates(cut, thetas, config.r_approach_m, config, solvers, T_base_world, goal_checker, seed)
+    _show(trace, cands, checker, cut_checker)
+    result.ik_solutions = len(cands.q_rad)
+    if len(cands.q_rad) == 0:
         result.failure = Failure.NO_IK
         result.planning_time_s = time.perf_counter() - t0
         trace.message = "no IK solution for any pose"
         return result, trace
-    valid = goal_checker.valid(q_all)
-    result.valid_configs = int(valid.sum())
-    if not valid.any():
+    result.valid_configs = int(np.isfinite(cands.cost).sum())
+    if not np.isfinite(cands.cost).any():
         result.failure = Failure.NO_VALID_CONFIG
         result.planning_time_s = time.perf_counter() - t0
-        trace.message = f"{len(q_all)} IK solutions, none collision-free"
+        trace.message = f"{len(cands.q_rad)} IK solutions, none collision-free"
         return result, trace
-    manip = robot.manipulability(q_all)
-    cost = np.where(valid, 1.0 / np.maximum(manip, 1e-12), np.inf)
-    order = np.argsort(cost, kind="stable")[: PRECHECK_POOL if config.precheck_approach else max(config.fallback, 1)]
-    order = order[np.isfinite(cost[order])]
+    order = np.argsort(cands.cost, kind="stable")[: max(config.fallback, 1)]
+    order = order[np.isfinite(cands.cost[order])]
     plan = None
     chosen = -1
     rrtc_config = RRTCConfig(range_rad=config.range_rad, seed=seed)
-    candidates = [int(i) for i in order[: max(config.fallback, 1)]]
+    candidates = [int(i) for i in order]
     if config.precheck_approach and config.approach:
         if config.precheck_exact:
             model_scene = _scene(tree.tree_id, base_index, world, T_world_base, kind="plan-scene")
@@ -399,23 +481,36 @@ def run_trial(tree: TreeModel, base_index: int, cut_index: int, config: MethodCo
             steps = EXACT_PRECHECK_STEPS
         else:
             free, steps = cut_checker.valid_motion, PRECHECK_STEPS
-        passing = []
-        for idx in order:
-            if len(passing) >= max(config.fallback, 1):
+        wanted = max(config.fallback, 1)
+        passing = _dry_run(cands, 0, free, T_base_world, robot, steps, config, wanted)
+        rounds = 0
+        for more_thetas, r_a in _wider(thetas, config) if config.widen else ():
+            if passing:
                 break
-            k = int(theta_idx[idx])
-            if _approach_precheck(free, q_all[idx], T_base_world @ T_cut[k], robot, steps, config.servo):
-                passing.append(int(idx))
+            rounds += 1
+            more = _candidates(cut, more_thetas, r_a, config, solvers, T_base_world, goal_checker,
+                               seed + 1000 * rounds)
+            first = len(cands.q_rad)
+            cands = cands.extended(more)
+            passing = _dry_run(cands, first, free, T_base_world, robot, steps, config, wanted)
+        if rounds:
+            _show(trace, cands, checker, cut_checker)
+            result.ik_solutions = len(cands.q_rad)
+            result.valid_configs = int(np.isfinite(cands.cost).sum())
         # when no candidate's approach passes the dry run, try the cheapest ones anyway
         candidates = passing or candidates
-        trace.message = "" if passing else "no candidate passed the approach dry run; tried the cheapest"
+        widened = f", the search widened {rounds} times" if rounds else ""
+        if passing:
+            trace.message = f"a dry run passed{widened}" if rounds else ""
+        else:
+            trace.message = f"no candidate passed the approach dry run{widened}; tried the cheapest"
     for idx in candidates:
         remaining = config.timeout_s - (time.perf_counter() - t0)
         if remaining <= 0:
             break
         cfg = replace(rrtc_config, timeout_s=remaining)
         planner = plan_rrtc if config.planner is PlannerName.VAMP else plan_ompl_rrtc
-        plan = planner(checker if config.approach else cut_checker, Q_READY_RAD, q_all[idx][None], config=cfg)
+        plan = planner(checker if config.approach else cut_checker, Q_READY_RAD, cands.q_rad[idx][None], config=cfg)
         if plan.status is PlanStatus.SOLVED:
             chosen = int(idx)
             break
@@ -424,12 +519,13 @@ def run_trial(tree: TreeModel, base_index: int, cut_index: int, config: MethodCo
         result.failure = Failure.PLAN_TIMEOUT
         trace.message = f"planning failed ({plan.status.value if plan else 'no time left'})"
         return result, trace
-    k = int(theta_idx[chosen])
+    k = int(cands.pose_idx[chosen])
+    T_cut = cands.T_cut
     result.planning_success = result.planning_time_s <= config.timeout_s
-    result.theta_rad = float(thetas[k])
-    result.manipulability = float(manip[chosen])
+    result.theta_rad = float(cands.thetas[k])
+    result.manipulability = float(cands.manipulability[chosen])
     result.path_length_rad = plan.path_length_rad
-    trace.q_chosen = q_all[chosen]
+    trace.q_chosen = cands.q_rad[chosen]
     trace.path_rad = plan.path_rad
     if not result.planning_success:
         result.failure = Failure.PLAN_TIMEOUT

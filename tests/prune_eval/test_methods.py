@@ -2,7 +2,7 @@ import numpy as np
 
 from prune_eval.collision import CollisionChecker, World
 from prune_eval.ik.solvers import TracIKSolver
-from prune_eval.methods import _approach_precheck, exact_step_free
+from prune_eval.methods import METHODS, _approach_precheck, _wider, angle_diverse_order, exact_step_free
 from prune_eval.poses import BasePoseConfig, base_poses, facing_theta, pose_generating
 from prune_eval.robot import load_robot
 from prune_eval.scene import Scene
@@ -91,3 +91,23 @@ def test_approach_precheck_sees_a_joint_limit_on_the_way():
     target = world.cut_branch(CUT)
     assert _approach_precheck(checker.ignoring(target).valid_motion, q_a, T_base_cut, robot)
     assert not _approach_precheck(checker.ignoring(target).valid_motion, q_a, T_base_cut, limited)
+
+
+def test_angle_diverse_order_takes_every_angle_before_any_second_candidate():
+    cost = np.array([1.0, 2.0, np.inf, 0.5, 3.0, 0.7, 4.0])
+    theta = np.array([0, 0, 1, 0, 2, 0, 2])
+    order = angle_diverse_order(cost, theta)
+    # angle 0's cheapest (0.5), angle 2's cheapest (3.0); then angle 0's second (0.7), angle 2's
+    # second (4.0); then the rest of angle 0; the colliding candidate never
+    assert order.tolist() == [3, 4, 5, 6, 0, 1]
+
+
+def test_widening_searches_the_angles_between_then_a_smaller_circle():
+    config = METHODS["holistic-plus"]
+    assert config.widen
+    thetas = np.linspace(-np.pi, np.pi, 4, endpoint=False)
+    (between, r1), (both, r2) = list(_wider(thetas, config))
+    np.testing.assert_allclose(between, thetas + np.pi / 4)
+    assert r1 == config.r_approach_m
+    assert sorted(both.tolist()) == sorted(np.concatenate([thetas, between]).tolist())
+    assert np.isclose(r2, config.r_approach_m * 2 / 3) and r2 > config.r_cut_m
