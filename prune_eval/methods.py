@@ -9,8 +9,9 @@ L = H + J over all configurations (H infinite when colliding, J = 1 / translatio
 the best configuration q*, a path from the ready pose to q*, then PBS to the cut pose at the same
 angle. The elementary methods plan straight to an IK solution of the cut pose, where the target
 branch is allowed in the jaw. ``holistic-plus`` also collides against the points the cylinder
-model leaves unexplained, checks the approach stage of each candidate kinematically with the
-sphere checker before choosing it, and falls back to the next candidates when planning fails.
+model leaves unexplained, dry-runs the approach stage of its candidates (the cheapest of each
+angle first) on PyBullet's exact geometry of the planning model before choosing one, widens the
+search when none passes, and falls back to the next candidates when planning fails.
 
 Usage::
 
