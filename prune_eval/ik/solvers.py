@@ -185,7 +185,8 @@ class FlowSolver:
     ----------
     flow : prune_eval.ik.flow.IKFlow
     oversample : float
-        Draws per wanted solution (some draws fail the tolerances).
+        Draws per wanted solution (some draws fail the tolerances). 2.0 rather than 1.3: coverage
+        0.92 against 0.87 of the reference set for 9 % more time per solution (docs/ik.md).
     refine_steps : int
         Damped-least-squares steps on each draw.
     damping : float
@@ -195,7 +196,7 @@ class FlowSolver:
         Scale of the latent draws (< 1: more accurate, less diverse).
     """
 
-    def __init__(self, flow, *, oversample: float = 1.3, refine_steps: int = 6, damping: float = 1e-2,
+    def __init__(self, flow, *, oversample: float = 2.0, refine_steps: int = 6, damping: float = 1e-2,
                  latent_std: float = 1.0) -> None:
         self.flow = flow
         self.robot = flow.robot
