@@ -263,7 +263,7 @@ def _exec_failure(status: ExecStatus) -> Failure:
             ExecStatus.MISSED_CUT: Failure.NOT_CONVERGED}.get(status, Failure.NONE)
 
 
-def _approach_precheck(free, q: np.ndarray, T_base_cut: np.ndarray, robot, steps: int = 12,
+def _approach_precheck(free, q: np.ndarray, T_base_cut: np.ndarray, robot, steps: int = PRECHECK_STEPS,
                        servo: ServoConfig = ServoConfig()) -> bool:
     """Kinematic dry run of the approach stage: move the TCP in a straight line to the cut pose by
     small damped-least-squares steps; fail on a joint limit, a jump, or a step that
