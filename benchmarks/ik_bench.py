@@ -3,7 +3,8 @@
 Poses: the TCP poses of configurations drawn uniformly within the joint limits (so every pose is
 reachable). Reported: the raw flow's mean position and angle error (IKFlow reports about 7.5 mm
 and 1.6 degrees on the Panda with its own, larger network), the share of poses that get at least
-100 refined solutions when 1,000 are asked for, the time for 1,000 refined solutions on one core,
+100 refined solutions when 1,000 are asked for, the time for 1,000 refined solutions on one core
+(and, timed on the same poses in turn, the same solver with the flow in float32),
 TRAC-IK's solve rate and time per call (its README: 99.7 % and 0.38 ms on the Panda), and on a
 subset of poses the coverage of the reference set (the q7 sweep of ``prune_eval.ik.reference``)
 by IKFlow's solutions and by TRAC-IK calls from random seeds given the same wall time.
@@ -34,6 +35,8 @@ COVER_WITHIN_RAD = 0.1
 
 
 def main() -> None:
+    from prune_eval.ik.flow import Precision
+
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--weights", type=Path, default=None, help="flow weights (the shipped ones by default)")
@@ -42,11 +45,13 @@ def main() -> None:
     ap.add_argument("--refine-steps", type=int, default=None, help="DLS steps per draw (FlowSolver's default)")
     ap.add_argument("--latent-std", type=float, default=None, help="latent scale (FlowSolver's default)")
     ap.add_argument("--damping", type=float, default=None, help="DLS damping (FlowSolver's default)")
+    ap.add_argument("--precision", choices=[p.value for p in Precision], default=None,
+                    help="the flow's arithmetic (FlowSolver's default: auto)")
     args = ap.parse_args()
 
     import torch
 
-    from prune_eval.ik.flow import WEIGHTS_PATH, load_flow
+    from prune_eval.ik.flow import WEIGHTS_PATH, load_flow, native_bfloat16
     from prune_eval.ik.reference import coverage, reference_set
     from prune_eval.ik.solvers import FlowSolver, TracIKSolver
     from prune_eval.robot import load_robot
@@ -55,7 +60,8 @@ def main() -> None:
     robot = load_robot()
     flow = load_flow(args.weights or WEIGHTS_PATH)
     tuning = {k: v for k, v in (("oversample", args.oversample), ("refine_steps", args.refine_steps),
-                                 ("latent_std", args.latent_std), ("damping", args.damping)) if v is not None}
+                                 ("latent_std", args.latent_std), ("damping", args.damping),
+                                 ("precision", args.precision and Precision(args.precision))) if v is not None}
     solver = FlowSolver(flow, **tuning)
     tracik = TracIKSolver()
     rng = np.random.default_rng(args.seed)
@@ -70,15 +76,20 @@ def main() -> None:
         raw = solver.raw(poses[k], 100, seed=k)
         raw_pos.append(raw.position_error_m.mean())
         raw_ang.append(raw.angle_error_rad.mean())
+    # the same solver in float32, timed on the same poses in turn, as the in-run yardstick of
+    # what reduced precision gains
+    solver32 = FlowSolver(flow, **{**tuning, "precision": Precision.FLOAT32})
     solver.solve(poses[0], 1000, seed=0)
-    counts, ms = [], []
+    solver32.solve(poses[0], 1000, seed=0)
+    counts, ms, counts32, ms32 = [], [], [], []
     for k in range(n_poses):
-        t0 = time.perf_counter()
-        res = solver.solve(poses[k], 1000, seed=k)
-        dt = time.perf_counter() - t0
-        counts.append(len(res))
-        if len(res):
-            ms.append(dt * 1e3 * 1000 / len(res))
+        for s, c, m in ((solver, counts, ms), (solver32, counts32, ms32)):
+            t0 = time.perf_counter()
+            res = s.solve(poses[k], 1000, seed=k)
+            dt = time.perf_counter() - t0
+            c.append(len(res))
+            if len(res):
+                m.append(dt * 1e3 * 1000 / len(res))
     console.print(f"flow: {np.mean(np.array(counts) >= 100):.3f} of poses get 100 solutions")
 
     tr_ok, tr_ms = 0, []
@@ -115,6 +126,10 @@ def main() -> None:
         "share_poses_100_solutions": round(float(np.mean(np.array(counts) >= 100)), 3),
         "median_refined_solutions_of_1000": int(np.median(counts)),
         "ms_per_1000_solutions": round(statistics.median(ms), 1) if ms else None,
+        "ms_per_1000_solutions_float32": round(statistics.median(ms32), 1) if ms32 else None,
+        "median_refined_solutions_of_1000_float32": int(np.median(counts32)),
+        "precision": solver.precision.value,
+        "native_bfloat16": native_bfloat16(),
         "coverage": round(float(np.mean(cov_flow)), 3),
         "coverage_tracik_equal_time": round(float(np.mean(cov_tr)), 3),
         "coverage_within_rad": COVER_WITHIN_RAD,
@@ -123,7 +138,7 @@ def main() -> None:
         "poses": n_poses,
         "coverage_poses": len(cov_flow),
         "solver": {"oversample": solver.oversample, "refine_steps": solver.refine_steps, "latent_std": solver.latent_std,
-                   "damping": solver.damping},
+                   "damping": solver.damping, "give_up_step": solver.give_up_step, "give_up_m": solver.give_up_m},
         "flow_card": flow.card,
         "machine": machine(),
         "quick": args.quick,

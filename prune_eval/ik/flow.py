@@ -16,6 +16,8 @@ Usage::
 
 from __future__ import annotations
 
+import copy
+import enum
 import json
 import time
 from dataclasses import asdict, dataclass
@@ -53,6 +55,27 @@ class FlowConfig:
     threads: int = 0
 
 
+class Precision(enum.Enum):
+    """Arithmetic of the flow's MLPs when sampling (training is always float32).
+
+    ``AUTO`` is ``BFLOAT16`` on CPUs that multiply bfloat16 natively (AMX or AVX512-BF16), where it
+    samples about 1.6 times faster with the same yield of refined solutions (docs/ik.md), and
+    ``FLOAT32`` elsewhere, where bfloat16 is emulated and slower.
+    """
+
+    AUTO = "auto"
+    FLOAT32 = "float32"
+    BFLOAT16 = "bfloat16"
+
+
+def native_bfloat16() -> bool:
+    """Whether this CPU multiplies bfloat16 matrices in hardware (AMX tiles or AVX512-BF16)."""
+    import torch
+
+    checks = ("_is_amx_tile_supported", "_is_avx512_bf16_supported")
+    return any(getattr(torch.cpu, name, lambda: False)() for name in checks)
+
+
 def pose_features(T_base_tcp: np.ndarray) -> np.ndarray:
     """(N, 9) condition: TCP position (m) and the first two columns of its rotation (continuous)."""
     T = np.asarray(T_base_tcp, dtype=np.float64).reshape(-1, 4, 4)
@@ -78,8 +101,14 @@ def _build(config: FlowConfig, dim: int, cond_dim: int):
             nn.init.zeros_(last.bias)
             self.net = nn.Sequential(*mods, last)
 
-        def _st(self, xa, cond):
-            s, t = self.net(torch.cat([xa, cond], dim=1)).chunk(2, dim=1)
+        def _st(self, xa, cond, net=None):
+            h = torch.cat([xa, cond], dim=1)
+            if net is None:
+                h = self.net(h)
+            else:
+                # a reduced-precision copy of the MLP; the coupling's affine map stays in float32
+                h = net(h.to(next(net.parameters()).dtype)).float()
+            s, t = h.chunk(2, dim=1)
             s = config.scale_clamp * torch.tanh(s / config.scale_clamp)
             return s, t
 
@@ -89,9 +118,9 @@ def _build(config: FlowConfig, dim: int, cond_dim: int):
             s, t = self._st(xa, cond)
             return torch.cat([xa, xb * torch.exp(s) + t], dim=1), s.sum(1)
 
-        def inverse(self, y, cond):
+        def inverse(self, y, cond, net=None):
             ya, yb = y[:, :self.n_a], y[:, self.n_a:]
-            s, t = self._st(ya, cond)
+            s, t = self._st(ya, cond, net)
             x = torch.cat([ya, (yb - t) * torch.exp(-s)], dim=1)
             return x[:, self.inv]
 
@@ -108,9 +137,9 @@ def _build(config: FlowConfig, dim: int, cond_dim: int):
                 logdet = logdet + ld
             return -0.5 * (x ** 2).sum(1) - 0.5 * dim * np.log(2 * np.pi) + logdet
 
-        def inverse(self, z, cond):
-            for b in reversed(self.blocks):
-                z = b.inverse(z, cond)
+        def inverse(self, z, cond, nets=None):
+            for k in reversed(range(len(self.blocks))):
+                z = self.blocks[k].inverse(z, cond, None if nets is None else nets[k])
             return z
 
     return Flow()
@@ -130,6 +159,7 @@ class IKFlow:
         if state is not None:
             self.model.load_state_dict(state)
         self.model.eval()
+        self._bf16_nets = None
         self._lo = torch.tensor(self.robot.q_lower_rad, dtype=torch.float32)
         self._span = torch.tensor(self.robot.q_upper_rad - self.robot.q_lower_rad, dtype=torch.float32)
 
@@ -139,10 +169,25 @@ class IKFlow:
     def _denormalize(self, x):
         return (x + 1) / 2 * self._span + self._lo
 
-    def sample(self, T_base_tcp: np.ndarray, n: int, *, seed: int = 0, latent_std: float = 1.0) -> np.ndarray:
+    def _nets(self, precision: Precision):
+        """The MLPs to sample with: None for the float32 model itself, else bfloat16 copies."""
+        import torch
+
+        if precision is Precision.AUTO:
+            precision = Precision.BFLOAT16 if native_bfloat16() else Precision.FLOAT32
+        if precision is Precision.FLOAT32:
+            return None
+        if self._bf16_nets is None:
+            self._bf16_nets = [copy.deepcopy(b.net).to(torch.bfloat16) for b in self.model.blocks]
+        return self._bf16_nets
+
+    def sample(self, T_base_tcp: np.ndarray, n: int, *, seed: int = 0, latent_std: float = 1.0,
+               precision: Precision = Precision.FLOAT32) -> np.ndarray:
         """(n, 7) joint configurations for one TCP pose, or (P, n, 7) for P poses.
 
-        ``latent_std`` < 1 trades diversity for accuracy (IKFlow's latent scaling).
+        ``latent_std`` < 1 trades diversity for accuracy (IKFlow's latent scaling). ``precision``
+        is the MLPs' arithmetic; the draws are refined afterwards, so bfloat16's rounding (about
+        0.01 of the normalized joint range) costs no solutions.
         """
         import torch
 
@@ -155,7 +200,7 @@ class IKFlow:
             cond = torch.tensor(feats, dtype=torch.float32).repeat_interleave(n, dim=0)
             cond = torch.cat([cond, torch.zeros(len(cond), 1)], dim=1)
             z = torch.randn(len(cond), self.robot.dof, generator=g) * latent_std
-            q = self._denormalize(self.model.inverse(z, cond)).double().numpy()
+            q = self._denormalize(self.model.inverse(z, cond, self._nets(precision))).double().numpy()
         q = q.reshape(P, n, self.robot.dof)
         return q[0] if single else q
 

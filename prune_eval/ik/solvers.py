@@ -21,11 +21,15 @@ import numpy as np
 from numba import njit
 
 from prune_eval.errors import PruneEvalError
+from prune_eval.ik.flow import Precision
 from prune_eval.robot import URDF_PATH, Robot, frames_into, load_robot
 
 POSITION_TOLERANCE_M = 1e-3
 ANGLE_TOLERANCE_RAD = np.deg2rad(0.5)
 DUPLICATE_RAD = 0.01
+# Refinement stops at a tenth of the tolerances, not at them: a solution stopped at the tolerance
+# is left up to 1 mm off, and such half-converged draws also escape the duplicate test.
+DONE_FRACTION = 0.1
 
 
 @dataclass(frozen=True)
@@ -86,11 +90,14 @@ def _solve_spd6(A, b, y):
 
 
 @njit(cache=True, fastmath=True)
-def refine_dls(q, T_target, steps, damping, q_lo, q_hi, step_origin, step_joint, frozen=-1):
+def refine_dls(q, T_target, steps, damping, q_lo, q_hi, step_origin, step_joint, frozen=-1,
+               done_m=0.0, done_rad=0.0, give_up_step=-1, give_up_m=np.inf):
     """Damped least squares on each row of q (N, 7) towards its pose T_target (N, 4, 4), in place,
     each step projected onto the joint limits [q_lo, q_hi].
 
-    Joint ``frozen`` (if >= 0) keeps its value: the reference set sweeps it.
+    Joint ``frozen`` (if >= 0) keeps its value: the reference set sweeps it. A row stops early once
+    its error is below ``done_m`` and ``done_rad``, or when after ``give_up_step`` steps its
+    position error is still above ``give_up_m`` (it would not converge in the steps left).
 
     Returns (N,) position errors (m) and (N,) angle errors (rad) after the last step.
     """
@@ -108,8 +115,9 @@ def refine_dls(q, T_target, steps, damping, q_lo, q_hi, step_origin, step_joint,
         for it in range(steps + 1):
             frames_into(q[m], base, step_origin, step_joint, frames)
             angle = _pose_error(frames, T_target[m], err)
-            if it == steps:
-                pos_err[m] = np.sqrt(err[0] ** 2 + err[1] ** 2 + err[2] ** 2)
+            pos = np.sqrt(err[0] ** 2 + err[1] ** 2 + err[2] ** 2)
+            if it == steps or (pos < done_m and angle < done_rad) or (it == give_up_step and pos > give_up_m):
+                pos_err[m] = pos
                 ang_err[m] = angle
                 break
             tcp = frames.shape[0] - 1
@@ -166,12 +174,17 @@ def drop_duplicates(q: np.ndarray, tol_rad: float = DUPLICATE_RAD) -> np.ndarray
 
 
 def refine_and_filter(q0: np.ndarray, T_base_tcp: np.ndarray, robot: Robot, *, steps: int = 4,
-                      damping: float = 1e-3) -> IKResult:
-    """Refine seeds towards one pose, keep those within the tolerances and limits, drop duplicates."""
+                      damping: float = 1e-3, give_up_step: int = -1, give_up_m: float = np.inf) -> IKResult:
+    """Refine seeds towards one pose, keep those within the tolerances and limits, drop duplicates.
+
+    A seed stops refining once within a tenth of the tolerances (the next step would only polish
+    it), or after ``give_up_step`` steps still over ``give_up_m`` from the pose.
+    """
     q = np.ascontiguousarray(q0, dtype=np.float64).copy()
     targets = np.ascontiguousarray(np.broadcast_to(T_base_tcp, (len(q), 4, 4)))
     pos, ang = refine_dls(q, targets, steps, damping, robot.q_lower_rad, robot.q_upper_rad,
-                          robot.step_origin, robot.step_joint)
+                          robot.step_origin, robot.step_joint, -1, DONE_FRACTION * POSITION_TOLERANCE_M,
+                          DONE_FRACTION * ANGLE_TOLERANCE_RAD, give_up_step, give_up_m)
     ok = (pos < POSITION_TOLERANCE_M) & (ang < ANGLE_TOLERANCE_RAD) & robot.within_limits(q)
     q, pos, ang = q[ok], pos[ok], ang[ok]
     keep = drop_duplicates(q)
@@ -194,27 +207,39 @@ class FlowSolver:
         converge than 1e-3 (measured in docs/ik.md).
     latent_std : float
         Scale of the latent draws (< 1: more accurate, less diverse).
+    give_up_step, give_up_m : int, float
+        A draw still more than ``give_up_m`` (m) from the pose after ``give_up_step`` steps is
+        dropped: of the shipped flow's draws, 18 % are, and 0.04 % of the solutions are lost with
+        them (docs/ik.md).
+    precision : prune_eval.ik.flow.Precision
+        The flow's arithmetic; ``AUTO`` samples in bfloat16 where the CPU has it natively.
     """
 
     def __init__(self, flow, *, oversample: float = 2.0, refine_steps: int = 6, damping: float = 1e-2,
-                 latent_std: float = 1.0) -> None:
+                 latent_std: float = 1.0, give_up_step: int = 3, give_up_m: float = 0.4,
+                 precision: Precision = Precision.AUTO) -> None:
         self.flow = flow
         self.robot = flow.robot
         self.oversample = oversample
         self.refine_steps = refine_steps
         self.damping = damping
         self.latent_std = latent_std
+        self.give_up_step = give_up_step
+        self.give_up_m = give_up_m
+        self.precision = precision
 
     def solve(self, T_base_tcp: np.ndarray, n: int, *, seed: int = 0) -> IKResult:
         T = _check_pose(T_base_tcp)
-        draws = self.flow.sample(T, max(int(np.ceil(n * self.oversample)), 1), seed=seed, latent_std=self.latent_std)
-        res = refine_and_filter(draws, T, self.robot, steps=self.refine_steps, damping=self.damping)
+        draws = self.flow.sample(T, max(int(np.ceil(n * self.oversample)), 1), seed=seed, latent_std=self.latent_std,
+                                 precision=self.precision)
+        res = refine_and_filter(draws, T, self.robot, steps=self.refine_steps, damping=self.damping,
+                                give_up_step=self.give_up_step, give_up_m=self.give_up_m)
         return IKResult(res.q_rad[:n], res.position_error_m[:n], res.angle_error_rad[:n])
 
     def raw(self, T_base_tcp: np.ndarray, n: int, *, seed: int = 0) -> IKResult:
         """Unrefined draws with their errors (to measure the flow itself)."""
         T = _check_pose(T_base_tcp)
-        q = self.flow.sample(T, n, seed=seed, latent_std=self.latent_std)
+        q = self.flow.sample(T, n, seed=seed, latent_std=self.latent_std, precision=self.precision)
         targets = np.ascontiguousarray(np.broadcast_to(T, (n, 4, 4)))
         pos, ang = refine_dls(q.copy(), targets, 0, 0.0, self.robot.q_lower_rad, self.robot.q_upper_rad,
                               self.robot.step_origin, self.robot.step_joint)

@@ -6,10 +6,10 @@ from typer.testing import CliRunner
 
 from prune_eval.cli import app
 from prune_eval.errors import PruneEvalError
-from prune_eval.ik.flow import FlowConfig, IKFlow, load_flow, train_flow
+from prune_eval.ik.flow import FlowConfig, IKFlow, Precision, load_flow, native_bfloat16, train_flow
 from prune_eval.ik.reference import coverage, reference_set
 from prune_eval.ik.solvers import (ANGLE_TOLERANCE_RAD, POSITION_TOLERANCE_M, FlowSolver, TracIKSolver,
-                                   drop_duplicates, refine_and_filter)
+                                   drop_duplicates, refine_and_filter, refine_dls)
 from prune_eval.robot import load_robot
 
 TINY = FlowConfig(couplings=3, hidden=32, layers=2, batch=256, steps=40, minutes=1.0, seed=0, threads=1)
@@ -71,6 +71,42 @@ def test_refinement_meets_the_tolerances(robot, pose):
     assert robot.within_limits(res.q_rad).all()
     # near duplicates are dropped
     assert len(drop_duplicates(res.q_rad)) == len(res)
+
+
+def test_bfloat16_sampling_stays_near_float32(tiny_flow, pose):
+    _, T = pose
+    q32 = tiny_flow.sample(T, 400, seed=5, precision=Precision.FLOAT32)
+    q16 = tiny_flow.sample(T, 400, seed=5, precision=Precision.BFLOAT16)
+    assert q16.dtype == np.float64 and q16.shape == q32.shape
+    assert not np.array_equal(q16, q32)
+    # bfloat16 keeps 8 bits of mantissa: most draws move by well under a degree
+    assert np.median(np.abs(q16 - q32)) < np.deg2rad(1.0)
+    auto = tiny_flow.sample(T, 400, seed=5, precision=Precision.AUTO)
+    np.testing.assert_array_equal(auto, q16 if native_bfloat16() else q32)
+
+
+def test_refinement_stops_early_and_gives_up(robot, pose):
+    q_true, T = pose
+    rng = np.random.default_rng(4)
+    near = q_true + rng.normal(0, 0.02, (50, 7))
+    far = robot.sample(50, rng)
+    seeds = np.vstack([near, far])
+    targets = np.ascontiguousarray(np.broadcast_to(T, (len(seeds), 4, 4)))
+    args = (robot.q_lower_rad, robot.q_upper_rad, robot.step_origin, robot.step_joint, -1)
+    pos_full, _ = refine_dls(seeds.copy(), targets, 6, 1e-2, *args)
+    q_stop = seeds.copy()
+    pos_stop, ang_stop = refine_dls(q_stop, targets, 6, 1e-2, *args, 1e-4, 1e-3, 1, 0.3)
+    converged = pos_full < 1e-4
+    assert converged[:50].mean() > 0.9
+    # a row that stopped early is within the stop thresholds, not polished further
+    done = (pos_stop < 1e-4) & (ang_stop < 1e-3)
+    assert (done == converged).mean() > 0.9
+    # a row still over 0.3 m after one step gave up there, and the others went on
+    one_step, _ = refine_dls(seeds.copy(), targets, 1, 1e-2, *args)
+    gave_up = one_step > 0.3
+    assert gave_up[50:].any() and not gave_up[:50].any()
+    np.testing.assert_allclose(pos_stop[gave_up], one_step[gave_up])
+    np.testing.assert_allclose(pos_stop[~gave_up & ~done], pos_full[~gave_up & ~done])
 
 
 def test_flow_solver_api(tiny_flow, pose):
