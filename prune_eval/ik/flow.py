@@ -59,7 +59,7 @@ class Precision(enum.Enum):
     """Arithmetic of the flow's MLPs when sampling (training is always float32).
 
     ``AUTO`` is ``BFLOAT16`` on CPUs that multiply bfloat16 natively (AMX or AVX512-BF16), where it
-    samples about 1.6 times faster with the same yield of refined solutions (docs/ik.md), and
+    samples about 1.8 times faster with the same yield of refined solutions (docs/ik.md), and
     ``FLOAT32`` elsewhere, where bfloat16 is emulated and slower.
     """
 
