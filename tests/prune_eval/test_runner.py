@@ -55,6 +55,7 @@ def test_a_run_writes_results_recording_and_latest(tiny_dataset, tmp_path):
     assert (tmp_path / "latest").resolve() == run_dir.resolve()
     cfg = json.loads((run_dir / "config.json").read_text())
     assert cfg["dataset_version"] >= 1 and cfg["method"]["name"] == "vamp-rrtc-pbs"
+    assert cfg["ik_flow_precision"] in ("bfloat16", "float32")
     entities = read_recording(run_dir / "recording.rrd")
     for e in ("/world", "/world/tree/skeleton", "/world/cuts/0", "/world/candidates/approach", "/world/candidates/cut",
               "/log/trial"):
