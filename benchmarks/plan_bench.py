@@ -6,7 +6,9 @@ models carry no pruning labels) and of synthetic orchard trees (``--orchard``: t
 Per (tree, base) up to ``--per-base`` cuts within reach; for each, the approach pose facing the
 base (r_a = 0.12 m) and a collision-free TRAC-IK solution of it as the goal; the start is the
 ready pose. Both planners get the same goal, checker (32 states per radian) and range, and a
-30 s limit (5 s with ``--quick``). PBS: every solved plan of ours is time-parameterized at half
+30 s limit (5 s with ``--quick``). OMPL runs twice: as shipped (the paper's baseline, and the
+``speedup_median``), and with our straight-motion check first (``*_direct_first``), so that only
+the search differs. PBS: every solved plan of ours is time-parameterized at half
 speed and executed in PyBullet, then servoed to the cut pose (r_c = 0.01 m).
 
 Usage::
@@ -129,6 +131,7 @@ def main() -> None:
                     plan_ompl_rrtc(checker, Q_READY_RAD, goal[None], config=cfg)
                 vec = plan_rrtc(checker, Q_READY_RAD, goal[None], config=cfg)
                 omp = plan_ompl_rrtc(checker, Q_READY_RAD, goal[None], config=cfg)
+                omd = plan_ompl_rrtc(checker, Q_READY_RAD, goal[None], config=cfg, direct_first=True)
                 pbs_status, converge = None, float("nan")
                 if vec.solved:
                     traj = time_parameterize(vec.path_rad, robot.qd_max_rad_s, QDD_MAX_RAD_S2, dt_s=0.01,
@@ -139,7 +142,8 @@ def main() -> None:
                     pbs_status, converge = ex.status.value, ex.converge_time_s
                 rows.append({"tree": name, "base": b, "cut": int(c), "direct": vec.iterations == 0, "vec_solved": vec.solved,
                              "vec_s": vec.planning_time_s, "vec_iter": vec.iterations, "ompl_solved": omp.solved,
-                             "ompl_s": omp.planning_time_s, "ompl_vertices": omp.iterations, "pbs": pbs_status,
+                             "ompl_s": omp.planning_time_s, "ompl_vertices": omp.iterations,
+                             "ompl_direct_solved": omd.solved, "ompl_direct_s": omd.planning_time_s, "pbs": pbs_status,
                              "pbs_converge_s": converge})
             console.print(f"{name} base {b}: {made} problems")
 
@@ -148,6 +152,7 @@ def main() -> None:
 
     vec_t = [r["vec_s"] for r in rows if r["vec_solved"]]
     omp_t = [r["ompl_s"] for r in rows if r["ompl_solved"]]
+    omd_t = [r["ompl_direct_s"] for r in rows if r["ompl_direct_solved"]]
     both = [(r["vec_s"], r["ompl_s"]) for r in rows if r["vec_solved"] and r["ompl_solved"]]
     pbs = [r["pbs"] for r in rows if r["pbs"] is not None]
     breakdown = collections.Counter(pbs)
@@ -164,11 +169,18 @@ def main() -> None:
         "p95_ms_ompl": round(float(np.percentile(omp_t, 95)) * 1e3, 2) if omp_t else None,
         "speedup_median": round(statistics.median(omp_t) / statistics.median(vec_t), 2) if vec_t and omp_t else None,
         "speedup_per_problem_median": round(statistics.median([o / v for v, o in both]), 2) if both else None,
+        "solve_rate_ompl_direct_first": round(rate("ompl_direct", timeout), 3),
+        "median_ms_ompl_direct_first": round(statistics.median(omd_t) * 1e3, 2) if omd_t else None,
+        "speedup_median_direct_first": round(statistics.median(omd_t) / statistics.median(vec_t), 2)
+        if vec_t and omd_t else None,
         "share_direct": round(float(np.mean([r["direct"] for r in rows])), 3) if rows else None,
         "median_ms_vec_searched": round(statistics.median([r["vec_s"] for r in rows if r["vec_solved"] and not r["direct"]]) * 1e3, 2)
         if any(r["vec_solved"] and not r["direct"] for r in rows) else None,
         "median_ms_ompl_searched": round(statistics.median([r["ompl_s"] for r in rows if r["ompl_solved"] and not r["direct"]]) * 1e3, 2)
         if any(r["ompl_solved"] and not r["direct"] for r in rows) else None,
+        "median_ms_ompl_direct_first_searched": round(statistics.median(
+            [r["ompl_direct_s"] for r in rows if r["ompl_direct_solved"] and not r["direct"]]) * 1e3, 2)
+        if any(r["ompl_direct_solved"] and not r["direct"] for r in rows) else None,
         "median_iterations_vec": int(statistics.median([r["vec_iter"] for r in rows])) if rows else None,
         "median_tree_vertices_ompl": int(statistics.median([r["ompl_vertices"] for r in rows])) if rows else None,
         "pbs_success_rate": round(breakdown["success"] / len(pbs), 3) if pbs else None,

@@ -3,7 +3,11 @@
 Takes what ``plan_rrtc`` takes; gives the same ``PlanResult``. The state validity checker calls our
 compiled configuration check; OMPL's discrete motion validator checks motions at the same 32
 states per radian (OMPL's default resolution, 1 % of the space's extent, is far coarser), and the
-range is the same. Paths are shortcut with the same routine as ours, so only the search differs.
+range is the same. Paths are shortcut with the same routine as ours.
+
+By default this is OMPL's planner as shipped, the paper's baseline. ``direct_first=True`` first
+tries the straight motion with our compiled motion check, as our planner (and VAMP) does, so that
+only the search differs.
 
 Usage::
 
@@ -26,7 +30,8 @@ _SEEDED = False
 
 
 def plan_ompl_rrtc(checker: CollisionChecker, q_start: np.ndarray, q_goals: np.ndarray, *,
-                   config: RRTCConfig = RRTCConfig()) -> PlanResult:
+                   config: RRTCConfig = RRTCConfig(), direct_first: bool = False) -> PlanResult:
+    """Plan from ``q_start`` (7,) to any of ``q_goals`` (G, 7) with OMPL's RRTConnect; see ``PlanResult``."""
     from ompl import base as ob
     from ompl import geometric as og
     from ompl import util as ou
@@ -74,9 +79,10 @@ def plan_ompl_rrtc(checker: CollisionChecker, q_start: np.ndarray, q_goals: np.n
     planner = og.RRTConnect(si)
     planner.setRange(config.range_rad)
     setup.setPlanner(planner)
-    done = direct_path(checker, start, goals, goal_ids, t0)
-    if done is not None:
-        return done
+    if direct_first:
+        done = direct_path(checker, start, goals, goal_ids, t0)
+        if done is not None:
+            return done
     remaining = config.timeout_s - (time.perf_counter() - t0)
     status = setup.solve(max(remaining, 1e-3))
     t_plan = time.perf_counter() - t0

@@ -60,6 +60,20 @@ def test_several_goals_and_invalid_ends(problem):
     assert plan_ompl_rrtc(checker, Q_READY_RAD, bad[None]).status is PlanStatus.INVALID_GOAL
 
 
+def test_ompl_tries_the_straight_motion_only_when_asked(problem):
+    checker, goals = problem
+    rng = np.random.default_rng(3)
+    free = [q for q in rng.uniform(checker.robot.q_lower_rad, checker.robot.q_upper_rad, (400, 7))
+            if checker.valid(q[None])[0] and checker.valid_motion(Q_READY_RAD, q)]
+    goal = free[0]
+    first = plan_ompl_rrtc(checker, Q_READY_RAD, goal[None], direct_first=True)
+    assert first.solved and first.iterations == 0 and len(first.raw_path_rad) == 2
+    shipped = plan_ompl_rrtc(checker, Q_READY_RAD, goal[None])
+    # OMPL's own RRTConnect grows its trees even when the straight motion is free
+    assert shipped.solved and shipped.iterations >= 2
+    np.testing.assert_allclose(shipped.path_rad[-1], goal)
+
+
 def test_timeout_is_reported(problem):
     checker, goals = problem
     res = plan_rrtc(checker, Q_READY_RAD, goals[:1], config=RRTCConfig(timeout_s=0.0, seed=0))
