@@ -329,18 +329,19 @@ def _candidates(cut: Cut, thetas: np.ndarray, r_approach_m: float, config: Metho
     robot = load_robot()
     T_app = pose_generating(cut.position_m, cut.normal, r_approach_m, thetas)
     T_cut = pose_generating(cut.position_m, cut.normal, config.r_cut_m, thetas)
-    q_all, pose_of = [], []
-    for k, T in enumerate(T_app if config.approach else T_cut):
-        T_b = T_base_world @ T
-        if config.ik is IKMode.FLOW:
-            res = solvers.flow.solve(T_b, config.ik_set, seed=seed + k)
-        else:
-            res = solvers.tracik.solve(T_b, 1, seed=seed + k)
+    T_b = T_base_world @ (T_app if config.approach else T_cut)
+    if config.ik is IKMode.FLOW:
+        sets = solvers.flow.solve_poses(T_b, config.ik_set, seed=seed)
+    else:
+        sets = []
+        for k in range(len(T_b)):
+            res = solvers.tracik.solve(T_b[k], 1, seed=seed + k)
             if len(res) == 0:
-                res = solvers.tracik.solve(T_b, config.tracik_seeds, seed=seed + 1000 + k)
+                res = solvers.tracik.solve(T_b[k], config.tracik_seeds, seed=seed + 1000 + k)
                 res = type(res)(res.q_rad[:1], res.position_error_m[:1], res.angle_error_rad[:1])
-        q_all.append(res.q_rad)
-        pose_of.append(np.full(len(res), k))
+            sets.append(res)
+    q_all = [res.q_rad for res in sets]
+    pose_of = [np.full(len(res), k) for k, res in enumerate(sets)]
     q = np.vstack(q_all) if q_all else np.zeros((0, 7))
     pose_idx = np.concatenate(pose_of).astype(np.int64) if pose_of else np.zeros(0, np.int64)
     if len(q) == 0:

@@ -30,6 +30,7 @@ DUPLICATE_RAD = 0.01
 # Refinement stops at a tenth of the tolerances, not at them: a solution stopped at the tolerance
 # is left up to 1 mm off, and such half-converged draws also escape the duplicate test.
 DONE_FRACTION = 0.1
+DRAWS_PER_CALL = 2048
 
 
 @dataclass(frozen=True)
@@ -175,20 +176,33 @@ def drop_duplicates(q: np.ndarray, tol_rad: float = DUPLICATE_RAD) -> np.ndarray
 
 def refine_and_filter(q0: np.ndarray, T_base_tcp: np.ndarray, robot: Robot, *, steps: int = 4,
                       damping: float = 1e-3, give_up_step: int = -1, give_up_m: float = np.inf) -> IKResult:
-    """Refine seeds towards one pose, keep those within the tolerances and limits, drop duplicates.
+    """Refine seeds (M, 7) towards one pose, keep those within the tolerances and limits, drop duplicates.
 
     A seed stops refining once within a tenth of the tolerances (the next step would only polish
     it), or after ``give_up_step`` steps still over ``give_up_m`` from the pose.
     """
-    q = np.ascontiguousarray(q0, dtype=np.float64).copy()
-    targets = np.ascontiguousarray(np.broadcast_to(T_base_tcp, (len(q), 4, 4)))
+    return refine_and_filter_poses(np.asarray(q0)[None], np.asarray(T_base_tcp)[None], robot, steps=steps,
+                                   damping=damping, give_up_step=give_up_step, give_up_m=give_up_m)[0]
+
+
+def refine_and_filter_poses(q0: np.ndarray, T_base_tcp: np.ndarray, robot: Robot, *, steps: int = 4,
+                            damping: float = 1e-3, give_up_step: int = -1,
+                            give_up_m: float = np.inf) -> list[IKResult]:
+    """``refine_and_filter`` for P poses (P, 4, 4) at once, seeds (P, M, 7): one result per pose."""
+    P, M = q0.shape[:2]
+    assert T_base_tcp.shape == (P, 4, 4), T_base_tcp.shape
+    q = np.ascontiguousarray(q0, dtype=np.float64).reshape(P * M, -1).copy()
+    targets = np.ascontiguousarray(np.repeat(T_base_tcp, M, axis=0), dtype=np.float64)
     pos, ang = refine_dls(q, targets, steps, damping, robot.q_lower_rad, robot.q_upper_rad,
                           robot.step_origin, robot.step_joint, -1, DONE_FRACTION * POSITION_TOLERANCE_M,
                           DONE_FRACTION * ANGLE_TOLERANCE_RAD, give_up_step, give_up_m)
     ok = (pos < POSITION_TOLERANCE_M) & (ang < ANGLE_TOLERANCE_RAD) & robot.within_limits(q)
-    q, pos, ang = q[ok], pos[ok], ang[ok]
-    keep = drop_duplicates(q)
-    return IKResult(q[keep], pos[keep], ang[keep])
+    out = []
+    for k in range(P):
+        rows = np.flatnonzero(ok[k * M:(k + 1) * M]) + k * M
+        keep = rows[drop_duplicates(q[rows])]
+        out.append(IKResult(q[keep], pos[keep], ang[keep]))
+    return out
 
 
 class FlowSolver:
@@ -229,12 +243,29 @@ class FlowSolver:
         self.precision = precision
 
     def solve(self, T_base_tcp: np.ndarray, n: int, *, seed: int = 0) -> IKResult:
-        T = _check_pose(T_base_tcp)
-        draws = self.flow.sample(T, max(int(np.ceil(n * self.oversample)), 1), seed=seed, latent_std=self.latent_std,
-                                 precision=self.precision)
-        res = refine_and_filter(draws, T, self.robot, steps=self.refine_steps, damping=self.damping,
-                                give_up_step=self.give_up_step, give_up_m=self.give_up_m)
-        return IKResult(res.q_rad[:n], res.position_error_m[:n], res.angle_error_rad[:n])
+        return self.solve_poses(np.asarray(T_base_tcp)[None], n, seed=seed)[0]
+
+    def solve_poses(self, T_base_tcp: np.ndarray, n: int, *, seed: int = 0) -> list[IKResult]:
+        """``solve`` for P poses (P, 4, 4): the flow samples about ``DRAWS_PER_CALL`` draws a call.
+
+        Several poses share a call because a call of a few hundred draws is dominated by fixed
+        costs (16 poses × 512 draws: 165 ms in calls of 4 poses, 224 ms one pose a call). The
+        k-th call of poses is seeded ``seed + k``, so one pose alone gets the draws of ``solve``.
+        """
+        T = np.asarray(T_base_tcp, dtype=np.float64)
+        if T.ndim != 3 or T.shape[1:] != (4, 4):
+            raise PruneEvalError(f"IK targets must be (P, 4, 4) poses (a 4x4 each), got shape {T.shape}")
+        if len(T) == 0:
+            return []
+        T = np.stack([_check_pose(t) for t in T])
+        m = max(int(np.ceil(n * self.oversample)), 1)
+        per_call = max(DRAWS_PER_CALL // m, 1)
+        draws = np.concatenate([self.flow.sample(T[c:c + per_call], m, seed=seed + c // per_call,
+                                                 latent_std=self.latent_std, precision=self.precision)
+                                for c in range(0, len(T), per_call)])
+        results = refine_and_filter_poses(draws, T, self.robot, steps=self.refine_steps, damping=self.damping,
+                                          give_up_step=self.give_up_step, give_up_m=self.give_up_m)
+        return [IKResult(r.q_rad[:n], r.position_error_m[:n], r.angle_error_rad[:n]) for r in results]
 
     def raw(self, T_base_tcp: np.ndarray, n: int, *, seed: int = 0) -> IKResult:
         """Unrefined draws with their errors (to measure the flow itself)."""

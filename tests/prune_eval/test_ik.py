@@ -118,6 +118,21 @@ def test_flow_solver_api(tiny_flow, pose):
         FlowSolver(tiny_flow).solve(np.eye(3), 5)
 
 
+def test_flow_solver_batches_poses(tiny_flow, robot):
+    q_true = robot.sample(5, np.random.default_rng(8))
+    T = robot.tcp_pose(q_true)
+    solver = FlowSolver(tiny_flow, oversample=4.0, refine_steps=8)
+    # 400 draws a pose: all five poses share one call of the flow
+    results = solver.solve_poses(T, 100, seed=2)
+    assert len(results) == 5 and sum(len(r) for r in results) > 0
+    for T_k, res in zip(T, results):
+        assert len(res) <= 100
+        if len(res):
+            np.testing.assert_allclose(robot.tcp_pose(res.q_rad)[:, :3, 3], np.tile(T_k[:3, 3], (len(res), 1)), atol=1e-3)
+    with pytest.raises(PruneEvalError, match="4x4"):
+        solver.solve_poses(T[:, :3], 10)
+
+
 def test_tracik_solves_a_reachable_pose(robot, pose):
     _, T = pose
     res = TracIKSolver(timeout_s=0.02).solve(T, 3, seed=0)
