@@ -170,7 +170,10 @@ def drop_duplicates(q: np.ndarray, tol_rad: float = DUPLICATE_RAD) -> np.ndarray
     """Indices of rows of q that are not within ``tol_rad`` (on a grid of that size) of an earlier row."""
     if len(q) == 0:
         return np.zeros(0, dtype=np.int64)
-    _, first = np.unique(np.round(q / tol_rad).astype(np.int64), axis=0, return_index=True)
+    cells = np.ascontiguousarray(np.round(q / tol_rad).astype(np.int64))
+    # each row's cell as one opaque value: a 1-D unique, 3 times faster than ``axis=0``
+    rows = cells.view(np.dtype((np.void, cells.itemsize * cells.shape[1]))).ravel()
+    _, first = np.unique(rows, return_index=True)
     return np.sort(first)
 
 
