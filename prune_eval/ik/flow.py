@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import copy
 import enum
+import functools
 import json
 import time
 from dataclasses import asdict, dataclass
@@ -68,6 +69,7 @@ class Precision(enum.Enum):
     BFLOAT16 = "bfloat16"
 
 
+@functools.cache
 def native_bfloat16() -> bool:
     """Whether this CPU multiplies bfloat16 matrices in hardware (AMX tiles or AVX512-BF16)."""
     import torch
@@ -106,8 +108,8 @@ def _build(config: FlowConfig, dim: int, cond_dim: int):
             if net is None:
                 h = self.net(h)
             else:
-                # a reduced-precision copy of the MLP; the coupling's affine map stays in float32
-                h = net(h.to(next(net.parameters()).dtype)).float()
+                # the MLP's bfloat16 copy; the coupling's affine map stays in float32
+                h = net(h.bfloat16()).float()
             s, t = h.chunk(2, dim=1)
             s = config.scale_clamp * torch.tanh(s / config.scale_clamp)
             return s, t
