@@ -22,7 +22,7 @@ import numpy as np
 
 from prune_eval.collision import CollisionChecker, config_valid
 from prune_eval.plan.result import PlanResult, PlanStatus
-from prune_eval.plan.rrtc import RRTCConfig, direct_path, validated_ends
+from prune_eval.plan.rrtc import RRTCConfig, validated_ends
 from prune_eval.plan.smooth import shortcut
 
 
@@ -37,7 +37,7 @@ def plan_ompl_rrtc(checker: CollisionChecker, q_start: np.ndarray, q_goals: np.n
     from ompl import util as ou
 
     t0 = time.perf_counter()
-    start, goals, goal_ids, done = validated_ends(checker, q_start, q_goals, t0)
+    start, goals, goal_ids, done = validated_ends(checker, q_start, q_goals, t0, try_direct=direct_first)
     if done is not None:
         return done
     K, res = checker.kernel, checker.states_per_rad
@@ -79,10 +79,6 @@ def plan_ompl_rrtc(checker: CollisionChecker, q_start: np.ndarray, q_goals: np.n
     planner = og.RRTConnect(si)
     planner.setRange(config.range_rad)
     setup.setPlanner(planner)
-    if direct_first:
-        done = direct_path(checker, start, goals, goal_ids, t0)
-        if done is not None:
-            return done
     remaining = config.timeout_s - (time.perf_counter() - t0)
     status = setup.solve(max(remaining, 1e-3))
     t_plan = time.perf_counter() - t0

@@ -149,41 +149,62 @@ def _grow(a: np.ndarray, fill) -> np.ndarray:
     return out
 
 
-def validated_ends(checker: CollisionChecker, q_start: np.ndarray, q_goals: np.ndarray, t0: float):
+INVALID_START_CODE, INVALID_GOAL_CODE, NO_DIRECT_CODE = -3, -2, -1
+
+
+@njit(cache=True)
+def _check_ends(start, goals, states_per_rad, K, try_direct, goal_ok):
+    """The ends' checks (and the straight motions) in one compiled call: each call from Python
+    into a kernel costs about 4 us of argument unpacking, a plan's whole budget is a few hundred.
+
+    Writes each goal's validity into ``goal_ok``; returns ``INVALID_START_CODE``,
+    ``INVALID_GOAL_CODE``, the index of the first valid goal the straight motion reaches (when
+    ``try_direct``), or ``NO_DIRECT_CODE``.
+    """
+    if not config_valid(start, K):
+        return INVALID_START_CODE
+    any_ok = False
+    for g in range(goals.shape[0]):
+        goal_ok[g] = config_valid(goals[g], K)
+        any_ok = any_ok or goal_ok[g]
+    if not any_ok:
+        return INVALID_GOAL_CODE
+    if try_direct:
+        for g in range(goals.shape[0]):
+            if goal_ok[g] and motion_valid(start, goals[g], states_per_rad, K):
+                return g
+    return NO_DIRECT_CODE
+
+
+def validated_ends(checker: CollisionChecker, q_start: np.ndarray, q_goals: np.ndarray, t0: float, *,
+                   try_direct: bool):
     """The first step of both planners: (start, valid goals, their indices in q_goals, result).
 
-    The result is ``INVALID_START`` or ``INVALID_GOAL`` when the query cannot be planned, else None.
+    The result is ``INVALID_START`` or ``INVALID_GOAL`` when the query cannot be planned, the
+    solved straight path when ``try_direct`` and the straight motion to a goal is free (VAMP tries
+    it first; OMPL's RRTConnect does not), else None.
     """
     start = np.ascontiguousarray(q_start, dtype=np.float64).reshape(-1)
     goals = np.ascontiguousarray(np.atleast_2d(q_goals), dtype=np.float64)
-    if not config_valid(start, checker.kernel):
-        return start, goals, np.zeros(0, np.int64), PlanResult(PlanStatus.INVALID_START,
-                                                               planning_time_s=time.perf_counter() - t0)
-    goal_ok = checker.valid(goals)
-    if not goal_ok.any():
-        return start, goals, np.zeros(0, np.int64), PlanResult(PlanStatus.INVALID_GOAL,
-                                                               planning_time_s=time.perf_counter() - t0)
+    goal_ok = np.zeros(len(goals), np.bool_)
+    code = _check_ends(start, goals, checker.states_per_rad, checker.kernel, try_direct, goal_ok)
     goal_ids = np.flatnonzero(goal_ok)
+    if code == INVALID_START_CODE:
+        return start, goals, goal_ids, PlanResult(PlanStatus.INVALID_START, planning_time_s=time.perf_counter() - t0)
+    if code == INVALID_GOAL_CODE:
+        return start, goals, goal_ids, PlanResult(PlanStatus.INVALID_GOAL, planning_time_s=time.perf_counter() - t0)
+    if code >= 0:
+        path = np.vstack([start, goals[code]])
+        return start, goals, goal_ids, PlanResult(PlanStatus.SOLVED, path, path, int(code), 0,
+                                                  time.perf_counter() - t0)
     return start, goals[goal_ids], goal_ids, None
-
-
-def direct_path(checker: CollisionChecker, start: np.ndarray, goals: np.ndarray, goal_ids: np.ndarray,
-                t0: float) -> PlanResult | None:
-    """The straight motion to the first goal it reaches, as a solved result (VAMP tries it first too)."""
-    for g, q_goal in enumerate(goals):
-        if motion_valid(start, q_goal, checker.states_per_rad, checker.kernel):
-            path = np.vstack([start, q_goal])
-            return PlanResult(PlanStatus.SOLVED, path, path, int(goal_ids[g]), 0, time.perf_counter() - t0)
-    return None
 
 
 def plan_rrtc(checker: CollisionChecker, q_start: np.ndarray, q_goals: np.ndarray, *,
               config: RRTCConfig = RRTCConfig()) -> PlanResult:
     """Plan from ``q_start`` (7,) to any of ``q_goals`` (G, 7) with RRT-Connect; see ``PlanResult``."""
     t0 = time.perf_counter()
-    start, goals, goal_ids, done = validated_ends(checker, q_start, q_goals, t0)
-    if done is None:
-        done = direct_path(checker, start, goals, goal_ids, t0)
+    start, goals, goal_ids, done = validated_ends(checker, q_start, q_goals, t0, try_direct=True)
     if done is not None:
         return done
     K, res = checker.kernel, checker.states_per_rad

@@ -68,6 +68,12 @@ def test_ompl_tries_the_straight_motion_only_when_asked(problem):
     goal = free[0]
     first = plan_ompl_rrtc(checker, Q_READY_RAD, goal[None], direct_first=True)
     assert first.solved and first.iterations == 0 and len(first.raw_path_rad) == 2
+    # the reached goal is named by its index among all given goals, the invalid ones included
+    bad = checker.robot.q_upper_rad + 0.1
+    for planner in (plan_rrtc, lambda *a: plan_ompl_rrtc(*a, direct_first=True)):
+        res = planner(checker, Q_READY_RAD, np.array([bad, goals[0], goal]))
+        assert res.solved and res.iterations == 0 and res.goal_index == 2
+        np.testing.assert_allclose(res.path_rad, [Q_READY_RAD, goal])
     shipped = plan_ompl_rrtc(checker, Q_READY_RAD, goal[None])
     # OMPL's own RRTConnect grows its trees even when the straight motion is free
     assert shipped.solved and shipped.iterations >= 2
