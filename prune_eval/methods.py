@@ -93,6 +93,9 @@ class MethodConfig:
     whose margins (up to 1 cm at the jaw) close the narrow approaches there are.
     widen: when no candidate's approach passes the dry run, search again at the angles halfway
     between, then at all of them on a circle of two thirds of r_a.
+    precheck_servo: confirm each candidate that passes the dry run by running the approach stage's
+    servoing itself on the planning model (the execution's controller, steps and rules). The dry
+    run's steps stay inside the joint limits and slide along them; the servoing does not.
     """
 
     name: str
@@ -110,6 +113,7 @@ class MethodConfig:
     precheck_approach: bool = False
     precheck_exact: bool = False
     widen: bool = False
+    precheck_servo: bool = False
     leftovers: bool = False
     speed_fraction: float = 0.5
     range_rad: float = 1.0
@@ -125,7 +129,7 @@ METHODS: dict[str, MethodConfig] = {
     "ae2": MethodConfig("ae2", PoseMode.CIRCLE, IKMode.TRACIK, PlannerName.VAMP),
     "holistic": MethodConfig("holistic"),
     "holistic-plus": MethodConfig("holistic-plus", fallback=5, precheck_approach=True, precheck_exact=True,
-                                  widen=True, leftovers=True),
+                                  widen=True, precheck_servo=True, leftovers=True),
 }
 PAPER_METHODS = ("ompl-rrtc", "ompl-rrtc-pbs", "vamp-rrtc", "vamp-rrtc-pbs", "ae1", "ae2", "holistic")
 
@@ -300,6 +304,18 @@ def exact_step_free(scene, target_capsules: set[int], cut_point_m: np.ndarray, s
     return free
 
 
+def servo_dry_run(scene, target_capsules: set[int], cut_point_m: np.ndarray, servo: ServoConfig = ServoConfig()):
+    """``ok(q, T_world_cut)``: the approach stage's servoing from q, run on ``scene`` (the planning
+    model) with the execution's controller, steps and rules, puts the cut in the jaw."""
+    from prune_eval.servo import execute
+
+    def ok(q: np.ndarray, T_world_cut: np.ndarray) -> bool:
+        return execute(scene, None, T_world_cut, cut_point_m, target_capsules=target_capsules, q_start=q,
+                       config=servo).success
+
+    return ok
+
+
 @dataclass
 class _Candidates:
     """Approach and cut poses on the circle, and the IK set of each with its cost L = H + J.
@@ -359,17 +375,19 @@ def _show(trace: TrialTrace, cands: _Candidates, checker: CollisionChecker, cut_
 
 
 def _dry_run(cands: _Candidates, first: int, free, T_base_world: np.ndarray, robot, steps: int,
-             config: MethodConfig, wanted: int) -> list[int]:
-    """Up to ``wanted`` candidates from index ``first`` on whose approach passes the dry run,
-    visited the cheapest of each angle first (at most ``PRECHECK_POOL`` of them)."""
+             config: MethodConfig, wanted: int, confirm=None) -> list[int]:
+    """Up to ``wanted`` candidates from index ``first`` on whose approach passes the dry run (and
+    ``confirm(q, T_world_cut)``, when given), visited the cheapest of each angle first (at most
+    ``PRECHECK_POOL`` of them)."""
     passing: list[int] = []
     tail = np.arange(first, len(cands.q_rad))
     for j in angle_diverse_order(cands.cost[first:], cands.pose_idx[first:])[:PRECHECK_POOL]:
         if len(passing) >= wanted:
             break
         idx = int(tail[j])
-        T_cut_b = T_base_world @ cands.T_cut[int(cands.pose_idx[idx])]
-        if _approach_precheck(free, cands.q_rad[idx], T_cut_b, robot, steps, config.servo):
+        T_world_cut = cands.T_cut[int(cands.pose_idx[idx])]
+        if (_approach_precheck(free, cands.q_rad[idx], T_base_world @ T_world_cut, robot, steps, config.servo)
+                and (confirm is None or confirm(cands.q_rad[idx], T_world_cut))):
             passing.append(idx)
     return passing
 
@@ -477,14 +495,18 @@ def run_trial(tree: TreeModel, base_index: int, cut_index: int, config: MethodCo
     rrtc_config = RRTCConfig(range_rad=config.range_rad, seed=seed)
     candidates = [int(i) for i in order]
     if config.precheck_approach and config.approach:
-        if config.precheck_exact:
+        if config.precheck_exact or config.precheck_servo:
             model_scene = _scene(tree.tree_id, base_index, world, T_world_base, kind="plan-scene")
-            free = exact_step_free(model_scene, set(np.flatnonzero(target).tolist()), cut.position_m, config.servo)
+            model_target = set(np.flatnonzero(target).tolist())
+        if config.precheck_exact:
+            free = exact_step_free(model_scene, model_target, cut.position_m, config.servo)
             steps = EXACT_PRECHECK_STEPS
         else:
             free, steps = cut_checker.valid_motion, PRECHECK_STEPS
-        wanted = max(config.fallback, 1)
-        passing = _dry_run(cands, 0, free, T_base_world, robot, steps, config, wanted)
+        confirm = servo_dry_run(model_scene, model_target, cut.position_m, config.servo) if config.precheck_servo else None
+        # a servoing dry run costs about 0.2 s, and planning nearly always succeeds on the first candidate
+        wanted = 1 if confirm else max(config.fallback, 1)
+        passing = _dry_run(cands, 0, free, T_base_world, robot, steps, config, wanted, confirm)
         rounds = 0
         for more_thetas, r_a in _wider(thetas, config) if config.widen else ():
             if passing:
@@ -494,13 +516,13 @@ def run_trial(tree: TreeModel, base_index: int, cut_index: int, config: MethodCo
                                seed + 1000 * rounds)
             first = len(cands.q_rad)
             cands = cands.extended(more)
-            passing = _dry_run(cands, first, free, T_base_world, robot, steps, config, wanted)
+            passing = _dry_run(cands, first, free, T_base_world, robot, steps, config, wanted, confirm)
         if rounds:
             _show(trace, cands, checker, cut_checker)
             result.ik_solutions = len(cands.q_rad)
             result.valid_configs = int(np.isfinite(cands.cost).sum())
-        # when no candidate's approach passes the dry run, try the cheapest ones anyway
-        candidates = passing or candidates
+        # the passing candidates first, then the cheapest ones, which are all there is when none passes
+        candidates = passing + [i for i in candidates if i not in passing]
         widened = f", the search widened {rounds} times" if rounds else ""
         if passing:
             trace.message = f"a dry run passed{widened}" if rounds else ""

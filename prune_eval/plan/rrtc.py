@@ -20,6 +20,7 @@ import numpy as np
 from numba import njit
 
 from prune_eval.collision import CollisionChecker, config_valid, motion_valid
+from prune_eval.errors import PruneEvalError
 from prune_eval.plan.result import PlanResult, PlanStatus
 from prune_eval.plan.smooth import shortcut
 
@@ -186,6 +187,10 @@ def validated_ends(checker: CollisionChecker, q_start: np.ndarray, q_goals: np.n
     """
     start = np.ascontiguousarray(q_start, dtype=np.float64).reshape(-1)
     goals = np.ascontiguousarray(np.atleast_2d(q_goals), dtype=np.float64)
+    dof = checker.robot.dof
+    if start.shape != (dof,) or goals.ndim != 2 or goals.shape[1] != dof:
+        raise PruneEvalError(f"a plan needs a ({dof},) start and (G, {dof}) goals, got {np.shape(q_start)} "
+                             f"and {np.shape(q_goals)}")
     goal_ok = np.zeros(len(goals), np.bool_)
     code = _check_ends(start, goals, checker.states_per_rad, checker.kernel, try_direct, goal_ok)
     goal_ids = np.flatnonzero(goal_ok)

@@ -2,7 +2,8 @@ import numpy as np
 
 from prune_eval.collision import CollisionChecker, World
 from prune_eval.ik.solvers import TracIKSolver
-from prune_eval.methods import METHODS, _approach_precheck, _wider, angle_diverse_order, exact_step_free
+from prune_eval.methods import (METHODS, _approach_precheck, _Candidates, _dry_run, _wider, angle_diverse_order,
+                                exact_step_free, servo_dry_run)
 from prune_eval.poses import BasePoseConfig, base_poses, facing_theta, pose_generating
 from prune_eval.robot import load_robot
 from prune_eval.scene import Scene
@@ -91,6 +92,31 @@ def test_approach_precheck_sees_a_joint_limit_on_the_way():
     target = world.cut_branch(CUT)
     assert _approach_precheck(checker.ignoring(target).valid_motion, q_a, T_base_cut, robot)
     assert not _approach_precheck(checker.ignoring(target).valid_motion, q_a, T_base_cut, limited)
+
+
+def test_servo_dry_run_confirms_or_refuses_a_candidate():
+    from prune_eval.ik.flow import load_flow
+    from prune_eval.ik.solvers import FlowSolver
+    from prune_eval.servo import ServoConfig
+
+    robot = load_robot()
+    world, T_world_base, T_a, T_c = _setup(CAPS)
+    checker = CollisionChecker(world, T_world_base)
+    sols = FlowSolver(load_flow()).solve(np.linalg.inv(T_world_base) @ T_a, 64, seed=0).q_rad
+    q_a = sols[checker.valid(sols)][0]
+    cands = _Candidates(np.zeros(1), T_a[None], T_c[None], q_a[None], np.zeros(1, np.int64), np.ones(1), np.ones(1))
+    target = set(np.flatnonzero(world.cut_branch(CUT)).tolist())
+    config = METHODS["holistic-plus"]
+    with Scene(world, T_world_base) as scene:
+        free = exact_step_free(scene, target, CUT)
+        args = (cands, 0, free, np.linalg.inv(T_world_base), robot, 24, config, 1)
+        assert servo_dry_run(scene, target, CUT)(q_a, T_c)
+        assert _dry_run(*args) == [0]
+        assert _dry_run(*args, servo_dry_run(scene, target, CUT)) == [0]
+        # servoing that may not take the time it needs to arrive refuses the same approach
+        hurried = servo_dry_run(scene, target, CUT, ServoConfig(timeout_s=0.1))
+        assert not hurried(q_a, T_c)
+        assert _dry_run(*args, hurried) == []
 
 
 def test_angle_diverse_order_takes_every_angle_before_any_second_candidate():

@@ -58,6 +58,11 @@ def test_several_goals_and_invalid_ends(problem):
     assert plan_rrtc(checker, bad, goals[:1]).status is PlanStatus.INVALID_START
     assert plan_rrtc(checker, Q_READY_RAD, bad[None]).status is PlanStatus.INVALID_GOAL
     assert plan_ompl_rrtc(checker, Q_READY_RAD, bad[None]).status is PlanStatus.INVALID_GOAL
+    for planner in (plan_rrtc, plan_ompl_rrtc):
+        with pytest.raises(PruneEvalError, match="goals"):
+            planner(checker, Q_READY_RAD, goals[:, :6])
+        with pytest.raises(PruneEvalError, match="start"):
+            planner(checker, Q_READY_RAD[:6], goals)
 
 
 def test_ompl_tries_the_straight_motion_only_when_asked(problem):
