@@ -503,7 +503,8 @@ def run_trial(tree: TreeModel, base_index: int, cut_index: int, config: MethodCo
             steps = EXACT_PRECHECK_STEPS
         else:
             free, steps = cut_checker.valid_motion, PRECHECK_STEPS
-        confirm = servo_dry_run(model_scene, model_target, cut.position_m, config.servo) if config.precheck_servo else None
+        confirm = (servo_dry_run(model_scene, model_target, cut.position_m, config.servo)
+                   if config.precheck_servo else None)
         # a servoing dry run costs about 0.2 s, and planning nearly always succeeds on the first candidate
         wanted = 1 if confirm else max(config.fallback, 1)
         passing = _dry_run(cands, 0, free, T_base_world, robot, steps, config, wanted, confirm)

@@ -59,9 +59,9 @@ def test_several_goals_and_invalid_ends(problem):
     assert plan_rrtc(checker, Q_READY_RAD, bad[None]).status is PlanStatus.INVALID_GOAL
     assert plan_ompl_rrtc(checker, Q_READY_RAD, bad[None]).status is PlanStatus.INVALID_GOAL
     for planner in (plan_rrtc, plan_ompl_rrtc):
-        with pytest.raises(PruneEvalError, match="goals"):
+        with pytest.raises(PruneEvalError, match=r"got \(7,\) and \(4, 6\)"):
             planner(checker, Q_READY_RAD, goals[:, :6])
-        with pytest.raises(PruneEvalError, match="start"):
+        with pytest.raises(PruneEvalError, match=r"got \(6,\) and \(4, 7\)"):
             planner(checker, Q_READY_RAD[:6], goals)
 
 
