@@ -475,6 +475,17 @@ def run_trial(tree: TreeModel, base_index: int, cut_index: int, config: MethodCo
     T_base_world = np.linalg.inv(T_world_base)
     goal_checker = checker if config.approach else cut_checker
     cands = _candidates(cut, thetas, config.r_approach_m, config, solvers, T_base_world, goal_checker, seed)
+    # the searches that widening adds: first when no configuration is valid at all, then (below)
+    # when no candidate's approach passes the dry run
+    wider = iter(_wider(thetas, config) if config.widen else ())
+    rounds = 0
+    while not np.isfinite(cands.cost).any():
+        search = next(wider, None)
+        if search is None:
+            break
+        rounds += 1
+        cands = cands.extended(_candidates(cut, *search, config, solvers, T_base_world, goal_checker,
+                                           seed + 1000 * rounds))
     _show(trace, cands, checker, cut_checker)
     result.ik_solutions = len(cands.q_rad)
     if len(cands.q_rad) == 0:
@@ -508,8 +519,7 @@ def run_trial(tree: TreeModel, base_index: int, cut_index: int, config: MethodCo
         # a servoing dry run costs about 0.2 s, and planning nearly always succeeds on the first candidate
         wanted = 1 if confirm else max(config.fallback, 1)
         passing = _dry_run(cands, 0, free, T_base_world, robot, steps, config, wanted, confirm)
-        rounds = 0
-        for more_thetas, r_a in _wider(thetas, config) if config.widen else ():
+        for more_thetas, r_a in wider:
             if passing:
                 break
             rounds += 1
