@@ -91,8 +91,8 @@ class MethodConfig:
     precheck_approach: dry-run the approach stage of the candidates, the cheapest of each angle first; with
     precheck_exact, on PyBullet's exact geometry of the planning model rather than the spheres,
     whose margins (up to 1 cm at the jaw) close the narrow approaches there are.
-    widen: when no candidate's approach passes the dry run, search again at the angles halfway
-    between, then at all of them on a circle of two thirds of r_a.
+    widen: when no configuration is valid, or no candidate's approach passes the dry run, search
+    again at the angles halfway between, then at all of them on a circle of two thirds of r_a.
     precheck_servo: confirm each candidate that passes the dry run by running the approach stage's
     servoing itself on the planning model (the execution's controller, steps and rules). The dry
     run's steps stay inside the joint limits and slide along them; the servoing does not.

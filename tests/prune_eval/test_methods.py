@@ -137,3 +137,18 @@ def test_widening_searches_the_angles_between_then_a_smaller_circle():
     assert r1 == config.r_approach_m
     assert sorted(both.tolist()) == sorted(np.concatenate([thetas, between]).tolist())
     assert np.isclose(r2, config.r_approach_m * 2 / 3) and r2 > config.r_cut_m
+
+
+def test_holistic_plus_plans_and_executes_a_cut_on_a_small_tree():
+    from prune_eval.methods import Cut, Failure, Solvers, TreeModel, run_trial
+
+    # a low twig gives the tree some depth, so that its box (and the base poses around it) is 3-D
+    caps = np.vstack([CAPS, [[0, 0, 0.3, 0.15, 0, 0.45, 0.01, 0.008]]])
+    tree = TreeModel("t", World(caps), [Cut(CUT, NORMAL, 0.01)], truth=World(caps))
+    solvers = Solvers.load()
+    planned = [r for r, _ in (run_trial(tree, b, 0, METHODS["holistic-plus"], solvers, seed=0) for b in range(8))
+               if r.planning_success]
+    assert planned
+    # the model is the truth here, so an approach confirmed by servoing on the model succeeds
+    for r in planned:
+        assert r.valid_configs > 0 and r.overall_success and r.failure is Failure.NONE
