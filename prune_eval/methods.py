@@ -519,6 +519,7 @@ def run_trial(tree: TreeModel, base_index: int, cut_index: int, config: MethodCo
         # a servoing dry run costs about 0.2 s, and planning nearly always succeeds on the first candidate
         wanted = 1 if confirm else max(config.fallback, 1)
         passing = _dry_run(cands, 0, free, T_base_world, robot, steps, config, wanted, confirm)
+        shown = rounds
         for more_thetas, r_a in wider:
             if passing:
                 break
@@ -528,7 +529,7 @@ def run_trial(tree: TreeModel, base_index: int, cut_index: int, config: MethodCo
             first = len(cands.q_rad)
             cands = cands.extended(more)
             passing = _dry_run(cands, first, free, T_base_world, robot, steps, config, wanted, confirm)
-        if rounds:
+        if rounds > shown:
             _show(trace, cands, checker, cut_checker)
             result.ik_solutions = len(cands.q_rad)
             result.valid_configs = int(np.isfinite(cands.cost).sum())

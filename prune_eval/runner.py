@@ -31,7 +31,7 @@ from typing import Callable
 import numpy as np
 
 from prune_eval.errors import PruneEvalError
-from prune_eval.ik.flow import native_bfloat16
+from prune_eval.ik.flow import Precision
 from prune_eval.methods import METHODS, MethodConfig, TrialTrace, method_config
 
 RECORD_CHOICES = ("failures", "all", "none")
@@ -263,7 +263,7 @@ def run(config: RunConfig, *, run_dir: Path | None = None, progress=None) -> Pat
             "dataset_version": dataset_version(config.dataset), "seed": config.seed, "versions": _versions(),
             "git_sha": _git_sha(), "started": datetime.now().isoformat(timespec="seconds"),
             # the flow's draws for a seed depend on it (Precision.AUTO, docs/ik.md)
-            "ik_flow_precision": "bfloat16" if native_bfloat16() else "float32",
+            "ik_flow_precision": Precision.AUTO.resolved().value,
         })
     run_dir = Path(run_dir)
     (run_dir / "traces").mkdir(exist_ok=True)

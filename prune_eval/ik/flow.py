@@ -68,6 +68,12 @@ class Precision(enum.Enum):
     FLOAT32 = "float32"
     BFLOAT16 = "bfloat16"
 
+    def resolved(self) -> Precision:
+        """The arithmetic this precision means on this CPU (``AUTO`` decided)."""
+        if self is Precision.AUTO:
+            return Precision.BFLOAT16 if native_bfloat16() else Precision.FLOAT32
+        return self
+
 
 @functools.cache
 def native_bfloat16() -> bool:
@@ -175,9 +181,7 @@ class IKFlow:
         """The MLPs to sample with: None for the float32 model itself, else bfloat16 copies."""
         import torch
 
-        if precision is Precision.AUTO:
-            precision = Precision.BFLOAT16 if native_bfloat16() else Precision.FLOAT32
-        if precision is Precision.FLOAT32:
+        if precision.resolved() is Precision.FLOAT32:
             return None
         if self._bf16_nets is None:
             self._bf16_nets = [copy.deepcopy(b.net).to(torch.bfloat16) for b in self.model.blocks]
