@@ -5,7 +5,7 @@
 PYTHON ?= python3
 VENV ?= .venv
 TORCH ?= torch==2.13.0
-SYSTEM_PACKAGES = libusb-1.0-0 libgl1 libgomp1
+SYSTEM_PACKAGES = libusb-1.0-0 libgl1 libgomp1 g++
 BIN = $(VENV)/bin
 
 .PHONY: install system-deps test demo bench ci-report clean
@@ -14,13 +14,13 @@ system-deps:
 	@if dpkg -s $(SYSTEM_PACKAGES) >/dev/null 2>&1; then \
 		true; \
 	elif [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then \
-		echo "installing $(SYSTEM_PACKAGES) for open3d"; \
+		echo "installing $(SYSTEM_PACKAGES) (open3d's libraries, a C++ compiler for the checker)"; \
 		apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $(SYSTEM_PACKAGES) >/dev/null; \
 	else \
-		echo "open3d needs system libraries; run: sudo apt-get install -y $(SYSTEM_PACKAGES)" >&2; \
+		echo "open3d needs system libraries and the checker a C++ compiler; run: sudo apt-get install -y $(SYSTEM_PACKAGES)" >&2; \
 	fi
 
-$(BIN)/.installed: pyproject.toml
+$(BIN)/.installed: pyproject.toml setup.py prune_eval/_fastcheck.cpp
 	@$(MAKE) --no-print-directory system-deps
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install -q --upgrade pip

@@ -4,14 +4,15 @@ Takes the robot's spheres (``spheres``), a world of tapered capsules (one per sk
 model cylinder, plus leftover points as small spheres), the ground height and the stand under the
 base, and the base pose; gives a validity mask for a batch of configurations and for motions
 between configurations, checked at a fixed resolution in a raked (bisection) order so that a
-collision in the middle of a motion is found after few states. All kernels are compiled with
-numba and run without Python per configuration, so the planners call them from their own
-compiled loops (``checker.kernel``).
+collision in the middle of a motion is found after few states.
 
-The broad phase: one bounding sphere per link against a grid over the tree that stores, per cell,
-a lower bound of the distance from the cell centre to the nearest capsule and the capsules close
-enough to matter; the narrow phase: the exact distance from a sphere centre to a round cone
-(the convex hull of a capsule's two end spheres).
+The checks run in compiled C++ (``_fastcheck.cpp``, built at install), eight configurations at a
+time in SIMD lanes as VAMP does; the planners call it through ``LIB`` with ``checker.ctx``. This
+module builds what it reads (``checker.kernel``): the robot's spheres in three levels (a
+bounding sphere per link, clusters of a few spheres, the spheres) and a grid over the tree that
+stores, per cell, a lower bound of the distance from the cell centre to the nearest capsule and
+the capsules close enough to matter. The narrow phase is the exact distance from a sphere centre
+to a round cone (the convex hull of a capsule's two end spheres).
 
 Usage::
 
@@ -23,7 +24,10 @@ Usage::
 
 from __future__ import annotations
 
+import ctypes
+import importlib.machinery
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 from numba import njit
@@ -230,22 +234,6 @@ def build_grid(caps, lo, cell_m, dims, reach_m, dist_cap_m):
 
 
 @njit(cache=True, fastmath=True, _nrt=False)
-def _tree_lower_bound(x, y, z, tree_box, grid_lo, inv_cell, dims, cell_dist_q, half_diag):
-    """A lower bound of the distance from a point to every capsule.
-
-    Outside the capsules' bounding box the distance to the box is one, with no memory access;
-    inside it, the grid cell's quantized distance (``DIST_QUANTUM_M`` steps, rounded down).
-    """
-    d_box = _box_distance(x, y, z, tree_box)
-    if d_box > 0.0:
-        return d_box
-    ix = int((x - grid_lo[0]) * inv_cell)
-    iy = int((y - grid_lo[1]) * inv_cell)
-    iz = int((z - grid_lo[2]) * inv_cell)
-    return cell_dist_q[(ix * dims[1] + iy) * dims[2] + iz] * DIST_QUANTUM_M - half_diag
-
-
-@njit(cache=True, fastmath=True, _nrt=False)
 def _sphere_hits_tree(x, y, z, r, caps, tree_box, grid_lo, inv_cell, dims, cell_dist_q, cell_start, cell_items,
                       half_diag):
     if _box_distance(x, y, z, tree_box) >= r:
@@ -279,162 +267,13 @@ def _to_world(frames, f, points, k):
             frames[f, 2, 0] * x + frames[f, 2, 1] * y + frames[f, 2, 2] * z + frames[f, 2, 3])
 
 
-@njit(cache=True, fastmath=True, inline="always")
-def _apart(P, i, Q, j, r):
-    """Whether row i of P and row j of Q are at least r apart."""
-    dx = P[i, 0] - Q[j, 0]
-    dy = P[i, 1] - Q[j, 1]
-    dz = P[i, 2] - Q[j, 2]
-    return dx * dx + dy * dy + dz * dz >= r * r
-
-
-@njit(cache=True, fastmath=True, _nrt=False)
-def _place_spheres(frames, f, sph_c, s0, s1, world_c):
-    """World centres of spheres s0:s1 of frame f (indexing ``frames`` directly: no array views)."""
-    for s in range(s0, s1):
-        world_c[s, 0], world_c[s, 1], world_c[s, 2] = _to_world(frames, f, sph_c, s)
-
-
-# Compiled without numba's reference counting (``_nrt=False``; nothing here allocates): unpacking
-# the kernel's 32 arrays otherwise costs an increment and a decrement of each on every call, 0.45 of
-# 2.7 us per configuration (docs/robot.md). The helpers it calls per sphere are compiled the same way.
-@njit(cache=True, fastmath=True, _nrt=False)
-def config_valid(q, K):
-    """True when configuration q is inside the joint limits and touches nothing.
-
-    Frames are placed from the base outwards and each link is tested against the world as soon as
-    it is placed, so a collision near the base ends the test early; a link's spheres are placed
-    only when its bounding sphere is near something.
-    """
-    (q_lo, q_hi, base34, step_origin, step_joint, sph_c, sph_r, frame_start, bs_c, bs_r, self_pairs,
-     cl_c, cl_r, cl_start, frame_cl_start,
-     caps, tree_box, grid_lo, inv_cell, dims, cell_dist_q, cell_start, cell_items, half_diag,
-     ground_z, stand, frames, world_c, bs_w, placed, cl_w, cl_placed) = K
-    for j in range(q.shape[0]):
-        if q[j] < q_lo[j] or q[j] > q_hi[j]:
-            return False
-    frames_into(q, base34, step_origin, step_joint, frames)
-    nf = frame_start.shape[0] - 1
-    for c in range(cl_placed.shape[0]):
-        cl_placed[c] = False
-    has_stand = stand[5] > stand[2]
-    has_tree = caps.shape[0] > 0
-    for f in range(nf):
-        if frame_start[f + 1] == frame_start[f]:
-            continue
-        bx, by, bz = _to_world(frames, f, bs_c, f)
-        bs_w[f, 0], bs_w[f, 1], bs_w[f, 2] = bx, by, bz
-        br = bs_r[f]
-        near_ground = f >= FIRST_FRAME_VS_GROUND and bz - br < ground_z
-        near_stand = f >= FIRST_FRAME_VS_STAND and has_stand and _box_distance(bx, by, bz, stand) < br
-        near_tree = has_tree and _tree_lower_bound(bx, by, bz, tree_box, grid_lo, inv_cell, dims, cell_dist_q, half_diag) < br
-        if not (near_ground or near_stand or near_tree):
-            continue
-        # second level: clusters of a few spheres each, then the spheres of the clusters that are near
-        for c in range(frame_cl_start[f], frame_cl_start[f + 1]):
-            cx, cy, cz = _to_world(frames, f, cl_c, c)
-            cr = cl_r[c]
-            g = near_ground and cz - cr < ground_z
-            st = near_stand and _box_distance(cx, cy, cz, stand) < cr
-            tr = near_tree and _tree_lower_bound(cx, cy, cz, tree_box, grid_lo, inv_cell, dims, cell_dist_q, half_diag) < cr
-            if not (g or st or tr):
-                continue
-            _place_spheres(frames, f, sph_c, cl_start[c], cl_start[c + 1], world_c)
-            cl_placed[c] = True
-            for s in range(cl_start[c], cl_start[c + 1]):
-                x, y, z, r = world_c[s, 0], world_c[s, 1], world_c[s, 2], sph_r[s]
-                if g and z - r < ground_z:
-                    return False
-                if st and _box_distance(x, y, z, stand) < r:
-                    return False
-                if tr and _sphere_hits_tree(x, y, z, r, caps, tree_box, grid_lo, inv_cell, dims, cell_dist_q,
-                                            cell_start, cell_items, half_diag):
-                    return False
-    for f in range(nf):
-        placed[f] = False
-    for p in range(self_pairs.shape[0]):
-        a, b = self_pairs[p, 0], self_pairs[p, 1]
-        if _apart(bs_w, a, bs_w, b, bs_r[a] + bs_r[b]):
-            continue
-        # cluster centres of both links, then the spheres of only the clusters that come close
-        if not placed[a]:
-            _place_spheres(frames, a, cl_c, frame_cl_start[a], frame_cl_start[a + 1], cl_w)
-            placed[a] = True
-        if not placed[b]:
-            _place_spheres(frames, b, cl_c, frame_cl_start[b], frame_cl_start[b + 1], cl_w)
-            placed[b] = True
-        for ca in range(frame_cl_start[a], frame_cl_start[a + 1]):
-            if _apart(cl_w, ca, bs_w, b, cl_r[ca] + bs_r[b]):
-                continue
-            for cb in range(frame_cl_start[b], frame_cl_start[b + 1]):
-                if _apart(cl_w, ca, cl_w, cb, cl_r[ca] + cl_r[cb]):
-                    continue
-                if not cl_placed[ca]:
-                    _place_spheres(frames, a, sph_c, cl_start[ca], cl_start[ca + 1], world_c)
-                    cl_placed[ca] = True
-                if not cl_placed[cb]:
-                    _place_spheres(frames, b, sph_c, cl_start[cb], cl_start[cb + 1], world_c)
-                    cl_placed[cb] = True
-                for i in range(cl_start[ca], cl_start[ca + 1]):
-                    for j in range(cl_start[cb], cl_start[cb + 1]):
-                        if not _apart(world_c, i, world_c, j, sph_r[i] + sph_r[j]):
-                            return False
-    return True
-
-
-@njit(cache=True)
-def configs_valid(qs, K):
-    out = np.empty(qs.shape[0], np.bool_)
-    for n in range(qs.shape[0]):
-        out[n] = config_valid(qs[n], K)
-    return out
-
-
-@njit(cache=True, fastmath=True)
-def motion_valid(q0, q1, states_per_rad, K):
-    """True when every interpolated state from q0 (assumed valid) to q1 (included) is valid.
-
-    States are ``ceil(|q1 - q0| * states_per_rad)`` equal steps; they are visited in bisection
-    order (every state i = s * odd for the largest power of two s dividing i), coarse first.
-    """
-    d = 0.0
-    for j in range(q0.shape[0]):
-        d += (q1[j] - q0[j]) ** 2
-    n = max(int(np.ceil(np.sqrt(d) * states_per_rad)), 1)
-    if not config_valid(q1, K):
-        return False
-    q = np.empty(q0.shape[0])
-    stride = 1
-    while stride * 2 <= n:
-        stride *= 2
-    while stride >= 1:
-        i = stride
-        while i < n:
-            t = i / n
-            for j in range(q0.shape[0]):
-                q[j] = q0[j] + t * (q1[j] - q0[j])
-            if not config_valid(q, K):
-                return False
-            i += 2 * stride
-        stride //= 2
-    return True
-
-
-@njit(cache=True)
-def motions_valid(q0s, q1s, states_per_rad, K):
-    out = np.empty(q0s.shape[0], np.bool_)
-    for n in range(q0s.shape[0]):
-        out[n] = motion_valid(q0s[n], q1s[n], states_per_rad, K)
-    return out
-
-
 @njit(cache=True)
 def _tools_free(T_world_tool, s0, s1, K):
     """(P,) bool: the spheres s0:s1 (the pruner's) at each (3, 4) pose touch no tree capsule."""
     (q_lo, q_hi, base34, step_origin, step_joint, sph_c, sph_r, frame_start, bs_c, bs_r, self_pairs,
      cl_c, cl_r, cl_start, frame_cl_start,
      caps, tree_box, grid_lo, inv_cell, dims, cell_dist_q, cell_start, cell_items, half_diag,
-     ground_z, stand, frames, world_c, bs_w, placed, cl_w, cl_placed) = K
+     ground_z, stand) = K
     out = np.ones(T_world_tool.shape[0], np.bool_)
     for n in range(T_world_tool.shape[0]):
         for s in range(s0, s1):
@@ -444,6 +283,46 @@ def _tools_free(T_world_tool, s0, s1, K):
                 out[n] = False
                 break
     return out
+
+
+class _Ctx(ctypes.Structure):
+    """The kernel's arrays for the compiled checker (``_fastcheck.cpp``'s ``Ctx``, field by field)."""
+
+    _fields_ = ([(n, ctypes.c_int64) for n in ("dof", "n_steps", "n_frames", "n_pairs")]
+                + [(n, ctypes.c_void_p) for n in ("q_lo", "q_hi", "base34", "step_origin", "step_joint", "sph_c",
+                                                  "sph_r", "frame_start", "bs_c", "bs_r", "self_pairs", "cl_c", "cl_r",
+                                                  "cl_start", "frame_cl_start")]
+                + [("n_caps", ctypes.c_int64)]
+                + [(n, ctypes.c_void_p) for n in ("caps", "tree_box", "grid_lo")]
+                + [("inv_cell", ctypes.c_double)]
+                + [(n, ctypes.c_void_p) for n in ("dims", "cell_dist_q", "cell_start", "cell_items")]
+                + [(n, ctypes.c_double) for n in ("cell_m", "dist_quantum", "ground_z")]
+                + [("stand", ctypes.c_void_p)])
+
+
+def _load_library() -> ctypes.CDLL:
+    here = Path(__file__).resolve().parent
+    found = [here / f"_fastcheck{suffix}" for suffix in importlib.machinery.EXTENSION_SUFFIXES
+             if (here / f"_fastcheck{suffix}").exists()]
+    if not found:
+        raise PruneEvalError(f"{here}: the compiled collision checker (_fastcheck) is missing; reinstall with "
+                             "`pip install -e .`, which needs a C++ compiler (g++)")
+    lib = ctypes.CDLL(str(found[0]))
+    P, I, D = ctypes.c_void_p, ctypes.c_int64, ctypes.c_double
+    signatures = {"pe_ctx_size": ([], I), "pe_configs_valid": ([P, P, I, P], None),
+                  "pe_motions_valid": ([P, P, P, I, D, P], None), "pe_check_ends": ([P, P, P, I, D, I, P], I),
+                  "pe_seed": ([ctypes.c_uint64, P], None), "pe_rrtc_chunk": ([P, P, P, P, P, I, P, P, I, D, D, P], I),
+                  "pe_limits": ([I], I)}
+    for name, (args, res) in signatures.items():
+        fn = getattr(lib, name)
+        fn.argtypes, fn.restype = args, res
+    if lib.pe_ctx_size() != ctypes.sizeof(_Ctx):
+        raise PruneEvalError(f"{found[0]}: built from another version of _fastcheck.cpp; reinstall with `pip install -e .`")
+    return lib
+
+
+LIB = _load_library()
+"""The compiled checker and planner loop (``_fastcheck.cpp``), called through ctypes."""
 
 
 class CollisionChecker:
@@ -459,6 +338,8 @@ class CollisionChecker:
         The shipped models by default.
     states_per_rad : float
         Resolution of motion checks (VAMP's default of 32 states per radian).
+
+    ``ctx`` is the address of the compiled checker's view of ``kernel``, for ``LIB``'s functions.
     """
 
     def __init__(self, world: World, T_world_base: np.ndarray, *, robot: Robot | None = None,
@@ -473,7 +354,8 @@ class CollisionChecker:
         self.T_world_base = T_world_base
         self.states_per_rad = float(states_per_rad)
         self.stand_box_m = stand_box(T_world_base, world.ground_z_m)
-        self.kernel = self._pack(cell_m)
+        self.cell_m = float(cell_m)
+        self._set_kernel(self._pack(self.cell_m))
 
     def _pack(self, cell_m: float) -> tuple:
         sp = self.spheres
@@ -502,18 +384,45 @@ class CollisionChecker:
         cell_dist_q = np.floor(np.clip(cell_dist, 0.0, 255 * DIST_QUANTUM_M) / DIST_QUANTUM_M).astype(np.uint8)
         return (self.robot.q_lower_rad, self.robot.q_upper_rad, np.ascontiguousarray(self.T_world_base[:3]),
                 self.robot.step_origin, self.robot.step_joint, np.ascontiguousarray(sph_c), sph_r, frame_start,
-                bs_c, bs_r, np.ascontiguousarray(sp.self_pairs), cl_c, cl_r, cl_start, frame_cl_start, caps, tree_box, grid_lo, 1.0 / cell_m, dims,
-                cell_dist_q, cell_start.astype(np.int32), cell_items, float(half_diag), float(self.world.ground_z_m),
-                self.stand_box_m, np.zeros((n_frames, 3, 4)), np.zeros((len(sph_r), 3)),
-                np.zeros((n_frames, 3)), np.zeros(n_frames, np.bool_), np.zeros((len(cl_r), 3)),
-                np.zeros(len(cl_r), np.bool_))
+                bs_c, bs_r, np.ascontiguousarray(sp.self_pairs, dtype=np.int64), cl_c, cl_r, cl_start, frame_cl_start,
+                caps, tree_box, grid_lo, 1.0 / cell_m, dims, cell_dist_q, cell_start.astype(np.int32),
+                cell_items.astype(np.int32), float(half_diag), float(self.world.ground_z_m), self.stand_box_m)
+
+    def _set_kernel(self, kernel: tuple) -> None:
+        """Keep ``kernel`` (contiguous, in the compiled checker's types) and point a ``_Ctx`` at it."""
+        types = (np.float64, np.float64, np.float64, np.float64, np.int64, np.float64, np.float64, np.int64,
+                 np.float64, np.float64, np.int64, np.float64, np.float64, np.int64, np.int64, np.float64, np.float64,
+                 np.float64, None, np.int64, np.uint8, np.int32, np.int32, None, None, np.float64)
+        k = tuple(v if t is None else np.ascontiguousarray(v, dtype=t) for v, t in zip(kernel, types))
+        (q_lo, _, _, step_origin, _, sph_c, _, frame_start, _, _, self_pairs, cl_c, *_rest) = k
+        n_frames = len(frame_start) - 1
+        if (n_frames > LIB.pe_limits(0) or len(cl_c) > LIB.pe_limits(1) or len(sph_c) > LIB.pe_limits(2)
+                or len(q_lo) > LIB.pe_limits(3)):
+            raise PruneEvalError(f"the robot model is larger than the compiled checker holds ({n_frames} frames, "
+                                 f"{len(cl_c)} clusters, {len(sph_c)} spheres, {len(q_lo)} joints)")
+        ptr = [v.ctypes.data if isinstance(v, np.ndarray) else v for v in k]
+        self.kernel = k
+        self._ctx = _Ctx(len(q_lo), len(step_origin), n_frames, len(self_pairs), *ptr[:15], len(k[CAPS_SLOT]),
+                         *ptr[15:18], ptr[18], *ptr[19:23], self.cell_m, DIST_QUANTUM_M, ptr[24], ptr[25])
+        self.ctx = ctypes.addressof(self._ctx)
+
+    def __getstate__(self) -> dict:
+        state = self.__dict__.copy()
+        del state["_ctx"], state["ctx"]
+        return state
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        self._set_kernel(self.kernel)
 
     def valid(self, q_rad: np.ndarray) -> np.ndarray:
-        """(N,) bool: inside the joint limits and free of collision."""
+        """(N,) bool: inside the joint limits and free of collision (a NaN is outside the limits)."""
         q = np.ascontiguousarray(np.atleast_2d(np.asarray(q_rad, dtype=np.float64)))
         if q.ndim != 2 or q.shape[1] != self.robot.dof:
             raise PruneEvalError(f"configurations must be (N, {self.robot.dof}), got {np.shape(q_rad)}")
-        return configs_valid(q, self.kernel)
+        out = np.zeros(len(q), np.uint8)
+        LIB.pe_configs_valid(self.ctx, q.ctypes.data, len(q), out.ctypes.data)
+        return out.view(np.bool_)
 
     def ignoring(self, drop: np.ndarray) -> CollisionChecker:
         """The same checker, blind to the capsules where ``drop`` is True (no grid rebuild).
@@ -528,7 +437,7 @@ class CollisionChecker:
         caps[np.asarray(drop, bool), 6:] = -1e3
         k = list(self.kernel)
         k[CAPS_SLOT] = caps
-        other.kernel = tuple(k)
+        other._set_kernel(tuple(k))
         return other
 
     def tool_free(self, T_world_tcp: np.ndarray) -> np.ndarray:
@@ -546,16 +455,17 @@ class CollisionChecker:
 
     def valid_motion(self, q_from: np.ndarray, q_to: np.ndarray) -> bool:
         """Whether the straight joint-space motion is free at ``states_per_rad`` (q_from assumed valid)."""
-        return bool(motion_valid(np.asarray(q_from, np.float64), np.asarray(q_to, np.float64),
-                                 self.states_per_rad, self.kernel))
+        return bool(self.valid_motions(q_from, q_to)[0])
 
     def valid_motions(self, q_from: np.ndarray, q_to: np.ndarray) -> np.ndarray:
-        """(N,) bool for N motions."""
+        """(N,) bool for N motions (a motion with a NaN end is invalid)."""
         a = np.ascontiguousarray(np.atleast_2d(q_from), dtype=np.float64)
         b = np.ascontiguousarray(np.atleast_2d(q_to), dtype=np.float64)
-        if a.shape != b.shape:
-            raise PruneEvalError(f"motion ends differ in shape: {a.shape} and {b.shape}")
-        return motions_valid(a, b, self.states_per_rad, self.kernel)
+        if a.shape != b.shape or a.shape[1] != self.robot.dof:
+            raise PruneEvalError(f"motion ends must be alike, (N, {self.robot.dof}): got {a.shape} and {b.shape}")
+        out = np.zeros(len(a), np.uint8)
+        LIB.pe_motions_valid(self.ctx, a.ctypes.data, b.ctypes.data, len(a), self.states_per_rad, out.ctypes.data)
+        return out.view(np.bool_)
 
 
 def sphere_clusters(center: np.ndarray, frame: np.ndarray, n_frames: int, *, size: int = CLUSTER_SIZE):

@@ -20,7 +20,7 @@ import time
 
 import numpy as np
 
-from prune_eval.collision import CollisionChecker, config_valid
+from prune_eval.collision import LIB, CollisionChecker
 from prune_eval.plan.result import PlanResult, PlanStatus
 from prune_eval.plan.rrtc import RRTCConfig, validated_ends
 from prune_eval.plan.smooth import shortcut
@@ -40,7 +40,7 @@ def plan_ompl_rrtc(checker: CollisionChecker, q_start: np.ndarray, q_goals: np.n
     start, goals, goal_ids, done = validated_ends(checker, q_start, q_goals, t0, try_direct=direct_first)
     if done is not None:
         return done
-    K, res = checker.kernel, checker.states_per_rad
+    res = checker.states_per_rad
     ou.setLogLevel(ou.LogLevel.LOG_WARN)
     global _SEEDED
     if not _SEEDED:
@@ -55,12 +55,14 @@ def plan_ompl_rrtc(checker: CollisionChecker, q_start: np.ndarray, q_goals: np.n
         bounds.setHigh(j, float(checker.robot.q_upper_rad[j]))
     space.setBounds(bounds)
     setup = og.SimpleSetup(space)
-    buf = np.empty(dof)
+    buf, ok = np.empty(dof), np.zeros(1, np.uint8)
+    ctx, q_ptr, ok_ptr, check = checker.ctx, buf.ctypes.data, ok.ctypes.data, LIB.pe_configs_valid
 
     def valid(state) -> bool:
         for j in range(dof):
             buf[j] = state[j]
-        return bool(config_valid(buf, K))
+        check(ctx, q_ptr, 1, ok_ptr)
+        return bool(ok[0])
 
     setup.setStateValidityChecker(valid)
     si = setup.getSpaceInformation()

@@ -62,6 +62,48 @@ def test_every_obstacle_kind_is_seen(world_and_base):
     assert checker.valid(Q_READY_RAD)[0] == (not Scene(world, lifted).in_collision(Q_READY_RAD))
 
 
+def _brute_valid(checker, q):
+    """Every sphere against everything, no hierarchy: what the compiled checker must answer."""
+    from prune_eval.collision import FIRST_FRAME_VS_GROUND, FIRST_FRAME_VS_STAND
+    from prune_eval.spheres import load_spheres
+
+    sp, robot, world = load_spheres(), checker.robot, checker.world
+    box = checker.stand_box_m
+    has_stand = box[5] > box[2]
+    out = robot.within_limits(q)
+    frames = robot.fk(q, checker.T_world_base)
+    for n in np.flatnonzero(out):
+        c = sp.world(frames[n])
+        r = sp.radius_m
+        hit = (world.distances_m(c) < r).any()
+        hit |= ((c[:, 2] - r < world.ground_z_m) & (sp.frame >= FIRST_FRAME_VS_GROUND)).any()
+        if has_stand:
+            d_box = np.linalg.norm(np.maximum(np.maximum(box[:3] - c, c - box[3:]), 0.0), axis=1)
+            hit |= ((d_box < r) & (sp.frame >= FIRST_FRAME_VS_STAND)).any()
+        for a, b in sp.self_pairs:
+            ia, ib = np.flatnonzero(sp.frame == a), np.flatnonzero(sp.frame == b)
+            d = np.linalg.norm(c[ia, None] - c[None, ib], axis=2)
+            hit |= (d < r[ia, None] + r[None, ib]).any()
+        out[n] = not hit
+    return out
+
+
+@pytest.mark.parametrize("lift_m", [0.0, 0.4])
+def test_compiled_checker_answers_as_every_sphere_against_everything(world_and_base, lift_m):
+    world, T_world_base = world_and_base
+    T = T_world_base.copy()
+    T[2, 3] += lift_m
+    checker = CollisionChecker(world, T)
+    rng = np.random.default_rng(7)
+    q = np.vstack([checker.robot.sample(600, rng), Q_READY_RAD + rng.normal(0, 0.3, (300, 7))])
+    q[::50, 3] = np.nan
+    got, want = checker.valid(q), _brute_valid(checker, q)
+    assert want.sum() > 100 and (~want).sum() > 100
+    np.testing.assert_array_equal(got, want)
+    # the batches of eight give the same answers one configuration at a time
+    assert all(checker.valid(q[k])[0] == got[k] for k in range(0, len(q), 7))
+
+
 def test_motion_checks_every_state(world_and_base):
     world, T_world_base = world_and_base
     checker = CollisionChecker(world, T_world_base)

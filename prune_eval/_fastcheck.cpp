@@ -1,0 +1,487 @@
+// Collision checking of the Panda against a tree, eight configurations at a time, and the
+// RRT-Connect loop that calls it: the compiled core of prune_eval.collision and prune_eval.plan.rrtc.
+//
+// Same tests, in the same order, as the hierarchy the Python module documents (link bounding
+// spheres, clusters, spheres; a distance grid, then round-cone distances), but every step runs
+// across eight SIMD lanes, one configuration each, as VAMP does. A motion's states are checked
+// eight at a time in bisection order, so a collision in the middle is found in the first batch.
+// Called through ctypes (no Python API): the caller keeps every array of a Ctx alive.
+
+#include <cmath>
+#include <cstdint>
+#include <initializer_list>
+
+namespace {
+
+constexpr int NL = 8;
+constexpr int MAX_FRAMES = 16;
+constexpr int MAX_CLUSTERS = 96;
+constexpr int MAX_SPHERES = 384;
+constexpr int MAX_DOF = 8;
+constexpr int FIRST_FRAME_VS_GROUND = 1;
+constexpr int FIRST_FRAME_VS_STAND = 2;
+
+typedef double vd __attribute__((vector_size(8 * NL)));
+typedef int64_t vm __attribute__((vector_size(8 * NL)));
+typedef int64_t vi __attribute__((vector_size(8 * NL)));
+
+}  // namespace
+
+extern "C" {
+
+// Field order and types mirror prune_eval.collision._Ctx (ctypes); pe_ctx_size guards the match.
+struct Ctx {
+    int64_t dof, n_steps, n_frames, n_pairs;
+    const double *q_lo, *q_hi, *base34, *step_origin;
+    const int64_t *step_joint;
+    const double *sph_c, *sph_r;
+    const int64_t *frame_start;
+    const double *bs_c, *bs_r;
+    const int64_t *self_pairs;
+    const double *cl_c, *cl_r;
+    const int64_t *cl_start, *frame_cl_start;
+    int64_t n_caps;
+    const double *caps, *tree_box, *grid_lo;
+    double inv_cell;
+    const int64_t *dims;
+    const uint8_t *cell_dist_q;
+    const int32_t *cell_start, *cell_items;
+    double cell_m, dist_quantum, ground_z;
+    const double *stand;
+};
+
+int64_t pe_ctx_size() { return sizeof(Ctx); }
+int64_t pe_lanes() { return NL; }
+int64_t pe_limits(int64_t which) {
+    return which == 0 ? MAX_FRAMES : which == 1 ? MAX_CLUSTERS : which == 2 ? MAX_SPHERES : MAX_DOF;
+}
+
+}  // extern "C"
+
+namespace {
+
+inline vd splat(double x) { return vd{} + x; }
+inline bool any(vm m) {
+    int64_t r = 0;
+    for (int l = 0; l < NL; l++) r |= m[l];
+    return r != 0;
+}
+inline vd vmax(vd a, vd b) { return a > b ? a : b; }
+inline vd vsqrt(vd x) {
+    vd r;
+    for (int l = 0; l < NL; l++) r[l] = std::sqrt(x[l]);
+    return r;
+}
+
+// fdlibm's kernels on |r| <= pi/4 after a two-part reduction by pi/2: joint angles stay within
+// +-4 rad, so the reduction is exact to far below the 1e-12 the checks need.
+inline void vsincos(vd x, vd *s_out, vd *c_out) {
+    const double PIO2_1 = 1.57079632673412561417e+00, PIO2_1T = 6.07710050650619224932e-11;
+    vd kf;
+    for (int l = 0; l < NL; l++) kf[l] = std::nearbyint(x[l] * 0.63661977236758134308);
+    vd r = (x - kf * PIO2_1) - kf * PIO2_1T;
+    vd z = r * r;
+    vd s = r + z * r * (-1.66666666666666324348e-01 + z * (8.33333333332248946124e-03 + z * (-1.98412698298579493134e-04
+            + z * (2.75573137070700676789e-06 + z * (-2.50507602534068634195e-08 + z * 1.58969099521155010221e-10)))));
+    vd c = 1.0 - 0.5 * z + z * z * (4.16666666666666019037e-02 + z * (-1.38888888888741095749e-03
+            + z * (2.48015872894767294178e-05 + z * (-2.75573143513906633035e-07 + z * (2.08757232129817482790e-09
+            + z * -1.13596475577881948265e-11)))));
+    vi n = __builtin_convertvector(kf, vi);
+    vm swap = (n & 1) != 0;
+    vd sv = swap ? c : s, cv = swap ? s : c;
+    *s_out = (n & 2) != 0 ? -sv : sv;
+    *c_out = ((n + 1) & 2) != 0 ? -cv : cv;
+}
+
+struct Frame {
+    vd m[3][4];
+};
+
+struct Scratch {
+    Frame fr[MAX_FRAMES];
+    vd bs[MAX_FRAMES][3];
+    vd cl[MAX_CLUSTERS][3];
+    vd sp[MAX_SPHERES][3];
+    bool frame_cl_placed[MAX_FRAMES];
+    bool cl_sp_placed[MAX_CLUSTERS];
+};
+
+inline void to_world(const Frame &F, const double *p, vd out[3]) {
+    for (int i = 0; i < 3; i++) out[i] = F.m[i][0] * p[0] + F.m[i][1] * p[1] + F.m[i][2] * p[2] + F.m[i][3];
+}
+
+void forward_kinematics(const Ctx *c, const vd *q, Frame *fr) {
+    vd cs[MAX_DOF], sn[MAX_DOF];
+    for (int j = 0; j < c->dof; j++) vsincos(q[j], &sn[j], &cs[j]);
+    for (int i = 0; i < 3; i++)
+        for (int j = 0; j < 4; j++) fr[0].m[i][j] = splat(c->base34[i * 4 + j]);
+    for (int k = 0; k < c->n_steps; k++) {
+        const double *O = c->step_origin + 12 * k;
+        const Frame &A = fr[k];
+        Frame &B = fr[k + 1];
+        for (int i = 0; i < 3; i++) {
+            vd a0 = A.m[i][0], a1 = A.m[i][1], a2 = A.m[i][2];
+            for (int j = 0; j < 4; j++) B.m[i][j] = a0 * O[j] + a1 * O[4 + j] + a2 * O[8 + j];
+            B.m[i][3] += A.m[i][3];
+        }
+        int64_t jn = c->step_joint[k];
+        if (jn >= 0) {
+            vd co = cs[jn], si = sn[jn];
+            for (int i = 0; i < 3; i++) {
+                vd x = B.m[i][0], y = B.m[i][1];
+                B.m[i][0] = co * x + si * y;
+                B.m[i][1] = co * y - si * x;
+            }
+        }
+    }
+}
+
+inline vd box_distance2(const vd p[3], const double *b) {
+    vd d2 = splat(0.0);
+    for (int a = 0; a < 3; a++) {
+        vd d = vmax(vmax(b[a] - p[a], p[a] - b[3 + a]), splat(0.0));
+        d2 += d * d;
+    }
+    return d2;
+}
+
+// Lanes of `need` where the point p may lie within r of a capsule: within r of the capsules' box,
+// and the distance from p's grid cell centre to the capsules, less the distance from p to that
+// centre, below r (a lower bound: distances are 1-Lipschitz; cells are clamped to the grid, so
+// the bound holds anywhere). Writes each lane's cell into `cell`.
+inline vm may_touch_tree(const Ctx *c, const vd p[3], double r, vm need, vi *cell) {
+    need &= box_distance2(p, c->tree_box) < r * r;
+    if (!any(need)) return need;
+    vd dc2 = splat(0.0);
+    vi idx = vi{};
+    for (int a = 0; a < 3; a++) {
+        vi i = __builtin_convertvector((p[a] - c->grid_lo[a]) * c->inv_cell, vi);
+        i = i < 0 ? 0 : i;
+        i = i > c->dims[a] - 1 ? c->dims[a] - 1 : i;
+        vd d = p[a] - (c->grid_lo[a] + (__builtin_convertvector(i, vd) + 0.5) * c->cell_m);
+        dc2 += d * d;
+        idx = a == 0 ? i : idx * c->dims[a] + i;
+    }
+    vd g;
+    for (int l = 0; l < NL; l++) g[l] = c->cell_dist_q[idx[l]];
+    *cell = idx;
+    return need & (g * c->dist_quantum - vsqrt(dc2) < r);
+}
+
+inline vd box_distance(const vd p[3], const double *b) { return vsqrt(box_distance2(p, b)); }
+
+inline double capsule_distance(double px, double py, double pz, const double *k) {
+    double ax = k[0], ay = k[1], az = k[2];
+    double ex = k[3] - ax, ey = k[4] - ay, ez = k[5] - az;
+    double r0 = k[6], r1 = k[7];
+    double wx = px - ax, wy = py - ay, wz = pz - az;
+    double L2 = ex * ex + ey * ey + ez * ez;
+    double dr = r1 - r0;
+    if (L2 < 1e-18 || L2 <= dr * dr) {
+        double d0 = std::sqrt(wx * wx + wy * wy + wz * wz) - r0;
+        double vx = px - k[3], vy = py - k[4], vz = pz - k[5];
+        double d1 = std::sqrt(vx * vx + vy * vy + vz * vz) - r1;
+        return d0 < d1 ? d0 : d1;
+    }
+    double t0 = (wx * ex + wy * ey + wz * ez) / L2;
+    double hx = wx - t0 * ex, hy = wy - t0 * ey, hz = wz - t0 * ez;
+    double h = std::sqrt(hx * hx + hy * hy + hz * hz);
+    double L = std::sqrt(L2);
+    double t = t0 + dr * h / (L * std::sqrt(L2 - dr * dr));
+    t = t < 0.0 ? 0.0 : (t > 1.0 ? 1.0 : t);
+    double s = t - t0;
+    return std::sqrt(L2 * s * s + h * h) - (r0 + dr * t);
+}
+
+// Lanes of `need` where a sphere of radius r at p touches a capsule.
+inline vm sphere_hits_tree(const Ctx *c, const vd p[3], double r, vm need) {
+    vi cell;
+    need = may_touch_tree(c, p, r, need, &cell);
+    vm hit = vm{};
+    if (!any(need)) return hit;
+    for (int l = 0; l < NL; l++) {
+        if (!need[l]) continue;
+        const double x = p[0][l], y = p[1][l], z = p[2][l];
+        for (int32_t j = c->cell_start[cell[l]]; j < c->cell_start[cell[l] + 1]; j++)
+            if (capsule_distance(x, y, z, c->caps + 8 * (int64_t)c->cell_items[j]) < r) {
+                hit[l] = -1;
+                break;
+            }
+    }
+    return hit;
+}
+
+inline vm overlap(const vd a[3], const vd b[3], double r) {
+    vd dx = a[0] - b[0], dy = a[1] - b[1], dz = a[2] - b[2];
+    return dx * dx + dy * dy + dz * dz < r * r;
+}
+
+void place_spheres(const Frame &F, const double *centres, int64_t s0, int64_t s1, vd (*out)[3]) {
+    for (int64_t s = s0; s < s1; s++) to_world(F, centres + 3 * s, out[s]);
+}
+
+// The lanes (of `live`) where configuration q collides or leaves the joint limits. With
+// `stop_at_any`, returns as soon as one lane is found invalid (a motion check needs no more).
+vm check(const Ctx *c, const vd *q, vm live, bool stop_at_any, Scratch &S) {
+    vm bad = vm{};
+    // written so that NaN is outside
+    for (int j = 0; j < c->dof; j++) bad |= ~((q[j] >= c->q_lo[j]) & (q[j] <= c->q_hi[j]));
+    bad &= live;
+    if (stop_at_any && any(bad)) return bad;
+    forward_kinematics(c, q, S.fr);
+    const int64_t nf = c->n_frames;
+    const bool has_stand = c->stand[5] > c->stand[2];
+    const bool has_tree = c->n_caps > 0;
+    for (int64_t f = 0; f < nf; f++) S.frame_cl_placed[f] = false;
+    for (int64_t k = c->frame_cl_start[0]; k < c->frame_cl_start[nf]; k++) S.cl_sp_placed[k] = false;
+    const vm none = vm{};
+    for (int64_t f = 0; f < nf; f++) {
+        if (c->frame_start[f + 1] == c->frame_start[f]) continue;
+        vm open = live & ~bad;
+        if (!any(open)) return bad;
+        vd *b = S.bs[f];
+        to_world(S.fr[f], c->bs_c + 3 * f, b);
+        const double br = c->bs_r[f];
+        vm near_ground = f >= FIRST_FRAME_VS_GROUND ? (b[2] - br < c->ground_z) & open : none;
+        vm near_stand = f >= FIRST_FRAME_VS_STAND && has_stand ? (box_distance(b, c->stand) < br) & open : none;
+        vi cell;
+        vm near_tree = has_tree ? may_touch_tree(c, b, br, open, &cell) : none;
+        if (!any(near_ground | near_stand | near_tree)) continue;
+        for (int64_t k = c->frame_cl_start[f]; k < c->frame_cl_start[f + 1]; k++) {
+            vd ctr[3];
+            to_world(S.fr[f], c->cl_c + 3 * k, ctr);
+            const double cr = c->cl_r[k];
+            vm g = any(near_ground) ? near_ground & (ctr[2] - cr < c->ground_z) : none;
+            vm st = any(near_stand) ? near_stand & (box_distance(ctr, c->stand) < cr) : none;
+            vm tr = any(near_tree) ? may_touch_tree(c, ctr, cr, near_tree, &cell) : none;
+            if (!any(g | st | tr)) continue;
+            place_spheres(S.fr[f], c->sph_c, c->cl_start[k], c->cl_start[k + 1], S.sp);
+            S.cl_sp_placed[k] = true;
+            for (int64_t s = c->cl_start[k]; s < c->cl_start[k + 1]; s++) {
+                const vd *p = S.sp[s];
+                const double r = c->sph_r[s];
+                if (any(g)) bad |= g & (p[2] - r < c->ground_z);
+                if (any(st)) bad |= st & (box_distance(p, c->stand) < r);
+                if (any(tr)) bad |= sphere_hits_tree(c, p, r, tr & ~bad);
+            }
+            if (stop_at_any && any(bad)) return bad;
+        }
+    }
+    for (int64_t p = 0; p < c->n_pairs; p++) {
+        const int64_t a = c->self_pairs[2 * p], b = c->self_pairs[2 * p + 1];
+        vm open = live & ~bad;
+        vm near = overlap(S.bs[a], S.bs[b], c->bs_r[a] + c->bs_r[b]) & open;
+        if (!any(near)) continue;
+        for (int64_t fa : {a, b})
+            if (!S.frame_cl_placed[fa]) {
+                place_spheres(S.fr[fa], c->cl_c, c->frame_cl_start[fa], c->frame_cl_start[fa + 1], S.cl);
+                S.frame_cl_placed[fa] = true;
+            }
+        for (int64_t ka = c->frame_cl_start[a]; ka < c->frame_cl_start[a + 1]; ka++) {
+            vm near_a = near & overlap(S.cl[ka], S.bs[b], c->cl_r[ka] + c->bs_r[b]);
+            if (!any(near_a)) continue;
+            for (int64_t kb = c->frame_cl_start[b]; kb < c->frame_cl_start[b + 1]; kb++) {
+                vm near_ab = near_a & overlap(S.cl[ka], S.cl[kb], c->cl_r[ka] + c->cl_r[kb]);
+                if (!any(near_ab)) continue;
+                if (!S.cl_sp_placed[ka]) {
+                    place_spheres(S.fr[a], c->sph_c, c->cl_start[ka], c->cl_start[ka + 1], S.sp);
+                    S.cl_sp_placed[ka] = true;
+                }
+                if (!S.cl_sp_placed[kb]) {
+                    place_spheres(S.fr[b], c->sph_c, c->cl_start[kb], c->cl_start[kb + 1], S.sp);
+                    S.cl_sp_placed[kb] = true;
+                }
+                for (int64_t i = c->cl_start[ka]; i < c->cl_start[ka + 1]; i++)
+                    for (int64_t j = c->cl_start[kb]; j < c->cl_start[kb + 1]; j++)
+                        bad |= near_ab & overlap(S.sp[i], S.sp[j], c->sph_r[i] + c->sph_r[j]);
+                if (stop_at_any && any(bad)) return bad;
+            }
+        }
+    }
+    return bad;
+}
+
+inline vm lanes_below(int n) {
+    vm m;
+    for (int l = 0; l < NL; l++) m[l] = l < n ? -1 : 0;
+    return m;
+}
+
+// Validity of n configurations (rows of qs) into out, eight at a time.
+void configs_valid(const Ctx *c, const double *qs, int64_t n, uint8_t *out, Scratch &S) {
+    const int64_t dof = c->dof;
+    for (int64_t b0 = 0; b0 < n; b0 += NL) {
+        int m = n - b0 < NL ? (int)(n - b0) : NL;
+        vd q[MAX_DOF];
+        for (int j = 0; j < dof; j++)
+            for (int l = 0; l < NL; l++) q[j][l] = qs[(b0 + (l < m ? l : 0)) * dof + j];
+        vm bad = check(c, q, lanes_below(m), false, S);
+        for (int l = 0; l < m; l++) out[b0 + l] = bad[l] == 0;
+    }
+}
+
+// Whether every state of the straight motion q0 -> q1 is valid (q0 assumed valid): the states
+// i / n of the way for i = 1..n, n = ceil(|q1 - q0| states_per_rad), q1 first, then in bisection
+// order (every state i = s * odd for the largest power of two s dividing i), coarse first.
+bool motion_valid(const Ctx *c, const double *q0, const double *q1, double states_per_rad, Scratch &S) {
+    const int64_t dof = c->dof;
+    double d2 = 0.0;
+    for (int j = 0; j < dof; j++) d2 += (q1[j] - q0[j]) * (q1[j] - q0[j]);
+    if (!std::isfinite(d2)) return false;
+    int64_t n = (int64_t)std::ceil(std::sqrt(d2) * states_per_rad);
+    if (n < 1) n = 1;
+    int64_t idx[NL];
+    int cnt = 0;
+    idx[cnt++] = n;
+    const vm all = lanes_below(NL);
+    auto flush = [&]() {
+        vd q[MAX_DOF];
+        for (int l = 0; l < NL; l++) {
+            int64_t i = idx[l < cnt ? l : 0];
+            double t = (double)i / (double)n;
+            for (int j = 0; j < dof; j++) q[j][l] = i == n ? q1[j] : q0[j] + t * (q1[j] - q0[j]);
+        }
+        cnt = 0;
+        return !any(check(c, q, all, true, S));
+    };
+    int64_t stride = 1;
+    while (stride * 2 <= n) stride *= 2;
+    for (; stride >= 1; stride /= 2)
+        for (int64_t i = stride; i < n; i += 2 * stride) {
+            idx[cnt++] = i;
+            if (cnt == NL && !flush()) return false;
+        }
+    return cnt == 0 || flush();
+}
+
+// xoshiro256+ (Blackman and Vigna), seeded by splitmix64: the planner's own generator, so that
+// a seed gives the same tree wherever it runs.
+inline uint64_t rotl(uint64_t x, int k) { return (x << k) | (x >> (64 - k)); }
+inline double next_uniform(uint64_t *s) {
+    uint64_t result = s[0] + s[3];
+    uint64_t t = s[1] << 17;
+    s[2] ^= s[0];
+    s[3] ^= s[1];
+    s[1] ^= s[2];
+    s[0] ^= s[3];
+    s[2] ^= t;
+    s[3] = rotl(s[3], 45);
+    return (double)(result >> 11) * 0x1.0p-53;
+}
+
+int64_t nearest(const double *nodes, int64_t n, const double *q, int64_t dof) {
+    int64_t best = 0;
+    double best_d = 1e300;
+    for (int64_t i = 0; i < n; i++) {
+        double d = 0.0;
+        for (int64_t j = 0; j < dof; j++) {
+            double t = nodes[i * dof + j] - q[j];
+            d += t * t;
+        }
+        if (d < best_d) best = i, best_d = d;
+    }
+    return best;
+}
+
+bool steer(const double *from, const double *to, double range, double *out, int64_t dof) {
+    double d = 0.0;
+    for (int64_t j = 0; j < dof; j++) d += (to[j] - from[j]) * (to[j] - from[j]);
+    d = std::sqrt(d);
+    if (d <= range) {
+        for (int64_t j = 0; j < dof; j++) out[j] = to[j];
+        return true;
+    }
+    double s = range / d;
+    for (int64_t j = 0; j < dof; j++) out[j] = from[j] + s * (to[j] - from[j]);
+    return false;
+}
+
+}  // namespace
+
+extern "C" {
+
+void pe_configs_valid(const Ctx *c, const double *qs, int64_t n, uint8_t *out) {
+    Scratch S;
+    configs_valid(c, qs, n, out, S);
+}
+
+void pe_motions_valid(const Ctx *c, const double *q0s, const double *q1s, int64_t n, double states_per_rad,
+                      uint8_t *out) {
+    Scratch S;
+    for (int64_t k = 0; k < n; k++) out[k] = motion_valid(c, q0s + k * c->dof, q1s + k * c->dof, states_per_rad, S);
+}
+
+// The ends of a query in one call: each goal's validity into goal_ok; returns -3 (invalid start),
+// -2 (no valid goal), the first valid goal the straight motion reaches (with try_direct), or -1.
+int64_t pe_check_ends(const Ctx *c, const double *start, const double *goals, int64_t n_goals,
+                      double states_per_rad, int64_t try_direct, uint8_t *goal_ok) {
+    Scratch S;
+    uint8_t start_ok;
+    configs_valid(c, start, 1, &start_ok, S);
+    if (!start_ok) return -3;
+    configs_valid(c, goals, n_goals, goal_ok, S);
+    bool any_ok = false;
+    for (int64_t g = 0; g < n_goals; g++) any_ok = any_ok || goal_ok[g];
+    if (!any_ok) return -2;
+    if (try_direct)
+        for (int64_t g = 0; g < n_goals; g++)
+            if (goal_ok[g] && motion_valid(c, start, goals + g * c->dof, states_per_rad, S)) return g;
+    return -1;
+}
+
+void pe_seed(uint64_t seed, uint64_t *rng) {
+    for (int k = 0; k < 4; k++) {
+        uint64_t z = (seed += 0x9e3779b97f4a7c15ULL);
+        z = (z ^ (z >> 30)) * 0xbf58476d1ce4e5b9ULL;
+        z = (z ^ (z >> 27)) * 0x94d049bb133111ebULL;
+        rng[k] = z ^ (z >> 31);
+    }
+}
+
+// Up to `iterations` RRT-Connect iterations on the start tree (s) and the goal tree (g), as
+// prune_eval.plan.rrtc documents: counts = [n_s, n_g, iterations so far]; state = [which tree
+// extends next (0: start), connection node in the start tree, in the goal tree]. Returns 0
+// (running), 1 (solved) or 2 (a tree's storage of `cap` nodes is full).
+int64_t pe_rrtc_chunk(const Ctx *c, double *nodes_s, int64_t *parent_s, double *nodes_g, int64_t *parent_g,
+                      int64_t cap, int64_t *counts, int64_t *state, int64_t iterations, double range_rad,
+                      double states_per_rad, uint64_t *rng) {
+    Scratch S;
+    const int64_t dof = c->dof;
+    double q_rand[MAX_DOF], q_new[MAX_DOF];
+    for (int64_t it = 0; it < iterations; it++) {
+        if (counts[0] >= cap - 1 || counts[1] >= cap - 1) return 2;
+        counts[2] += 1;
+        for (int64_t j = 0; j < dof; j++) q_rand[j] = c->q_lo[j] + next_uniform(rng) * (c->q_hi[j] - c->q_lo[j]);
+        const bool from_start = state[0] == 0;
+        const int na = from_start ? 0 : 1, nb = 1 - na;
+        double *nodes_a = from_start ? nodes_s : nodes_g, *nodes_b = from_start ? nodes_g : nodes_s;
+        int64_t *parent_a = from_start ? parent_s : parent_g, *parent_b = from_start ? parent_g : parent_s;
+        state[0] = 1 - state[0];
+        int64_t i = nearest(nodes_a, counts[na], q_rand, dof);
+        steer(nodes_a + i * dof, q_rand, range_rad, q_new, dof);
+        if (!motion_valid(c, nodes_a + i * dof, q_new, states_per_rad, S)) continue;
+        const int64_t ia = counts[na];
+        for (int64_t j = 0; j < dof; j++) nodes_a[ia * dof + j] = q_new[j];
+        parent_a[ia] = i;
+        counts[na] += 1;
+        // connect: grow the other tree towards the new node until it arrives or is blocked
+        int64_t jn = nearest(nodes_b, counts[nb], q_new, dof);
+        while (true) {
+            if (counts[nb] >= cap - 1) return 2;
+            const int64_t jb = counts[nb];
+            bool reached = steer(nodes_b + jn * dof, q_new, range_rad, nodes_b + jb * dof, dof);
+            if (!motion_valid(c, nodes_b + jn * dof, nodes_b + jb * dof, states_per_rad, S)) break;
+            parent_b[jb] = jn;
+            counts[nb] += 1;
+            jn = jb;
+            if (reached) {
+                state[1] = from_start ? ia : jb;
+                state[2] = from_start ? jb : ia;
+                return 1;
+            }
+        }
+    }
+    return 0;
+}
+
+}  // extern "C"
