@@ -8,8 +8,12 @@ base (r_a = 0.12 m) and a collision-free TRAC-IK solution of it as the goal; the
 ready pose. Both planners get the same goal, checker (32 states per radian) and range, and a
 30 s limit (5 s with ``--quick``). OMPL runs twice: as shipped (the paper's baseline, and the
 ``speedup_median``), and with our straight-motion check first (``*_direct_first``), so that only
-the search differs. PBS: every solved plan of ours is time-parameterized at half
-speed and executed in PyBullet, then servoed to the cut pose (r_c = 0.01 m).
+the search differs. Times: each problem that every planner solved is planned ``--repeats``
+times, interleaved, and each planner's time is that problem's median. The first round alone
+(cold caches: the checker's grid was just built and TRAC-IK ran in between; ours always first)
+is reported too, as ``median_ms_*_first_round``; solve rates count the first round's single try.
+PBS: every solved plan of ours is time-parameterized at half speed and executed in PyBullet, then
+servoed to the cut pose (r_c = 0.01 m).
 
 Usage::
 
@@ -77,6 +81,8 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--per-base", type=int, default=None)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--repeats", type=int, default=5,
+                    help="rounds per problem that every planner solved; times are each problem's median")
     args = ap.parse_args()
 
     from prune_eval.collision import CollisionChecker, World
@@ -132,6 +138,18 @@ def main() -> None:
                 vec = plan_rrtc(checker, Q_READY_RAD, goal[None], config=cfg)
                 omp = plan_ompl_rrtc(checker, Q_READY_RAD, goal[None], config=cfg)
                 omd = plan_ompl_rrtc(checker, Q_READY_RAD, goal[None], config=cfg, direct_first=True)
+                first = {"vec_s_first": vec.planning_time_s, "ompl_s_first": omp.planning_time_s}
+                times = {"vec_s": [vec.planning_time_s], "ompl_s": [omp.planning_time_s],
+                         "ompl_direct_s": [omd.planning_time_s]}
+                if vec.solved and omp.solved and omd.solved:
+                    # the first round runs on cold caches (the checker's grid was just built, TRAC-IK ran in
+                    # between) and in a fixed order; further rounds, interleaved, time each planner warm
+                    for _ in range(args.repeats - 1):
+                        times["vec_s"].append(plan_rrtc(checker, Q_READY_RAD, goal[None], config=cfg).planning_time_s)
+                        times["ompl_s"].append(plan_ompl_rrtc(checker, Q_READY_RAD, goal[None],
+                                                              config=cfg).planning_time_s)
+                        times["ompl_direct_s"].append(plan_ompl_rrtc(checker, Q_READY_RAD, goal[None], config=cfg,
+                                                                     direct_first=True).planning_time_s)
                 pbs_status, converge = None, float("nan")
                 if vec.solved:
                     traj = time_parameterize(vec.path_rad, robot.qd_max_rad_s, QDD_MAX_RAD_S2, dt_s=0.01,
@@ -141,14 +159,15 @@ def main() -> None:
                         ex = execute(scene, traj, T_c, t_c, target_capsules=target)
                     pbs_status, converge = ex.status.value, ex.converge_time_s
                 rows.append({"tree": name, "base": b, "cut": int(c), "direct": vec.iterations == 0, "vec_solved": vec.solved,
-                             "vec_s": vec.planning_time_s, "vec_iter": vec.iterations, "ompl_solved": omp.solved,
-                             "ompl_s": omp.planning_time_s, "ompl_vertices": omp.iterations,
-                             "ompl_direct_solved": omd.solved, "ompl_direct_s": omd.planning_time_s, "pbs": pbs_status,
-                             "pbs_converge_s": converge})
+                             "vec_iter": vec.iterations, "ompl_solved": omp.solved, "ompl_vertices": omp.iterations,
+                             "ompl_direct_solved": omd.solved, "pbs": pbs_status, "pbs_converge_s": converge,
+                             **first, **{k: statistics.median(v) for k, v in times.items()}})
             console.print(f"{name} base {b}: {made} problems")
 
     def rate(key, limit):
-        return float(np.mean([r[key + "_solved"] and r[key + "_s"] <= limit for r in rows])) if rows else float("nan")
+        # one try per problem: the first round's
+        first = "_s_first" if key + "_s_first" in rows[0] else "_s"
+        return float(np.mean([r[key + "_solved"] and r[key + first] <= limit for r in rows])) if rows else float("nan")
 
     vec_t = [r["vec_s"] for r in rows if r["vec_solved"]]
     omp_t = [r["ompl_s"] for r in rows if r["ompl_solved"]]
@@ -163,23 +182,31 @@ def main() -> None:
         "solve_rate_ompl": round(rate("ompl", timeout), 3),
         "solve_rate_vec_1s": round(rate("vec", 1.0), 3),
         "solve_rate_ompl_1s": round(rate("ompl", 1.0), 3),
-        "median_ms_vec": round(statistics.median(vec_t) * 1e3, 2) if vec_t else None,
-        "median_ms_ompl": round(statistics.median(omp_t) * 1e3, 2) if omp_t else None,
-        "p95_ms_vec": round(float(np.percentile(vec_t, 95)) * 1e3, 2) if vec_t else None,
-        "p95_ms_ompl": round(float(np.percentile(omp_t, 95)) * 1e3, 2) if omp_t else None,
+        "median_ms_vec": round(statistics.median(vec_t) * 1e3, 3) if vec_t else None,
+        "median_ms_ompl": round(statistics.median(omp_t) * 1e3, 3) if omp_t else None,
+        "p95_ms_vec": round(float(np.percentile(vec_t, 95)) * 1e3, 3) if vec_t else None,
+        "p95_ms_ompl": round(float(np.percentile(omp_t, 95)) * 1e3, 3) if omp_t else None,
         "speedup_median": round(statistics.median(omp_t) / statistics.median(vec_t), 2) if vec_t and omp_t else None,
         "speedup_per_problem_median": round(statistics.median([o / v for v, o in both]), 2) if both else None,
         "solve_rate_ompl_direct_first": round(rate("ompl_direct", timeout), 3),
-        "median_ms_ompl_direct_first": round(statistics.median(omd_t) * 1e3, 2) if omd_t else None,
+        "median_ms_ompl_direct_first": round(statistics.median(omd_t) * 1e3, 3) if omd_t else None,
         "speedup_median_direct_first": round(statistics.median(omd_t) / statistics.median(vec_t), 2)
         if vec_t and omd_t else None,
+        "median_ms_vec_first_round": round(statistics.median(r["vec_s_first"] for r in rows if r["vec_solved"]) * 1e3, 3)
+        if vec_t else None,
+        "median_ms_ompl_first_round": round(statistics.median(r["ompl_s_first"] for r in rows if r["ompl_solved"]) * 1e3, 3)
+        if omp_t else None,
+        "speedup_median_first_round": round(statistics.median(r["ompl_s_first"] for r in rows if r["ompl_solved"])
+                                            / statistics.median(r["vec_s_first"] for r in rows if r["vec_solved"]), 2)
+        if vec_t and omp_t else None,
+        "repeats": args.repeats,
         "share_direct": round(float(np.mean([r["direct"] for r in rows])), 3) if rows else None,
-        "median_ms_vec_searched": round(statistics.median([r["vec_s"] for r in rows if r["vec_solved"] and not r["direct"]]) * 1e3, 2)
+        "median_ms_vec_searched": round(statistics.median([r["vec_s"] for r in rows if r["vec_solved"] and not r["direct"]]) * 1e3, 3)
         if any(r["vec_solved"] and not r["direct"] for r in rows) else None,
-        "median_ms_ompl_searched": round(statistics.median([r["ompl_s"] for r in rows if r["ompl_solved"] and not r["direct"]]) * 1e3, 2)
+        "median_ms_ompl_searched": round(statistics.median([r["ompl_s"] for r in rows if r["ompl_solved"] and not r["direct"]]) * 1e3, 3)
         if any(r["ompl_solved"] and not r["direct"] for r in rows) else None,
         "median_ms_ompl_direct_first_searched": round(statistics.median(
-            [r["ompl_direct_s"] for r in rows if r["ompl_direct_solved"] and not r["direct"]]) * 1e3, 2)
+            [r["ompl_direct_s"] for r in rows if r["ompl_direct_solved"] and not r["direct"]]) * 1e3, 3)
         if any(r["ompl_direct_solved"] and not r["direct"] for r in rows) else None,
         "median_iterations_vec": int(statistics.median([r["vec_iter"] for r in rows])) if rows else None,
         "median_tree_vertices_ompl": int(statistics.median([r["ompl_vertices"] for r in rows])) if rows else None,

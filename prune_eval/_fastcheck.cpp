@@ -10,6 +10,9 @@
 #include <cmath>
 #include <cstdint>
 #include <initializer_list>
+#ifdef __AVX512F__
+#include <immintrin.h>
+#endif
 
 namespace {
 
@@ -48,6 +51,7 @@ struct Ctx {
     const int32_t *cell_start, *cell_items;
     double cell_m, dist_quantum, ground_z;
     const double *stand;
+    double dims_m1[3];
 };
 
 int64_t pe_ctx_size() { return sizeof(Ctx); }
@@ -62,9 +66,13 @@ namespace {
 
 inline vd splat(double x) { return vd{} + x; }
 inline bool any(vm m) {
+#ifdef __AVX512F__
+    return _mm512_test_epi64_mask((__m512i)m, (__m512i)m) != 0;
+#else
     int64_t r = 0;
     for (int l = 0; l < NL; l++) r |= m[l];
     return r != 0;
+#endif
 }
 inline vd vmax(vd a, vd b) { return a > b ? a : b; }
 inline vd vsqrt(vd x) {
@@ -77,8 +85,9 @@ inline vd vsqrt(vd x) {
 // +-4 rad, so the reduction is exact to far below the 1e-12 the checks need.
 inline void vsincos(vd x, vd *s_out, vd *c_out) {
     const double PIO2_1 = 1.57079632673412561417e+00, PIO2_1T = 6.07710050650619224932e-11;
-    vd kf;
-    for (int l = 0; l < NL; l++) kf[l] = std::nearbyint(x[l] * 0.63661977236758134308);
+    // the nearest integer to x 2 / pi: adding and taking away 1.5 2^52 rounds in every lane
+    const double ROUND = 0x1.8p52;
+    vd kf = (x * 0.63661977236758134308 + ROUND) - ROUND;
     vd r = (x - kf * PIO2_1) - kf * PIO2_1T;
     vd z = r * r;
     vd s = r + z * r * (-1.66666666666666324348e-01 + z * (8.33333333332248946124e-03 + z * (-1.98412698298579493134e-04
@@ -152,23 +161,21 @@ inline vd box_distance2(const vd p[3], const double *b) {
 inline vm may_touch_tree(const Ctx *c, const vd p[3], double r, vm need, vi *cell) {
     need &= box_distance2(p, c->tree_box) < r * r;
     if (!any(need)) return need;
-    vd dc2 = splat(0.0);
-    vi idx = vi{};
+    vd dc2 = splat(0.0), flat = splat(0.0);
     for (int a = 0; a < 3; a++) {
-        vi i = __builtin_convertvector((p[a] - c->grid_lo[a]) * c->inv_cell, vi);
-        i = i < 0 ? 0 : i;
-        i = i > c->dims[a] - 1 ? c->dims[a] - 1 : i;
-        vd d = p[a] - (c->grid_lo[a] + (__builtin_convertvector(i, vd) + 0.5) * c->cell_m);
+        vd i = __builtin_convertvector(__builtin_convertvector((p[a] - c->grid_lo[a]) * c->inv_cell, vi), vd);
+        i = i < 0.0 ? 0.0 : i;
+        i = i > c->dims_m1[a] ? c->dims_m1[a] : i;
+        vd d = p[a] - (c->grid_lo[a] + (i + 0.5) * c->cell_m);
         dc2 += d * d;
-        idx = a == 0 ? i : idx * c->dims[a] + i;
+        flat = a == 0 ? i : flat * (c->dims_m1[a] + 1.0) + i;
     }
+    vi idx = __builtin_convertvector(flat, vi);
     vd g;
     for (int l = 0; l < NL; l++) g[l] = c->cell_dist_q[idx[l]];
     *cell = idx;
     return need & (g * c->dist_quantum - vsqrt(dc2) < r);
 }
-
-inline vd box_distance(const vd p[3], const double *b) { return vsqrt(box_distance2(p, b)); }
 
 inline double capsule_distance(double px, double py, double pz, const double *k) {
     double ax = k[0], ay = k[1], az = k[2];
@@ -243,7 +250,7 @@ vm check(const Ctx *c, const vd *q, vm live, bool stop_at_any, Scratch &S) {
         to_world(S.fr[f], c->bs_c + 3 * f, b);
         const double br = c->bs_r[f];
         vm near_ground = f >= FIRST_FRAME_VS_GROUND ? (b[2] - br < c->ground_z) & open : none;
-        vm near_stand = f >= FIRST_FRAME_VS_STAND && has_stand ? (box_distance(b, c->stand) < br) & open : none;
+        vm near_stand = f >= FIRST_FRAME_VS_STAND && has_stand ? (box_distance2(b, c->stand) < br * br) & open : none;
         vi cell;
         vm near_tree = has_tree ? may_touch_tree(c, b, br, open, &cell) : none;
         if (!any(near_ground | near_stand | near_tree)) continue;
@@ -252,7 +259,7 @@ vm check(const Ctx *c, const vd *q, vm live, bool stop_at_any, Scratch &S) {
             to_world(S.fr[f], c->cl_c + 3 * k, ctr);
             const double cr = c->cl_r[k];
             vm g = any(near_ground) ? near_ground & (ctr[2] - cr < c->ground_z) : none;
-            vm st = any(near_stand) ? near_stand & (box_distance(ctr, c->stand) < cr) : none;
+            vm st = any(near_stand) ? near_stand & (box_distance2(ctr, c->stand) < cr * cr) : none;
             vm tr = any(near_tree) ? may_touch_tree(c, ctr, cr, near_tree, &cell) : none;
             if (!any(g | st | tr)) continue;
             place_spheres(S.fr[f], c->sph_c, c->cl_start[k], c->cl_start[k + 1], S.sp);
@@ -261,7 +268,7 @@ vm check(const Ctx *c, const vd *q, vm live, bool stop_at_any, Scratch &S) {
                 const vd *p = S.sp[s];
                 const double r = c->sph_r[s];
                 if (any(g)) bad |= g & (p[2] - r < c->ground_z);
-                if (any(st)) bad |= st & (box_distance(p, c->stand) < r);
+                if (any(st)) bad |= st & (box_distance2(p, c->stand) < r * r);
                 if (any(tr)) bad |= sphere_hits_tree(c, p, r, tr & ~bad);
             }
             if (stop_at_any && any(bad)) return bad;

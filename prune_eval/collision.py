@@ -38,6 +38,8 @@ from prune_eval.spheres import SphereModel, load_spheres
 
 STATES_PER_RAD = 32.0
 CAPS_SLOT = 15  # position of the capsules in the kernel tuple
+ENDS_INVALID_START, ENDS_INVALID_GOAL, ENDS_NO_STRAIGHT_MOTION = -3, -2, -1
+"""``CollisionChecker.check_ends``'s answers other than the index of the goal a straight motion reaches."""
 GRID_CELL_M = 0.04
 CLUSTER_SIZE = 5
 DIST_QUANTUM_M = 0.002
@@ -297,7 +299,7 @@ class _Ctx(ctypes.Structure):
                 + [("inv_cell", ctypes.c_double)]
                 + [(n, ctypes.c_void_p) for n in ("dims", "cell_dist_q", "cell_start", "cell_items")]
                 + [(n, ctypes.c_double) for n in ("cell_m", "dist_quantum", "ground_z")]
-                + [("stand", ctypes.c_void_p)])
+                + [("stand", ctypes.c_void_p), ("dims_m1", ctypes.c_double * 3)])
 
 
 def _load_library() -> ctypes.CDLL:
@@ -402,13 +404,40 @@ class CollisionChecker:
                                  f"{len(cl_c)} clusters, {len(sph_c)} spheres, {len(q_lo)} joints)")
         ptr = [v.ctypes.data if isinstance(v, np.ndarray) else v for v in k]
         self.kernel = k
+        self._grow_ends(16)
         self._ctx = _Ctx(len(q_lo), len(step_origin), n_frames, len(self_pairs), *ptr[:15], len(k[CAPS_SLOT]),
-                         *ptr[15:18], ptr[18], *ptr[19:23], self.cell_m, DIST_QUANTUM_M, ptr[24], ptr[25])
+                         *ptr[15:18], ptr[18], *ptr[19:23], self.cell_m, DIST_QUANTUM_M, ptr[24], ptr[25],
+                         (ctypes.c_double * 3)(*(k[19] - 1.0)))
         self.ctx = ctypes.addressof(self._ctx)
+
+    def _grow_ends(self, n_goals: int) -> None:
+        # a query's start and goals go through buffers whose addresses are known: taking an
+        # array's address costs a microsecond or two, a plan the straight motion solves a few tens
+        self._ends_q = np.zeros((n_goals + 1, self.robot.dof))
+        self._ends_ok = np.zeros(n_goals, np.uint8)
+        self._ends_q_ptr, self._ends_ok_ptr = self._ends_q.ctypes.data, self._ends_ok.ctypes.data
+
+    def check_ends(self, start: np.ndarray, goals: np.ndarray, *, try_direct: bool) -> tuple[int, np.ndarray]:
+        """A query's first step in one compiled call: the start (dof,), the goals (G, dof) and,
+        with ``try_direct``, the straight motions from the start to the valid goals in order.
+
+        Returns the index of the first goal a straight motion reaches, ``ENDS_NO_STRAIGHT_MOTION``
+        when none does (or without ``try_direct``), ``ENDS_INVALID_START`` or ``ENDS_INVALID_GOAL``;
+        and (G,) bool, each goal's validity.
+        """
+        n = len(goals)
+        if n + 1 > len(self._ends_q):
+            self._grow_ends(2 * n)
+        self._ends_q[0] = start
+        self._ends_q[1:n + 1] = goals
+        code = LIB.pe_check_ends(self.ctx, self._ends_q_ptr, self._ends_q_ptr + 8 * self.robot.dof, n,
+                                 self.states_per_rad, try_direct, self._ends_ok_ptr)
+        return code, self._ends_ok[:n].astype(np.bool_)
 
     def __getstate__(self) -> dict:
         state = self.__dict__.copy()
-        del state["_ctx"], state["ctx"]
+        for name in ("_ctx", "ctx", "_ends_q", "_ends_ok", "_ends_q_ptr", "_ends_ok_ptr"):
+            del state[name]
         return state
 
     def __setstate__(self, state: dict) -> None:

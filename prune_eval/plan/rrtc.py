@@ -19,7 +19,7 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
-from prune_eval.collision import LIB, CollisionChecker
+from prune_eval.collision import ENDS_INVALID_GOAL, ENDS_INVALID_START, LIB, CollisionChecker
 from prune_eval.errors import PruneEvalError
 from prune_eval.plan.result import PlanResult, PlanStatus
 from prune_eval.plan.smooth import shortcut
@@ -58,10 +58,6 @@ def _grow(a: np.ndarray, fill) -> np.ndarray:
     return out
 
 
-INVALID_START_CODE, INVALID_GOAL_CODE = -3, -2
-"""``pe_check_ends``'s answers when a query cannot be planned; -1 means no straight motion is free."""
-
-
 def validated_ends(checker: CollisionChecker, q_start: np.ndarray, q_goals: np.ndarray, t0: float, *,
                    try_direct: bool):
     """The first step of both planners: (start, valid goals, their indices in q_goals, result).
@@ -76,20 +72,15 @@ def validated_ends(checker: CollisionChecker, q_start: np.ndarray, q_goals: np.n
     if start.shape != (dof,) or goals.ndim != 2 or goals.shape[1] != dof:
         raise PruneEvalError(f"a plan needs a ({dof},) start and (G, {dof}) goals, got {np.shape(q_start)} "
                              f"and {np.shape(q_goals)}")
-    goal_ok = np.zeros(len(goals), np.uint8)
-    # the start, the goals and the straight motions in one compiled call: a call costs a few
-    # microseconds, a plan the straight motion solves a few tens
-    code = LIB.pe_check_ends(checker.ctx, start.ctypes.data, goals.ctypes.data, len(goals), checker.states_per_rad,
-                             int(try_direct), goal_ok.ctypes.data)
-    goal_ids = np.flatnonzero(goal_ok)
-    if code == INVALID_START_CODE:
-        return start, goals, goal_ids, PlanResult(PlanStatus.INVALID_START, planning_time_s=time.perf_counter() - t0)
-    if code == INVALID_GOAL_CODE:
-        return start, goals, goal_ids, PlanResult(PlanStatus.INVALID_GOAL, planning_time_s=time.perf_counter() - t0)
+    code, goal_ok = checker.check_ends(start, goals, try_direct=try_direct)
     if code >= 0:
-        path = np.vstack([start, goals[code]])
-        return start, goals, goal_ids, PlanResult(PlanStatus.SOLVED, path, path, int(code), 0,
-                                                  time.perf_counter() - t0)
+        path = np.array((start, goals[code]))
+        return start, goals, None, PlanResult(PlanStatus.SOLVED, path, path, code, 0, time.perf_counter() - t0)
+    if code == ENDS_INVALID_START:
+        return start, goals, None, PlanResult(PlanStatus.INVALID_START, planning_time_s=time.perf_counter() - t0)
+    if code == ENDS_INVALID_GOAL:
+        return start, goals, None, PlanResult(PlanStatus.INVALID_GOAL, planning_time_s=time.perf_counter() - t0)
+    goal_ids = np.flatnonzero(goal_ok)
     return start, goals[goal_ids], goal_ids, None
 
 
