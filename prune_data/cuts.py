@@ -158,7 +158,6 @@ def _piece_ends(points, removed, kept, mine, gap, near, contact_m, link, source)
         if float(((local - start) @ axis < -BEHIND_M).mean()) <= MAX_BEHIND_SHARE:
             ends.append(DefinedCut(start, axis, max(float(np.median(radial)), 0.001), -1, source))
     return ends
-    return out
 
 
 def _unit(v: np.ndarray) -> np.ndarray:

@@ -33,7 +33,7 @@ import numpy as np
 from numba import njit
 
 from prune_eval.errors import PruneEvalError
-from prune_eval.robot import FRAME_NAMES, Robot, frames_into, load_robot
+from prune_eval.robot import FRAME_NAMES, Robot, load_robot
 from prune_eval.spheres import SphereModel, load_spheres
 
 STATES_PER_RAD = 32.0
