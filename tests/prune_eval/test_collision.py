@@ -171,3 +171,26 @@ def test_world_distance():
     assert world.distance_m(np.array([0.1, 0, 0])) == pytest.approx(0.05, abs=1e-3)
     assert world.distance_m(np.array([0, 0, 0.5])) < -0.02
     assert World(np.zeros((0, 8))).distance_m(np.zeros(3)) == np.inf
+
+
+def test_checker_survives_pickling_and_ignoring(world_and_base):
+    import pickle
+
+    world, T_world_base = world_and_base
+    checker = CollisionChecker(world, T_world_base)
+    q = checker.robot.sample(200, np.random.default_rng(8))
+    again = pickle.loads(pickle.dumps(checker))
+    np.testing.assert_array_equal(again.valid(q), checker.valid(q))
+    blind = checker.ignoring(np.ones(len(world.capsules), bool))
+    assert blind.valid(q).sum() > checker.valid(q).sum()
+    # the original still sees the tree after a copy was made blind to it
+    np.testing.assert_array_equal(again.valid(q), checker.valid(q))
+
+
+def test_a_motion_with_a_nan_end_is_invalid(world_and_base):
+    world, T_world_base = world_and_base
+    checker = CollisionChecker(world, T_world_base)
+    bad = Q_READY_RAD.copy()
+    bad[2] = np.nan
+    assert not checker.valid_motion(Q_READY_RAD, bad)
+    assert not checker.valid(bad)[0]
