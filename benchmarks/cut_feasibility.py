@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import multiprocessing
 import statistics
 import sys
 from concurrent.futures import ProcessPoolExecutor
@@ -96,7 +97,9 @@ def main() -> None:
 
     ids = args.trees.split(",") if args.trees else list_tree_ids(args.dataset)
     rows: list[dict] = []
-    with Progress(console=Console(stderr=True)) as progress, ProcessPoolExecutor(args.workers) as pool:
+    # lance is not fork-safe: the workers are spawned
+    with Progress(console=Console(stderr=True)) as progress, ProcessPoolExecutor(
+            args.workers, mp_context=multiprocessing.get_context("spawn")) as pool:
         task = progress.add_task("trees", total=len(ids))
         for part in pool.map(feasible_angles, [args.dataset] * len(ids), ids, [args.angles] * len(ids),
                              [args.ik_seeds] * len(ids)):
