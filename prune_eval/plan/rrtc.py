@@ -19,12 +19,14 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
+
 from prune_eval.collision import ENDS_INVALID_GOAL, ENDS_INVALID_START, LIB, CollisionChecker
 from prune_eval.errors import PruneEvalError
 from prune_eval.plan.result import PlanResult, PlanStatus
 from prune_eval.plan.smooth import shortcut
 
 RUNNING, SOLVED, FULL = 0, 1, 2
+"""``pe_rrtc_chunk``'s answers: the iterations ran out, the trees met, a tree's storage is full."""
 
 
 @dataclass(frozen=True)
@@ -92,8 +94,9 @@ def plan_rrtc(checker: CollisionChecker, q_start: np.ndarray, q_goals: np.ndarra
     if done is not None:
         return done
     cap = max(config.capacity, 2 * len(goals) + 2)
-    nodes_s, parent_s = np.zeros((cap, 7)), np.full(cap, -1, np.int64)
-    nodes_g, parent_g = np.zeros((cap, 7)), np.full(cap, -1, np.int64)
+    dof = checker.robot.dof
+    nodes_s, parent_s = np.zeros((cap, dof)), np.full(cap, -1, np.int64)
+    nodes_g, parent_g = np.zeros((cap, dof)), np.full(cap, -1, np.int64)
     nodes_s[0] = start
     nodes_g[: len(goals)] = goals
     counts = np.array([1, len(goals), 0], np.int64)
