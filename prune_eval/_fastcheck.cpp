@@ -412,6 +412,28 @@ void pe_configs_valid(const Ctx *c, const double *qs, int64_t n, uint8_t *out) {
     configs_valid(c, qs, n, out, S);
 }
 
+// Whether the spheres s0:s1 (the pruner's frame) touch neither the ground nor the tree with
+// that frame at each of n poses (rows of (n, 3, 4) T_world_frame), eight poses at a time.
+void pe_tools_free(const Ctx *c, const double *T_world_frame, int64_t n, int64_t s0, int64_t s1, uint8_t *out) {
+    for (int64_t b0 = 0; b0 < n; b0 += NL) {
+        const int m = n - b0 < NL ? (int)(n - b0) : NL;
+        Frame F;
+        for (int i = 0; i < 3; i++)
+            for (int j = 0; j < 4; j++)
+                for (int l = 0; l < NL; l++) F.m[i][j][l] = T_world_frame[(b0 + (l < m ? l : 0)) * 12 + 4 * i + j];
+        vm bad = vm{};
+        const vm live = lanes_below(m);
+        for (int64_t s = s0; s < s1; s++) {
+            vd p[3];
+            to_world(F, c->sph_c + 3 * s, p);
+            const double r = c->sph_r[s];
+            bad |= (p[2] - r < c->ground_z) & live;
+            if (c->n_caps > 0) bad |= sphere_hits_tree(c, p, r, live & ~bad);
+        }
+        for (int l = 0; l < m; l++) out[b0 + l] = bad[l] == 0;
+    }
+}
+
 void pe_motions_valid(const Ctx *c, const double *q0s, const double *q1s, int64_t n, double states_per_rad,
                       uint8_t *out) {
     Scratch S;

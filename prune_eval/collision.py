@@ -235,58 +235,6 @@ def build_grid(caps, lo, cell_m, dims, reach_m, dist_cap_m):
     return dist, counts, items
 
 
-@njit(cache=True, fastmath=True, _nrt=False)
-def _sphere_hits_tree(x, y, z, r, caps, tree_box, grid_lo, inv_cell, dims, cell_dist_q, cell_start, cell_items,
-                      half_diag):
-    if _box_distance(x, y, z, tree_box) >= r:
-        return False
-    ix = int((x - grid_lo[0]) * inv_cell)
-    iy = int((y - grid_lo[1]) * inv_cell)
-    iz = int((z - grid_lo[2]) * inv_cell)
-    cell = (ix * dims[1] + iy) * dims[2] + iz
-    if cell_dist_q[cell] * DIST_QUANTUM_M - half_diag > r:
-        return False
-    for j in range(cell_start[cell], cell_start[cell + 1]):
-        if capsule_distance(x, y, z, caps, cell_items[j]) < r:
-            return True
-    return False
-
-
-@njit(cache=True, fastmath=True, _nrt=False)
-def _box_distance(x, y, z, box):
-    dx = max(box[0] - x, 0.0, x - box[3])
-    dy = max(box[1] - y, 0.0, y - box[4])
-    dz = max(box[2] - z, 0.0, z - box[5])
-    return np.sqrt(dx * dx + dy * dy + dz * dz)
-
-
-@njit(cache=True, fastmath=True, inline="always")
-def _to_world(frames, f, points, k):
-    """Point k of ``points`` (in frame f's coordinates) in the world, for (F, 3, 4) ``frames``."""
-    x, y, z = points[k, 0], points[k, 1], points[k, 2]
-    return (frames[f, 0, 0] * x + frames[f, 0, 1] * y + frames[f, 0, 2] * z + frames[f, 0, 3],
-            frames[f, 1, 0] * x + frames[f, 1, 1] * y + frames[f, 1, 2] * z + frames[f, 1, 3],
-            frames[f, 2, 0] * x + frames[f, 2, 1] * y + frames[f, 2, 2] * z + frames[f, 2, 3])
-
-
-@njit(cache=True)
-def _tools_free(T_world_tool, s0, s1, K):
-    """(P,) bool: the spheres s0:s1 (the pruner's) at each (3, 4) pose touch no tree capsule."""
-    (q_lo, q_hi, base34, step_origin, step_joint, sph_c, sph_r, frame_start, bs_c, bs_r, self_pairs,
-     cl_c, cl_r, cl_start, frame_cl_start,
-     caps, tree_box, grid_lo, inv_cell, dims, cell_dist_q, cell_start, cell_items, half_diag,
-     ground_z, stand) = K
-    out = np.ones(T_world_tool.shape[0], np.bool_)
-    for n in range(T_world_tool.shape[0]):
-        for s in range(s0, s1):
-            x, y, z = _to_world(T_world_tool, n, sph_c, s)
-            if z - sph_r[s] < ground_z or _sphere_hits_tree(x, y, z, sph_r[s], caps, tree_box, grid_lo, inv_cell, dims,
-                                                             cell_dist_q, cell_start, cell_items, half_diag):
-                out[n] = False
-                break
-    return out
-
-
 class _Ctx(ctypes.Structure):
     """The kernel's arrays for the compiled checker (``_fastcheck.cpp``'s ``Ctx``, field by field)."""
 
@@ -314,7 +262,7 @@ def _load_library() -> ctypes.CDLL:
     signatures = {"pe_ctx_size": ([], I), "pe_configs_valid": ([P, P, I, P], None),
                   "pe_motions_valid": ([P, P, P, I, D, P], None), "pe_check_ends": ([P, P, P, I, D, I, P], I),
                   "pe_seed": ([ctypes.c_uint64, P], None), "pe_rrtc_chunk": ([P, P, P, P, P, I, P, P, I, D, D, P], I),
-                  "pe_limits": ([I], I)}
+                  "pe_limits": ([I], I), "pe_tools_free": ([P, P, I, I, I, P], None)}
     for name, (args, res) in signatures.items():
         fn = getattr(lib, name)
         fn.argtypes, fn.restype = args, res
@@ -388,13 +336,13 @@ class CollisionChecker:
                 self.robot.step_origin, self.robot.step_joint, np.ascontiguousarray(sph_c), sph_r, frame_start,
                 bs_c, bs_r, np.ascontiguousarray(sp.self_pairs, dtype=np.int64), cl_c, cl_r, cl_start, frame_cl_start,
                 caps, tree_box, grid_lo, 1.0 / cell_m, dims, cell_dist_q, cell_start.astype(np.int32),
-                cell_items.astype(np.int32), float(half_diag), float(self.world.ground_z_m), self.stand_box_m)
+                cell_items.astype(np.int32), float(self.world.ground_z_m), self.stand_box_m)
 
     def _set_kernel(self, kernel: tuple) -> None:
         """Keep ``kernel`` (contiguous, in the compiled checker's types) and point a ``_Ctx`` at it."""
         types = (np.float64, np.float64, np.float64, np.float64, np.int64, np.float64, np.float64, np.int64,
                  np.float64, np.float64, np.int64, np.float64, np.float64, np.int64, np.int64, np.float64, np.float64,
-                 np.float64, None, np.int64, np.uint8, np.int32, np.int32, None, None, np.float64)
+                 np.float64, None, np.int64, np.uint8, np.int32, np.int32, None, np.float64)
         k = tuple(v if t is None else np.ascontiguousarray(v, dtype=t) for v, t in zip(kernel, types))
         (q_lo, _, _, step_origin, _, sph_c, _, frame_start, _, _, self_pairs, cl_c, *_rest) = k
         n_frames = len(frame_start) - 1
@@ -406,7 +354,7 @@ class CollisionChecker:
         self.kernel = k
         self._grow_ends(16)
         self._ctx = _Ctx(len(q_lo), len(step_origin), n_frames, len(self_pairs), *ptr[:15], len(k[CAPS_SLOT]),
-                         *ptr[15:18], ptr[18], *ptr[19:23], self.cell_m, DIST_QUANTUM_M, ptr[24], ptr[25],
+                         *ptr[15:18], ptr[18], *ptr[19:23], self.cell_m, DIST_QUANTUM_M, ptr[23], ptr[24],
                          (ctypes.c_double * 3)(*(k[19] - 1.0)))
         self.ctx = ctypes.addressof(self._ctx)
 
@@ -480,7 +428,10 @@ class CollisionChecker:
         T_world_pruner = T @ np.linalg.inv(T_pruner_tcp)
         f = FRAME_NAMES.index("pruner")
         s0, s1 = self.kernel[7][f], self.kernel[7][f + 1]
-        return _tools_free(np.ascontiguousarray(T_world_pruner[:, :3]), s0, s1, self.kernel)
+        T34 = np.ascontiguousarray(T_world_pruner[:, :3])
+        out = np.zeros(len(T34), np.uint8)
+        LIB.pe_tools_free(self.ctx, T34.ctypes.data, len(T34), int(s0), int(s1), out.ctypes.data)
+        return out.view(np.bool_)
 
     def valid_motion(self, q_from: np.ndarray, q_to: np.ndarray) -> bool:
         """Whether the straight joint-space motion is free at ``states_per_rad`` (q_from assumed valid)."""
