@@ -1,13 +1,14 @@
 import numpy as np
 
 from prune_eval.collision import CollisionChecker, World
-from prune_eval.ik.solvers import TracIKSolver
+
 from prune_eval.methods import (METHODS, _approach_precheck, _Candidates, _dry_run, _wider, angle_diverse_order,
                                 exact_step_free, servo_dry_run)
 from prune_eval.poses import BasePoseConfig, base_poses, facing_theta, pose_generating
 from prune_eval.robot import load_robot
 from prune_eval.scene import Scene
 
+from .conftest import approach_configuration
 from .test_servo import CAPS, CUT, NORMAL
 
 
@@ -26,8 +27,7 @@ def test_approach_precheck_sees_an_obstacle_on_the_way():
     world, T_world_base, T_a, T_c = _setup(CAPS)
     checker = CollisionChecker(world, T_world_base)
     target = world.cut_branch(CUT)
-    sols = TracIKSolver(timeout_s=0.02).solve(np.linalg.inv(T_world_base) @ T_a, 10, seed=0)
-    q_a = sols.q_rad[checker.valid(sols.q_rad)][0]
+    q_a = approach_configuration(checker, T_a)
     T_base_cut = np.linalg.inv(T_world_base) @ T_c
     assert _approach_precheck(checker.ignoring(target).valid_motion, q_a, T_base_cut, robot)
     # a twig across the approach line, half way between the approach and the cut pose

@@ -2,13 +2,15 @@ import numpy as np
 import pytest
 
 from prune_eval.collision import CollisionChecker, World
-from prune_eval.ik.solvers import TracIKSolver
+
 from prune_eval.plan.rrtc import RRTCConfig, plan_rrtc
 from prune_eval.plan.smooth import time_parameterize
 from prune_eval.poses import BasePoseConfig, base_poses, facing_theta, pose_generating
 from prune_eval.robot import Q_READY_RAD, QDD_MAX_RAD_S2, load_robot
 from prune_eval.scene import Obstacle, Scene
 from prune_eval.servo import ExecStatus, ServoConfig, cut_in_jaw, execute, pbs_velocity, pose_error
+
+from .conftest import approach_configuration
 
 # a trunk, a branch towards the robot with the cut on it, and a branch to the side
 CAPS = np.array([[0, 0, 0, 0, 0, 0.8, 0.05, 0.04], [0, 0, 0.8, 0, 0, 1.6, 0.04, 0.02],
@@ -26,8 +28,7 @@ def setup():
     T_a = pose_generating(CUT, NORMAL, 0.12, [theta])[0]
     T_c = pose_generating(CUT, NORMAL, 0.01, [theta])[0]
     checker = CollisionChecker(world, T_world_base)
-    sols = TracIKSolver(timeout_s=0.02).solve(np.linalg.inv(T_world_base) @ T_a, 10, seed=0)
-    q_a = sols.q_rad[checker.valid(sols.q_rad)][0]
+    q_a = approach_configuration(checker, T_a)
     target = set(np.flatnonzero(world.cut_branch(CUT)).tolist())
     return world, T_world_base, checker, q_a, T_a, T_c, target
 
