@@ -46,16 +46,14 @@ struct Ctx {
     int64_t n_caps;
     const double *caps, *tree_box, *grid_lo;
     double inv_cell;
-    const int64_t *dims;
     const uint8_t *cell_dist_q;
     const int32_t *cell_start, *cell_items;
     double cell_m, dist_quantum, ground_z;
     const double *stand;
-    double dims_m1[3];
+    double dims_m1[3];  // the grid's cells per axis, less one
 };
 
 int64_t pe_ctx_size() { return sizeof(Ctx); }
-int64_t pe_lanes() { return NL; }
 int64_t pe_limits(int64_t which) {
     return which == 0 ? MAX_FRAMES : which == 1 ? MAX_CLUSTERS : which == 2 ? MAX_SPHERES : MAX_DOF;
 }

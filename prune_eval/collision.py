@@ -245,7 +245,7 @@ class _Ctx(ctypes.Structure):
                 + [("n_caps", ctypes.c_int64)]
                 + [(n, ctypes.c_void_p) for n in ("caps", "tree_box", "grid_lo")]
                 + [("inv_cell", ctypes.c_double)]
-                + [(n, ctypes.c_void_p) for n in ("dims", "cell_dist_q", "cell_start", "cell_items")]
+                + [(n, ctypes.c_void_p) for n in ("cell_dist_q", "cell_start", "cell_items")]
                 + [(n, ctypes.c_double) for n in ("cell_m", "dist_quantum", "ground_z")]
                 + [("stand", ctypes.c_void_p), ("dims_m1", ctypes.c_double * 3)])
 
@@ -354,7 +354,7 @@ class CollisionChecker:
         self.kernel = k
         self._grow_ends(16)
         self._ctx = _Ctx(len(q_lo), len(step_origin), n_frames, len(self_pairs), *ptr[:15], len(k[CAPS_SLOT]),
-                         *ptr[15:18], ptr[18], *ptr[19:23], self.cell_m, DIST_QUANTUM_M, ptr[23], ptr[24],
+                         *ptr[15:18], ptr[18], *ptr[20:23], self.cell_m, DIST_QUANTUM_M, ptr[23], ptr[24],
                          (ctypes.c_double * 3)(*(k[19] - 1.0)))
         self.ctx = ctypes.addressof(self._ctx)
 
