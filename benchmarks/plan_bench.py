@@ -138,7 +138,8 @@ def main() -> None:
                 vec = plan_rrtc(checker, Q_READY_RAD, goal[None], config=cfg)
                 omp = plan_ompl_rrtc(checker, Q_READY_RAD, goal[None], config=cfg)
                 omd = plan_ompl_rrtc(checker, Q_READY_RAD, goal[None], config=cfg, direct_first=True)
-                first = {"vec_s_first": vec.planning_time_s, "ompl_s_first": omp.planning_time_s}
+                first = {"vec_s_first": vec.planning_time_s, "ompl_s_first": omp.planning_time_s,
+                         "ompl_direct_s_first": omd.planning_time_s}
                 times = {"vec_s": [vec.planning_time_s], "ompl_s": [omp.planning_time_s],
                          "ompl_direct_s": [omd.planning_time_s]}
                 if vec.solved and omp.solved and omd.solved:
@@ -166,12 +167,13 @@ def main() -> None:
 
     def rate(key, limit):
         # one try per problem: the first round's
-        first = "_s_first" if key + "_s_first" in rows[0] else "_s"
-        return float(np.mean([r[key + "_solved"] and r[key + first] <= limit for r in rows])) if rows else float("nan")
+        return float(np.mean([r[key + "_solved"] and r[key + "_s_first"] <= limit for r in rows])) if rows else float("nan")
 
     vec_t = [r["vec_s"] for r in rows if r["vec_solved"]]
     omp_t = [r["ompl_s"] for r in rows if r["ompl_solved"]]
     omd_t = [r["ompl_direct_s"] for r in rows if r["ompl_direct_solved"]]
+    vec_first = [r["vec_s_first"] for r in rows if r["vec_solved"]]
+    omp_first = [r["ompl_s_first"] for r in rows if r["ompl_solved"]]
     both = [(r["vec_s"], r["ompl_s"]) for r in rows if r["vec_solved"] and r["ompl_solved"]]
     pbs = [r["pbs"] for r in rows if r["pbs"] is not None]
     breakdown = collections.Counter(pbs)
@@ -192,13 +194,10 @@ def main() -> None:
         "median_ms_ompl_direct_first": round(statistics.median(omd_t) * 1e3, 3) if omd_t else None,
         "speedup_median_direct_first": round(statistics.median(omd_t) / statistics.median(vec_t), 2)
         if vec_t and omd_t else None,
-        "median_ms_vec_first_round": round(statistics.median(r["vec_s_first"] for r in rows if r["vec_solved"]) * 1e3, 3)
-        if vec_t else None,
-        "median_ms_ompl_first_round": round(statistics.median(r["ompl_s_first"] for r in rows if r["ompl_solved"]) * 1e3, 3)
-        if omp_t else None,
-        "speedup_median_first_round": round(statistics.median(r["ompl_s_first"] for r in rows if r["ompl_solved"])
-                                            / statistics.median(r["vec_s_first"] for r in rows if r["vec_solved"]), 2)
-        if vec_t and omp_t else None,
+        "median_ms_vec_first_round": round(statistics.median(vec_first) * 1e3, 3) if vec_first else None,
+        "median_ms_ompl_first_round": round(statistics.median(omp_first) * 1e3, 3) if omp_first else None,
+        "speedup_median_first_round": round(statistics.median(omp_first) / statistics.median(vec_first), 2)
+        if vec_first and omp_first else None,
         "repeats": args.repeats,
         "share_direct": round(float(np.mean([r["direct"] for r in rows])), 3) if rows else None,
         "median_ms_vec_searched": round(statistics.median([r["vec_s"] for r in rows if r["vec_solved"] and not r["direct"]]) * 1e3, 3)
