@@ -7,6 +7,8 @@ VENV ?= .venv
 TORCH ?= torch==2.13.0
 SYSTEM_PACKAGES = libusb-1.0-0 libgl1 libgomp1 g++
 BIN = $(VENV)/bin
+# wheels are installed once per machine; a pip cache beside the venv would double its 4.5 GB on disk
+export PIP_NO_CACHE_DIR = 1
 
 .PHONY: install system-deps test demo bench ci-report clean
 
