@@ -4,13 +4,15 @@ Problems: the robot at each of the 8 base poses in front of real orchard tree mo
 (``qsm_models/``: cuts on side branches, 1-5 cm thick, a third of the way along a cylinder, as the
 models carry no pruning labels) and of synthetic orchard trees (``--orchard``: their true cuts).
 Per (tree, base) up to ``--per-base`` cuts within reach; for each, the approach pose facing the
-base (r_a = 0.12 m) and a collision-free TRAC-IK solution of it as the goal; the start is the
+base (r_a = 0.12 m) and a collision-free IK solution of it as the goal: of the solutions by
+damped least squares from 64 seeded random starts, the free one farthest from the joint limits
+(the same problems on every run, which TRAC-IK's racing solvers do not give); the start is the
 ready pose. Both planners get the same goal, checker (32 states per radian) and range, and a
 30 s limit (5 s with ``--quick``). OMPL runs twice: as shipped (the paper's baseline, and the
 ``speedup_median``), and with our straight-motion check first (``*_direct_first``), so that only
 the search differs. Times: each problem that every planner solved is planned ``--repeats``
 times, interleaved, and each planner's time is that problem's median. The first round alone
-(cold caches: the checker's grid was just built and TRAC-IK ran in between; ours always first)
+(cold caches: the checker's grid was just built and IK ran in between; ours always first)
 is reported too, as ``median_ms_*_first_round``; solve rates count the first round's single try.
 PBS: every solved plan of ours is time-parameterized at half speed and executed in PyBullet, then
 servoed to the cut pose (r_c = 0.01 m).
@@ -86,7 +88,7 @@ def main() -> None:
     args = ap.parse_args()
 
     from prune_eval.collision import CollisionChecker, World
-    from prune_eval.ik.solvers import TracIKSolver
+    from prune_eval.ik.solvers import free_ik_farthest_from_limits
     from prune_eval.plan.ompl_rrtc import plan_ompl_rrtc
     from prune_eval.plan.rrtc import RRTCConfig, plan_rrtc
     from prune_eval.plan.smooth import time_parameterize
@@ -103,7 +105,6 @@ def main() -> None:
     if args.quick:
         trees = trees[:1] + trees[-1:]
     robot = load_robot()
-    tracik = TracIKSolver(timeout_s=0.02)
     rng = np.random.default_rng(args.seed)
     console = Console(stderr=True)
     rows = []
@@ -124,11 +125,9 @@ def main() -> None:
                 theta = facing_theta(t_c, v_c, T_world_base[:3, 3])
                 T_a = pose_generating(t_c, v_c, R_APPROACH_M, [theta])[0]
                 T_c = pose_generating(t_c, v_c, R_CUT_M, [theta])[0]
-                sols = tracik.solve(np.linalg.inv(T_world_base) @ T_a, 10, seed=int(c))
-                free = sols.q_rad[checker.valid(sols.q_rad)] if len(sols) else sols.q_rad
-                if len(free) == 0:
+                goal = free_ik_farthest_from_limits(checker, T_a, seed=int(c), robot=robot)
+                if goal is None:
                     continue
-                goal = free[0]
                 made += 1
                 cfg = RRTCConfig(timeout_s=timeout, seed=int(c))
                 if not rows and made == 1:
@@ -143,7 +142,7 @@ def main() -> None:
                 times = {"vec_s": [vec.planning_time_s], "ompl_s": [omp.planning_time_s],
                          "ompl_direct_s": [omd.planning_time_s]}
                 if vec.solved and omp.solved and omd.solved:
-                    # the first round runs on cold caches (the checker's grid was just built, TRAC-IK ran in
+                    # the first round runs on cold caches (the checker's grid was just built, IK ran in
                     # between) and in a fixed order; further rounds, interleaved, time each planner warm
                     for _ in range(args.repeats - 1):
                         times["vec_s"].append(plan_rrtc(checker, Q_READY_RAD, goal[None], config=cfg).planning_time_s)

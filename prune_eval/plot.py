@@ -206,7 +206,7 @@ def main() -> None:
 def example_execution():
     """Plan and execute one cut on a small tree (the one of the servo test): the execution result."""
     from prune_eval.collision import CollisionChecker, World
-    from prune_eval.ik.solvers import TracIKSolver
+    from prune_eval.ik.solvers import free_ik_farthest_from_limits
     from prune_eval.plan.rrtc import RRTCConfig, plan_rrtc
     from prune_eval.plan.smooth import time_parameterize
     from prune_eval.poses import BasePoseConfig, base_poses, facing_theta, pose_generating
@@ -224,8 +224,7 @@ def example_execution():
     T_a = pose_generating(cut, normal, 0.12, [theta])[0]
     T_c = pose_generating(cut, normal, 0.01, [theta])[0]
     checker = CollisionChecker(world, T_world_base)
-    sols = TracIKSolver(timeout_s=0.02).solve(np.linalg.inv(T_world_base) @ T_a, 10, seed=0)
-    q_a = sols.q_rad[checker.valid(sols.q_rad)][0]
+    q_a = free_ik_farthest_from_limits(checker, T_a)
     robot = load_robot()
     plan = plan_rrtc(checker, Q_READY_RAD, q_a[None], config=RRTCConfig(seed=0))
     traj = time_parameterize(plan.path_rad, robot.qd_max_rad_s, QDD_MAX_RAD_S2, speed_fraction=0.5)

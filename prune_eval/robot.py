@@ -96,6 +96,11 @@ class Robot:
         q = np.atleast_2d(q_rad)
         return ((q >= self.q_lower_rad) & (q <= self.q_upper_rad)).all(axis=1)
 
+    def limit_margin_rad(self, q_rad: np.ndarray) -> np.ndarray:
+        """(N,) rad: each configuration's smallest distance to a joint's limit (negative outside)."""
+        q = np.atleast_2d(q_rad)
+        return np.minimum(q - self.q_lower_rad, self.q_upper_rad - q).min(axis=1)
+
     def sample(self, n: int, rng: np.random.Generator) -> np.ndarray:
         """(n, 7) configurations uniform within the joint limits."""
         return rng.uniform(self.q_lower_rad, self.q_upper_rad, size=(n, self.dof))

@@ -5,12 +5,15 @@ configurations with their position and angle errors. ``FlowSolver`` draws from o
 refines the draws as IKFlow's own code does (a few batched damped-least-squares steps, then keep
 the solutions within 1 mm and 0.5 degrees and inside the joint limits, dropping near duplicates).
 ``TracIKSolver`` calls TRAC-IK (pytracik) once per solution from seeded random starts.
+``DLSSolver`` runs damped least squares from seeded random starts: slower to converge than
+TRAC-IK, but the same solutions on every run, where TRAC-IK's two solvers race each other.
 
 Usage::
 
     solver = FlowSolver(load_flow())
     res = solver.solve(T_base_tcp, 1000, seed=0)   # res.q_rad (K, 7), K <= 1000
     res = TracIKSolver().solve(T_base_tcp, 1, seed=3)
+    res = DLSSolver().solve(T_base_tcp, 16, seed=3)   # up to 16, the same on every run
 """
 
 from __future__ import annotations
@@ -278,6 +281,56 @@ class FlowSolver:
         pos, ang = refine_dls(q.copy(), targets, 0, 0.0, self.robot.q_lower_rad, self.robot.q_upper_rad,
                               self.robot.step_origin, self.robot.step_joint)
         return IKResult(q, pos, ang)
+
+
+class DLSSolver:
+    """Damped least squares from n seeded random starts, refined and filtered as ``FlowSolver``'s draws.
+
+    A solution depends only on the pose and the seed, not on the machine's load: for benchmark
+    problems and figures that must come out the same on every run.
+
+    Parameters
+    ----------
+    steps : int
+        Damped-least-squares steps at most; a start stops once within a tenth of the tolerances.
+    damping : float
+        The steps' damping lambda.
+    """
+
+    def __init__(self, *, steps: int = 200, damping: float = 1e-3, robot: Robot | None = None) -> None:
+        self.robot = robot or load_robot()
+        self.steps = steps
+        self.damping = damping
+
+    def solve(self, T_base_tcp: np.ndarray, n: int, *, seed: int = 0) -> IKResult:
+        """Up to n distinct solutions, in the order of their random starts."""
+        T = _check_pose(T_base_tcp)
+        starts = self.robot.sample(n, np.random.default_rng(seed))
+        return refine_and_filter(starts, T, self.robot, steps=self.steps, damping=self.damping)
+
+
+def free_ik_farthest_from_limits(checker, T_world_tcp: np.ndarray, *, n_starts: int = 64, seed: int = 0,
+                                 robot: Robot | None = None) -> np.ndarray | None:
+    """Of a pose's ``DLSSolver`` solutions, the collision-free one farthest from the joint limits.
+
+    Damped least squares slides along the limits it is projected onto, so its first solution is
+    often at one; the one with the most room is a goal that is not the solver's artefact.
+
+    Parameters
+    ----------
+    checker : prune_eval.collision.CollisionChecker
+        Its ``T_world_base`` places the robot; its ``valid`` tells the free solutions.
+    T_world_tcp : (4, 4) array
+        The pose, in the world frame.
+
+    Returns
+    -------
+    (7,) array (rad), or None when no solution from the ``n_starts`` starts is free.
+    """
+    solver = DLSSolver(robot=robot)
+    q = solver.solve(np.linalg.inv(checker.T_world_base) @ T_world_tcp, n_starts, seed=seed).q_rad
+    q = q[checker.valid(q)] if len(q) else q
+    return q[np.argmax(solver.robot.limit_margin_rad(q))] if len(q) else None
 
 
 def _kdl_urdf() -> str:

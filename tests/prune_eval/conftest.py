@@ -80,20 +80,11 @@ def tiny_dataset(tmp_path_factory) -> str:
     return str(path)
 
 
-def approach_configuration(checker, T_world_tcp: np.ndarray, *, n_starts: int = 64, seed: int = 0) -> np.ndarray:
-    """The collision-free IK solution of a pose farthest from the joint limits, by damped least
-    squares from seeded random starts: unlike TRAC-IK, whose two solvers race each other, the same
-    on every run and under any load."""
-    from prune_eval.ik.solvers import refine_dls
-    from prune_eval.robot import load_robot
+def approach_configuration(checker, T_world_tcp: np.ndarray) -> np.ndarray:
+    """The test's approach configuration: seeded damped least squares, unlike TRAC-IK (whose two
+    solvers race each other) the same on every run and under any load."""
+    from prune_eval.ik.solvers import free_ik_farthest_from_limits
 
-    robot = load_robot()
-    q = robot.sample(n_starts, np.random.default_rng(seed))
-    T_base_tcp = np.linalg.inv(checker.T_world_base) @ T_world_tcp
-    T = np.ascontiguousarray(np.broadcast_to(T_base_tcp, (n_starts, 4, 4)))
-    pos, ang = refine_dls(q, T, 200, 1e-3, robot.q_lower_rad, robot.q_upper_rad, robot.step_origin, robot.step_joint)
-    q = q[(pos < 1e-6) & (ang < 1e-6)]
-    q = q[checker.valid(q)]
-    assert len(q), "no collision-free IK solution of the test's approach pose"
-    margin_rad = np.minimum(q - robot.q_lower_rad, robot.q_upper_rad - q).min(axis=1)
-    return q[np.argmax(margin_rad)]
+    q = free_ik_farthest_from_limits(checker, T_world_tcp)
+    assert q is not None, "no collision-free IK solution of the test's approach pose"
+    return q

@@ -8,8 +8,10 @@ from prune_eval.cli import app
 from prune_eval.errors import PruneEvalError
 from prune_eval.ik.flow import FlowConfig, IKFlow, Precision, load_flow, native_bfloat16, train_flow
 from prune_eval.ik.reference import coverage, reference_set
-from prune_eval.ik.solvers import (ANGLE_TOLERANCE_RAD, POSITION_TOLERANCE_M, FlowSolver, TracIKSolver,
-                                   drop_duplicates, refine_and_filter, refine_dls)
+from prune_eval.collision import CollisionChecker, World
+from prune_eval.ik.solvers import (ANGLE_TOLERANCE_RAD, POSITION_TOLERANCE_M, DLSSolver, FlowSolver,
+                                   TracIKSolver, drop_duplicates, free_ik_farthest_from_limits, refine_and_filter,
+                                   refine_dls)
 from prune_eval.robot import load_robot
 
 TINY = FlowConfig(couplings=3, hidden=32, layers=2, batch=256, steps=40, minutes=1.0, seed=0, threads=1)
@@ -140,6 +142,41 @@ def test_tracik_solves_a_reachable_pose(robot, pose):
     assert (res.position_error_m < 1e-4).all()
     with pytest.raises(PruneEvalError, match="rotation"):
         TracIKSolver().solve(np.diag([1.0, 1.0, -1.0, 1.0]), 1)
+
+
+def test_dls_solver_gives_the_same_distinct_solutions_for_the_same_seed(robot, pose):
+    _, T = pose
+    solver = DLSSolver(robot=robot)
+    res = solver.solve(T, 16, seed=4)
+    assert 2 <= len(res) <= 16
+    assert (res.position_error_m < POSITION_TOLERANCE_M).all() and (res.angle_error_rad < ANGLE_TOLERANCE_RAD).all()
+    np.testing.assert_allclose(robot.tcp_pose(res.q_rad)[:, :3, 3], np.tile(T[:3, 3], (len(res), 1)), atol=1e-3)
+    assert robot.within_limits(res.q_rad).all()
+    assert len(drop_duplicates(res.q_rad)) == len(res)
+    np.testing.assert_array_equal(solver.solve(T, 16, seed=4).q_rad, res.q_rad)
+    assert not np.array_equal(solver.solve(T, 16, seed=5).q_rad[:1], res.q_rad[:1])
+    with pytest.raises(PruneEvalError, match="rotation"):
+        solver.solve(np.diag([1.0, 1.0, -1.0, 1.0]), 1)
+
+
+def test_free_ik_farthest_from_limits_picks_the_roomiest_free_solution(robot, pose):
+    _, T_base_tcp = pose
+    T_world_base = np.eye(4)
+    T_world_base[:3, 3] = [-0.6, 0.0, 0.0]
+    T_world_tcp = T_world_base @ T_base_tcp
+    far_post = World(np.array([[1.5, 1.5, 0.0, 1.5, 1.5, 1.0, 0.05, 0.05]]))
+    checker = CollisionChecker(far_post, T_world_base)
+    q = free_ik_farthest_from_limits(checker, T_world_tcp, seed=2, robot=robot)
+    every = DLSSolver(robot=robot).solve(T_base_tcp, 64, seed=2).q_rad
+    free = every[checker.valid(every)]
+    assert len(free) > 1
+    assert checker.valid(q[None])[0]
+    np.testing.assert_allclose(robot.tcp_pose(q)[0][:3, 3], T_base_tcp[:3, 3], atol=1e-3)
+    assert robot.limit_margin_rad(q)[0] == pytest.approx(robot.limit_margin_rad(free).max())
+    # a post through the TCP position leaves no free solution
+    p = T_world_tcp[:3, 3]
+    post = World(np.array([[p[0], p[1], 0.0, p[0], p[1], p[2] + 0.3, 0.05, 0.05]]))
+    assert free_ik_farthest_from_limits(CollisionChecker(post, T_world_base), T_world_tcp, seed=2, robot=robot) is None
 
 
 def test_reference_set_spans_the_self_motion(robot, pose):

@@ -31,6 +31,9 @@ def test_limits_come_from_the_urdf(robot):
     pb.disconnect(client)
     assert robot.within_limits(Q_READY_RAD)[0]
     assert not robot.within_limits(robot.q_upper_rad + 0.01)[0]
+    mid = (robot.q_lower_rad + robot.q_upper_rad) / 2
+    q = np.stack([mid, robot.q_upper_rad + 0.01, np.where(np.arange(7) == 3, robot.q_lower_rad + 0.2, mid)])
+    np.testing.assert_allclose(robot.limit_margin_rad(q), [np.min(robot.q_upper_rad - mid), -0.01, 0.2])
 
 
 def test_fk_and_jacobian_match_pybullet(robot):
