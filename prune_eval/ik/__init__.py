@@ -1,4 +1,4 @@
 """Inverse kinematics of the Panda with pruner: our IKFlow (``flow``), its refinement and one API
-for every solver (``solvers``), TRAC-IK through pytracik, and the analytical reference set
-(``analytic``) that measures diversity.
+for every solver (``solvers``: IKFlow, TRAC-IK through pytracik, seeded damped least squares), and
+the numerical reference set of the self-motion (``reference``) that measures diversity.
 """

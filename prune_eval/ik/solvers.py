@@ -5,8 +5,8 @@ configurations with their position and angle errors. ``FlowSolver`` draws from o
 refines the draws as IKFlow's own code does (a few batched damped-least-squares steps, then keep
 the solutions within 1 mm and 0.5 degrees and inside the joint limits, dropping near duplicates).
 ``TracIKSolver`` calls TRAC-IK (pytracik) once per solution from seeded random starts.
-``DLSSolver`` runs damped least squares from seeded random starts: slower to converge than
-TRAC-IK, but the same solutions on every run, where TRAC-IK's two solvers race each other.
+``DLSSolver`` runs damped least squares from seeded random starts: the same solutions on every
+run, where TRAC-IK's two solvers race each other.
 
 Usage::
 

@@ -5,10 +5,10 @@ import pytest
 from typer.testing import CliRunner
 
 from prune_eval.cli import app
+from prune_eval.collision import CollisionChecker, World
 from prune_eval.errors import PruneEvalError
 from prune_eval.ik.flow import FlowConfig, IKFlow, Precision, load_flow, native_bfloat16, train_flow
 from prune_eval.ik.reference import coverage, reference_set
-from prune_eval.collision import CollisionChecker, World
 from prune_eval.ik.solvers import (ANGLE_TOLERANCE_RAD, POSITION_TOLERANCE_M, DLSSolver, FlowSolver,
                                    TracIKSolver, drop_duplicates, free_ik_farthest_from_limits, refine_and_filter,
                                    refine_dls)
