@@ -1,7 +1,7 @@
 """Cut feasibility: how many trials any method on the circle could execute at all (a bound of overall success).
 
 For every reachable trial (tree, base pose, cut) of a dataset, it asks whether some cut pose on the
-circle around the cut (``--angles`` angles at r_c = 0.01 m, the methods' cut poses) has an IK
+circle around the cut (``--angles`` angles at the methods' r_c, 0.01 m) has an IK
 solution (TRAC-IK from ``--ik-seeds`` random starts) that touches nothing but the branch being cut,
 within 5 cm of the cut: the execution's own contact rule, on PyBullet's exact geometry. It asks
 this of the true tree (what execution collides against) and of the reconstructed model (what
@@ -30,13 +30,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from benchmarks._common import machine  # noqa: E402
 
-R_CUT_M = 0.01
-
-
 def feasible_angles(ref: str, tree_id: str, n_angles: int, ik_seeds: int) -> list[dict]:
     """Per reachable trial of one tree: how many angles have a free cut configuration, in truth and model."""
     from prune_eval.ik.solvers import TracIKSolver
-    from prune_eval.methods import BODY_REACH_M, REACH_M
+    from prune_eval.methods import BODY_REACH_M, REACH_M, MethodConfig
     from prune_eval.poses import pose_generating
     from prune_eval.robot import SHOULDER_HEIGHT_M
     from prune_eval.scene import Scene
@@ -58,7 +55,7 @@ def feasible_angles(ref: str, tree_id: str, n_angles: int, ik_seeds: int) -> lis
             for c, cut in enumerate(tree.cuts):
                 if np.linalg.norm(cut.position_m - shoulder) > REACH_M:
                     continue
-                T_world_cut = pose_generating(cut.position_m, cut.normal, R_CUT_M, thetas)
+                T_world_cut = pose_generating(cut.position_m, cut.normal, MethodConfig.r_cut_m, thetas)
                 row = {"tree_id": tree_id, "base_pose": b, "cut_id": c}
                 for kind, scene in scenes.items():
                     target = set(np.flatnonzero(worlds[kind].cut_branch(cut.position_m)).tolist())
@@ -93,6 +90,7 @@ def main() -> None:
     from rich.progress import Progress
     from rich.table import Table
 
+    from prune_eval.methods import MethodConfig
     from prune_eval.trees import list_tree_ids
 
     ids = args.trees.split(",") if args.trees else list_tree_ids(args.dataset)
@@ -148,7 +146,7 @@ def main() -> None:
         ax.set_ylim(0, 1)
         ax.set_ylabel("share of trials")
         ax.legend(fontsize=8, loc="lower right")
-        ax.set_title(f"Cuts any method on the circle could execute ({args.angles} angles, r_c = {R_CUT_M} m)")
+        ax.set_title(f"Cuts any method on the circle could execute ({args.angles} angles, r_c = {MethodConfig.r_cut_m} m)")
         args.plot.parent.mkdir(parents=True, exist_ok=True)
         tmp = args.plot.with_suffix(".tmp.png")
         fig.savefig(tmp, dpi=110, bbox_inches="tight")

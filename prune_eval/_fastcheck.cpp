@@ -21,8 +21,6 @@ constexpr int MAX_FRAMES = 16;
 constexpr int MAX_CLUSTERS = 96;
 constexpr int MAX_SPHERES = 384;
 constexpr int MAX_DOF = 8;
-constexpr int FIRST_FRAME_VS_GROUND = 1;
-constexpr int FIRST_FRAME_VS_STAND = 2;
 
 typedef double vd __attribute__((vector_size(8 * NL)));
 typedef int64_t vm __attribute__((vector_size(8 * NL)));
@@ -35,6 +33,7 @@ extern "C" {
 // Field order and types mirror prune_eval.collision._Ctx (ctypes); pe_ctx_size guards the match.
 struct Ctx {
     int64_t dof, n_steps, n_frames, n_pairs;
+    int64_t first_vs_ground, first_vs_stand;  // the first frames tested against them (collision.py's)
     const double *q_lo, *q_hi, *base34, *step_origin;
     const int64_t *step_joint;
     const double *sph_c, *sph_r;
@@ -247,8 +246,8 @@ vm check(const Ctx *c, const vd *q, vm live, bool stop_at_any, Scratch &S) {
         vd *b = S.bs[f];
         to_world(S.fr[f], c->bs_c + 3 * f, b);
         const double br = c->bs_r[f];
-        vm near_ground = f >= FIRST_FRAME_VS_GROUND ? (b[2] - br < c->ground_z) & open : none;
-        vm near_stand = f >= FIRST_FRAME_VS_STAND && has_stand ? (box_distance2(b, c->stand) < br * br) & open : none;
+        vm near_ground = f >= c->first_vs_ground ? (b[2] - br < c->ground_z) & open : none;
+        vm near_stand = f >= c->first_vs_stand && has_stand ? (box_distance2(b, c->stand) < br * br) & open : none;
         vi cell;
         vm near_tree = has_tree ? may_touch_tree(c, b, br, open, &cell) : none;
         if (!any(near_ground | near_stand | near_tree)) continue;

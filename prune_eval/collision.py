@@ -238,7 +238,8 @@ def build_grid(caps, lo, cell_m, dims, reach_m, dist_cap_m):
 class _Ctx(ctypes.Structure):
     """The kernel's arrays for the compiled checker (``_fastcheck.cpp``'s ``Ctx``, field by field)."""
 
-    _fields_ = ([(n, ctypes.c_int64) for n in ("dof", "n_steps", "n_frames", "n_pairs")]
+    _fields_ = ([(n, ctypes.c_int64) for n in ("dof", "n_steps", "n_frames", "n_pairs", "first_vs_ground",
+                                               "first_vs_stand")]
                 + [(n, ctypes.c_void_p) for n in ("q_lo", "q_hi", "base34", "step_origin", "step_joint", "sph_c",
                                                   "sph_r", "frame_start", "bs_c", "bs_r", "self_pairs", "cl_c", "cl_r",
                                                   "cl_start", "frame_cl_start")]
@@ -353,7 +354,8 @@ class CollisionChecker:
         ptr = [v.ctypes.data if isinstance(v, np.ndarray) else v for v in k]
         self.kernel = k
         self._grow_ends(16)
-        self._ctx = _Ctx(len(q_lo), len(step_origin), n_frames, len(self_pairs), *ptr[:15], len(k[CAPS_SLOT]),
+        self._ctx = _Ctx(len(q_lo), len(step_origin), n_frames, len(self_pairs), FIRST_FRAME_VS_GROUND,
+                         FIRST_FRAME_VS_STAND, *ptr[:15], len(k[CAPS_SLOT]),
                          *ptr[15:18], ptr[18], *ptr[20:23], self.cell_m, DIST_QUANTUM_M, ptr[23], ptr[24],
                          (ctypes.c_double * 3)(*(k[19] - 1.0)))
         self.ctx = ctypes.addressof(self._ctx)
