@@ -24,10 +24,10 @@ from rich.table import Table
 
 from prune_data import __version__
 from prune_data.change import ChangeMethod
-from prune_data.cli_console import err, fail, out
+from prune_data.cli_console import OneLineErrors, err, fail, out
 from prune_data.config import load_config
-from prune_data.errors import ConfigError, PruneDataError
-from prune_data.label import LabelConfig, LabelResult, label_files, read_pair, sidecar_path
+from prune_data.errors import ConfigError, InputError, PruneDataError
+from prune_data.label import LabelConfig, LabelResult, ScanPair, label_files, sidecar_path
 from prune_data.segment import GroundMethod
 
 app = typer.Typer(
@@ -36,6 +36,7 @@ app = typer.Typer(
     no_args_is_help=True,
     rich_markup_mode="markdown",
     pretty_exceptions_enable=False,
+    cls=OneLineErrors,
 )
 _D = LabelConfig()
 
@@ -169,40 +170,43 @@ def label(
             no_outliers=no_outliers, max_yaw=max_yaw, min_fitness=min_fitness, max_rmse=max_rmse,
             force=force, seed=seed,
         )
+        commit = None
         if dataset is not None:
-            from prune_data.dataset import check_tree_id
+            from prune_data.dataset import check_tree_id, check_write_target
 
             tree_id = check_tree_id(tree_id or before.resolve().parent.name)
+            check_write_target(dataset)
+            written: dict[str, int] = {}
+
+            def commit(result: LabelResult, pair: ScanPair) -> None:
+                status.update(f"writing {tree_id} into {dataset} ...")
+                written["version"] = _label_into_dataset(dataset, tree_id, before, after, pair, result, cfg)
+
         with err.status("labelling") as status:
-            status.update("reading ...")
-            clouds = read_pair(before, after, transform=transform, transform_after=transform_after,
-                               intrinsics=intrinsics, intrinsics_after=intrinsics_after)
             result, out_path = label_files(
                 before, after, output, cfg,
                 transform=transform, transform_after=transform_after,
                 intrinsics=intrinsics, intrinsics_after=intrinsics_after,
-                overwrite=overwrite, progress=lambda stage: status.update(f"{stage} ..."), clouds=clouds,
+                overwrite=overwrite, progress=lambda stage: status.update(f"{stage} ..."), before_rename=commit,
             )
-            if dataset is not None:
-                status.update(f"writing {tree_id} into {dataset} ...")
-                version = _label_into_dataset(dataset, tree_id, before, after, clouds, result, cfg)
     except PruneDataError as exc:
         fail(exc)
     if dataset is not None:
-        err.print(f"{dataset}: tree {tree_id} written as version {version}")
+        err.print(f"{dataset}: tree {tree_id} written as version {written['version']}")
     if as_json:
         out.print_json(sidecar_path(out_path).read_text())
     else:
         out.print(summary_table(result, out_path))
 
 
-def _label_into_dataset(dataset, tree_id, before, after, clouds, result, cfg) -> int:
-    from prune_data.config import config_hash, file_sha256
+def _label_into_dataset(dataset: Path, tree_id: str, before: Path, after: Path, pair: ScanPair, result: LabelResult,
+                        cfg: LabelConfig) -> int:
+    from prune_data.config import config_hash
     from prune_data.dataset import commit_properties, write_records
     from prune_data.dataset_io import pair_record, read_meta
 
-    sources = {before.name: file_sha256(before), after.name: file_sha256(after)}
-    record = pair_record(tree_id, *clouds, result, cfg, meta=read_meta(before.parent), sources=sources)
+    sources = {before.name: pair.sha256["before"], after.name: pair.sha256["after"]}
+    record = pair_record(tree_id, pair.before, pair.after, result, cfg, meta=read_meta(before.parent), sources=sources)
     props = commit_properties(f"label {tree_id}", config_sha256=config_hash(cfg), sources=sources)
     return write_records(dataset, [record], message=f"label {tree_id} from {before.name} and {after.name}", properties=props)
 
@@ -223,22 +227,23 @@ def make_example(
     seed: int = typer.Option(0, "--seed", help="Seed of the random tree, pruning, scans and misalignment."),
     density: float = typer.Option(40000.0, "--density", help="Surface points per square metre before visibility."),
     fmt: ExampleFormat = typer.Option(ExampleFormat.LAZ, "--format", help="File format of the two scans."),
-    overwrite: bool = typer.Option(False, "--overwrite", help="Replace existing files."),
+    overwrite: bool = typer.Option(False, "--overwrite", help="Replace an earlier example pair in OUT_DIR (only one this command made)."),
 ) -> None:
     """Make a small synthetic before/after pair with known labels (a pruned random cylinder tree, ground and a pole, a re-scan offset)."""
     from prune_data.synth.pairs import make_pair, write_pair
 
+    from prune_data.outputs import Kind, staged_dir
+
     try:
-        if density <= 0:
-            raise ConfigError(f"--density must be positive, got {density}")
-        if out_dir.exists() and not out_dir.is_dir():
-            raise ConfigError(f"{out_dir}: exists and is not a folder")
-        with err.status("making example pair"):
+        if not (np.isfinite(density) and density > 0):
+            raise ConfigError(f"--density must be a positive number, got {density}")
+        with err.status("making example pair"), staged_dir(out_dir, Kind.EXAMPLE, overwrite=overwrite) as stage:
             pair = make_pair(seed, density_per_m2=density)
-            paths = write_pair(pair, out_dir, suffix=f".{fmt.value}", overwrite=overwrite)
+            staged = write_pair(pair, stage, suffix=f".{fmt.value}", overwrite=True)
+            counts = json.loads(staged["truth_json"].read_text())["counts"]
+        paths = {k: out_dir / p.name for k, p in staged.items()}
     except PruneDataError as exc:
         fail(exc)
-    counts = json.loads(paths["truth_json"].read_text())["counts"]
     out.print(
         f"wrote {paths['before']} ({counts['before']:,} points, {counts['removed']:,} removed), "
         f"{paths['after']} ({counts['after']:,} points), {paths['truth']}"
@@ -273,7 +278,7 @@ def synth(
     angular_step: float = typer.Option(0.1, "--angular-step", help="TLS angular step in degrees (smaller: denser)."),
     noise: float = typer.Option(0.003, "--noise", help="TLS range noise (standard deviation) in metres."),
     workers: int = typer.Option(2, "--workers", help="Trees simulated in parallel."),
-    overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing, non-empty output folder."),
+    overwrite: bool = typer.Option(False, "--overwrite", help="Replace an earlier orchard of this command in OUT (nothing else)."),
 ) -> None:
     """Simulate an orchard with ground truth: pruned procedural apple trees scanned before and after.
 
@@ -286,9 +291,14 @@ def synth(
     from prune_data.synth.orchard import SynthConfig, synthesize
     from prune_data.synth.sensors import TLSConfig
 
+    from prune_data.outputs import Kind, check_dir_output
+
     try:
         if trees < 1:
             raise ConfigError(f"--trees must be at least 1, got {trees}")
+        if workers < 1:
+            raise ConfigError(f"--workers must be at least 1, got {workers}")
+        check_dir_output(out_dir, Kind.ORCHARD, overwrite=overwrite)
         config = SynthConfig(trees=trees, seed=seed, structure=structure.value, sensor=sensor.value,
                              tls=TLSConfig(angular_step_deg=angular_step, range_noise_m=noise), workers=workers)
         with Progress(TextColumn("simulating"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
@@ -338,12 +348,15 @@ def model(
     from prune_data.synth.mesh import skeleton_mesh, write_ply
     from prune_data.treegraph import Skeleton, write_adtree_ply, write_skeleton_parquet
 
-    try:
-        from prune_data.io import check_can_write
+    from prune_data.outputs import Kind, check_file_output
 
+    try:
         outs = [output.with_name(output.name + ".parquet"), output.with_name(output.name + ".ply")] + ([mesh] if mesh else [])
-        for o in outs:
-            check_can_write(o, overwrite=overwrite)
+        kinds = [Kind.SKELETON, Kind.SKELETON_PLY] + ([Kind.MESH] if mesh else [])
+        if len({o.resolve() for o in outs}) < len(outs):
+            raise ConfigError(f"--mesh {mesh} is the skeleton PLY's own path; give the mesh another name")
+        for o, kind in zip(outs, kinds, strict=True):
+            check_file_output(o, kind, overwrite=overwrite, inputs=[cloud_path])
         cloud, keep, _ = _tree_points(cloud_path)
         with err.status("reconstructing"):
             result = reconstruct(cloud.points_local[keep])
@@ -370,14 +383,14 @@ def cuts(
 ) -> None:
     """Define the cuts where the labels change from kept to removed along the skeleton."""
     from prune_data.cuts import CutMethod, define_cuts, write_cuts_parquet
-    from prune_data.io import check_can_write
+    from prune_data.outputs import Kind, check_file_output
     from prune_data.skeleton import reconstruct
     from prune_data.treegraph import Skeleton, read_skeleton_parquet
 
     try:
         if method not in {m.value for m in CutMethod}:
             raise ConfigError(f"--method must be one of {', '.join(m.value for m in CutMethod)}, got {method!r}")
-        check_can_write(output, overwrite=overwrite)
+        check_file_output(output, Kind.CUTS, overwrite=overwrite, inputs=[labelled, skeleton])
         cloud, keep, labels = _tree_points(labelled)
         if labels is None:
             raise ConfigError(f"{labelled}: has no prune_label dimension; label it first (prune-data label)")
@@ -404,7 +417,7 @@ def propose_cuts_cmd(
 ) -> None:
     """Propose cuts for a tree without labels, by the simulator's pruning rule engine."""
     from prune_data.cuts import write_cuts_parquet
-    from prune_data.io import check_can_write
+    from prune_data.outputs import Kind, check_file_output
     from prune_data.skeleton import reconstruct
     from prune_data.synth.rules import RuleConfig, propose_cuts
     from prune_data.treegraph import read_skeleton_parquet
@@ -412,7 +425,9 @@ def propose_cuts_cmd(
     try:
         if structure is SynthStructure.MIXED:
             raise ConfigError("--structure must be 2d or spindle for one tree")
-        check_can_write(output, overwrite=overwrite)
+        check_file_output(output, Kind.CUTS, overwrite=overwrite, inputs=[source])
+        if not source.is_file():
+            raise InputError(source, "no such file")
         suffix = source.suffix.lower()
         if suffix == ".parquet":
             skel, origin = read_skeleton_parquet(source), np.zeros(3)

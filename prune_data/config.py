@@ -14,8 +14,10 @@ from __future__ import annotations
 
 import dataclasses
 import enum
+import functools
 import hashlib
 import json
+import math
 import typing
 from pathlib import Path
 from typing import Any, TypeVar
@@ -40,38 +42,71 @@ def config_to_dict(config: Any) -> dict[str, Any]:
     return plain(config)
 
 
-def config_from_dict(cls: type[C], data: dict[str, Any], *, where: str = "config") -> C:
-    """Build ``cls`` from a dict such as :func:`config_to_dict` gives; unknown keys are an error."""
+def _check_plain(cls: type, data: Any, where: str) -> None:
+    """Unknown keys and non-finite numbers, which type validation lets through, are errors."""
     if not isinstance(data, dict):
         raise ConfigError(f"{where} must be an object, got {type(data).__name__}")
     hints = typing.get_type_hints(cls)
-    fields = {f.name: f for f in dataclasses.fields(cls)}
+    fields = [f.name for f in dataclasses.fields(cls)]
     unknown = sorted(set(data) - set(fields))
     if unknown:
-        raise ConfigError(f"{where}: unknown key(s) {', '.join(unknown)}; valid keys are {', '.join(fields)}")
-    kwargs = {}
+        raise ConfigError(f"{where}: unknown key(s) {', '.join(map(str, unknown))}; valid keys are {', '.join(fields)}")
     for name, value in data.items():
-        hint = hints[name]
-        if dataclasses.is_dataclass(hint):
-            value = config_from_dict(hint, value, where=f"{where}.{name}")
-        elif isinstance(value, list):
-            value = tuple(value)
-        kwargs[name] = value
+        if dataclasses.is_dataclass(hints[name]):
+            _check_plain(hints[name], value, f"{where}.{name}")
+        for v in value if isinstance(value, list) else [value]:
+            if isinstance(v, float) and not math.isfinite(v):
+                raise ConfigError(f"{where}.{name}: must be a finite number, got {v}")
+
+
+@functools.lru_cache(maxsize=None)
+def _adapter(cls: type):
+    import pydantic
+
+    return pydantic.TypeAdapter(cls)
+
+
+def config_from_dict(cls: type[C], data: dict[str, Any], *, where: str = "config") -> C:
+    """Build ``cls`` from a dict such as :func:`config_to_dict` gives, validated by type and range.
+
+    Types are checked strictly (pydantic, strict mode): ``"false"`` is not a boolean, ``1.5``
+    not an integer, an enum takes one of its values; ranges are each config's own
+    ``__post_init__`` checks. Unknown keys and NaN or infinite numbers are errors.
+
+    Raises
+    ------
+    ConfigError
+        One line naming the key, the problem and, for a choice, the valid values.
+    """
+    import pydantic
+
+    _check_plain(cls, data, where)
     try:
-        return cls(**kwargs)
-    except (TypeError, ValueError) as exc:
+        return _adapter(cls).validate_json(json.dumps(data), strict=True)
+    except pydantic.ValidationError as exc:
+        first = exc.errors()[0]
+        key = ".".join(str(k) for k in first["loc"])
+        got = first.get("input")
+        shown = "" if isinstance(got, dict) else f", got {json.dumps(got)}"
+        more = f" (and {exc.error_count() - 1} more)" if exc.error_count() > 1 else ""
+        raise ConfigError(f"{where}.{key}: {first['msg']}{shown}{more}") from exc
+    except ConfigError as exc:
         raise ConfigError(f"{where}: {exc}") from exc
 
 
 def load_config(cls: type[C], path: str | Path, *, key: str | None = "config") -> C:
     """Read a config from a JSON file: a bare config object, or a sidecar holding it under ``key``."""
     path = Path(path)
+    if path.is_dir():
+        raise InputError(path, "is a folder, not a config file")
     try:
         data = json.loads(path.read_text())
     except FileNotFoundError as exc:
         raise InputError(path, "no such config file") from exc
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise InputError(path, f"is not valid JSON ({exc})") from exc
+    except OSError as exc:
+        raise InputError(path, f"cannot be read ({exc.strerror or exc})") from exc
     if key is not None and isinstance(data, dict) and key in data:
         data = data[key]
     return config_from_dict(cls, data, where=str(path))

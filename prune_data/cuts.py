@@ -170,6 +170,7 @@ def write_cuts_parquet(path, positions_m: np.ndarray, normals: np.ndarray, radii
     import pyarrow as pa
 
     from prune_data.io import write_parquet
+    from prune_data.outputs import Kind
 
     positions_m = np.asarray(positions_m, dtype=np.float64).reshape(-1, 3)
     normals = np.asarray(normals, dtype=np.float64).reshape(-1, 3)
@@ -179,4 +180,4 @@ def write_cuts_parquet(path, positions_m: np.ndarray, normals: np.ndarray, radii
         "nx": normals[:, 0], "ny": normals[:, 1], "nz": normals[:, 2],
         "radius": pa.array(list(radii_m), pa.float32()), "vertex": pa.array(list(vertices), pa.int32()),
         "source": pa.array(list(sources), pa.string()),
-    }), overwrite=overwrite)
+    }), overwrite=overwrite, kind=Kind.CUTS)

@@ -15,11 +15,12 @@ Usage::
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import re
 import sys
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -28,7 +29,15 @@ import numpy as np
 import pyarrow as pa
 
 from prune_data import __version__
-from prune_data.errors import ConfigError, PruneDataError
+from prune_data.errors import (
+    ConfigError,
+    DamagedDatasetError,
+    DatasetConflictError,
+    DatasetError,
+    PruneDataError,
+    SchemaVersionError,
+    UnknownRefError,
+)
 
 SCHEMA_VERSION = 1
 POINT_SCALE_M = 1e-4
@@ -36,7 +45,9 @@ POINT_SCALE_M = 1e-4
 the row's float64 ``origin``. Lance compresses integer lists (bitpacking) but not float32
 ones, which made the dataset three times the size of the LAZ files it came from."""
 STORAGE_VERSION = "2.2"
-TREE_ID = re.compile(r"^[A-Za-z0-9_.-]+$")
+TREE_ID = re.compile(r"[A-Za-z0-9_.-]+")
+"""A tree id matches this whole (``re.fullmatch``: no trailing newline slips through ``$``)."""
+TREE_ID_MAX = 128
 STRING_COLUMNS = ("structure", "variety", "site", "row", "source")
 POINTS = pa.list_(pa.list_(pa.float32(), 3))
 CUT = pa.struct([
@@ -64,17 +75,17 @@ FIELDS = [
 HASHED = [name for name, _ in FIELDS if name not in ("column_sha256", "content_sha256")]
 
 
-class DatasetError(PruneDataError):
-    """A dataset is missing, malformed, of a newer schema, or a write conflicted."""
-
-
 def schema() -> pa.Schema:
     return pa.schema([pa.field(n, t) for n, t in FIELDS], metadata={"prune_schema_version": str(SCHEMA_VERSION)})
 
 
 def check_tree_id(tree_id: str) -> str:
-    if not isinstance(tree_id, str) or not TREE_ID.match(tree_id):
-        raise ConfigError(f"tree id {tree_id!r} is invalid: use letters, digits, '_', '.', '-' only")
+    """``tree_id`` if it is a valid id: letters, digits, '_', '.', '-', at most ``TREE_ID_MAX`` characters."""
+    if not isinstance(tree_id, str) or not TREE_ID.fullmatch(tree_id):
+        shown = repr(tree_id) if not isinstance(tree_id, str) or len(tree_id) <= 60 else repr(tree_id[:60]) + "..."
+        raise ConfigError(f"tree id {shown} is invalid: use letters, digits, '_', '.', '-' only")
+    if len(tree_id) > TREE_ID_MAX:
+        raise ConfigError(f"tree id {tree_id[:40]!r}... is {len(tree_id)} characters long; at most {TREE_ID_MAX}")
     if tree_id in (".", ".."):
         raise ConfigError(f"tree id {tree_id!r} is invalid")
     return tree_id
@@ -92,7 +103,80 @@ def parse_ref(ref: str | Path) -> tuple[Path, int | str | None]:
 
 
 def _is_dataset(path: Path) -> bool:
-    return path.is_dir() and (path / "_versions").is_dir()
+    return path.is_dir() and (path / "_versions").is_dir() and any((path / "_versions").glob("*.manifest"))
+
+
+LANCE_ENTRIES = {"data", "_versions", "_transactions", "_indices", "_deletions", "_refs"}
+
+
+def half_written(path: Path) -> bool:
+    """Whether ``path`` is what a killed first write leaves: Lance's folders and no version manifest."""
+    if not path.is_dir() or _is_dataset(path):
+        return False
+    names = {p.name for p in path.iterdir()}
+    return bool(names) and names <= LANCE_ENTRIES
+
+
+def check_write_target(path: str | Path) -> Path:
+    """A path a write may create or add a version to: no ``@VERSION`` (writes always make a new version),
+    no folder that is not a dataset, and not a half-written one."""
+    text = str(path)
+    if "@" in Path(text).name:
+        raise ConfigError(f"{text}: a dataset to write is a folder path; '@' names a version to read, and every write "
+                          "makes a new version (drop the '@...')")
+    path = Path(text)
+    if half_written(path):
+        raise DatasetError(f"{path}: a half-written dataset (a first build was killed); clear it with "
+                           "'prune-data dataset build ... --overwrite' or remove it")
+    if path.exists() and not _is_dataset(path):
+        raise DatasetError(f"{path}: exists and is not a Lance dataset")
+    return path
+
+
+def _named_file(message: str, root: Path) -> str | None:
+    """The dataset file a Lance message names, relative to the dataset's folder."""
+    for m in re.finditer(r"([\w./-]+\.(?:lance|manifest|txn|json))", message):
+        found = m.group(1)
+        parts = Path(found).parts
+        for anchor in ("data", "_versions", "_transactions", "_refs", "_deletions", "_indices"):
+            if anchor in parts:
+                return str(Path(*parts[parts.index(anchor):]))
+    return None
+
+
+def damaged_tag_files(path: Path) -> list[str]:
+    """Tag files under ``_refs/tags`` that are not JSON objects."""
+    bad = []
+    for f in sorted((path / "_refs" / "tags").glob("*.json")):
+        try:
+            ok = isinstance(json.loads(f.read_text()), dict)
+        except (OSError, ValueError):
+            ok = False
+        if not ok:
+            bad.append(str(f.relative_to(path)))
+    return bad
+
+
+def lance_error(path: Path, exc: Exception, *, doing: str) -> DatasetError:
+    """One line for an error Lance raised while ``doing`` something with the dataset at ``path``."""
+    message = " ".join(str(exc).split())
+    low = message.lower()
+    name = _named_file(message, path)
+    if "refs" in low or "tag" in low:
+        bad = damaged_tag_files(path)
+        if bad:
+            return DamagedDatasetError(f"{path}: tag file {bad[0]} is damaged ({doing})")
+        if "not found" in low or "does not exist" in low:
+            return UnknownRefError(f"{path}: {message.split(',')[0]}")
+    if name and name.startswith("_versions") and "not found" in low:
+        return UnknownRefError(f"{path}: no version file {name} ({doing})")
+    if "conflict" in low:
+        return DatasetConflictError(f"{path}: another writer committed first ({type(exc).__name__}); "
+                                    "nothing was written, run it again")
+    if name:
+        what = "missing" if "not found" in low else "damaged or truncated"
+        return DamagedDatasetError(f"{path}: file {name} is {what} ({doing}: {type(exc).__name__})")
+    return DatasetError(f"{path}: {doing} failed ({type(exc).__name__}: {message[:200]})")
 
 
 def open_dataset(ref: str | Path):
@@ -107,14 +191,19 @@ def open_dataset(ref: str | Path):
     try:
         ds = lance.dataset(str(path), version=version)
     except (ValueError, OSError, RuntimeError) as exc:
-        known = _known_refs(path)
-        raise DatasetError(f"{path}: unknown version or tag {version!r} (known: {known})") from exc
+        problem = lance_error(path, exc, doing=f"opening version {version!r}" if version is not None else "opening")
+        if isinstance(problem, UnknownRefError) or version is not None and "not found" in str(exc).lower():
+            raise UnknownRefError(f"{path}: unknown version or tag {version!r} (known: {_known_refs(path)})") from exc
+        raise problem from exc
     meta = ds.schema.metadata or {}
-    stored = int(meta.get(b"prune_schema_version", b"0"))
+    try:
+        stored = int(meta.get(b"prune_schema_version", b"0"))
+    except ValueError:
+        stored = 0
     if stored > SCHEMA_VERSION:
-        raise DatasetError(f"{path}: written by a newer schema (version {stored}); this prune-data reads up to {SCHEMA_VERSION}")
+        raise SchemaVersionError(f"{path}: written by a newer schema (version {stored}); this prune-data reads up to {SCHEMA_VERSION}")
     if stored < 1:
-        raise DatasetError(f"{path}: not a prune-data tree dataset (no schema version)")
+        raise SchemaVersionError(f"{path}: not a prune-data tree dataset (no schema version)")
     return ds
 
 
@@ -275,35 +364,43 @@ def commit_properties(message: str, *, config_sha256: str | None, sources: dict[
     }
 
 
-def write_records(path: str | Path, records: Iterator[TreeRecord] | list[TreeRecord], *, message: str,
-                  properties: dict[str, str], replace_all: bool = False) -> int:
+def write_records(path: str | Path, records: Iterator[TreeRecord] | list[TreeRecord], *, message: str | Callable[[], str],
+                  properties: dict[str, str] | Callable[[], dict[str, str]], replace_all: bool = False) -> int:
     """Write rows as one new version: create, upsert by tree_id, or (``replace_all``) overwrite.
 
     Rows stream from ``records`` (an iterator is consumed lazily, so a build holds one
     tree in memory at a time); nothing is committed until all rows are written, so an
-    interrupted write leaves the previous version as it was. Returns the new version.
+    interrupted write leaves the previous version as it was. A new dataset is written into
+    a hidden staging folder beside ``path`` and renamed into place when complete, so a
+    killed first write leaves no half-written dataset. ``message`` and ``properties`` may be
+    callables, asked only once every row is written (a build knows its skipped trees and its
+    sources' hashes only then). Returns the new version.
     """
     import dataclasses
 
     import lance
 
-    path = Path(path)
-    props = {**properties, "message": message}
+    path = check_write_target(path)
     if _is_dataset(path) and not replace_all:
+        message, properties = _now(message), _now(properties)
+        props = {**properties, "message": message}
         ds = open_dataset(path)
         table = pa.concat_tables([r.table() for r in records])
         ids = table["tree_id"].to_pylist()
         if len(set(ids)) != len(ids):
             raise DatasetError(f"{path}: duplicate tree ids in one write: {sorted({i for i in ids if ids.count(i) > 1})}")
         builder = ds.merge_insert("tree_id").when_matched_update_all().when_not_matched_insert_all()
-        tx, _ = builder.execute_uncommitted(table)
+        try:
+            tx, _ = builder.execute_uncommitted(table)
+        except (OSError, RuntimeError, ValueError) as exc:
+            raise lance_error(path, exc, doing="writing the new rows") from exc
         tx = dataclasses.replace(tx, transaction_properties={**props, "lance.commit.message": message})
         try:
             return lance.LanceDataset.commit(ds, tx, read_version=ds.version).version
         except (OSError, RuntimeError, ValueError) as exc:
-            raise DatasetError(f"{path}: write conflicted with another writer ({exc}); nothing was written, run it again") from exc
-    if path.exists() and not _is_dataset(path):
-        raise DatasetError(f"{path}: exists and is not a Lance dataset")
+            raise lance_error(path, exc, doing="committing") from exc
+    if _is_dataset(path):
+        open_dataset(path)  # refuses a newer schema, or a dataset that is not a tree dataset, before overwriting it
     seen: set[str] = set()
 
     def batches() -> Iterator[pa.RecordBatch]:
@@ -314,23 +411,88 @@ def write_records(path: str | Path, records: Iterator[TreeRecord] | list[TreeRec
             yield from r.table().to_batches()
 
     reader = pa.RecordBatchReader.from_batches(schema(), batches())
-    mode = "overwrite" if _is_dataset(path) else "create"
+    if _is_dataset(path):
+        return _write_all(path, path, reader, "overwrite", message, properties)
+    return _create(path, reader, records, message=message, properties=properties)
+
+
+def _now(value):
+    return value() if callable(value) else value
+
+
+def _write_all(path: Path, target: Path, reader, mode: str, message, properties) -> int:
+    """Write every row of ``reader`` as fragments of ``target``, then commit them as one version."""
+    import dataclasses
+
+    import lance
+
     try:
-        ds = lance.write_dataset(reader, str(path), schema=schema(), mode=mode, commit_message=message,
-                                 transaction_properties=props, max_rows_per_group=64, data_storage_version=STORAGE_VERSION)
-    except OSError as exc:
-        if mode == "create" and _is_dataset(path) and isinstance(records, list):
-            # another writer created it meanwhile: upsert instead (a list can be read again)
-            return write_records(path, records, message=message, properties=properties)
-        raise DatasetError(f"{path}: could not write ({exc})") from exc
-    return ds.version
+        tx = lance.fragment.write_fragments(reader, str(target), schema=schema(), return_transaction=True, mode=mode,
+                                            max_rows_per_group=64, data_storage_version=STORAGE_VERSION)
+    except (OSError, RuntimeError, ValueError) as exc:
+        if isinstance(exc, PruneDataError):
+            raise
+        raise lance_error(path, exc, doing="writing") from exc
+    text = _now(message)
+    props = {**_now(properties), "message": text, "lance.commit.message": text}
+    try:
+        return lance.LanceDataset.commit(str(target), dataclasses.replace(tx, transaction_properties=props),
+                                         read_version=tx.read_version).version
+    except (OSError, RuntimeError, ValueError) as exc:
+        raise lance_error(path, exc, doing="committing") from exc
+
+
+def _create(path: Path, reader, records, *, message, properties) -> int:
+    """Write a new dataset into a staging sibling and rename it onto ``path``."""
+    import os
+    import shutil
+
+    import lance
+
+    from prune_data.outputs import STAGE, sweep_stale_stages
+
+    if not path.parent.is_dir():
+        raise DatasetError(f"{path}: folder {path.parent} does not exist")
+    sweep_stale_stages(path)
+    stage = path.with_name(f".{path.name}{STAGE}{os.getpid()}")
+    shutil.rmtree(stage, ignore_errors=True)
+    try:
+        stage.mkdir()
+        from prune_data.outputs import MARK, MARKER
+
+        # the marker tells sweep_stale_stages that a killed write of ours left this folder
+        (stage / MARKER).write_text(json.dumps({"tool": MARK, "kind": "dataset", "state": "partial"}))
+        version = _write_all(path, stage, reader, "create", message, properties)
+        (stage / MARKER).unlink()
+        try:
+            os.rename(stage, path)
+        except OSError:
+            if _is_dataset(path) and isinstance(records, list):
+                # another writer created it meanwhile: upsert instead (a list can be read again)
+                return write_records(path, records, message=message, properties=properties)
+            raise DatasetError(f"{path}: appeared while this write ran and is not a dataset; nothing was written")
+        return version
+    finally:
+        shutil.rmtree(stage, ignore_errors=True)
+
+
+@contextlib.contextmanager
+def reading(path: str | Path, doing: str) -> Iterator[None]:
+    """Turn what Lance raises on a missing or damaged file into one :class:`DatasetError` line."""
+    try:
+        yield
+    except (OSError, RuntimeError, ValueError) as exc:
+        if isinstance(exc, PruneDataError):
+            raise
+        raise lance_error(parse_ref(path)[0], exc, doing=doing) from exc
 
 
 def read_tree(ref: str | Path, tree_id: str) -> dict[str, Any]:
     """One tree's row (as Python values, points as numpy) at a version."""
     ds = open_dataset(ref)
     check_tree_id(tree_id)
-    table = ds.to_table(filter=f"tree_id = '{tree_id}'")
+    with reading(ref, f"reading tree {tree_id}"):
+        table = ds.to_table(filter=f"tree_id = '{tree_id}'")
     if table.num_rows == 0:
         raise DatasetError(f"{ref}: no tree {tree_id!r}")
     return row_dict(table, 0)
@@ -369,11 +531,16 @@ def log(path: str | Path) -> list[dict[str, Any]]:
     """Versions with time, message, rows and tags."""
     ds = open_dataset(path)
     tags: dict[int, list[str]] = {}
-    for name, info in ds.tags.list().items():
+    with reading(path, "reading its tags"):
+        listed = ds.tags.list()
+    for name, info in listed.items():
         tags.setdefault(int(info["version"]), []).append(name)
     out = []
-    for v in ds.versions():
-        tx = ds.read_transaction(v["version"])
+    with reading(path, "listing its versions"):
+        versions = ds.versions()
+    for v in versions:
+        with reading(path, f"reading version {v['version']}'s commit"):
+            tx = ds.read_transaction(v["version"])
         props = dict(tx.transaction_properties or {}) if tx is not None else {}
         out.append({
             "version": v["version"], "time": v["timestamp"], "rows": int(v["metadata"].get("total_rows", 0)),
@@ -386,7 +553,9 @@ def log(path: str | Path) -> list[dict[str, Any]]:
 def tag(path: str | Path, name: str, version: int | None) -> int:
     """Tag a version (default: the latest); tags are never moved silently."""
     ds = open_dataset(path)
-    if not re.match(r"^[A-Za-z0-9_.-]+$", name) or name.isdigit():
+    with reading(path, "reading its tags"):
+        ds.tags.list()
+    if not TREE_ID.fullmatch(name) or name.isdigit() or len(name) > TREE_ID_MAX:
         raise ConfigError(f"tag {name!r} is invalid: letters, digits, '_', '.', '-', not a bare number")
     if name in ds.tags.list():
         raise DatasetError(f"{path}: tag {name!r} exists (version {ds.tags.list()[name]['version']})")
@@ -403,7 +572,9 @@ SUMMARY_COLUMNS = ["tree_id", "structure", "variety", "source", "n_before", "n_a
 
 def summary(ref: str | Path) -> pa.Table:
     """The light columns of every tree (no points)."""
-    return open_dataset(ref).to_table(columns=SUMMARY_COLUMNS)
+    ds = open_dataset(ref)
+    with reading(ref, "reading its rows"):
+        return ds.to_table(columns=SUMMARY_COLUMNS)
 
 
 def diff(ref_a: str | Path, ref_b: str | Path) -> dict[str, Any]:
@@ -430,14 +601,34 @@ def verify(ref: str | Path) -> tuple[int, list[str]]:
             problems.append(f"column {name} has type {got[name]}, expected {typ}")
     if problems:
         return 0, problems
+    root = parse_ref(ref)[0]
+    bad_tags = damaged_tag_files(root)
+    problems += [f"{root}: tag file {t} is damaged" for t in bad_tags]
     n = 0
-    for batch in ds.to_batches(batch_size=4):
-        table = pa.Table.from_batches([batch])
+    for fragment in ds.get_fragments():
+        files = [f.path for f in fragment.data_files()]
+        missing = [f for f in files if not (root / "data" / f).exists()]
+        if missing:
+            problems.append(f"{root}: data file data/{missing[0]} is missing (fragment {fragment.fragment_id})")
+            continue
+        try:
+            tables = [pa.Table.from_batches([b]) for b in fragment.to_batches(batch_size=4)]
+        except (OSError, RuntimeError, ValueError) as exc:
+            problems.append(str(lance_error(root, exc, doing=f"reading fragment {fragment.fragment_id}")))
+            continue
+        for table in tables:
+            n = _verify_rows(table, n, problems)
+    return n, problems
+
+
+def _verify_rows(table: pa.Table, n: int, problems: list[str]) -> int:
+    """Check the rows of one batch, appending what is wrong; returns the rows counted so far."""
+    if table.num_rows:
         hashes = _hash_columns(table)
         for i in range(table.num_rows):
             n += 1
             tid = table["tree_id"][i].as_py()
-            if not isinstance(tid, str) or not TREE_ID.match(tid):
+            if not isinstance(tid, str) or not TREE_ID.fullmatch(tid) or len(tid) > TREE_ID_MAX:
                 problems.append(f"row {n}: invalid tree id {tid!r}")
             stored = json.loads(table["column_sha256"][i].as_py())
             bad = sorted(c for c in HASHED if stored.get(c) != hashes[i][c])
@@ -456,4 +647,4 @@ def verify(ref: str | Path) -> tuple[int, list[str]]:
                     check_rigid(np.asarray(T.as_py()).reshape(4, 4), source=tid)
                 except PruneDataError as exc:
                     problems.append(str(exc))
-    return n, problems
+    return n

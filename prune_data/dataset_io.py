@@ -17,8 +17,6 @@ Usage::
 from __future__ import annotations
 
 import json
-import os
-import shutil
 from collections.abc import Callable, Iterator
 from pathlib import Path
 
@@ -28,7 +26,7 @@ from prune_data.config import config_hash, config_to_dict, file_sha256
 from prune_data.dataset import DatasetError, TreeRecord, check_tree_id, commit_properties, open_dataset, row_dict, write_records
 from prune_data.errors import InputError
 from prune_data.io import SUPPORTED_SUFFIXES, PointCloud, read_cloud, write_parquet
-from prune_data.label import LabelConfig, LabelResult, label_pair, load_input
+from prune_data.label import LabelConfig, LabelResult, label_pair
 
 META_KEYS = ("structure", "variety", "site", "row", "source", "captured_before", "captured_after")
 
@@ -121,25 +119,58 @@ def pair_record(tree_id: str, before: PointCloud, after: PointCloud, result: Lab
     )
 
 
+def check_build_target(out: Path, src_dir: Path, *, overwrite: bool) -> None:
+    """Before any labelling: ``out`` may take a build (the ownership rule of :mod:`prune_data.outputs`).
+
+    A new path is created; an existing tree dataset gets a new version only with ``overwrite``
+    (never one of a newer schema); a half-written dataset (a killed first build) is cleared
+    only with ``overwrite``; anything else is refused, as is an ``out`` inside the sources.
+    """
+    import shutil
+
+    from prune_data.dataset import _is_dataset, check_write_target, half_written
+    from prune_data.outputs import check_not_input
+
+    check_not_input(out, [src_dir])
+    if half_written(out):
+        if not overwrite:
+            raise DatasetError(f"{out}: a half-written dataset (a first build was killed); pass --overwrite to clear it")
+        shutil.rmtree(out)
+    check_write_target(out)
+    if _is_dataset(out):
+        if not overwrite:
+            raise DatasetError(f"{out}: exists; pass --overwrite to write a new version holding only these trees "
+                               "(old versions stay readable), or add trees with 'prune-data label --dataset'")
+        open_dataset(out)  # a newer schema, or a dataset that is not a tree dataset, is refused here
+    if not out.parent.is_dir():
+        raise DatasetError(f"{out}: folder {out.parent} does not exist")
+
+
 def build_dataset(src_dir: Path, out: Path, config: LabelConfig, *, overwrite: bool = False,
                   progress: Callable[[str], None] | None = None, skip_failed: bool = False) -> tuple[int, list[str]]:
-    """Label every pair under ``src_dir`` into ``out`` as one new version; returns (version, skipped)."""
-    from prune_data.errors import PruneDataError
+    """Label, reconstruct and cut every pair under ``src_dir`` into ``out`` as one new version.
 
-    pairs = find_pairs(Path(src_dir))
-    out = Path(out)
-    if out.exists() and not overwrite:
-        raise DatasetError(f"{out}: exists; pass --overwrite to write a new version holding only these trees "
-                           "(old versions stay readable), or add trees with 'prune-data label --dataset'")
+    Returns (version, skipped). With ``skip_failed`` a tree that fails at any stage (reading,
+    labelling, reconstruction, cuts) is left out and named in ``skipped``; without it, nothing
+    is written. The commit records every source file's SHA-256, taken when it was read.
+    """
+    from prune_data.errors import PruneDataError
+    from prune_data.label import read_pair
+
+    src_dir, out = Path(src_dir), Path(out)
+    pairs = find_pairs(src_dir)
+    check_build_target(out, src_dir, overwrite=overwrite)
     sources: dict[str, str] = {}
     skipped: list[str] = []
 
     def records() -> Iterator[TreeRecord]:
         for tree_id, b_path, a_path in pairs:
             try:
-                before = load_input(b_path, transform=None, intrinsics=None)
-                after = load_input(a_path, transform=None, intrinsics=None)
-                result = label_pair(before, after, config)
+                pair = read_pair(b_path, a_path)
+                result = label_pair(pair.before, pair.after, config)
+                mine = {f"{tree_id}/{b_path.name}": pair.sha256["before"], f"{tree_id}/{a_path.name}": pair.sha256["after"]}
+                record = pair_record(tree_id, pair.before, pair.after, result, config, meta=read_meta(b_path.parent),
+                                     sources=mine, truth=_truth(b_path.parent))
             except PruneDataError as exc:
                 if not skip_failed:
                     raise DatasetError(f"{tree_id}: {exc} (nothing was written; --skip-failed leaves such trees out)") from exc
@@ -147,15 +178,17 @@ def build_dataset(src_dir: Path, out: Path, config: LabelConfig, *, overwrite: b
                 if progress:
                     progress(tree_id)
                 continue
-            mine = {f"{tree_id}/{b_path.name}": file_sha256(b_path), f"{tree_id}/{a_path.name}": file_sha256(a_path)}
             sources.update(mine)
-            yield pair_record(tree_id, before, after, result, config, meta=read_meta(b_path.parent), sources=mine,
-                              truth=_truth(b_path.parent))
+            yield record
             if progress:
                 progress(tree_id)
 
-    props = commit_properties(f"build from {src_dir}", config_sha256=config_hash(config), sources={})
-    version = write_records(out, records(), message=f"build {len(pairs)} trees from {src_dir}", properties=props, replace_all=True)
+    def message() -> str:
+        return f"build {len(pairs) - len(skipped)} trees from {src_dir}" + (f" ({len(skipped)} skipped)" if skipped else "")
+
+    # the message and the sources are known only once every tree is read: both are asked for then
+    version = write_records(out, records(), message=message, replace_all=True,
+                            properties=lambda: commit_properties(message(), config_sha256=config_hash(config), sources=sources))
     return version, skipped
 
 
@@ -383,23 +416,33 @@ def model_record(path: Path, tree_id: str, *, meta: dict, propose_for: str | Non
                       source_sha256={path.name: file_sha256(path)})
 
 
+def _batches(ref: str, ds):
+    """The rows of a version one at a time; a damaged data file is one line naming it."""
+    from prune_data.dataset import reading
+
+    with reading(ref, "reading its rows"):
+        yield from ds.to_batches(batch_size=1)
+
+
 def export_dataset(ref: str, out_dir: Path, *, overwrite: bool = False) -> dict[str, int]:
     """Write a version as plain files: ``<tree_id>/before.laz`` (with ``prune_label``), ``after.laz``,
-    and ``trees.parquet``, ``skeletons.parquet``, ``cuts.parquet`` for all trees."""
+    and ``trees.parquet``, ``skeletons.parquet``, ``cuts.parquet`` for all trees.
+
+    ``out_dir`` is made whole or not at all; ``overwrite`` replaces only an earlier export (its
+    marker lists every file it wrote), never the dataset itself, a folder holding it, the
+    working folder or a parent (:mod:`prune_data.outputs`)."""
     import pyarrow as pa
 
+    from prune_data.dataset import parse_ref
     from prune_data.io import write_labelled_laz, write_points_las
+    from prune_data.outputs import Kind, staged_dir
 
     ds = open_dataset(ref)
     out_dir = Path(out_dir)
-    if out_dir.exists() and not overwrite:
-        raise DatasetError(f"{out_dir}: exists; pass --overwrite to replace it")
-    tmp = out_dir.with_name(f".{out_dir.name}.tmp-{os.getpid()}")
-    shutil.rmtree(tmp, ignore_errors=True)
-    tmp.mkdir(parents=True)
     trees, skel_rows, cut_rows = [], [], []
-    try:
-        for batch in ds.to_batches(batch_size=1):
+    with staged_dir(out_dir, Kind.EXPORT, overwrite=overwrite, inputs=[parse_ref(ref)[0]],
+                    extra={"dataset": str(ref), "version": int(ds.version)}) as tmp:
+        for batch in _batches(ref, ds):
             table = pa.Table.from_batches([batch])
             r = row_dict(table, 0)
             tid = check_tree_id(r["tree_id"])
@@ -432,9 +475,4 @@ def export_dataset(ref: str, out_dir: Path, *, overwrite: bool = False) -> dict[
         write_parquet(tmp / "cuts.parquet", pa.table({n: [row[i] for row in cut_rows] for i, n in enumerate(cnames)},
                       schema=pa.schema([("tree_id", pa.string()), ("cut_id", pa.int32()), *[(n, pa.float64()) for n in cnames[2:8]],
                                         ("radius", pa.float32()), ("vertex", pa.int32()), ("source", pa.string())])), overwrite=True)
-        if out_dir.exists():
-            shutil.rmtree(out_dir)
-        tmp.rename(out_dir)
-    finally:
-        shutil.rmtree(tmp, ignore_errors=True)
     return {"trees": len(trees), "skeleton_vertices": len(skel_rows), "cuts": len(cut_rows)}

@@ -1,8 +1,9 @@
-"""Typed errors of ``prune_data``.
+"""Typed errors of the toolchain: one root, :class:`PruneError`, for ``prune_data`` and ``prune_eval``.
 
-Every failure the library can foresee raises a subclass of :class:`PruneDataError`
-whose message is one line that names the file (where there is one) and the problem.
-Only the command line turns these into a red message and exit code 1.
+Every failure the library can foresee raises a leaf of :class:`PruneError` whose message is
+one line that names the file (where there is one) and the problem, raised where the problem
+is known. Only the command line turns these into a red line and exit code 1; anything else
+that reaches it is an internal error (exit 2, the traceback in a log file).
 
 Usage::
 
@@ -14,8 +15,12 @@ from __future__ import annotations
 from pathlib import Path
 
 
-class PruneDataError(Exception):
-    """Base class of every error ``prune_data`` raises on purpose."""
+class PruneError(Exception):
+    """Root of every error the toolchain raises on purpose (both packages)."""
+
+
+class PruneDataError(PruneError):
+    """Base class of the errors ``prune_data`` raises on purpose."""
 
 
 class InputError(PruneDataError):
@@ -39,9 +44,45 @@ class RegistrationError(PruneDataError):
     """Before and after scans could not be aligned well enough to label them."""
 
 
-class OutputExistsError(PruneDataError):
+class OutputError(PruneDataError):
+    """An output may not be written where it was asked for (see :mod:`prune_data.outputs`)."""
+
+    def __init__(self, path: str | Path, problem: str) -> None:
+        self.path = Path(path)
+        self.problem = problem
+        super().__init__(f"{self.path}: {problem}")
+
+
+class OutputExistsError(OutputError):
     """An output exists and ``overwrite`` was not asked for."""
 
     def __init__(self, path: str | Path) -> None:
-        self.path = Path(path)
-        super().__init__(f"{self.path}: output exists; pass --overwrite to replace it")
+        super().__init__(path, "output exists; pass --overwrite to replace it")
+
+
+class NotOwnedError(OutputError):
+    """``--overwrite`` was asked for an output this toolchain did not make, or that aliases an input."""
+
+
+class InUseError(PruneDataError):
+    """Another process holds the lock of a folder this command must write."""
+
+
+class DatasetError(PruneDataError):
+    """A dataset is missing, malformed or cannot be written."""
+
+
+class UnknownRefError(DatasetError):
+    """A dataset reference names a version or tag the dataset does not have."""
+
+
+class SchemaVersionError(DatasetError):
+    """A dataset was written by a newer schema, or is not a tree dataset of this toolchain."""
+
+
+class DatasetConflictError(DatasetError):
+    """Another writer committed to the dataset first; nothing was written."""
+
+
+class DamagedDatasetError(DatasetError):
+    """A file of a dataset (data, version manifest, tag) is missing or damaged."""

@@ -24,7 +24,8 @@ from typing import Any
 
 import numpy as np
 
-from prune_data.errors import InputError, OutputExistsError
+from prune_data.errors import InputError
+from prune_data.outputs import Kind, atomic_path, parquet_mark
 
 LAS_SUFFIXES = (".las", ".laz")
 MESH_SUFFIXES = (".ply", ".pcd")
@@ -60,9 +61,11 @@ class PointCloud:
     las: Any = field(default=None, repr=False)
 
     def __post_init__(self) -> None:
-        assert self.points_local.ndim == 2 and self.points_local.shape[1] == 3, self.points_local.shape
-        assert self.points_local.dtype == np.float64
-        assert self.origin.shape == (3,) and self.origin.dtype == np.float64
+        p, o = self.points_local, self.origin
+        if not (isinstance(p, np.ndarray) and p.ndim == 2 and p.shape[1] == 3 and p.dtype == np.float64):
+            raise InputError(self.path, f"points must be (N, 3) float64, got {getattr(p, 'shape', None)} {getattr(p, 'dtype', type(p).__name__)}")
+        if not (isinstance(o, np.ndarray) and o.shape == (3,) and o.dtype == np.float64):
+            raise InputError(self.path, f"origin must be (3,) float64, got {getattr(o, 'shape', None)}")
 
     @property
     def n_points(self) -> int:
@@ -126,8 +129,10 @@ def read_cloud(path: str | Path, *, intrinsics: str | Path | None = None) -> Poi
     suffix = path.suffix.lower()
     if suffix in LAS_SUFFIXES:
         return _read_las(path)
-    if suffix in MESH_SUFFIXES:
-        return _read_open3d(path)
+    if suffix == ".ply":
+        return _read_ply(path)
+    if suffix == ".pcd":
+        return _read_pcd(path)
     if suffix in TEXT_SUFFIXES:
         return _read_text(path)
     if suffix in E57_SUFFIXES:
@@ -140,29 +145,110 @@ def read_cloud(path: str | Path, *, intrinsics: str | Path | None = None) -> Poi
 def _read_las(path: Path) -> PointCloud:
     import laspy
 
-    if path.stat().st_size == 0:
+    size = path.stat().st_size
+    if size == 0:
         raise InputError(path, "is empty (0 bytes)")
+    kind = path.suffix.upper()[1:]
     try:
+        with laspy.open(path) as reader:
+            header = reader.header
+            expected = int(header.point_count)
+            if not header.are_points_compressed:
+                # a header may claim more points than the file holds: refuse before allocating them
+                need = int(header.offset_to_point_data) + expected * int(header.point_format.size)
+                if size < need:
+                    raise InputError(path, f"truncated: header says {expected:,} points ({need:,} bytes), "
+                                           f"the file has {size:,} bytes")
         las = laspy.read(path)
-        expected = int(las.header.point_count)
         points_world = np.column_stack([np.asarray(las.x), np.asarray(las.y), np.asarray(las.z)])
+    except InputError:
+        raise
     except Exception as exc:  # laspy and lazrs raise many types on bad bytes
-        raise InputError(path, f"truncated or corrupt {path.suffix.upper()[1:]} file ({type(exc).__name__}: {exc})") from exc
+        raise InputError(path, f"truncated or corrupt {kind} file ({type(exc).__name__}: {exc})") from exc
     if points_world.shape[0] != expected:
         raise InputError(path, f"truncated: header says {expected} points, file holds {points_world.shape[0]}")
     return _from_world(points_world, path, las=las)
 
 
-def _read_open3d(path: Path) -> PointCloud:
-    import open3d as o3d
+def _read_ply(path: Path) -> PointCloud:
+    """A PLY's vertices; plyfile checks every count of the header against the body, so a truncated
+    or inconsistent file is refused instead of padded."""
+    import plyfile
 
     if path.stat().st_size == 0:
         raise InputError(path, "is empty (0 bytes)")
+    try:
+        data = plyfile.PlyData.read(str(path))
+    except (plyfile.PlyParseError, ValueError, UnicodeDecodeError, EOFError, MemoryError, OSError) as exc:
+        raise InputError(path, f"truncated or corrupt PLY file ({type(exc).__name__}: {exc})") from exc
+    names = [e.name for e in data.elements]
+    if "vertex" not in names:
+        raise InputError(path, f"PLY has no vertex element (elements: {', '.join(names) or 'none'})")
+    vertex = data["vertex"].data
+    missing = [a for a in "xyz" if a not in (vertex.dtype.names or ())]
+    if missing:
+        raise InputError(path, f"PLY vertices lack {', '.join(missing)}")
+    return _from_world(np.column_stack([np.asarray(vertex[a], np.float64) for a in "xyz"]), path)
+
+
+def _pcd_header(path: Path) -> tuple[dict[str, list[str]], int]:
+    """The PCD header's fields and its length in bytes; raises InputError on a malformed header."""
+    fields: dict[str, list[str]] = {}
+    with open(path, "rb") as fh:
+        for _ in range(64):
+            line = fh.readline()
+            if not line:
+                break
+            text = line.decode("ascii", "replace").strip()
+            if not text or text.startswith("#"):
+                continue
+            key, *values = text.split()
+            fields[key.upper()] = values
+            if key.upper() == "DATA":
+                return fields, fh.tell()
+    raise InputError(path, "is not a PCD file (no DATA line in its header)")
+
+
+def _read_pcd(path: Path) -> PointCloud:
+    """A PCD's points, read by open3d after its header's counts are checked against the body."""
+    import open3d as o3d
+
+    size = path.stat().st_size
+    if size == 0:
+        raise InputError(path, "is empty (0 bytes)")
+    fields, body = _pcd_header(path)
+    try:
+        n = int(fields.get("POINTS", ["-1"])[0])
+        sizes = [int(v) for v in fields.get("SIZE", [])]
+        counts = [int(v) for v in fields.get("COUNT", ["1"] * len(sizes))]
+        data = fields["DATA"][0].lower()
+    except (ValueError, KeyError, IndexError) as exc:
+        raise InputError(path, f"malformed PCD header ({exc})") from exc
+    if n < 0 or not sizes or len(counts) != len(sizes):
+        raise InputError(path, "malformed PCD header (POINTS, SIZE and COUNT must be given)")
+    row = sum(s * c for s, c in zip(sizes, counts, strict=True))
+    if data == "binary" and size < body + n * row:
+        raise InputError(path, f"truncated: header says {n:,} points ({body + n * row:,} bytes), the file has {size:,} bytes")
+    if data == "binary_compressed":
+        with open(path, "rb") as fh:
+            fh.seek(body)
+            sizes_raw = fh.read(8)
+        if len(sizes_raw) < 8:
+            raise InputError(path, "truncated: no compressed block after the header")
+        compressed, raw = np.frombuffer(sizes_raw, "<u4")
+        if size < body + 8 + int(compressed) or int(raw) != n * row:
+            raise InputError(path, f"truncated or inconsistent compressed block for {n:,} points")
+    if data == "ascii":
+        with open(path, "rb") as fh:
+            fh.seek(body)
+            lines = sum(1 for ln in fh if ln.strip())
+        if lines != n:
+            raise InputError(path, f"header says {n:,} points, the file holds {lines:,} lines of points")
     with _quiet_open3d(o3d):
         pcd = o3d.io.read_point_cloud(str(path), remove_nan_points=False, remove_infinite_points=False)
     points = np.asarray(pcd.points, dtype=np.float64)
-    if points.shape[0] == 0:
-        raise InputError(path, f"no points could be read (empty, truncated or not a {path.suffix.upper()[1:]} file)")
+    if points.shape[0] != n or n == 0:
+        raise InputError(path, f"header says {n:,} points, {points.shape[0]:,} could be read")
     return _from_world(points, path)
 
 
@@ -267,7 +353,8 @@ def depth_to_points(depth: np.ndarray, intr: Intrinsics) -> np.ndarray:
 
     Pixels of depth 0 carry no measurement and are dropped.
     """
-    assert depth.shape == (intr.height, intr.width), (depth.shape, intr)
+    if depth.shape != (intr.height, intr.width):
+        raise ValueError(f"depth image is {depth.shape}, intrinsics say {(intr.height, intr.width)}")
     v, u = np.nonzero(depth)
     z_m = depth[v, u].astype(np.float64) / intr.depth_scale
     x_m = (u - intr.cx) * z_m / intr.fx
@@ -287,8 +374,8 @@ def read_tof(depth_png: str | Path, intrinsics: str | Path | Intrinsics) -> Poin
             if img.mode not in ("I;16", "I;16B", "I"):
                 raise InputError(depth_png, f"depth PNG must be 16-bit single channel, got mode {img.mode}")
             depth = np.asarray(img).astype(np.uint16)
-    except (UnidentifiedImageError, OSError, SyntaxError) as exc:
-        raise InputError(depth_png, f"truncated or corrupt PNG ({exc})") from exc
+    except (UnidentifiedImageError, OSError, SyntaxError, ValueError, Image.DecompressionBombError) as exc:
+        raise InputError(depth_png, f"truncated or corrupt PNG ({type(exc).__name__}: {exc})") from exc
     if depth.shape != (intr.height, intr.width):
         raise InputError(depth_png, f"image is {depth.shape[1]}x{depth.shape[0]} but intrinsics say {intr.width}x{intr.height}")
     points = depth_to_points(depth, intr)
@@ -297,38 +384,23 @@ def read_tof(depth_png: str | Path, intrinsics: str | Path | Intrinsics) -> Poin
     return _from_world(points, depth_png)
 
 
-def check_can_write(path: str | Path, *, overwrite: bool) -> Path:
-    """Fail before any work if ``path`` exists and may not be replaced."""
-    path = Path(path)
-    if path.exists() and not overwrite:
-        raise OutputExistsError(path)
-    if not path.parent.exists():
-        raise InputError(path.parent, "output folder does not exist")
-    return path
-
-
-@contextlib.contextmanager
-def atomic_path(path: str | Path, *, overwrite: bool) -> Iterator[Path]:
-    """Yield a temporary path beside ``path``; rename it onto ``path`` only on success."""
-    path = check_can_write(path, overwrite=overwrite)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    try:
-        yield tmp
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
+def json_text(data: dict[str, Any]) -> str:
+    """``data`` as indented JSON text (numpy values and paths as plain ones)."""
+    return json.dumps(data, indent=2, default=_json_default) + "\n"
 
 
 def write_json(path: str | Path, data: dict[str, Any], *, overwrite: bool) -> None:
     """Write ``data`` as indented JSON, atomically."""
     with atomic_path(path, overwrite=overwrite) as tmp:
-        tmp.write_text(json.dumps(data, indent=2, default=_json_default) + "\n")
+        tmp.write_text(json_text(data))
 
 
-def write_parquet(path: str | Path, table: Any, *, overwrite: bool) -> None:
-    """Write a pyarrow table as Parquet, atomically."""
+def write_parquet(path: str | Path, table: Any, *, overwrite: bool, kind: Kind | None = None) -> None:
+    """Write a pyarrow table as Parquet, atomically; ``kind`` marks it as that toolchain output."""
     import pyarrow.parquet as pq
 
+    if kind is not None:
+        table = table.replace_schema_metadata({**(table.schema.metadata or {}), **parquet_mark(kind)})
     with atomic_path(path, overwrite=overwrite) as tmp:
         pq.write_table(table, tmp)
 
@@ -380,13 +452,17 @@ def labelled_las(cloud: PointCloud, labels: np.ndarray, change_distance_m: np.nd
     return las
 
 
+def write_las_to(path: str | Path, las: Any, *, compress: bool) -> None:
+    """Write a laspy record to ``path`` as it is (a temporary of :func:`atomic_path`)."""
+    with open(path, "wb") as fh:
+        las.write(fh, do_compress=compress)
+
+
 def write_las(path: str | Path, las: Any, *, overwrite: bool) -> None:
     """Write a laspy record atomically; ``.laz`` paths are compressed with lazrs."""
     path = Path(path)
-    compress = path.suffix.lower() == ".laz"
     with atomic_path(path, overwrite=overwrite) as tmp:
-        with open(tmp, "wb") as fh:
-            las.write(fh, do_compress=compress)
+        write_las_to(tmp, las, compress=path.suffix.lower() == ".laz")
 
 
 def write_labelled_laz(

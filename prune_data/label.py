@@ -16,6 +16,7 @@ Usage::
 from __future__ import annotations
 
 import dataclasses
+import os
 import sys
 import time
 from collections.abc import Callable
@@ -30,7 +31,8 @@ from prune_data.change import ChangeConfig, ChangeMethod, detect_changes, distan
 from prune_data.config import config_hash, config_to_dict, file_sha256
 from prune_data.errors import InputError, RegistrationError
 from prune_data.frames import apply_transform, load_transform, transform_points
-from prune_data.io import PointCloud, check_can_write, read_cloud, write_json, write_labelled_laz
+from prune_data.io import PointCloud, json_text, labelled_las, read_cloud, write_las_to
+from prune_data.outputs import Kind, atomic_path, check_file_output
 from prune_data.register import RegisterConfig, RegistrationResult, register
 from prune_data.segment import SegmentConfig, SegmentResult, segment_tree
 
@@ -184,20 +186,55 @@ def load_input(path: str | Path, *, transform: str | Path | None, intrinsics: st
     return cloud
 
 
+@dataclass(frozen=True)
+class ScanPair:
+    """Both scans of a pair as read, in the world frame, with the SHA-256 of each file taken at read time."""
+
+    before: PointCloud
+    after: PointCloud
+    sha256: dict[str, str]
+
+
+def check_distinct_files(before_path: str | Path, after_path: str | Path) -> dict[str, str]:
+    """Refuse a pair whose after scan is the before file or a byte-identical copy; the files' SHA-256."""
+    before_path, after_path = Path(before_path), Path(after_path)
+    for p in (before_path, after_path):
+        if not p.exists():
+            raise InputError(p, "no such file")
+    if os.path.samefile(before_path, after_path):
+        raise InputError(after_path, f"is the same file as the before scan {before_path}; give the scan after pruning")
+    sha = {"before": file_sha256(before_path), "after": file_sha256(after_path)}
+    if sha["before"] == sha["after"]:
+        raise InputError(after_path, f"is byte-identical to the before scan {before_path}; give the scan after pruning")
+    return sha
+
+
 def read_pair(
     before_path: str | Path, after_path: str | Path, *, transform: str | Path | None = None,
     transform_after: str | Path | None = None, intrinsics: str | Path | None = None,
     intrinsics_after: str | Path | None = None,
-) -> tuple[PointCloud, PointCloud]:
+) -> ScanPair:
     """Both clouds, moved into the world frame (``transform_after`` and ``intrinsics_after``
-    replace ``transform`` and ``intrinsics`` for the after cloud when given)."""
+    replace ``transform`` and ``intrinsics`` for the after cloud when given).
+
+    Raises
+    ------
+    InputError
+        The after scan is the before file, a byte-identical copy, or holds the same points.
+    """
+    sha = check_distinct_files(before_path, after_path)
     before = load_input(before_path, transform=transform, intrinsics=intrinsics)
     after = load_input(
         after_path,
         transform=transform_after if transform_after is not None else transform,
         intrinsics=intrinsics_after if intrinsics_after is not None else intrinsics,
     )
-    return before, after
+    if before.n_points == after.n_points and np.array_equal(before.points_world, after.points_world):
+        raise InputError(after_path, f"holds the same points as the before scan {before_path}; give the scan after pruning")
+    return ScanPair(before, after, sha)
+
+
+BeforeRename = Callable[[LabelResult, ScanPair], None]
 
 
 def label_files(
@@ -212,41 +249,44 @@ def label_files(
     intrinsics_after: str | Path | None = None,
     overwrite: bool = False,
     progress: Progress | None = None,
-    clouds: tuple[PointCloud, PointCloud] | None = None,
+    before_rename: BeforeRename | None = None,
 ) -> tuple[LabelResult, Path]:
     """Read, label and write: the labelled LAZ at ``out_path`` and its JSON sidecar.
 
     ``transform`` moves both clouds into the world frame; ``transform_after``, when
-    given, replaces it for the after cloud. ``clouds``, the pair as :func:`read_pair`
-    gave it, saves reading the files again. Nothing is written if any stage fails.
+    given, replaces it for the after cloud. The outputs are checked before any work (the
+    ownership rule of :mod:`prune_data.outputs`: never an input, an existing one replaced
+    only with ``overwrite`` and only if it is a labelled cloud this toolchain wrote) and
+    written to temporaries; ``before_rename`` (a dataset commit) runs before they are
+    renamed into place, so that nothing is left behind if it, or any stage, fails.
     """
     say = progress or (lambda stage: None)
     out = Path(out_path) if out_path is not None else default_output(before_path)
-    check_can_write(out, overwrite=overwrite)
-    check_can_write(sidecar_path(out), overwrite=overwrite)
+    inputs = [p for p in (before_path, after_path, transform, transform_after, intrinsics, intrinsics_after) if p is not None]
+    check_file_output(out, Kind.LABELLED_CLOUD, overwrite=overwrite, inputs=inputs)
+    check_file_output(sidecar_path(out), Kind.LABEL_SIDECAR, overwrite=overwrite, inputs=inputs)
     t0 = time.perf_counter()
     say("reading")
-    before, after = clouds if clouds is not None else read_pair(
-        before_path, after_path, transform=transform, transform_after=transform_after,
-        intrinsics=intrinsics, intrinsics_after=intrinsics_after)
+    pair = read_pair(before_path, after_path, transform=transform, transform_after=transform_after,
+                     intrinsics=intrinsics, intrinsics_after=intrinsics_after)
+    before = pair.before
     t_read = time.perf_counter() - t0
-    result = label_pair(before, after, config, progress=progress)
+    result = label_pair(before, pair.after, config, progress=progress)
     say("writing")
     t1 = time.perf_counter()
-    write_labelled_laz(out, before, result.labels, result.change_distance_m, overwrite=overwrite)
-    timings = {"read": t_read, **result.timings_s, "write": time.perf_counter() - t1}
-    timings["total"] = time.perf_counter() - t0
-    result = dataclasses.replace(result, timings_s=timings)
-    reg = result.registration
-    write_json(
-        sidecar_path(out),
-        {
+    with atomic_path(out, overwrite=overwrite) as tmp_cloud, atomic_path(sidecar_path(out), overwrite=overwrite) as tmp_json:
+        write_las_to(tmp_cloud, labelled_las(before, result.labels, result.change_distance_m), compress=out.suffix.lower() == ".laz")
+        timings = {"read": t_read, **result.timings_s, "write": time.perf_counter() - t1}
+        timings["total"] = time.perf_counter() - t0
+        result = dataclasses.replace(result, timings_s=timings)
+        reg = result.registration
+        tmp_json.write_text(json_text({
             "tool": "prune-data label",
             "version": __version__,
             "command": sys.argv,
             "inputs": {
-                "before": {"path": str(before_path), "sha256": file_sha256(before_path)},
-                "after": {"path": str(after_path), "sha256": file_sha256(after_path)},
+                "before": {"path": str(before_path), "sha256": pair.sha256["before"]},
+                "after": {"path": str(after_path), "sha256": pair.sha256["after"]},
                 "transform": None if transform is None else str(transform),
                 "transform_after": None if transform_after is None else str(transform_after),
             },
@@ -268,10 +308,10 @@ def label_files(
             "change": {"method": ChangeMethod(config.change.method).value, **result.thresholds},
             "counts": result.counts,
             "timings_s": timings,
-        },
-        overwrite=overwrite,
-    )
+        }))
+        if before_rename is not None:
+            before_rename(result, pair)
     return result, out
 
 
-__all__ = ["LabelConfig", "LabelResult", "label_pair", "label_files", "default_output", "sidecar_path", "ChangeConfig", "RegisterConfig", "SegmentConfig"]
+__all__ = ["LabelConfig", "LabelResult", "label_pair", "label_files", "read_pair", "ScanPair", "default_output", "sidecar_path", "ChangeConfig", "RegisterConfig", "SegmentConfig"]

@@ -21,6 +21,8 @@ from pathlib import Path
 
 import numpy as np
 
+from prune_data.outputs import Kind
+
 
 @dataclass(frozen=True)
 class Branch:
@@ -183,7 +185,7 @@ def write_skeleton_parquet(skel: Skeleton, path: str | Path, *, extra: dict[str,
     }
     for name, values in (extra or {}).items():
         cols[name] = pa.array(values)
-    write_parquet(path, pa.table(cols), overwrite=True)
+    write_parquet(path, pa.table(cols), overwrite=True, kind=Kind.SKELETON)
 
 
 def read_skeleton_parquet(path: str | Path) -> Skeleton:
@@ -204,7 +206,7 @@ def write_adtree_ply(skel: Skeleton, path: str | Path, *, overwrite: bool = Fals
     """Write the skeleton in AdTree's layout: binary PLY, ``vertex`` x, y, z, radius (float32)
     and ``edge`` vertex_indices; one chain per branch, each side chain starting with a copy of
     its junction vertex, as AdTree writes them."""
-    from prune_data.io import atomic_path
+    from prune_data.outputs import atomic_path, ply_mark
 
     verts: list[np.ndarray] = []
     edges: list[tuple[int, int]] = []
@@ -216,7 +218,7 @@ def write_adtree_ply(skel: Skeleton, path: str | Path, *, overwrite: bool = Fals
             verts.append(np.array([*skel.xyz_m[v], r], dtype=np.float32))
         edges.extend((base + k, base + k + 1) for k in range(len(chain) - 1))
     header = (
-        "ply\nformat binary_little_endian 1.0\ncomment written by prune-data\n"
+        f"ply\nformat binary_little_endian 1.0\n{ply_mark(Kind.SKELETON_PLY)}\n"
         f"element vertex {len(verts)}\nproperty float x\nproperty float y\nproperty float z\nproperty float radius\n"
         f"element edge {len(edges)}\nproperty list uint32 int vertex_indices\nend_header\n"
     ).encode()

@@ -16,9 +16,9 @@ import json
 from pathlib import Path
 
 import typer
-from rich.console import Console
 from rich.table import Table
 
+from prune_data.cli_console import OneLineErrors, err, fail, out
 from prune_eval import __version__
 
 app = typer.Typer(
@@ -27,9 +27,8 @@ app = typer.Typer(
     no_args_is_help=True,
     rich_markup_mode="markdown",
     pretty_exceptions_enable=False,
+    cls=OneLineErrors,
 )
-out = Console()
-err = Console(stderr=True)
 
 STACK = {
     "pybullet": "pybullet",

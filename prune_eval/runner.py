@@ -106,6 +106,14 @@ def _tree(ref: str, tree_id: str, leftovers: bool):
     return load_tree(ref, tree_id, with_leftovers=leftovers)
 
 
+def _init_pool_worker() -> None:
+    """A pool worker: ends with the run that started it, one torch thread."""
+    from prune_data.workers import die_with_parent
+
+    die_with_parent()
+    _init_worker()
+
+
 def _init_worker() -> None:
     import torch
 
@@ -234,7 +242,7 @@ def _execute(config: RunConfig, todo: list[tuple[str, int, int]], method: Method
         import multiprocessing as mp
 
         with ProcessPoolExecutor(max_workers=config.workers, mp_context=mp.get_context("spawn"),
-                                 initializer=_init_worker) as pool:
+                                 initializer=_init_pool_worker) as pool:
             futures = [pool.submit(work, *a) for a in args]
             for f in as_completed(futures):
                 on_done(*f.result())

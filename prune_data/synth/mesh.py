@@ -119,14 +119,22 @@ def rod_mesh(start, end, radius_m: float, *, sides: int = 10) -> TriMesh:
 
 
 def write_ply(mesh: TriMesh, path: str | Path, *, overwrite: bool = True) -> None:
-    """Write a mesh as binary PLY (open3d), atomically."""
-    import open3d as o3d
+    """Write a mesh atomically: binary PLY (float64 vertices), or Wavefront OBJ for a ``.obj`` path."""
+    from prune_data.outputs import Kind, atomic_path, obj_mark, ply_mark
 
-    from prune_data.io import atomic_path
-
-    m = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(mesh.vertices), o3d.utility.Vector3iVector(mesh.triangles.astype(np.int32)))
     path = Path(path)
+    verts = np.asarray(mesh.vertices, dtype="<f8")
+    tris = np.asarray(mesh.triangles, dtype="<i4")
     with atomic_path(path, overwrite=overwrite) as tmp:
-        real = tmp.with_name(tmp.name + ".ply")
-        o3d.io.write_triangle_mesh(str(real), m, write_ascii=False)
-        real.replace(tmp)
+        if path.suffix.lower() == ".obj":
+            with open(tmp, "w") as fh:
+                fh.write(obj_mark(Kind.MESH) + "\n")
+                np.savetxt(fh, verts, fmt="v %.6f %.6f %.6f")
+                np.savetxt(fh, tris + 1, fmt="f %d %d %d")
+            return
+        faces = np.zeros(len(tris), dtype=[("n", "u1"), ("v", "<i4", (3,))])
+        faces["n"], faces["v"] = 3, tris
+        header = (f"ply\nformat binary_little_endian 1.0\n{ply_mark(Kind.MESH)}\nelement vertex {len(verts)}\n"
+                  "property double x\nproperty double y\nproperty double z\n"
+                  f"element face {len(tris)}\nproperty list uchar int vertex_indices\nend_header\n")
+        tmp.write_bytes(header.encode() + verts.tobytes() + faces.tobytes())

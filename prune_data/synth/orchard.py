@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import dataclasses
 import multiprocessing
-import shutil
 import time
 from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor
@@ -36,8 +35,9 @@ import numpy as np
 
 from prune_data import __version__
 from prune_data.config import config_to_dict
-from prune_data.errors import ConfigError, OutputExistsError
+from prune_data.errors import ConfigError
 from prune_data.io import depth_to_points, write_json, write_parquet, write_points_las
+from prune_data.outputs import Kind, staged_dir
 from prune_data.synth.mesh import ground_mesh, rod_mesh, skeleton_mesh, write_ply
 from prune_data.synth.pairs import random_misalignment
 from prune_data.synth.rules import Cut, RuleConfig, propose_cuts
@@ -47,6 +47,7 @@ from prune_data.synth.sensors import (
 )
 from prune_data.synth.tree import KINDS, VARIETIES, make_tree
 from prune_data.treegraph import Skeleton, write_skeleton_parquet
+from prune_data.workers import die_with_parent
 
 STRUCTURE_CHOICES = ("mixed", "2d", "spindle")
 SENSOR_CHOICES = ("tls", "tof")
@@ -298,20 +299,27 @@ def _task(args):
 
 def synthesize(config: SynthConfig, out_dir: Path, *, overwrite: bool = False,
                progress: Callable[[str], None] | None = None) -> dict:
-    """Generate the orchard into ``out_dir``; returns the manifest. Refuses an existing folder without ``overwrite``."""
+    """Generate the orchard into ``out_dir``; returns the manifest.
+
+    The orchard is written into a hidden staging folder and renamed onto ``out_dir`` when
+    complete. An existing non-empty ``out_dir`` is refused without ``overwrite``, and with it
+    replaced only if it is an earlier orchard of this simulator holding nothing else (the
+    ownership rule of :mod:`prune_data.outputs`).
+    """
     out_dir = Path(out_dir)
-    if out_dir.exists() and any(out_dir.iterdir()):
-        if not overwrite:
-            raise OutputExistsError(out_dir)
-        shutil.rmtree(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
+    with staged_dir(out_dir, Kind.ORCHARD, overwrite=overwrite) as stage:
+        return _synthesize_into(config, stage, progress)
+
+
+def _synthesize_into(config: SynthConfig, out_dir: Path, progress: Callable[[str], None] | None) -> dict:
     rows = layout(config)
     jobs = [(config, spec, len(row), out_dir) for row in rows for spec in row]
     t0 = time.perf_counter()
     metas = []
     if config.workers > 1 and len(jobs) > 1:
         # spawn, not fork: a forked child of a process that has run open3d's OpenMP threads can hang
-        with ProcessPoolExecutor(max_workers=config.workers, mp_context=multiprocessing.get_context("spawn")) as pool:
+        with ProcessPoolExecutor(max_workers=config.workers, mp_context=multiprocessing.get_context("spawn"),
+                                 initializer=die_with_parent) as pool:
             for meta in pool.map(_task, jobs):
                 metas.append(meta)
                 if progress:

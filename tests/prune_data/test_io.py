@@ -102,7 +102,7 @@ def _bad(tmp_path: Path, name: str, data: bytes) -> Path:
         ("e.las", b"", "empty"),
         ("e.xyz", b"# only a comment\n", "no points"),
         ("junk.laz", b"not a laz file at all" * 20, "corrupt"),
-        ("junk.ply", b"ply\nformat nonsense\n", "no points could be read"),
+        ("junk.ply", b"ply\nformat nonsense\n", "corrupt PLY"),
         ("nan.xyz", b"1 2 3\nnan 2 3\n1 inf 3\n", "2 points with NaN"),
         ("short.xyz", b"1 2\n3 4\n", "columns"),
         ("words.txt", b"a b c\n", "not a valid"),
@@ -202,5 +202,5 @@ def _copy(src, dst):
 
 def test_depth_to_points_shape_is_checked():
     intr = Intrinsics(fx=1, fy=1, cx=0, cy=0, width=4, height=3)
-    with pytest.raises(AssertionError):
+    with pytest.raises(ValueError, match="intrinsics say"):
         depth_to_points(np.ones((4, 4)), intr)

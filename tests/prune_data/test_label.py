@@ -6,7 +6,7 @@ import pytest
 
 from prune_data.change import ChangeConfig, ChangeMethod
 from prune_data.config import config_from_dict, config_to_dict, load_config
-from prune_data.errors import InputError, OutputExistsError, RegistrationError
+from prune_data.errors import InputError, NotOwnedError, OutputExistsError, RegistrationError
 from prune_data.label import LabelConfig, default_output, label_files, label_pair, sidecar_path
 from prune_data.synth.pairs import load_truth
 from tests.conftest import cloud_of, f1_removed
@@ -64,8 +64,14 @@ def test_existing_output_is_kept_without_overwrite(pair_files):
     with pytest.raises(OutputExistsError):
         label_files(paths["before"], paths["after"], out, LabelConfig())
     assert out.read_bytes() == b"precious"
-    label_files(paths["before"], paths["after"], out, LabelConfig(), overwrite=True)
-    assert laspy.read(out).header.point_count > 0
+    # --overwrite replaces only a labelled cloud this toolchain wrote, not a file of the user's
+    with pytest.raises(NotOwnedError, match="not a labelled cloud this toolchain wrote"):
+        label_files(paths["before"], paths["after"], out, LabelConfig(), overwrite=True)
+    assert out.read_bytes() == b"precious"
+    mine = paths["before"].parent / "mine.laz"
+    label_files(paths["before"], paths["after"], mine, LabelConfig())
+    label_files(paths["before"], paths["after"], mine, LabelConfig(), overwrite=True)
+    assert laspy.read(mine).header.point_count > 0
 
 
 def test_poor_alignment_stops_unless_forced(pair_files, tmp_path):
