@@ -6,10 +6,11 @@
 #   3. the holistic method and one baseline over that dataset (two base poses), and their report.
 set -euo pipefail
 out="${1:-example}"
-prune-data make-example "$out" --overwrite
-prune-data label "$out/before.laz" "$out/after.laz" --overwrite
-echo "labelled cloud: $out/before.labels.laz (prune_label: 1 removed, 0 kept, 255 not tree)"
-echo "sidecar:        $out/before.labels.laz.json"
+mkdir -p "$out"
+prune-data make-example "$out/pair" --overwrite
+prune-data label "$out/pair/before.laz" "$out/pair/after.laz" --overwrite
+echo "labelled cloud: $out/pair/before.labels.laz (prune_label: 1 removed, 0 kept, 255 not tree)"
+echo "sidecar:        $out/pair/before.labels.laz.json"
 echo
 prune-data synth --out "$out/orchard" --trees 2 --structure mixed --overwrite
 prune-data dataset build "$out/orchard" --out "$out/trees.lance" --overwrite

@@ -42,21 +42,22 @@ def config_to_dict(config: Any) -> dict[str, Any]:
     return plain(config)
 
 
-def _check_plain(cls: type, data: Any, where: str) -> None:
+def _check_plain(cls: type, data: Any, where: str, key: str = "") -> None:
     """Unknown keys and non-finite numbers, which type validation lets through, are errors."""
     if not isinstance(data, dict):
-        raise ConfigError(f"{where} must be an object, got {type(data).__name__}")
+        raise ConfigError(f"{where}: {key or 'the config'} must be an object, got {type(data).__name__}")
     hints = typing.get_type_hints(cls)
     fields = [f.name for f in dataclasses.fields(cls)]
     unknown = sorted(set(data) - set(fields))
     if unknown:
-        raise ConfigError(f"{where}: unknown key(s) {', '.join(map(str, unknown))}; valid keys are {', '.join(fields)}")
+        raise ConfigError(f"{where}: unknown key(s) {', '.join(key + str(u) for u in unknown)}; "
+                          f"valid keys{' of ' + key.rstrip('.') if key else ''} are {', '.join(fields)}")
     for name, value in data.items():
         if dataclasses.is_dataclass(hints[name]):
-            _check_plain(hints[name], value, f"{where}.{name}")
+            _check_plain(hints[name], value, where, f"{key}{name}.")
         for v in value if isinstance(value, list) else [value]:
             if isinstance(v, float) and not math.isfinite(v):
-                raise ConfigError(f"{where}.{name}: must be a finite number, got {v}")
+                raise ConfigError(f"{where}: {key}{name} must be a finite number, got {v}")
 
 
 @functools.lru_cache(maxsize=None)
@@ -89,7 +90,7 @@ def config_from_dict(cls: type[C], data: dict[str, Any], *, where: str = "config
         got = first.get("input")
         shown = "" if isinstance(got, dict) else f", got {json.dumps(got)}"
         more = f" (and {exc.error_count() - 1} more)" if exc.error_count() > 1 else ""
-        raise ConfigError(f"{where}.{key}: {first['msg']}{shown}{more}") from exc
+        raise ConfigError(f"{where}: {key}: {first['msg']}{shown}{more}") from exc
     except ConfigError as exc:
         raise ConfigError(f"{where}: {exc}") from exc
 

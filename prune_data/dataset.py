@@ -402,18 +402,28 @@ def write_records(path: str | Path, records: Iterator[TreeRecord] | list[TreeRec
     if _is_dataset(path):
         open_dataset(path)  # refuses a newer schema, or a dataset that is not a tree dataset, before overwriting it
     seen: set[str] = set()
+    failed: list[BaseException] = []
 
     def batches() -> Iterator[pa.RecordBatch]:
-        for r in records:
-            if r.tree_id in seen:
-                raise DatasetError(f"{path}: tree id {r.tree_id!r} twice in one build")
-            seen.add(r.tree_id)
-            yield from r.table().to_batches()
+        try:
+            for r in records:
+                if r.tree_id in seen:
+                    raise DatasetError(f"{path}: tree id {r.tree_id!r} twice in one build")
+                seen.add(r.tree_id)
+                yield from r.table().to_batches()
+        except BaseException as exc:
+            failed.append(exc)  # Lance reports it as its own error: the real one is raised below
+            raise
 
     reader = pa.RecordBatchReader.from_batches(schema(), batches())
-    if _is_dataset(path):
-        return _write_all(path, path, reader, "overwrite", message, properties)
-    return _create(path, reader, records, message=message, properties=properties)
+    try:
+        if _is_dataset(path):
+            return _write_all(path, path, reader, "overwrite", message, properties)
+        return _create(path, reader, records, message=message, properties=properties)
+    except DatasetError:
+        if failed:
+            raise failed[0] from None
+        raise
 
 
 def _now(value):

@@ -98,9 +98,15 @@ def check_not_input(path: str | Path, inputs: Iterable[str | Path]) -> None:
             raise NotOwnedError(path, f"lies inside the input folder {given}; choose an output outside it")
 
 
-def _check_folder_takes_files(path: Path) -> None:
-    """The folder an output goes into exists and a new file can be made in it (tried, not guessed)."""
+def check_folder_takes_files(path: Path, *, make_parents: bool = False) -> None:
+    """The folder an output goes into exists and a new file can be made in it (tried, not guessed).
+
+    With ``make_parents`` the folder may be missing: its nearest existing ancestor is tried instead.
+    """
     parent = path.parent if str(path.parent) else Path(".")
+    if make_parents:
+        while not parent.exists() and parent != parent.parent:
+            parent = parent.parent
     if not parent.exists():
         raise OutputError(path, f"output folder {parent} does not exist")
     if not parent.is_dir():
@@ -134,7 +140,7 @@ def check_file_output(path: str | Path, kind: Kind, *, overwrite: bool, inputs: 
         if path.is_symlink() or not made_by_toolchain(path, kind):
             raise NotOwnedError(path, f"exists and is not a {kind.value} this toolchain wrote; --overwrite replaces only "
                                       "the toolchain's own outputs (move it away yourself if it should go)")
-    _check_folder_takes_files(path)
+    check_folder_takes_files(path)
     return path
 
 
@@ -190,7 +196,7 @@ def check_dir_output(path: str | Path, kind: Kind, *, overwrite: bool, inputs: I
         if foreign:
             raise NotOwnedError(path, f"holds {len(foreign)} file(s) this toolchain did not write (e.g. {foreign[0]}); "
                                       "move them out first, --overwrite replaces only what it made")
-    _check_folder_takes_files(path)
+    check_folder_takes_files(path, make_parents=True)
     return path
 
 
@@ -241,6 +247,7 @@ def staged_dir(path: str | Path, kind: Kind, *, overwrite: bool, inputs: Iterabl
     path = Path(path)
     inputs = list(inputs)
     check_dir_output(path, kind, overwrite=overwrite, inputs=inputs)
+    path.parent.mkdir(parents=True, exist_ok=True)
     sweep_stale_stages(path)
     stage = path.with_name(f".{path.name}{STAGE}{os.getpid()}")
     shutil.rmtree(stage, ignore_errors=True)
@@ -295,8 +302,10 @@ def made_by_toolchain(path: str | Path, kind: Kind) -> bool:
             with open(path, "rb") as fh:
                 return fh.readline().strip() == f"# {MARK} {kind.value}".encode()
         if kind is Kind.IK_WEIGHTS:
-            card = json.loads(path.with_suffix(".json").read_text())
-            return isinstance(card, dict) and "card" in card
+            import torch
+
+            blob = torch.load(path, map_location="cpu", weights_only=True)
+            return isinstance(blob, dict) and {"config", "state", "card"} <= set(blob)
     except Exception:  # noqa: BLE001 - any file we cannot read as our own kind is not ours
         return False
     return False
@@ -336,5 +345,19 @@ def atomic_path(path: str | Path, *, overwrite: bool) -> Iterator[Path]:
             with open(tmp, "rb+") as fh:
                 os.fsync(fh.fileno())
         os.replace(tmp, path)
+        adopt(path)
     finally:
         tmp.unlink(missing_ok=True)
+
+
+def adopt(path: Path) -> None:
+    """List a file the toolchain wrote into a folder output of its own (a labelled cloud beside an
+    example pair) in that folder's marker, so a later ``--overwrite`` of the folder counts it as ours."""
+    folder = path.parent if str(path.parent) else Path(".")
+    marker = read_marker(folder)
+    if marker is None or marker.get("state") != "complete" or path.name in marker.get("files", []):
+        return
+    marker["files"] = sorted({*marker.get("files", []), path.name})
+    tmp = folder / f"{MARKER}.tmp-{os.getpid()}"
+    tmp.write_text(json.dumps(marker, indent=1) + "\n")
+    os.replace(tmp, folder / MARKER)

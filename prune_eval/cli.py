@@ -129,33 +129,25 @@ def train_ik(
 
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
-    from prune_eval.errors import PruneEvalError
+    from prune_data.outputs import Kind, check_file_output
     from prune_eval.ik.flow import FlowConfig, load_flow, train_flow
 
-    if output.exists() and not overwrite:
-        err.print(f"[bold red]error:[/] {output}: exists (pass --overwrite to replace it)")
-        raise typer.Exit(1)
-    if output.suffix != ".pt":
-        err.print(f"[bold red]error:[/] {output}: the weights file must end in .pt")
-        raise typer.Exit(1)
-    try:
-        start = load_flow(init) if init is not None else None
-    except PruneEvalError as exc:
-        _fail(exc)
+    output.parent.mkdir(parents=True, exist_ok=True)
+    check_file_output(output, Kind.IK_WEIGHTS, overwrite=overwrite, inputs=[init] if init else [])
+    for sibling in (output.with_suffix(".json"), output.with_suffix(".log.jsonl")):
+        if sibling.exists() and not overwrite:
+            fail(f"{sibling}: exists (the weights' card and log go there); pass --overwrite to replace them")
+    start = load_flow(init) if init is not None else None
     if start is not None:
         couplings, hidden = start.config.couplings, start.config.hidden
     config = FlowConfig(couplings=couplings, hidden=hidden, batch=batch, steps=steps, minutes=minutes, seed=seed,
                         threads=threads, lr=lr)
-    output.parent.mkdir(parents=True, exist_ok=True)
     log_path = output.with_suffix(".log.jsonl")
     with Progress(TextColumn("training IK flow"), BarColumn(), TextColumn("step {task.completed}/{task.total}"),
                   TextColumn("loss {task.fields[loss]:.3f}"), TimeElapsedColumn(), console=err) as bar:
         task = bar.add_task("train", total=steps, loss=float("nan"))
-        try:
-            flow = train_flow(config, log_path=log_path, init=start,
-                              progress=lambda step, loss, _: bar.update(task, completed=step, loss=loss))
-        except PruneEvalError as exc:
-            _fail(exc)
+        flow = train_flow(config, log_path=log_path, init=start,
+                          progress=lambda step, loss, _: bar.update(task, completed=step, loss=loss))
     flow.save(output)
     tmp = output.with_suffix(".json.tmp")
     tmp.write_text(json.dumps({"config": asdict(config), "card": flow.card}, indent=2))
@@ -163,20 +155,17 @@ def train_ik(
     out.print(f"trained {flow.card['steps']} steps in {flow.card['train_minutes']} min, loss {flow.card['final_loss']}: {output}")
 
 
-def _fail(exc: Exception) -> None:
-    err.print(f"[bold red]error:[/] {exc}")
-    raise typer.Exit(1)
-
-
 @app.command("run", epilog="**Examples**\n\nprune-eval run --method holistic\n\n"
              "prune-eval run --method ompl-rrtc --dataset trees.lance@v1.0 --bases 0-3 --workers 2\n\n"
              "prune-eval run --method holistic --executor ray --record all\n\n"
-             "prune-eval run --resume runs/20261213-140000_holistic")
+             "prune-eval run --resume runs/20261213-140000_holistic\n\n"
+             "prune-eval run --resume runs/latest --workers 1")
 def run_cmd(
+    ctx: typer.Context,
     method: str = typer.Option("holistic", "--method", help="One of: " + ", ".join(
         ["ompl-rrtc", "ompl-rrtc-pbs", "vamp-rrtc", "vamp-rrtc-pbs", "ae1", "ae2", "holistic", "holistic-plus"])),
     dataset: str = typer.Option(None, "--dataset", help="PATH[@VERSION]; without it, the built-in example "
-                                "(two simulated trees, made on first use and cached)."),
+                                "(two simulated trees, made on first use and cached). The run pins the version it names."),
     trees: str = typer.Option("", "--trees", help="Comma-separated tree ids (default: all)."),
     bases: str = typer.Option("0-7", "--bases", help="Base poses, e.g. 0-7 or 0,3,5."),
     timeout: float = typer.Option(30.0, "--timeout", help="Planning time limit per trial, seconds."),
@@ -188,49 +177,67 @@ def run_cmd(
     max_cuts: int = typer.Option(0, "--max-cuts", help="At most this many cuts per tree (0: all)."),
     seed: int = typer.Option(0, "--seed", help="Run seed; each trial's seed derives from it."),
     ik_weights: Path = typer.Option(None, "--ik-weights", help="IK flow weights (default: the shipped ones)."),
-    resume: Path = typer.Option(None, "--resume", help="Finish an interrupted run folder."),
+    resume: Path = typer.Option(None, "--resume", help="Finish an interrupted run folder (or runs/latest) as its "
+                                "config.json says; only --workers, --executor and --ray-address may be given with it."),
+    force: bool = typer.Option(False, "--force", help="With --resume: go on although the code or the method differs "
+                               "from the run's (recorded in its config.json)."),
 ) -> None:
     """Run a method over every (tree, base pose, cut) of a dataset version; results, recording, runs/latest."""
+    from click.core import ParameterSource
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
-    from prune_data.errors import PruneDataError
-    from prune_eval.errors import PruneEvalError
-    from prune_eval.runner import RunConfig, parse_bases
+    from prune_eval.methods import METHODS
+    from prune_eval.runner import ALLOWED_ON_RESUME, RunConfig, parse_bases
     from prune_eval.runner import resume as resume_run
     from prune_eval.runner import run as start_run
 
-    try:
-        with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
-                      TextColumn("success {task.fields[success]}"), TimeElapsedColumn(), console=err) as bar:
-            task = bar.add_task("trials", total=None, success=0)
+    given = [name for name in ctx.params if ctx.get_parameter_source(name) is ParameterSource.COMMANDLINE]
+    if resume is not None:
+        refused = [n for n in given if n not in (*ALLOWED_ON_RESUME, "resume", "force")]
+        if refused:
+            fail(f"--resume continues {resume} as its config.json says; drop "
+                 f"{', '.join('--' + n.replace('_', '-') for n in refused)} (or start a new run)")
+        changes = {n: ctx.params[n] for n in given if n in ALLOWED_ON_RESUME}
+    else:
+        if force:
+            fail("--force goes with --resume only")
+        if method not in METHODS:
+            fail(f"--method must be one of {', '.join(METHODS)}; got {method!r}")
+        # every setting is checked before the example dataset is made or any trial runs
+        config = RunConfig(method=method, dataset=dataset or "example", trees=tuple(t for t in trees.split(",") if t),
+                           bases=parse_bases(bases), timeout_s=timeout, workers=workers, executor=executor,
+                           ray_address=ray_address, record=record, out=str(out_dir), seed=seed,
+                           max_cuts=max_cuts, ik_weights=str(ik_weights) if ik_weights else None)
+        if ik_weights is not None and not ik_weights.is_file():
+            fail(f"{ik_weights}: no such IK weights file")
+    notices: list[str] = []
+    with Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
+                  TextColumn("success {task.fields[success]}"), TimeElapsedColumn(), console=err) as bar:
+        task = bar.add_task("trials", total=None, success=0)
 
-            def progress(stats: dict) -> None:
-                bar.update(task, completed=stats["done"], total=stats["total"], success=stats["success"])
+        def progress(stats: dict) -> None:
+            bar.update(task, completed=stats["done"], total=stats["total"], success=stats["success"])
 
-            if resume is not None:
-                run_dir = resume_run(resume, progress=progress)
-            else:
-                if dataset is None:
-                    from prune_eval.trees import example_dataset
+        if resume is not None:
+            run_dir = resume_run(resume, progress=progress, force=force, notices=notices, **changes)
+        else:
+            if dataset is None:
+                from prune_eval.trees import example_dataset
 
-                    bar.update(task, description="making the example dataset (once)")
-                    ref = example_dataset()
-                    bar.update(task, description="trials")
-                else:
-                    ref = dataset
-                config = RunConfig(method=method, dataset=ref, trees=tuple(t for t in trees.split(",") if t),
-                                   bases=parse_bases(bases), timeout_s=timeout, workers=workers, executor=executor,
-                                   ray_address=ray_address, record=record, out=str(out_dir), seed=seed,
-                                   max_cuts=max_cuts, ik_weights=str(ik_weights) if ik_weights else None)
-                run_dir = start_run(config, progress=progress)
-    except (PruneEvalError, PruneDataError) as exc:
-        _fail(exc)
+                bar.update(task, description="making the example dataset (once)")
+                config = RunConfig(**{**config.__dict__, "dataset": example_dataset()})
+                bar.update(task, description="trials")
+            run_dir = start_run(config, progress=progress)
+    for notice in notices:
+        err.print(f"[yellow]warning:[/] {notice}", highlight=False, soft_wrap=True)
     import pandas as pd
 
     df = pd.read_parquet(run_dir / "results.parquet")
     reach = df[df["reachable"]]
+    errors = int((df["failure"] == "error").sum())
     out.print(f"{run_dir}: {len(df)} trials, {len(reach)} reachable; planning success "
-              f"{reach['planning_success'].mean():.2f}, overall success {reach['overall_success'].mean():.2f}")
+              f"{reach['planning_success'].mean():.2f}, overall success {reach['overall_success'].mean():.2f}"
+              + (f"; {errors} trials raised an error (failure 'error', see results.parquet)" if errors else ""))
 
 
 @app.command("view", epilog="**Examples**\n\nprune-eval view runs/latest\n\nprune-eval view runs/latest --trial 12")
@@ -246,7 +253,7 @@ def view_cmd(
 
     rrd = run_dir / "recording.rrd"
     if not rrd.exists():
-        _fail(f"{run_dir}: no recording.rrd (was the run made with --record none?)")
+        fail(f"{run_dir}: no recording.rrd (was the run made with --record none?)")
     cmd = ["rerun", str(rrd)]
     if trial is not None:
         from prune_eval.record import text_logs
@@ -254,7 +261,7 @@ def view_cmd(
         logs = text_logs(rrd)
         match = [t for t in logs if t.startswith(f"trial {trial}:")]
         if not match:
-            _fail(f"{rrd}: no trial {trial} in the recording (it holds {len(logs)} trials)")
+            fail(f"{rrd}: no trial {trial} in the recording (it holds {len(logs)} trials)")
         typer.echo(match[0])
     headless = not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
     if print_only or headless or shutil.which("rerun") is None:
@@ -277,7 +284,7 @@ def report_cmd(
     try:
         summary = write_report(runs, output, overwrite=overwrite)
     except PruneEvalError as exc:
-        _fail(exc)
+        fail(exc)
     table = Table(title=f"report: {output}")
     for col in ("method", "trials", "planning success", "overall success", "median planning s"):
         table.add_column(col)

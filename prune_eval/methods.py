@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import enum
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field, fields, replace
 from functools import lru_cache
 from pathlib import Path
 
@@ -61,6 +61,7 @@ class Failure(enum.Enum):
     COLLISION = "collision"
     NOT_CONVERGED = "not_converged"
     UNREACHABLE = "unreachable"
+    ERROR = "error"  # the trial's code raised: the run records it and goes on
 
 
 class PoseMode(enum.Enum):
@@ -138,7 +139,22 @@ def method_config(name: str, **overrides) -> MethodConfig:
     """The named method's config with overrides; a clear error lists the valid names."""
     if name not in METHODS:
         raise PruneEvalError(f"--method must be one of {', '.join(METHODS)}; got {name!r}")
+    known = [f.name for f in fields(MethodConfig) if f.name != "name"]
+    unknown = sorted(set(overrides) - set(known))
+    if unknown:
+        raise PruneEvalError(f"unknown method setting(s) {', '.join(unknown)}; valid ones are {', '.join(known)}")
     return replace(METHODS[name], **overrides)
+
+
+def method_from_dict(data: dict) -> MethodConfig:
+    """A method config as ``config.json`` stores it (enums as their values), rebuilt and type-checked."""
+    import pydantic
+
+    try:
+        return pydantic.TypeAdapter(MethodConfig).validate_python(data)
+    except pydantic.ValidationError as exc:
+        first = exc.errors()[0]
+        raise PruneEvalError(f"method config: {'.'.join(map(str, first['loc']))}: {first['msg']}") from exc
 
 
 @dataclass(frozen=True)

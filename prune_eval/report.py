@@ -35,8 +35,14 @@ def load_runs(run_dirs: list[Path]) -> tuple[pd.DataFrame, list[dict]]:
         d = Path(d)
         if not (d / "results.parquet").exists():
             raise PruneEvalError(f"{d}: no results.parquet (is it a finished run? `prune-eval run --resume {d}`)")
-        frames.append(pd.read_parquet(d / "results.parquet"))
-        configs.append(json.loads((d / "config.json").read_text()))
+        try:
+            frames.append(pd.read_parquet(d / "results.parquet"))
+        except (OSError, ValueError) as exc:
+            raise PruneEvalError(f"{d / 'results.parquet'}: unreadable ({type(exc).__name__}: {exc})") from exc
+        try:
+            configs.append(json.loads((d / "config.json").read_text()))
+        except (OSError, ValueError) as exc:
+            raise PruneEvalError(f"{d / 'config.json'}: unreadable ({type(exc).__name__}: {exc})") from exc
     return pd.concat(frames, ignore_index=True), configs
 
 
@@ -144,14 +150,23 @@ def _md_table(df: pd.DataFrame) -> str:
 
 
 def write_report(run_dirs: list[Path], out_dir: Path, *, overwrite: bool = False) -> dict:
-    """Write the figures and the Markdown and HTML report; returns the summary as a dict per method."""
+    """Write the figures and the Markdown and HTML report; returns the summary as a dict per method.
+
+    ``out_dir`` is made whole or not at all; ``overwrite`` replaces only an earlier report
+    (:mod:`prune_data.outputs`), never a folder that holds one of the runs.
+    """
+    from prune_data.outputs import Kind, check_dir_output, staged_dir
+
     out_dir = Path(out_dir)
-    if (out_dir / "report.md").exists() and not overwrite:
-        raise PruneEvalError(f"{out_dir}: a report exists (pass --overwrite to replace it)")
+    check_dir_output(out_dir, Kind.REPORT, overwrite=overwrite, inputs=run_dirs)
     results, configs = load_runs(run_dirs)
     if results.empty:
         raise PruneEvalError(f"{', '.join(map(str, run_dirs))}: the runs hold no trials")
-    out_dir.mkdir(parents=True, exist_ok=True)
+    with staged_dir(out_dir, Kind.REPORT, overwrite=overwrite, inputs=run_dirs) as stage:
+        return _write_report_into(stage, run_dirs, results, configs)
+
+
+def _write_report_into(out_dir: Path, run_dirs: list[Path], results: pd.DataFrame, configs: list[dict]) -> dict:
     summary, per_tree = summarize(results)
     fail = failures(results)
     plot_comparison(summary, per_tree, out_dir / "comparison.png")
@@ -167,16 +182,13 @@ def write_report(run_dirs: list[Path], out_dir: Path, *, overwrite: bool = False
     for c in configs:
         md += [f"### {c['run']['method']}", "", "```json", json.dumps(c["method"], indent=1), "```", ""]
     text = "\n".join(md)
-    tmp = out_dir / "report.md.tmp"
-    tmp.write_text(text)
-    tmp.replace(out_dir / "report.md")
+    (out_dir / "report.md").write_text(text)
     body = (f"<h1>Pruning evaluation report</h1><img src='comparison.png' width='100%'>"
             f"<h2>Per method (reachable trials)</h2>{summary.to_html(index=False, float_format='%.3f')}"
             f"<h2>Failures</h2><img src='failures.png' width='80%'>{fail.to_html(float_format='%.3f')}"
             f"<h2>Runs</h2>{runs_table.to_html(index=False)}"
             + "".join(f"<h3>{html.escape(c['run']['method'])}</h3><pre>{html.escape(json.dumps(c['method'], indent=1))}</pre>"
                       for c in configs))
-    tmp = out_dir / "report.html.tmp"
-    tmp.write_text(f"<!doctype html><html><head><meta charset='utf-8'><title>prune-eval report</title></head><body>{body}</body></html>")
-    tmp.replace(out_dir / "report.html")
+    (out_dir / "report.html").write_text(
+        f"<!doctype html><html><head><meta charset='utf-8'><title>prune-eval report</title></head><body>{body}</body></html>")
     return {row["method"]: row for row in summary.to_dict("records")}

@@ -16,12 +16,15 @@ Usage::
 
 from __future__ import annotations
 
+import fcntl
 import json
+import math
 import os
 import subprocess
 import time
 import zlib
 from concurrent.futures import ProcessPoolExecutor, as_completed
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field, replace
 from datetime import datetime
 from functools import lru_cache
@@ -30,16 +33,20 @@ from typing import Callable
 
 import numpy as np
 
-from prune_eval.errors import PruneEvalError
+from prune_eval.errors import PruneEvalError, RunStateError
 from prune_eval.ik.flow import Precision
-from prune_eval.methods import METHODS, MethodConfig, TrialTrace, method_config
+from prune_eval.methods import METHODS, Failure, MethodConfig, TrialResult, TrialTrace, method_config, method_from_dict
 
 RECORD_CHOICES = ("failures", "all", "none")
 EXECUTOR_CHOICES = ("local", "ray")
 RESULT_COLUMNS = ["run_id", "method", "dataset", "dataset_version", "tree_id", "base_pose", "cut_id", "reachable",
                   "planning_success", "overall_success", "failure", "planning_time_s", "ik_solutions",
                   "valid_configs", "theta_rad", "manipulability", "path_length_rad", "execution_time_s",
-                  "final_position_error_m", "final_angle_error_rad", "seed"]
+                  "final_position_error_m", "final_angle_error_rad", "seed", "error"]
+JOURNAL_KEYS = {"tree_id": str, "base_pose": int, "cut_id": int, "overall_success": bool, "reachable": bool}
+"""A journal line is a trial record only if it holds these keys with these types."""
+ALLOWED_ON_RESUME = ("workers", "executor", "ray_address")
+"""How a run executes, not what it computes: the settings a resume may change."""
 
 
 @dataclass(frozen=True)
@@ -71,10 +78,19 @@ class RunConfig:
         bad = [b for b in self.bases if not 0 <= b < 8]
         if bad or not self.bases:
             raise PruneEvalError(f"--bases must be indices 0-7, got {list(self.bases)}")
-        if not self.timeout_s > 0:
-            raise PruneEvalError(f"--timeout must be positive, got {self.timeout_s}")
+        if not (math.isfinite(self.timeout_s) and self.timeout_s > 0):
+            raise PruneEvalError(f"--timeout must be a positive number of seconds, got {self.timeout_s}")
         if self.workers < 1:
             raise PruneEvalError(f"--workers must be at least 1, got {self.workers}")
+        if self.max_cuts < 0:
+            raise PruneEvalError(f"--max-cuts must be 0 (all) or more, got {self.max_cuts}")
+        if len(set(self.bases)) != len(self.bases):
+            raise PruneEvalError(f"--bases names a base pose twice: {list(self.bases)}")
+        from prune_data.dataset import check_tree_id
+
+        for t in self.trees:
+            check_tree_id(t)
+        method_config(self.method, timeout_s=self.timeout_s, **self.overrides)  # unknown overrides fail here
 
     def method_config(self) -> MethodConfig:
         return method_config(self.method, timeout_s=self.timeout_s, **self.overrides)
@@ -151,24 +167,31 @@ def _versions() -> dict:
     return out
 
 
+def _write_text(path: Path, text: str) -> None:
+    """Write ``text`` to ``path`` through a temporary that is fsynced before the rename."""
+    from prune_data.outputs import atomic_path
+
+    with atomic_path(path, overwrite=True) as tmp:
+        tmp.write_text(text)
+
+
 def _write_json(path: Path, data: dict) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(data, indent=2, default=str))
-    tmp.replace(path)
+    _write_text(path, json.dumps(data, indent=2, default=str))
 
 
-def trial_keys(config: RunConfig) -> list[tuple[str, int, int]]:
-    """Every (tree, base, cut) of the run, in a fixed order."""
+def trial_keys(config: RunConfig, ref: str | None = None) -> list[tuple[str, int, int]]:
+    """Every (tree, base, cut) of the run, in a fixed order; ``ref`` is the pinned dataset version."""
     from prune_eval.trees import list_tree_ids
 
-    known = list_tree_ids(config.dataset)
+    ref = ref or config.dataset
+    known = list_tree_ids(ref)
     ids = list(config.trees) if config.trees else known
     missing = [t for t in ids if t not in known]
     if missing:
         raise PruneEvalError(f"{config.dataset}: no trees {', '.join(missing)} (it has {', '.join(known)})")
     keys = []
     for tree_id in ids:
-        n_cuts = len(_tree(config.dataset, tree_id, False).cuts)
+        n_cuts = len(_tree(ref, tree_id, False).cuts)
         if config.max_cuts:
             n_cuts = min(n_cuts, config.max_cuts)
         keys += [(tree_id, b, c) for b in config.bases for c in range(n_cuts)]
@@ -192,34 +215,98 @@ def _load_trace(path: Path) -> TrialTrace:
     return TrialTrace(q_chosen=q, message=message, **data)
 
 
-def _journal(run_dir: Path) -> list[dict]:
+@dataclass
+class Journal:
+    """The trials a run's journal holds, and the lines it could not take as trials."""
+
+    rows: list[dict]
+    dropped: list[tuple[int, str, str]]  # (line number, why, the line)
+
+
+def _is_record(row: object) -> bool:
+    return isinstance(row, dict) and all(
+        isinstance(row.get(k), t) and not (t is int and isinstance(row.get(k), bool)) for k, t in JOURNAL_KEYS.items())
+
+
+def read_journal(run_dir: Path) -> Journal:
+    """Every trial record of ``trials.jsonl``, one per trial (the first); a last line that a kill cut
+    short and any line that is not a trial record are dropped and named."""
     path = run_dir / "trials.jsonl"
     if not path.exists():
-        return []
-    rows = []
-    for line in path.read_text().splitlines():
-        try:
-            rows.append(json.loads(line))
-        except json.JSONDecodeError:
-            continue  # a line cut short by a kill: the trial runs again
-    return rows
-
-
-def _drop_partial_line(path: Path) -> None:
-    """Cut a journal back to its last complete line (a kill can leave half a line at the end)."""
-    if not path.exists():
-        return
+        return Journal([], [])
     data = path.read_bytes()
-    end = data.rfind(b"\n") + 1
-    if end < len(data):
-        with open(path, "r+b") as f:
-            f.truncate(end)
+    lines = data.split(b"\n")
+    rows, dropped, seen = [], [], set()
+    for i, raw in enumerate(lines, start=1):
+        if not raw.strip():
+            continue
+        text = raw.decode("utf-8", "replace")
+        last_cut_short = i == len(lines) and not data.endswith(b"\n")
+        try:
+            row = json.loads(text)
+        except json.JSONDecodeError:
+            row = None
+        if not _is_record(row):
+            dropped.append((i, "cut short by a kill" if last_cut_short else "not a trial record", text))
+            continue
+        key = (row["tree_id"], row["base_pose"], row["cut_id"])
+        if key in seen:
+            dropped.append((i, "a second record of a trial", text))
+            continue
+        seen.add(key)
+        rows.append(row)
+    return Journal(rows, dropped)
 
 
-def _execute(config: RunConfig, todo: list[tuple[str, int, int]], method: MethodConfig,
+def _repair_journal(run_dir: Path, journal: Journal) -> None:
+    """Rewrite ``trials.jsonl`` with its trial records only; the dropped lines go to ``trials.dropped.jsonl``."""
+    if not journal.dropped:
+        return
+    with open(run_dir / "trials.dropped.jsonl", "a") as fh:
+        for line, why, text in journal.dropped:
+            fh.write(json.dumps({"line": line, "why": why, "text": text}) + "\n")
+        fh.flush()
+        os.fsync(fh.fileno())
+    _write_text(run_dir / "trials.jsonl", "".join(json.dumps(r, default=float) + "\n" for r in journal.rows))
+
+
+@contextmanager
+def locked(run_dir: Path):
+    """Hold the run folder's lock, or fail at once when another prune-eval holds it."""
+    fh = open(run_dir / ".lock", "a+")
+    try:
+        fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError as exc:
+        fh.seek(0)
+        holder = fh.read().strip() or "another process"
+        fh.close()
+        raise RunStateError(f"{run_dir}: in use by {holder}; wait for it to finish (one process writes a run at a time)") from exc
+    try:
+        fh.seek(0)
+        fh.truncate()
+        fh.write(f"prune-eval pid {os.getpid()}")
+        fh.flush()
+        yield
+    finally:
+        fcntl.flock(fh, fcntl.LOCK_UN)
+        fh.close()
+
+
+def _error_row(key: tuple[str, int, int], method: MethodConfig, seed: int, exc: BaseException) -> dict:
+    """The row of a trial whose code raised: a failure of its own class, counted, never dropped."""
+    tree_id, base, cut = key
+    row = TrialResult(tree_id, base, cut, method.name, seed, failure=Failure.ERROR).row()
+    return {**row, "error": f"{type(exc).__name__}: {' '.join(str(exc).split())[:500]}"}
+
+
+def _execute(config: RunConfig, ref: str, todo: list[tuple[str, int, int]], method: MethodConfig,
              on_done: Callable[[dict, TrialTrace | None], None]) -> None:
-    args = [(config.dataset, t, b, c, method, trial_seed(config.seed, t, b, c), config.record, config.ik_weights)
-            for t, b, c in todo]
+    """Run the trials; one that raises becomes an error row and the others go on. A worker that
+    dies (killed, out of memory) stops the run, which can be resumed."""
+    from concurrent.futures.process import BrokenProcessPool
+
+    seeds = {k: trial_seed(config.seed, *k) for k in todo}
+    args = {k: (ref, *k, method, seeds[k], config.record, config.ik_weights) for k in todo}
     if config.executor == "ray":
         import ray
 
@@ -230,22 +317,40 @@ def _execute(config: RunConfig, todo: list[tuple[str, int, int]], method: Method
                 ray.init(num_cpus=config.workers, ignore_reinit_error=True, log_to_driver=False,
                          include_dashboard=False)
         remote = ray.remote(num_cpus=1)(_ray_work)
-        pending = [remote.remote(*a) for a in args]
+        pending = {remote.remote(*a): k for k, a in args.items()}
         while pending:
-            done, pending = ray.wait(pending, num_returns=1)
-            on_done(*ray.get(done[0]))
+            done, _ = ray.wait(list(pending), num_returns=1)
+            key = pending.pop(done[0])
+            try:
+                on_done(*ray.get(done[0]))
+            except ray.exceptions.RayTaskError as exc:
+                on_done(_error_row(key, method, seeds[key], exc.cause or exc), None)
     elif config.workers == 1:
         _init_worker()
-        for a in args:
-            on_done(*work(*a))
+        for key, a in args.items():
+            try:
+                result = work(*a)
+            except Exception as exc:  # noqa: BLE001 - a failing trial is a result; the run goes on
+                on_done(_error_row(key, method, seeds[key], exc), None)
+                continue
+            on_done(*result)
     else:
         import multiprocessing as mp
 
         with ProcessPoolExecutor(max_workers=config.workers, mp_context=mp.get_context("spawn"),
                                  initializer=_init_pool_worker) as pool:
-            futures = [pool.submit(work, *a) for a in args]
+            futures = {pool.submit(work, *a): k for k, a in args.items()}
             for f in as_completed(futures):
-                on_done(*f.result())
+                key = futures[f]
+                try:
+                    result = f.result()
+                except BrokenProcessPool as exc:
+                    raise RunStateError("a worker process died (killed, or out of memory); the finished trials "
+                                        "are in the journal, resume the run to do the rest") from exc
+                except Exception as exc:  # noqa: BLE001 - a failing trial is a result; the run goes on
+                    on_done(_error_row(key, method, seeds[key], exc), None)
+                    continue
+                on_done(*result)
 
 
 def _ray_work(*args):
@@ -253,36 +358,78 @@ def _ray_work(*args):
     return work(*args)
 
 
-def run(config: RunConfig, *, run_dir: Path | None = None, progress=None) -> Path:
-    """Start a new run (or continue ``run_dir``); returns the run folder."""
+def pinned_ref(ref: str) -> str:
+    """``PATH@VERSION`` of the version ``ref`` names now (a tag or the latest resolved to its number)."""
+    from prune_data.dataset import parse_ref
     from prune_eval.trees import dataset_version
 
+    return f"{parse_ref(ref)[0]}@{dataset_version(ref)}"
+
+
+def _check_out(out: Path) -> None:
+    """The folder run folders go into exists (or can be made) and takes files, before any trial."""
+    from prune_data.errors import OutputError
+    from prune_data.outputs import check_folder_takes_files
+
+    if out.exists() and not out.is_dir():
+        raise PruneEvalError(f"{out}: --out must be a folder (run folders go into it)")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise PruneEvalError(f"{out}: cannot make the runs folder ({exc.strerror or exc})") from exc
+    try:
+        check_folder_takes_files(out / "run")
+    except OutputError as exc:
+        raise PruneEvalError(f"{out}: cannot write run folders there ({exc.problem})") from exc
+
+
+def run(config: RunConfig, *, progress=None, notices: list[str] | None = None) -> Path:
+    """Start a new run; returns the run folder.
+
+    The dataset reference is pinned to the version it names now (``config.json`` keeps
+    ``PATH@VERSION``) and the method config is written whole, so a resume reads the same
+    trees and rebuilds the same method. The folder is locked while trials run.
+    """
     method = config.method_config()
-    if run_dir is None:
-        stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
-        run_dir = Path(config.out) / f"{stamp}_{config.method}"
-        suffix = 1
-        while run_dir.exists():
-            run_dir = Path(config.out) / f"{stamp}-{suffix}_{config.method}"
+    out = Path(config.out)
+    _check_out(out)
+    if config.ik_weights is not None:
+        from prune_eval.ik.flow import load_flow
+
+        load_flow(Path(config.ik_weights))  # a bad weights file fails here, not in every trial
+    ref = pinned_ref(config.dataset)
+    stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
+    run_dir = out / f"{stamp}_{config.method}"
+    suffix = 1
+    while True:
+        try:
+            run_dir.mkdir()
+            break
+        except FileExistsError:
+            run_dir = out / f"{stamp}-{suffix}_{config.method}"
             suffix += 1
-        run_dir.mkdir(parents=True)
+    run_dir = run_dir.resolve()
+    with locked(run_dir):
         _write_json(run_dir / "config.json", {
             "run": asdict(config), "method": _method_dict(method), "dataset": config.dataset,
-            "dataset_version": dataset_version(config.dataset), "seed": config.seed, "versions": _versions(),
-            "git_sha": _git_sha(), "started": datetime.now().isoformat(timespec="seconds"),
+            "dataset_ref": ref, "dataset_version": int(ref.rsplit("@", 1)[1]), "seed": config.seed,
+            "versions": _versions(), "git_sha": _git_sha(), "started": datetime.now().isoformat(timespec="seconds"),
             # the flow's draws for a seed depend on it (Precision.AUTO, docs/ik.md)
             "ik_flow_precision": Precision.AUTO.resolved().value,
         })
-    run_dir = Path(run_dir)
+        return _continue(run_dir, config, method, ref, progress)
+
+
+def _continue(run_dir: Path, config: RunConfig, method: MethodConfig, ref: str, progress) -> Path:
+    """Run the trials the journal lacks, then write the outputs."""
     (run_dir / "traces").mkdir(exist_ok=True)
-    keys = trial_keys(config)
-    finished = _journal(run_dir)
+    keys = trial_keys(config, ref)
+    finished = read_journal(run_dir).rows
     done = {(r["tree_id"], r["base_pose"], r["cut_id"]) for r in finished}
     todo = [k for k in keys if k not in done]
-    version = json.loads((run_dir / "config.json").read_text())["dataset_version"]
-    _drop_partial_line(run_dir / "trials.jsonl")
+    version = int(ref.rsplit("@", 1)[1])
     journal = open(run_dir / "trials.jsonl", "a")
-    stats = {"done": len(done), "success": sum(r["overall_success"] for r in finished), "total": len(keys)}
+    stats = {"done": len(done), "success": sum(bool(r["overall_success"]) for r in finished), "total": len(keys)}
 
     def on_done(row: dict, trace: TrialTrace | None) -> None:
         row = {**row, "run_id": run_dir.name, "dataset": config.dataset, "dataset_version": version}
@@ -302,7 +449,7 @@ def run(config: RunConfig, *, run_dir: Path | None = None, progress=None) -> Pat
     try:
         if progress:
             progress(stats)
-        _execute(config, todo, method, on_done)
+        _execute(config, ref, todo, method, on_done)
     finally:
         journal.close()
     finish(run_dir, seconds=time.perf_counter() - t0)
@@ -314,16 +461,28 @@ def _method_dict(method: MethodConfig) -> dict:
     return {k: (v.value if hasattr(v, "value") else v) for k, v in d.items()}
 
 
+def _stored_ref(config: dict) -> str:
+    """The pinned dataset version of a run (runs made before pinning: their recorded version)."""
+    if config.get("dataset_ref"):
+        return config["dataset_ref"]
+    from prune_data.dataset import parse_ref
+
+    return f"{parse_ref(config['dataset'])[0]}@{config['dataset_version']}"
+
+
 def finish(run_dir: Path, *, seconds: float | None = None) -> None:
-    """Write ``results.parquet`` and ``recording.rrd`` from the journal, and point ``runs/latest`` here."""
+    """Write ``results.parquet`` and ``recording.rrd`` from the journal (one row per trial), and point
+    ``latest`` beside the run folder at it (only where ``latest`` is missing or a link)."""
     import pandas as pd
 
     from prune_eval.record import write_recording
 
-    rows = sorted(_journal(run_dir), key=lambda r: (r["tree_id"], r["base_pose"], r["cut_id"]))
+    rows = sorted(read_journal(run_dir).rows, key=lambda r: (r["tree_id"], r["base_pose"], r["cut_id"]))
     frame = pd.DataFrame(rows, columns=RESULT_COLUMNS)
     tmp = run_dir / "results.parquet.tmp"
     frame.to_parquet(tmp, index=False)
+    with open(tmp, "rb+") as fh:
+        os.fsync(fh.fileno())
     tmp.replace(run_dir / "results.parquet")
     config = json.loads((run_dir / "config.json").read_text())
     if seconds is not None:
@@ -333,30 +492,92 @@ def finish(run_dir: Path, *, seconds: float | None = None) -> None:
     if config["run"]["record"] != "none":
         traces = {i: _load_trace(run_dir / "traces" / r["trace"]) for i, r in enumerate(rows) if r.get("trace")}
         wanted = {rows[i]["tree_id"] for i in traces}
-        trees = {t: _tree(config["dataset"], t, config["method"].get("leftovers", False)) for t in wanted}
+        trees = {t: _tree(_stored_ref(config), t, config["method"].get("leftovers", False)) for t in wanted}
         write_recording(run_dir / "recording.rrd", trees, rows, traces, recording_id=run_dir.name)
     latest = run_dir.parent / "latest"
-    tmp_link = run_dir.parent / "latest.tmp"
+    if latest.exists() and not latest.is_symlink():
+        return  # a file or folder of the user's: not ours to replace
+    tmp_link = run_dir.parent / f".latest.tmp-{os.getpid()}"
     if tmp_link.is_symlink() or tmp_link.exists():
         tmp_link.unlink()
     tmp_link.symlink_to(run_dir.name)
     tmp_link.replace(latest)
 
 
-def load_config(run_dir: Path) -> RunConfig:
-    path = Path(run_dir) / "config.json"
+def _read_config(run_dir: Path) -> dict:
+    path = run_dir / "config.json"
     if not path.exists():
-        raise PruneEvalError(f"{run_dir}: not a run folder (no config.json)")
-    data = json.loads(path.read_text())["run"]
-    data["trees"] = tuple(data["trees"])
-    data["bases"] = tuple(data["bases"])
-    return RunConfig(**data)
+        raise RunStateError(f"{run_dir}: not a run folder (no config.json)")
+    try:
+        data = json.loads(path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError, OSError) as exc:
+        raise RunStateError(f"{path}: unreadable ({type(exc).__name__}: {exc})") from exc
+    if not isinstance(data, dict) or not isinstance(data.get("run"), dict) or not isinstance(data.get("method"), dict):
+        raise RunStateError(f"{path}: not a run config (no 'run' and 'method' objects)")
+    return data
 
 
-def resume(run_dir: Path, *, progress=None, **changes) -> Path:
-    """Finish an interrupted run: the trials missing from its journal, then the outputs."""
+def load_config(run_dir: Path) -> RunConfig:
+    """The run's ``RunConfig`` as its ``config.json`` holds it, validated."""
+    data = dict(_read_config(Path(run_dir))["run"])
+    try:
+        data["trees"] = tuple(data["trees"])
+        data["bases"] = tuple(data["bases"])
+        return RunConfig(**data)
+    except (KeyError, TypeError) as exc:
+        raise RunStateError(f"{run_dir}/config.json: its run settings do not fit this prune-eval ({exc})") from exc
+
+
+def _differences(stored: dict, config: RunConfig) -> list[str]:
+    """What differs between the code and method that started a run and today's."""
+    out = []
+    today = _method_dict(config.method_config())
+    changed = sorted(k for k in set(today) | set(stored["method"]) if today.get(k) != stored["method"].get(k))
+    if changed:
+        out.append(f"the method {config.method!r} differs in {', '.join(changed)}")
+    sha = _git_sha()
+    if stored.get("git_sha") and sha and stored["git_sha"] != sha:
+        out.append(f"the code is at {sha[:10]}, the run was started at {stored['git_sha'][:10]}")
+    version = _versions().get("prune-toolchain")
+    was = (stored.get("versions") or {}).get("prune-toolchain")
+    if was and version and was != version:
+        out.append(f"prune-toolchain is {version}, the run was started with {was}")
+    return out
+
+
+def resume(run_dir: Path, *, progress=None, force: bool = False, notices: list[str] | None = None, **changes) -> Path:
+    """Finish an interrupted run: the trials missing from its journal, then the outputs.
+
+    ``run_dir`` may be a link (``runs/latest``): the run folder it points at is resumed. The
+    trials read the dataset version pinned at the start and the method as ``config.json``
+    stores it. Only how the run executes (``ALLOWED_ON_RESUME``) may change; a resume whose code
+    or method differs from the run's is refused unless ``force`` (recorded in ``config.json``).
+    Journal lines that are not trial records are dropped, kept in ``trials.dropped.jsonl`` and
+    named in ``notices``.
+    """
+    run_dir = Path(run_dir).resolve()
+    bad = sorted(set(changes) - set(ALLOWED_ON_RESUME))
+    if bad:
+        raise RunStateError(f"{run_dir}: a resume continues the run as its config.json says; only "
+                            f"{', '.join(ALLOWED_ON_RESUME)} may change, not {', '.join(bad)}")
+    stored = _read_config(run_dir)
     config = load_config(run_dir)
     if changes:
         config = replace(config, **changes)
-    return run(config, run_dir=Path(run_dir), progress=progress)
-
+    differences = _differences(stored, config)
+    if differences and not force:
+        raise RunStateError(f"{run_dir}: {'; '.join(differences)}; resume with --force to go on anyway (recorded in config.json)")
+    method = method_from_dict(stored["method"])
+    with locked(run_dir):
+        journal = read_journal(run_dir)
+        for line, why, _ in journal.dropped:
+            if notices is not None:
+                notices.append(f"{run_dir / 'trials.jsonl'} line {line}: {why}; dropped (kept in trials.dropped.jsonl), "
+                               "its trial runs again")
+        _repair_journal(run_dir, journal)
+        stored = _read_config(run_dir)
+        stored.setdefault("resumes", []).append({
+            "at": datetime.now().isoformat(timespec="seconds"), "git_sha": _git_sha(), "changes": changes,
+            "forced": bool(differences), "differences": differences, "dropped_lines": [d[0] for d in journal.dropped]})
+        _write_json(run_dir / "config.json", stored)
+        return _continue(run_dir, config, method, _stored_ref(stored), progress)

@@ -14,7 +14,6 @@ Usage::
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import numpy as np
@@ -33,13 +32,24 @@ NEIGHBOUR_M = 0.05
 
 
 def cache_dir() -> Path:
-    return Path(os.environ.get("PRUNE_CACHE", Path.home() / ".cache" / "prune-toolchain"))
+    from prune_data.cli_console import state_dir
+
+    return state_dir()
 
 
 def example_dataset(*, progress=None) -> str:
-    """The built-in example dataset (2 simulated trees, labelled and reconstructed), made once."""
-    from prune_data.label import LabelConfig
+    """The built-in example dataset (2 simulated trees, labelled and reconstructed), made once.
+
+    The cache folder is locked while it is made, so two commands that both need it (a demo
+    beside a first run) make it once; a dataset build stages its files, so a killed one
+    leaves no half-written dataset behind.
+    """
+    import fcntl
+    import shutil
+
     from prune_data.dataset_io import build_dataset
+    from prune_data.label import LabelConfig
+    from prune_data.outputs import read_marker
     from prune_data.synth.orchard import SynthConfig, synthesize
 
     root = cache_dir() / EXAMPLE_VERSION
@@ -47,18 +57,21 @@ def example_dataset(*, progress=None) -> str:
     if (ds / "_versions").is_dir():
         return str(ds)
     root.mkdir(parents=True, exist_ok=True)
-    orchard = root / "orchard"
-    tmp = root / "dataset.tmp"
-    if progress:
-        progress("simulating the example orchard")
-    synthesize(SynthConfig(trees=EXAMPLE_TREES, seed=0, workers=1), orchard, overwrite=True)
-    if progress:
-        progress("labelling and reconstructing the example trees")
-    import shutil
-
-    shutil.rmtree(tmp, ignore_errors=True)
-    build_dataset(orchard, tmp, LabelConfig(), overwrite=True)
-    tmp.rename(ds)
+    with open(root / ".lock", "a") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)  # another process making it: wait, then use its dataset
+        if (ds / "_versions").is_dir():
+            return str(ds)
+        orchard = root / "orchard"
+        marker = read_marker(orchard)
+        if orchard.exists() and (marker is None or marker.get("state") != "complete"):
+            shutil.rmtree(orchard)  # this cache's own folder, left incomplete by an older version or a kill
+        if progress:
+            progress("simulating the example orchard")
+        if not orchard.exists():
+            synthesize(SynthConfig(trees=EXAMPLE_TREES, seed=0, workers=1), orchard)
+        if progress:
+            progress("labelling and reconstructing the example trees")
+        build_dataset(orchard, ds, LabelConfig(), overwrite=True)
     return str(ds)
 
 

@@ -233,10 +233,14 @@ def load_flow(path: Path = WEIGHTS_PATH) -> IKFlow:
     """The flow stored at ``path`` (the shipped weights by default), loaded with weights_only."""
     import torch
 
-    if not Path(path).exists():
+    if not Path(path).is_file():
         raise PruneEvalError(f"{path}: no IK flow weights; train them with `prune-eval train-ik`")
-    blob = torch.load(path, map_location="cpu", weights_only=True)
-    return IKFlow(FlowConfig(**blob["config"]), blob["state"], card=blob.get("card", {}))
+    try:
+        blob = torch.load(path, map_location="cpu", weights_only=True)
+        return IKFlow(FlowConfig(**blob["config"]), blob["state"], card=blob.get("card", {}))
+    except Exception as exc:  # noqa: BLE001 - torch raises many types on a file that is not ours
+        raise PruneEvalError(f"{path}: not IK flow weights of prune-eval ({type(exc).__name__}: "
+                             f"{' '.join(str(exc).split())[:200]})") from exc
 
 
 def train_flow(config: FlowConfig, *, progress: Callable[[int, float, float], None] | None = None,
