@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import Optional
 
 import typer
+from rich.markup import escape
 from rich.table import Table
 
 from prune_data.cli_console import err, fail, out
@@ -72,6 +73,12 @@ def log(path: Path = typer.Argument(..., help="The dataset.")) -> None:
     for e in entries:
         t.add_row(str(e["version"]), e["time"].strftime("%Y-%m-%d %H:%M:%S"), str(e["rows"]), ", ".join(e["tags"]), e["message"], e["tool"])
     out.print(t)
+    damaged = [e for e in entries if e["missing"]]
+    for e in damaged:
+        err.print(f"[red]{path}: version {e['version']} lacks data file {e['missing'][0]}"
+                  + (f" and {len(e['missing']) - 1} more" if len(e["missing"]) > 1 else "") + "[/]", soft_wrap=True, highlight=False)
+    if damaged:
+        fail(f"{path}: {len(damaged)} of {len(entries)} versions lack data files (dataset verify PATH@VERSION says more)")
 
 
 @dataset_app.command("tag", epilog="**Examples**\n\nprune-data dataset tag trees.lance v1.0\n\nprune-data dataset tag trees.lance before-relabel --version 3")
@@ -153,7 +160,7 @@ def verify(ref: str = typer.Argument(..., help="PATH, PATH@VERSION or PATH@TAG."
     except PruneDataError as exc:
         fail(exc)
     for p in problems:
-        err.print(f"[red]{p}[/]")
+        err.print(f"[red]{escape(p)}[/]", soft_wrap=True, highlight=False)
     if problems:
         err.print(f"[bold red]error:[/] {ref}: {len(problems)} problems in {n} rows")
         raise typer.Exit(1)

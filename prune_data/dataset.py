@@ -537,8 +537,15 @@ def row_dict(table: pa.Table, i: int) -> dict[str, Any]:
     return out
 
 
+def missing_files(path: str | Path, version: int) -> list[str]:
+    """The data files a version names that are not on disk (relative to the dataset folder)."""
+    ds = open_dataset(f"{parse_ref(path)[0]}@{version}")
+    root = parse_ref(path)[0]
+    return [f"data/{f.path}" for frag in ds.get_fragments() for f in frag.data_files() if not (root / "data" / f.path).exists()]
+
+
 def log(path: str | Path) -> list[dict[str, Any]]:
-    """Versions with time, message, rows and tags."""
+    """Versions with time, message, rows, tags and the data files each lacks (``missing``)."""
     ds = open_dataset(path)
     tags: dict[int, list[str]] = {}
     with reading(path, "reading its tags"):
@@ -556,6 +563,7 @@ def log(path: str | Path) -> list[dict[str, Any]]:
             "version": v["version"], "time": v["timestamp"], "rows": int(v["metadata"].get("total_rows", 0)),
             "message": props.get("message") or props.get("__lance_commit_message") or "",
             "tool": props.get("tool", ""), "tags": tags.get(v["version"], []), "properties": props,
+            "missing": missing_files(path, v["version"]),
         })
     return out
 
@@ -624,7 +632,9 @@ def verify(ref: str | Path) -> tuple[int, list[str]]:
         try:
             tables = [pa.Table.from_batches([b]) for b in fragment.to_batches(batch_size=4)]
         except (OSError, RuntimeError, ValueError) as exc:
-            problems.append(str(lance_error(root, exc, doing=f"reading fragment {fragment.fragment_id}")))
+            message = " ".join(str(exc).split()).split(", /")[0]
+            problems.append(f"{root}: data file {', '.join('data/' + f for f in files)} is damaged or truncated "
+                            f"(fragment {fragment.fragment_id}: {type(exc).__name__}: {message[:160]})")
             continue
         for table in tables:
             n = _verify_rows(table, n, problems)

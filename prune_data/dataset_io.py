@@ -228,7 +228,12 @@ def read_cylinders(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.n
     CearLab QSM text (first line N, then ``x y z vx vy vz r``) or a TreeQSM cylinder table
     (CSV/TXT with a header naming radius, length, start_x..z, axis_x..z, parent; 1-based parents).
     """
-    text = path.read_text().strip().splitlines()
+    if not path.is_file():
+        raise InputError(path, "no such file")
+    try:
+        text = path.read_bytes().decode("utf-8").strip().splitlines()
+    except UnicodeDecodeError as exc:
+        raise InputError(path, f"is not a text cylinder model (not UTF-8 at byte {exc.start})") from exc
     if not text:
         raise InputError(path, "is empty")
     header = text[0].replace(",", " ").split()
@@ -238,19 +243,53 @@ def read_cylinders(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.n
         missing = [n for n in need if n not in cols]
         if missing:
             raise InputError(path, f"cylinder table lacks columns {', '.join(missing)}")
-        data = np.array([[float(v) for v in ln.replace(",", " ").split()] for ln in text[1:] if ln.strip()])
+        data = _number_rows(path, text[1:], len(header), first_line=2)
         start = data[:, [cols["start_x"], cols["start_y"], cols["start_z"]]]
         axis = data[:, [cols["axis_x"], cols["axis_y"], cols["axis_z"]]]
-        axis = axis / np.linalg.norm(axis, axis=1, keepdims=True) * data[:, [cols["length"]]]
-        return start, axis, data[:, cols["radius"]], data[:, cols["parent"]].astype(np.int64) - 1
+        norm = np.linalg.norm(axis, axis=1, keepdims=True)
+        if (norm == 0).any():
+            raise InputError(path, f"cylinder on line {int(np.argmax(norm[:, 0] == 0)) + 2} has a zero axis")
+        axis = axis / norm * data[:, [cols["length"]]]
+        parent = data[:, cols["parent"]]
+        if (parent != np.round(parent)).any() or (parent < 0).any() or (parent > len(data)).any():
+            raise InputError(path, f"parents must be 0 (none) or 1-based row numbers up to {len(data)}")
+        _check_model_values(path, start, data[:, cols["radius"]])
+        return start, axis, data[:, cols["radius"]], parent.astype(np.int64) - 1
     try:
         n = int(float(header[0]))
-        rows = np.array([[float(v) for v in ln.split()] for ln in text[1:1 + n]])
-    except (ValueError, IndexError) as exc:
-        raise InputError(path, f"is not a cylinder model (first line N, then N lines x y z vx vy vz r): {exc}") from exc
-    if rows.shape != (n, 7):
-        raise InputError(path, f"expected {n} cylinder lines of 7 numbers, got {rows.shape}")
+    except (ValueError, OverflowError) as exc:
+        raise InputError(path, f"is not a cylinder model (first line N, then N lines x y z vx vy vz r): {header[0]!r}") from exc
+    if n < 1 or len(text) - 1 < n:
+        raise InputError(path, f"first line says {n} cylinders, {len(text) - 1} lines follow")
+    rows = _number_rows(path, text[1:1 + n], 7, first_line=2)
+    _check_model_values(path, rows[:, :3], rows[:, 6])
     return rows[:, :3], rows[:, 3:6], rows[:, 6], np.full(n, -2, dtype=np.int64)
+
+
+def _number_rows(path: Path, lines: list[str], width: int, *, first_line: int) -> np.ndarray:
+    """Lines of ``width`` numbers (comma or space separated) as a float64 array; names the first bad line."""
+    rows = []
+    for k, ln in enumerate(lines):
+        if not ln.strip():
+            continue
+        parts = ln.replace(",", " ").split()
+        if len(parts) != width:
+            raise InputError(path, f"line {first_line + k} has {len(parts)} values, expected {width}")
+        try:
+            rows.append([float(v) for v in parts])
+        except ValueError as exc:
+            raise InputError(path, f"line {first_line + k} is not numbers ({exc})") from exc
+    if not rows:
+        raise InputError(path, "holds no cylinders")
+    return np.array(rows, dtype=np.float64)
+
+
+def _check_model_values(path: Path, xyz: np.ndarray, radius: np.ndarray) -> None:
+    """A model's positions and radii are finite and its radii positive."""
+    if not (np.isfinite(xyz).all() and np.isfinite(radius).all()):
+        raise InputError(path, "holds NaN or infinite positions or radii")
+    if (radius <= 0).any():
+        raise InputError(path, f"{int((radius <= 0).sum())} cylinder(s) or vertices have a radius of zero or less")
 
 
 def _is_number(s: str) -> bool:
@@ -359,23 +398,30 @@ def _join_pieces(parent, at_t, start, end, root: int) -> None:
 
 def read_adtree_ply(path: Path):
     """AdTree's skeleton PLY (vertex x y z radius as float; edge vertex_indices) as a Skeleton."""
+    import plyfile
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import breadth_first_order
 
     from prune_data.treegraph import Skeleton
 
-    raw = path.read_bytes()
-    end = raw.find(b"end_header\n")
-    if not raw.startswith(b"ply") or end < 0:
-        raise InputError(path, "is not a PLY file")
-    header = raw[:end].decode("ascii", "replace").splitlines()
-    if "format binary_little_endian 1.0" not in header:
-        raise InputError(path, "only binary little-endian skeleton PLYs (as AdTree writes) are read")
-    n_v = next(int(ln.split()[2]) for ln in header if ln.startswith("element vertex"))
-    n_e = next(int(ln.split()[2]) for ln in header if ln.startswith("element edge"))
-    body = raw[end + len(b"end_header\n"):]
-    verts = np.frombuffer(body, dtype="<f4", count=n_v * 4).reshape(n_v, 4).astype(np.float64)
-    edges = np.frombuffer(body, dtype=np.dtype([("n", "<u4"), ("a", "<i4"), ("b", "<i4")]), count=n_e, offset=n_v * 16)
+    try:
+        data = plyfile.PlyData.read(str(path))
+        v = data["vertex"].data
+        e = data["edge"].data
+        verts = np.column_stack([np.asarray(v[k], np.float64) for k in ("x", "y", "z", "radius")])
+        pairs = [np.asarray(ix, np.int64) for ix in e["vertex_indices"]]
+    except (plyfile.PlyParseError, ValueError, KeyError, UnicodeDecodeError, EOFError, OSError) as exc:
+        raise InputError(path, f"is not an AdTree skeleton PLY (vertex x y z radius, edge vertex_indices): "
+                               f"{type(exc).__name__}: {exc}") from exc
+    if len(verts) == 0:
+        raise InputError(path, "skeleton PLY has no vertices")
+    if any(len(p) != 2 for p in pairs):
+        raise InputError(path, "every skeleton edge must join two vertices")
+    ab = np.array(pairs, dtype=np.int64).reshape(-1, 2)
+    if len(ab) and (ab.min() < 0 or ab.max() >= len(verts)):
+        raise InputError(path, f"an edge names a vertex outside 0-{len(verts) - 1}")
+    _check_model_values(path, verts[:, :3], verts[:, 3])
+    edges = {"a": ab[:, 0], "b": ab[:, 1]}
     # AdTree writes disjoint chains whose first vertex repeats a vertex of the parent chain: merge equal positions
     uniq, inv = np.unique(np.round(verts[:, :3], 6), axis=0, return_inverse=True)
     inv = inv.reshape(-1)
@@ -390,6 +436,8 @@ def read_adtree_ply(path: Path):
     np.maximum.at(radius, inv, verts[:, 3])
     parent = np.where(pred[order] >= 0, new[np.maximum(pred[order], 0)], -1)
     parent[0] = -1
+    if len(order) < m:
+        raise InputError(path, f"the skeleton's edges leave {m - len(order)} of {m} vertices apart from the root's tree")
     return Skeleton(uniq[order], parent.astype(np.int64), radius[order])
 
 

@@ -40,6 +40,10 @@ class ConfigError(PruneDataError):
     """A configuration value or command-line option is invalid."""
 
 
+class SkeletonError(PruneDataError):
+    """A skeleton is not a tree: shapes disagree, parents do not precede children, NaN values."""
+
+
 class RegistrationError(PruneDataError):
     """Before and after scans could not be aligned well enough to label them."""
 

@@ -45,13 +45,23 @@ def check_rigid(T: np.ndarray, *, source: str | Path = "transform") -> np.ndarra
     return T
 
 
+def _numbers(value: Any, source: Path, what: str) -> np.ndarray:
+    """``value`` as a flat float64 array; anything that is not numbers is a TransformError."""
+    if isinstance(value, (str, bytes, bool)) or value is None:
+        raise TransformError(source, f"{what} must be numbers, got {value!r}")
+    try:
+        return np.asarray(value, dtype=np.float64).reshape(-1)
+    except (TypeError, ValueError) as exc:
+        raise TransformError(source, f"{what} must be numbers, got {value!r}") from exc
+
+
 def _xyz(value: Any, source: Path, what: str) -> np.ndarray:
     if isinstance(value, dict):
         try:
-            return np.array([value["x"], value["y"], value["z"]], dtype=np.float64)
+            return _numbers([value["x"], value["y"], value["z"]], source, what)
         except KeyError as exc:
             raise TransformError(source, f"{what} needs keys x, y, z") from exc
-    arr = np.asarray(value, dtype=np.float64).reshape(-1)
+    arr = _numbers(value, source, what)
     if arr.shape != (3,):
         raise TransformError(source, f"{what} must have 3 values, got {arr.size}")
     return arr
@@ -59,10 +69,12 @@ def _xyz(value: Any, source: Path, what: str) -> np.ndarray:
 
 def _quat_xyzw(data: dict[str, Any], source: Path) -> np.ndarray:
     if "quaternion_xyzw" in data:
-        q = np.asarray(data["quaternion_xyzw"], dtype=np.float64).reshape(-1)
+        q = _numbers(data["quaternion_xyzw"], source, "quaternion_xyzw")
     elif "quaternion_wxyz" in data:
-        w, x, y, z = np.asarray(data["quaternion_wxyz"], dtype=np.float64).reshape(-1)
-        q = np.array([x, y, z, w])
+        q = _numbers(data["quaternion_wxyz"], source, "quaternion_wxyz")
+        if q.shape != (4,):
+            raise TransformError(source, "quaternion must have 4 finite values")
+        q = q[[1, 2, 3, 0]]
     else:
         value = data.get("rotation", data.get("quaternion", data.get("orientation")))
         if not isinstance(value, dict) or not {"x", "y", "z", "w"} <= set(value):
@@ -70,7 +82,7 @@ def _quat_xyzw(data: dict[str, Any], source: Path) -> np.ndarray:
                 source,
                 "rotation must be a mapping with x, y, z, w, or a list under quaternion_xyzw or quaternion_wxyz",
             )
-        q = np.array([value["x"], value["y"], value["z"], value["w"]], dtype=np.float64)
+        q = _numbers([value["x"], value["y"], value["z"], value["w"]], source, "rotation")
     if q.shape != (4,) or not np.isfinite(q).all():
         raise TransformError(source, "quaternion must have 4 finite values")
     norm = np.linalg.norm(q)
@@ -80,8 +92,22 @@ def _quat_xyzw(data: dict[str, Any], source: Path) -> np.ndarray:
 
 
 def transform_from_data(data: Any, *, source: str | Path = "transform") -> np.ndarray:
-    """Build a 4x4 from parsed JSON/YAML: a matrix (4x4 or flat 16), ``matrix``/``T`` key, or translation + quaternion."""
-    source = Path(source)
+    """Build a 4x4 from parsed JSON/YAML: a matrix (4x4 or flat 16), ``matrix``/``T`` key, or translation + quaternion.
+
+    Raises
+    ------
+    TransformError
+        Anything else, with what is wrong in one line.
+    """
+    try:
+        return _transform_from_data(data, Path(source))
+    except TransformError:
+        raise
+    except (KeyError, TypeError, ValueError, IndexError, AttributeError) as exc:
+        raise TransformError(source, f"malformed transform ({type(exc).__name__}: {exc})") from exc
+
+
+def _transform_from_data(data: Any, source: Path) -> np.ndarray:
     if isinstance(data, dict):
         if "transformation" in data and isinstance(data["transformation"], dict):
             t = data["transformation"]
@@ -94,7 +120,7 @@ def transform_from_data(data: Any, *, source: str | Path = "transform") -> np.nd
                 data = t
         for key in ("matrix", "T", "transform"):
             if key in data:
-                return transform_from_data(data[key], source=source)
+                return _transform_from_data(data[key], source)
         if "translation" not in data:
             raise TransformError(source, "expected a 4x4 matrix, a 'matrix' key, or 'translation' with a quaternion")
         T = np.eye(4)

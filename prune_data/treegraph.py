@@ -21,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
+from prune_data.errors import SkeletonError
 from prune_data.outputs import Kind
 
 
@@ -59,11 +60,17 @@ class Skeleton:
     meta: dict = field(default_factory=dict)
 
     def __post_init__(self) -> None:
-        v = self.xyz_m.shape[0]
-        assert self.xyz_m.shape == (v, 3), self.xyz_m.shape
-        assert self.parent.shape == (v,) and self.radius_m.shape == (v,)
-        assert (self.parent < np.arange(v)).all(), "parents must precede children"
-        assert (self.parent == -1).sum() == 1 and self.parent[0] == -1, "vertex 0 must be the only root"
+        v = self.xyz_m.shape[0] if self.xyz_m.ndim else 0
+        if self.xyz_m.shape != (v, 3) or v == 0:
+            raise SkeletonError(f"skeleton vertices must be (V, 3) with V >= 1, got {self.xyz_m.shape}")
+        if self.parent.shape != (v,) or self.radius_m.shape != (v,):
+            raise SkeletonError(f"{v} vertices but {self.parent.shape} parents and {self.radius_m.shape} radii")
+        if not (np.isfinite(self.xyz_m).all() and np.isfinite(self.radius_m).all()):
+            raise SkeletonError("skeleton has NaN or infinite positions or radii")
+        if not (self.parent < np.arange(v)).all():
+            raise SkeletonError("skeleton parents must precede their children")
+        if (self.parent == -1).sum() != 1 or self.parent[0] != -1 or (self.parent < -1).any():
+            raise SkeletonError("skeleton vertex 0 must be the only root")
 
     @property
     def n_vertices(self) -> int:
@@ -189,10 +196,36 @@ def write_skeleton_parquet(skel: Skeleton, path: str | Path, *, extra: dict[str,
 
 
 def read_skeleton_parquet(path: str | Path) -> Skeleton:
-    """Read a skeleton written by :func:`write_skeleton_parquet`."""
+    """Read a skeleton written by :func:`write_skeleton_parquet`.
+
+    Raises
+    ------
+    InputError
+        The file is missing, not Parquet, or lacks the skeleton's columns.
+    """
     import pyarrow.parquet as pq
 
-    t = pq.read_table(path).to_pandas()
+    from prune_data.errors import InputError
+
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(path, "no such skeleton file")
+    try:
+        t = pq.read_table(path).to_pandas()
+    except Exception as exc:  # noqa: BLE001 - pyarrow raises several types on a file that is not Parquet
+        raise InputError(path, f"is not a Parquet table ({type(exc).__name__}: {' '.join(str(exc).split())[:160]})") from exc
+    missing = [c for c in ("vertex_id", "x", "y", "z", "radius", "parent") if c not in t.columns]
+    if missing:
+        raise InputError(path, f"is not a skeleton table: no column(s) {', '.join(missing)}")
+    if len(t) == 0:
+        raise InputError(path, "holds no skeleton vertices")
+    try:
+        return _skeleton_of_table(t)
+    except SkeletonError as exc:
+        raise InputError(path, str(exc)) from exc
+
+
+def _skeleton_of_table(t) -> Skeleton:
     order = np.argsort(t["vertex_id"].to_numpy())
     t = t.iloc[order]
     return Skeleton(
