@@ -188,6 +188,7 @@ def label(
                 transform=transform, transform_after=transform_after,
                 intrinsics=intrinsics, intrinsics_after=intrinsics_after,
                 overwrite=overwrite, progress=lambda stage: status.update(f"{stage} ..."), before_rename=commit,
+                other_inputs=(config,) if config is not None else (),
             )
     except PruneDataError as exc:
         fail(exc)

@@ -24,7 +24,6 @@ import traceback
 from pathlib import Path
 from typing import Any
 
-import click
 import typer
 import typer.core
 from rich.console import Console
@@ -34,6 +33,10 @@ from prune_data.errors import PruneError
 
 out = Console()
 err = Console(stderr=True)
+
+# typer raises the exceptions of the click it runs on (its own copy in recent versions)
+_clicks = sys.modules[typer.BadParameter.__module__]
+UsageError, ClickException, Abort = _clicks.UsageError, _clicks.ClickException, typer.Abort
 
 EXIT_ERROR = 1
 EXIT_INTERNAL = 2
@@ -72,7 +75,7 @@ def write_crash_log(exc: BaseException, argv: list[str]) -> Path | None:
     return None
 
 
-def _usage_line(exc: click.UsageError) -> str:
+def _usage_line(exc: UsageError) -> str:
     where = exc.ctx.command_path if exc.ctx is not None else ""
     hint = f" (see {where} --help)" if where else ""
     return f"{where + ': ' if where else ''}{exc.format_message()}{hint}"
@@ -88,16 +91,16 @@ class OneLineErrors(typer.core.TyperGroup):
             rv = super().main(args=args, prog_name=prog_name, complete_var=complete_var,
                               standalone_mode=False, **extra)
             code = rv if isinstance(rv, int) else 0
-        except click.UsageError as exc:
+        except UsageError as exc:
             _say("error:", _usage_line(exc))
             code = EXIT_ERROR
         except PruneError as exc:
             _say("error:", str(exc))
             code = EXIT_ERROR
-        except (click.Abort, KeyboardInterrupt):
+        except (Abort, KeyboardInterrupt):
             _say("error:", "interrupted")
             code = EXIT_INTERRUPTED
-        except click.ClickException as exc:
+        except ClickException as exc:
             _say("error:", exc.format_message())
             code = EXIT_ERROR
         except Exception as exc:  # noqa: BLE001 - the last line of defence: no traceback reaches a user

@@ -250,6 +250,7 @@ def label_files(
     overwrite: bool = False,
     progress: Progress | None = None,
     before_rename: BeforeRename | None = None,
+    other_inputs: tuple[str | Path, ...] = (),
 ) -> tuple[LabelResult, Path]:
     """Read, label and write: the labelled LAZ at ``out_path`` and its JSON sidecar.
 
@@ -259,10 +260,12 @@ def label_files(
     only with ``overwrite`` and only if it is a labelled cloud this toolchain wrote) and
     written to temporaries; ``before_rename`` (a dataset commit) runs before they are
     renamed into place, so that nothing is left behind if it, or any stage, fails.
+    ``other_inputs`` (a config file) are inputs the outputs must not alias either.
     """
     say = progress or (lambda stage: None)
     out = Path(out_path) if out_path is not None else default_output(before_path)
-    inputs = [p for p in (before_path, after_path, transform, transform_after, intrinsics, intrinsics_after) if p is not None]
+    inputs = [p for p in (before_path, after_path, transform, transform_after, intrinsics, intrinsics_after, *other_inputs)
+              if p is not None]
     check_file_output(out, Kind.LABELLED_CLOUD, overwrite=overwrite, inputs=inputs)
     check_file_output(sidecar_path(out), Kind.LABEL_SIDECAR, overwrite=overwrite, inputs=inputs)
     t0 = time.perf_counter()

@@ -183,7 +183,6 @@ def run_cmd(
                                "from the run's (recorded in its config.json)."),
 ) -> None:
     """Run a method over every (tree, base pose, cut) of a dataset version; results, recording, runs/latest."""
-    from click.core import ParameterSource
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
     from prune_eval.methods import METHODS
@@ -191,7 +190,7 @@ def run_cmd(
     from prune_eval.runner import resume as resume_run
     from prune_eval.runner import run as start_run
 
-    given = [name for name in ctx.params if ctx.get_parameter_source(name) is ParameterSource.COMMANDLINE]
+    given = [name for name in ctx.params if getattr(ctx.get_parameter_source(name), "name", "") == "COMMANDLINE"]
     if resume is not None:
         refused = [n for n in given if n not in (*ALLOWED_ON_RESUME, "resume", "force")]
         if refused:

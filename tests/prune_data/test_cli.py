@@ -44,7 +44,7 @@ def test_label_options_and_config_reuse(tmp_path):
 
 def test_invalid_choice_lists_the_valid_ones(tmp_path):
     r = runner.invoke(app, ["label", "a.laz", "b.laz", "--method", "magic"])
-    assert r.exit_code == 2
+    assert r.exit_code == 1  # a usage error is bad input: one line, exit 1
     assert "region" in r.output and "radius" in r.output
 
 

@@ -171,7 +171,7 @@ def test_bad_parameters(tmp_path):
     r = runner.invoke(app, ["synth", "--out", str(tmp_path / "n"), "--trees", "-2"])
     assert r.exit_code == 1 and "--trees" in r.output
     r = runner.invoke(app, ["synth", "--out", str(tmp_path / "n"), "--structure", "bush"])
-    assert r.exit_code == 2 and "spindle" in r.output
+    assert r.exit_code == 1 and "spindle" in r.output
 
 
 def test_synth_cli_writes_manifest(tmp_path):
