@@ -55,7 +55,7 @@ class Kind(str, enum.Enum):
     SKELETON_PLY = "skeleton PLY"
     MESH = "mesh"
     CUTS = "cuts table"
-    IK_WEIGHTS = "IK flow weights"
+    IK_WEIGHTS = "weights file of the IK flow"
     EXAMPLE = "example pair"
     ORCHARD = "simulated orchard"
     EXPORT = "dataset export"

@@ -300,9 +300,10 @@ def _error_row(key: tuple[str, int, int], method: MethodConfig, seed: int, exc: 
 
 
 def _execute(config: RunConfig, ref: str, todo: list[tuple[str, int, int]], method: MethodConfig,
-             on_done: Callable[[dict, TrialTrace | None], None]) -> None:
-    """Run the trials; one that raises becomes an error row and the others go on. A worker that
-    dies (killed, out of memory) stops the run, which can be resumed."""
+             on_done: Callable[[dict, TrialTrace | None], None], trial: Callable | None = None) -> None:
+    """Run the trials (``trial``, :func:`work` unless given); one that raises becomes an error row and
+    the others go on. A worker that dies (killed, out of memory) stops the run, which can be resumed."""
+    trial = trial or work
     from concurrent.futures.process import BrokenProcessPool
 
     seeds = {k: trial_seed(config.seed, *k) for k in todo}
@@ -317,7 +318,7 @@ def _execute(config: RunConfig, ref: str, todo: list[tuple[str, int, int]], meth
                 ray.init(num_cpus=config.workers, ignore_reinit_error=True, log_to_driver=False,
                          include_dashboard=False)
         remote = ray.remote(num_cpus=1)(_ray_work)
-        pending = {remote.remote(*a): k for k, a in args.items()}
+        pending = {remote.remote(trial, *a): k for k, a in args.items()}
         while pending:
             done, _ = ray.wait(list(pending), num_returns=1)
             key = pending.pop(done[0])
@@ -329,7 +330,7 @@ def _execute(config: RunConfig, ref: str, todo: list[tuple[str, int, int]], meth
         _init_worker()
         for key, a in args.items():
             try:
-                result = work(*a)
+                result = trial(*a)
             except Exception as exc:  # noqa: BLE001 - a failing trial is a result; the run goes on
                 on_done(_error_row(key, method, seeds[key], exc), None)
                 continue
@@ -339,7 +340,7 @@ def _execute(config: RunConfig, ref: str, todo: list[tuple[str, int, int]], meth
 
         with ProcessPoolExecutor(max_workers=config.workers, mp_context=mp.get_context("spawn"),
                                  initializer=_init_pool_worker) as pool:
-            futures = {pool.submit(work, *a): k for k, a in args.items()}
+            futures = {pool.submit(trial, *a): k for k, a in args.items()}
             for f in as_completed(futures):
                 key = futures[f]
                 try:
@@ -353,9 +354,9 @@ def _execute(config: RunConfig, ref: str, todo: list[tuple[str, int, int]], meth
                 on_done(*result)
 
 
-def _ray_work(*args):
+def _ray_work(trial: Callable, *args):
     _init_worker()
-    return work(*args)
+    return trial(*args)
 
 
 def pinned_ref(ref: str) -> str:
