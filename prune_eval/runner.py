@@ -392,13 +392,13 @@ def run(config: RunConfig, *, progress=None, notices: list[str] | None = None) -
     trees and rebuilds the same method. The folder is locked while trials run.
     """
     method = config.method_config()
-    out = Path(config.out)
-    _check_out(out)
     if config.ik_weights is not None:
         from prune_eval.ik.flow import load_flow
 
         load_flow(Path(config.ik_weights))  # a bad weights file fails here, not in every trial
     ref = pinned_ref(config.dataset)
+    out = Path(config.out)
+    _check_out(out)
     stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
     run_dir = out / f"{stamp}_{config.method}"
     suffix = 1

@@ -162,8 +162,13 @@ def test_killed_build_leaves_the_previous_version(pairs_dir, tmp_path):
     big = tmp_path / "big"
     for k in range(10):
         write_pair(make_pair(20 + k, density_per_m2=40000.0), big / f"b{k}")
+    data_files = set((ds / "data").iterdir())
     proc = _run(["dataset", "build", str(big), "--out", str(ds), "--overwrite"])
-    time.sleep(4.0)  # past start-up, well before ten pairs are labelled
+    # kill it once it has written rows of the new version, well before ten pairs are labelled and committed
+    t0 = time.monotonic()
+    while set((ds / "data").iterdir()) == data_files and proc.poll() is None:
+        assert time.monotonic() - t0 < 120
+        time.sleep(0.05)
     proc.send_signal(signal.SIGKILL)
     proc.wait()
     assert proc.returncode != 0, "the build finished before it could be killed"

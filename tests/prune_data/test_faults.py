@@ -374,6 +374,25 @@ def test_a_killed_first_build_leaves_nothing_and_the_next_build_clears_its_stage
     assert not [p for p in w.iterdir() if ".partial-" in p.name]
 
 
+def test_a_killed_synth_leaves_the_earlier_orchard_and_no_partial_one(w):
+    out = w / "orchard"
+    assert invoke(app, ["synth", "--out", out, "--trees", "1", "--angular-step", "0.6", "--workers", "1"]).exit_code == 0
+    before = snapshot(out)
+
+    def stage_has_a_tree():
+        return any(p.name.startswith(".orchard.partial-") and any(q.is_dir() for q in p.iterdir()) for p in w.iterdir())
+
+    proc = _cli(["synth", "--out", out, "--trees", "3", "--angular-step", "0.6", "--workers", "1", "--overwrite"])
+    _wait_for(lambda: stage_has_a_tree() or proc.poll() is not None)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    assert proc.returncode == -signal.SIGKILL, "synth ended before it could be killed"
+    assert snapshot(out) == before
+    assert invoke(app, ["synth", "--out", out, "--trees", "1", "--angular-step", "0.6", "--workers", "1",
+                        "--overwrite"]).exit_code == 0
+    assert not [p for p in w.iterdir() if ".partial-" in p.name]
+
+
 # --- errors nobody foresaw ----------------------------------------------------------------------
 
 def test_an_unforeseen_error_is_one_line_exit_2_and_a_log(tmp_path, monkeypatch):
@@ -394,3 +413,50 @@ def test_an_unforeseen_error_is_one_line_exit_2_and_a_log(tmp_path, monkeypatch)
     assert line.startswith("internal error: KeyError: 'a bug'") and "\n" not in line
     log = Path(line.split("the traceback is in ")[1].split(";")[0])
     assert log.parent == tmp_path / "cache" / "logs" and "Traceback" in log.read_text()
+
+
+# --- every command with a missing, an empty and a wrong-format input -------------------------------
+
+def _inputs(w):
+    (w / "empty.laz").write_bytes(b"")
+    (w / "png.laz").write_bytes(b"\x89PNG\r\n\x1a\n" + b"\0" * 64)
+    (w / "notds").mkdir()
+    (w / "empty.txt").write_text("")
+    return {"missing": w / "missing.laz", "empty": w / "empty.laz", "wrong": w / "png.laz"}
+
+
+COMMANDS = [
+    ("label", lambda w, x: ["label", x, w / "src" / "t1" / "after.laz", "-o", w / "o.laz"]),
+    ("label after", lambda w, x: ["label", w / "src" / "t1" / "before.laz", x, "-o", w / "o.laz"]),
+    ("model", lambda w, x: ["model", x, "-o", w / "m"]),
+    ("cuts", lambda w, x: ["cuts", x, "-o", w / "c.parquet"]),
+    ("propose-cuts", lambda w, x: ["propose-cuts", x, "--structure", "2d", "-o", w / "c.parquet"]),
+    ("add-annotated", lambda w, x: ["dataset", "add-annotated", x, "--tree-id", "a", "--label-field", "classification",
+                                    "--dataset", w / "new.lance"]),
+    ("import-model", lambda w, x: ["dataset", "import-model", x.with_suffix(".txt"), "--tree-id", "a",
+                                   "--dataset", w / "new.lance"]),
+    ("build", lambda w, x: ["dataset", "build", x.with_suffix(""), "--out", w / "new.lance"]),
+    ("show", lambda w, x: ["dataset", "show", x.with_suffix("")]),
+    ("log", lambda w, x: ["dataset", "log", x.with_suffix("")]),
+    ("verify", lambda w, x: ["dataset", "verify", x.with_suffix("")]),
+    ("diff", lambda w, x: ["dataset", "diff", x.with_suffix(""), w / "ds.lance"]),
+    ("tag", lambda w, x: ["dataset", "tag", x.with_suffix(""), "v9"]),
+    ("export", lambda w, x: ["dataset", "export", x.with_suffix(""), "--out", w / "exp"]),
+    ("config", lambda w, x: ["label", *_pair(w), "-o", w / "o.laz", "--config", x]),
+    ("transform", lambda w, x: ["label", *_pair(w), "-o", w / "o.laz", "--transform", x.with_suffix(".json")]),
+]
+
+
+@pytest.mark.parametrize("kind", ["missing", "empty", "wrong"])
+@pytest.mark.parametrize("name,args", COMMANDS, ids=[c[0] for c in COMMANDS])
+def test_every_command_refuses_missing_empty_and_wrong_inputs(w, name, args, kind):
+    given = _inputs(w)[kind]
+    if kind != "missing":  # the .txt, .json and folder forms of the same fault
+        given.with_suffix(".txt").write_bytes(given.read_bytes())
+        given.with_suffix(".json").write_bytes(given.read_bytes())
+        given.with_suffix("").mkdir(exist_ok=True)
+        if kind == "wrong":
+            (given.with_suffix("") / "junk.bin").write_bytes(b"\0" * 16)
+    before = snapshot(w)
+    refused(invoke(app, args(w, given)))
+    assert snapshot(w) == before
