@@ -54,7 +54,7 @@ def test_bad_ik_weights_and_a_file_as_out_are_one_line(tiny_dataset, tmp_path):
     (tmp_path / "w.pt").write_bytes(b"\x80\x04not a torch file")
     refused(invoke(app, ["run", "--dataset", tiny_dataset, "--ik-weights", tmp_path / "w.pt", "--out", tmp_path / "r"]),
             "w.pt", "not IK flow weights")
-    assert not list((tmp_path / "r").iterdir())
+    assert not (tmp_path / "r").exists()
     (tmp_path / "f").write_text("x")
     refused(invoke(app, ["run", "--dataset", tiny_dataset, "--out", tmp_path / "f"]), "must be a folder")
 
