@@ -135,11 +135,11 @@ def check_file_output(path: str | Path, kind: Kind, *, overwrite: bool, inputs: 
     if path.is_dir():
         raise OutputError(path, "is a folder; give a file name")
     if path.exists() or path.is_symlink():
+        if path.is_symlink() or not made_by_toolchain(path, kind):
+            raise NotOwnedError(path, f"exists and is not a {kind.value} this toolchain wrote; choose another output "
+                                      "(--overwrite replaces only the toolchain's own outputs)")
         if not overwrite:
             raise OutputExistsError(path)
-        if path.is_symlink() or not made_by_toolchain(path, kind):
-            raise NotOwnedError(path, f"exists and is not a {kind.value} this toolchain wrote; --overwrite replaces only "
-                                      "the toolchain's own outputs (move it away yourself if it should go)")
     check_folder_takes_files(path)
     return path
 
@@ -185,17 +185,17 @@ def check_dir_output(path: str | Path, kind: Kind, *, overwrite: bool, inputs: I
         raise NotOwnedError(path, f"{problem}; an output folder must be a new folder (or an earlier one of this toolchain's)")
     check_not_input(path, inputs)
     if path.is_dir() and any(path.iterdir()):
-        if not overwrite:
-            raise OutputExistsError(path)
         marker = read_marker(path)
         if marker is None or marker.get("kind") != kind.value:
             made = f"a {marker['kind']}" if marker else "not made by this toolchain"
-            raise NotOwnedError(path, f"is {made}, not a {kind.value}; --overwrite replaces only the toolchain's own "
-                                      "output of the same kind (choose a new folder)")
+            raise NotOwnedError(path, f"is {made}, not a {kind.value}; choose a new folder (--overwrite replaces only "
+                                      "the toolchain's own output of the same kind)")
         foreign = sorted(_listed_files(path) - set(marker.get("files", [])))
         if foreign:
             raise NotOwnedError(path, f"holds {len(foreign)} file(s) this toolchain did not write (e.g. {foreign[0]}); "
                                       "move them out first, --overwrite replaces only what it made")
+        if not overwrite:
+            raise OutputExistsError(path)
     check_folder_takes_files(path, make_parents=True)
     return path
 

@@ -61,15 +61,15 @@ def test_existing_output_is_kept_without_overwrite(pair_files):
     paths = pair_files(3)
     out = paths["before"].parent / "o.laz"
     out.write_bytes(b"precious")
-    with pytest.raises(OutputExistsError):
-        label_files(paths["before"], paths["after"], out, LabelConfig())
-    assert out.read_bytes() == b"precious"
-    # --overwrite replaces only a labelled cloud this toolchain wrote, not a file of the user's
-    with pytest.raises(NotOwnedError, match="not a labelled cloud this toolchain wrote"):
-        label_files(paths["before"], paths["after"], out, LabelConfig(), overwrite=True)
+    # a file of the user's is never replaced, and the error does not suggest --overwrite for it
+    for overwrite in (False, True):
+        with pytest.raises(NotOwnedError, match="not a labelled cloud this toolchain wrote; choose another output"):
+            label_files(paths["before"], paths["after"], out, LabelConfig(), overwrite=overwrite)
     assert out.read_bytes() == b"precious"
     mine = paths["before"].parent / "mine.laz"
     label_files(paths["before"], paths["after"], mine, LabelConfig())
+    with pytest.raises(OutputExistsError):
+        label_files(paths["before"], paths["after"], mine, LabelConfig())
     label_files(paths["before"], paths["after"], mine, LabelConfig(), overwrite=True)
     assert laspy.read(mine).header.point_count > 0
 

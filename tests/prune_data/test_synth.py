@@ -8,7 +8,7 @@ import pytest
 from typer.testing import CliRunner
 
 from prune_data.cli import app
-from prune_data.errors import ConfigError, OutputExistsError
+from prune_data.errors import ConfigError, NotOwnedError
 from prune_data.io import read_cloud
 from prune_data.synth.orchard import SynthConfig, layout, synthesize
 from prune_data.synth.rules import Rule, RuleConfig, propose_cuts
@@ -163,11 +163,12 @@ def test_bad_parameters(tmp_path):
         SynthConfig(structure="bush")
     (tmp_path / "full").mkdir()
     (tmp_path / "full" / "x").write_text("keep me")
-    with pytest.raises(OutputExistsError):
-        synthesize(SynthConfig(trees=1, tls=COARSE), tmp_path / "full")
+    for overwrite in (False, True):  # a folder of the user's: never replaced
+        with pytest.raises(NotOwnedError, match="not made by this toolchain"):
+            synthesize(SynthConfig(trees=1, tls=COARSE), tmp_path / "full", overwrite=overwrite)
     assert (tmp_path / "full" / "x").read_text() == "keep me"
     r = runner.invoke(app, ["synth", "--out", str(tmp_path / "full"), "--trees", "1"])
-    assert r.exit_code == 1 and "output exists" in r.output
+    assert r.exit_code == 1 and "not made by this toolchain" in r.output
     r = runner.invoke(app, ["synth", "--out", str(tmp_path / "n"), "--trees", "-2"])
     assert r.exit_code == 1 and "--trees" in r.output
     r = runner.invoke(app, ["synth", "--out", str(tmp_path / "n"), "--structure", "bush"])
