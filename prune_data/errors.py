@@ -23,13 +23,17 @@ class PruneDataError(PruneError):
     """Base class of the errors ``prune_data`` raises on purpose."""
 
 
-class InputError(PruneDataError):
-    """An input file is missing, unreadable, empty or holds invalid values."""
+class PathError(PruneDataError):
+    """An error about one file or folder: the message is ``PATH: problem``."""
 
     def __init__(self, path: str | Path, problem: str) -> None:
         self.path = Path(path)
         self.problem = problem
         super().__init__(f"{self.path}: {problem}")
+
+
+class InputError(PathError):
+    """An input file is missing, unreadable, empty or holds invalid values."""
 
 
 class TransformError(InputError):
@@ -48,13 +52,8 @@ class RegistrationError(PruneDataError):
     """Before and after scans could not be aligned well enough to label them."""
 
 
-class OutputError(PruneDataError):
+class OutputError(PathError):
     """An output may not be written where it was asked for (see :mod:`prune_data.outputs`)."""
-
-    def __init__(self, path: str | Path, problem: str) -> None:
-        self.path = Path(path)
-        self.problem = problem
-        super().__init__(f"{self.path}: {problem}")
 
 
 class OutputExistsError(OutputError):
