@@ -134,7 +134,7 @@ def label(
     before: Path = typer.Argument(..., help="Scan before pruning (LAS/LAZ/PLY/PCD/XYZ/TXT/E57, or a ToF depth PNG)."),
     after: Path = typer.Argument(..., help="Scan after pruning, same formats."),
     output: Optional[Path] = typer.Option(None, "--output", "-o", help="Labelled LAZ to write [default: BEFORE-STEM.labels.laz beside BEFORE]."),
-    overwrite: bool = typer.Option(False, "--overwrite", help="Replace existing outputs."),
+    overwrite: bool = typer.Option(False, "--overwrite", help="Replace outputs of an earlier label run (a labelled cloud and sidecar this toolchain wrote; never an input)."),
     method: Optional[ChangeMethod] = typer.Option(None, "--method", help="Change detection: region (default) or radius (the paper's rule)."),
     radius: Optional[float] = typer.Option(None, "--radius", help=f"Removed if no after point within this many metres [default: {_D.change.radius_m}]."),
     transform: Optional[Path] = typer.Option(None, "--transform", help="Rigid transform (JSON/.npy 4x4, or JSON/YAML translation + quaternion) into the world frame, applied to both scans first."),
@@ -231,9 +231,8 @@ def make_example(
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace an earlier example pair in OUT_DIR (only one this command made)."),
 ) -> None:
     """Make a small synthetic before/after pair with known labels (a pruned random cylinder tree, ground and a pole, a re-scan offset)."""
-    from prune_data.synth.pairs import make_pair, write_pair
-
     from prune_data.outputs import Kind, staged_dir
+    from prune_data.synth.pairs import make_pair, write_pair
 
     try:
         if not (np.isfinite(density) and density > 0):
@@ -289,10 +288,9 @@ def synth(
     """
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
+    from prune_data.outputs import Kind, check_dir_output
     from prune_data.synth.orchard import SynthConfig, synthesize
     from prune_data.synth.sensors import TLSConfig
-
-    from prune_data.outputs import Kind, check_dir_output
 
     try:
         if trees < 1:
@@ -342,14 +340,13 @@ def model(
     cloud_path: Path = typer.Argument(..., help="A tree point cloud (a labelled LAZ uses its tree points)."),
     output: Path = typer.Option(..., "--output", "-o", help="Output stem: writes STEM.parquet and STEM.ply (AdTree's skeleton layout)."),
     mesh: Optional[Path] = typer.Option(None, "--mesh", help="Also write the cylinder mesh (.ply or .obj)."),
-    overwrite: bool = typer.Option(False, "--overwrite", help="Replace existing outputs."),
+    overwrite: bool = typer.Option(False, "--overwrite", help="Replace outputs this command wrote earlier (never the input cloud)."),
 ) -> None:
     """Reconstruct a skeleton with radii from a tree point cloud (the AdTree step)."""
     from prune_data.skeleton import reconstruct
+    from prune_data.outputs import Kind, check_file_output
     from prune_data.synth.mesh import skeleton_mesh, write_ply
     from prune_data.treegraph import Skeleton, write_adtree_ply, write_skeleton_parquet
-
-    from prune_data.outputs import Kind, check_file_output
 
     try:
         outs = [output.with_name(output.name + ".parquet"), output.with_name(output.name + ".ply")] + ([mesh] if mesh else [])
@@ -380,7 +377,7 @@ def cuts(
     output: Path = typer.Option(..., "--output", "-o", help="Cuts as Parquet (x, y, z, nx, ny, nz, radius, vertex, source)."),
     skeleton: Optional[Path] = typer.Option(None, "--skeleton", help="A skeleton Parquet [default: reconstruct one from the cloud]."),
     method: str = typer.Option("refined", "--method", help="refined or algorithm1 (the paper's)."),
-    overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing output."),
+    overwrite: bool = typer.Option(False, "--overwrite", help="Replace a cuts table this toolchain wrote earlier (never an input)."),
 ) -> None:
     """Define the cuts where the labels change from kept to removed along the skeleton."""
     from prune_data.cuts import CutMethod, define_cuts, write_cuts_parquet
@@ -414,7 +411,7 @@ def propose_cuts_cmd(
     source: Path = typer.Argument(..., help="A skeleton (Parquet, AdTree PLY), a cylinder model (QSM text, TreeQSM CSV), or a tree point cloud to reconstruct first."),
     structure: SynthStructure = typer.Option(..., "--structure", help="2d or spindle: sets the thick-lateral ratio (1/2 or 1/3)."),
     output: Path = typer.Option(..., "--output", "-o", help="Cuts as Parquet (x, y, z, nx, ny, nz, radius, vertex, source = rule)."),
-    overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing output."),
+    overwrite: bool = typer.Option(False, "--overwrite", help="Replace a cuts table this toolchain wrote earlier (never an input)."),
 ) -> None:
     """Propose cuts for a tree without labels, by the simulator's pruning rule engine."""
     from prune_data.cuts import write_cuts_parquet

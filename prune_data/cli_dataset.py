@@ -33,7 +33,7 @@ def _meta(structure, variety, site, row, source) -> dict:
 def build(
     src_dir: Path = typer.Argument(..., help="Folder of <tree_id>/before.* + <tree_id>/after.* (optional meta.json; the prune-data synth layout)."),
     out_path: Path = typer.Option(..., "--out", help="The dataset to write (a folder, e.g. trees.lance)."),
-    overwrite: bool = typer.Option(False, "--overwrite", help="Write a new version holding only these trees into an existing dataset (older versions stay readable)."),
+    overwrite: bool = typer.Option(False, "--overwrite", help="Write a new version holding only these trees into an existing dataset (older versions stay readable), or clear a half-written one."),
     skip_failed: bool = typer.Option(False, "--skip-failed", help="Leave out trees whose labelling fails instead of writing nothing."),
     config: Optional[Path] = typer.Option(None, "--config", help="Label config JSON (or a label sidecar) for every pair."),
 ) -> None:
@@ -136,7 +136,7 @@ def diff(ref_a: str = typer.Argument(..., help="PATH@A."), ref_b: str = typer.Ar
 def export(
     ref: str = typer.Argument(..., help="PATH, PATH@VERSION or PATH@TAG."),
     out_dir: Path = typer.Option(..., "--out", help="Folder to create."),
-    overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing folder."),
+    overwrite: bool = typer.Option(False, "--overwrite", help="Replace an earlier export of this command (never the dataset, nor a folder holding it)."),
 ) -> None:
     """Write a version as plain files: LAZ per cloud (with prune_label), Parquet for trees, skeletons and cuts."""
     from prune_data.dataset_io import export_dataset

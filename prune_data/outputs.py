@@ -42,6 +42,8 @@ MARKER = ".prune-toolchain.json"
 """The file a folder output holds: the kind of output and every file the toolchain wrote there."""
 MARK = "prune-toolchain"
 """The mark inside files that carry one: a Parquet metadata key, a PLY comment, an OBJ comment."""
+ADOPT_DEPTH = 3
+"""How many folders up a file written by the toolchain looks for a folder output to be listed in."""
 STAGE = ".partial-"
 """Infix of a folder output's staging sibling: ``.<name>.partial-<pid>``."""
 
@@ -352,12 +354,18 @@ def atomic_path(path: str | Path, *, overwrite: bool) -> Iterator[Path]:
 
 def adopt(path: Path) -> None:
     """List a file the toolchain wrote into a folder output of its own (a labelled cloud beside an
-    example pair) in that folder's marker, so a later ``--overwrite`` of the folder counts it as ours."""
-    folder = path.parent if str(path.parent) else Path(".")
-    marker = read_marker(folder)
-    if marker is None or marker.get("state") != "complete" or path.name in marker.get("files", []):
+    example pair, or in a tree folder of an orchard) in that folder's marker, so that a later
+    ``--overwrite`` of the folder counts it as the toolchain's."""
+    path = Path(os.path.abspath(path))
+    for folder in list(path.parents)[:ADOPT_DEPTH]:
+        marker = read_marker(folder)
+        if marker is None:
+            continue
+        rel = os.path.relpath(path, folder)
+        if marker.get("state") != "complete" or rel in marker.get("files", []):
+            return
+        marker["files"] = sorted({*marker.get("files", []), rel})
+        tmp = folder / f"{MARKER}.tmp-{os.getpid()}"
+        tmp.write_text(json.dumps(marker, indent=1) + "\n")
+        os.replace(tmp, folder / MARKER)
         return
-    marker["files"] = sorted({*marker.get("files", []), path.name})
-    tmp = folder / f"{MARKER}.tmp-{os.getpid()}"
-    tmp.write_text(json.dumps(marker, indent=1) + "\n")
-    os.replace(tmp, folder / MARKER)

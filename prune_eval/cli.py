@@ -122,7 +122,7 @@ def train_ik(
     init: Path = typer.Option(None, "--init", help="Continue from these weights (their couplings and hidden "
                               "units are kept) instead of starting from scratch."),
     threads: int = typer.Option(0, "--threads", min=0, help="torch CPU threads (0: torch's default)."),
-    overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing output."),
+    overwrite: bool = typer.Option(False, "--overwrite", help="Replace weights this command wrote earlier, with their card and log."),
 ) -> None:
     """Train the IK flow on forward-kinematics samples, from scratch or on from --init (uses a GPU when there is one)."""
     from dataclasses import asdict
@@ -274,7 +274,7 @@ def view_cmd(
 def report_cmd(
     runs: list[Path] = typer.Argument(..., help="Run folders."),
     output: Path = typer.Option(Path("reports/latest"), "-o", "--output", help="Report folder."),
-    overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing report."),
+    overwrite: bool = typer.Option(False, "--overwrite", help="Replace an earlier report of this command (never a folder holding a run)."),
 ) -> None:
     """The comparison figure, the failure diagnosis and a Markdown/HTML report from one or more runs."""
     from prune_eval.errors import PruneEvalError

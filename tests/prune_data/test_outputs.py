@@ -111,3 +111,12 @@ def test_a_killed_writers_staging_folder_is_swept_by_the_next(tmp_path):
     foreign.mkdir()
     _make(out)
     assert not stale.exists() and foreign.exists()
+
+
+def test_a_file_the_toolchain_writes_into_its_own_folder_output_is_counted_as_its(tmp_path):
+    from prune_data.io import write_json
+
+    out = _make(tmp_path / "o")
+    write_json(out / "sub" / "labels.json", {"x": 1}, overwrite=False)  # as `label` writes beside a scan
+    assert "sub/labels.json" in read_marker(out)["files"]
+    _make(out, overwrite=True)  # so the folder is still the toolchain's to replace
