@@ -143,11 +143,22 @@ def test_a_killed_run_takes_its_workers_with_it(tiny_dataset, tmp_path):
                              tiny_dataset, "--bases", "0-7", "--workers", "2", "--out", str(tmp_path), "--record", "none"],
                             cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     parent = psutil.Process(proc.pid)
+
+    def pool_workers():
+        found = []
+        for child in parent.children():
+            try:  # other children (git, the resource tracker) come and go, some as zombies
+                if "spawn_main" in " ".join(child.cmdline()):
+                    found.append(child)
+            except psutil.Error:
+                continue
+        return found
+
     t0 = time.monotonic()
-    while len([c for c in parent.children() if "spawn_main" in " ".join(c.cmdline())]) < 2:
+    while len(pool_workers()) < 2:
         assert proc.poll() is None and time.monotonic() - t0 < 120, "the run ended before its workers started"
         time.sleep(0.1)
-    workers = [c for c in parent.children() if "spawn_main" in " ".join(c.cmdline())]
+    workers = pool_workers()
     proc.send_signal(signal.SIGKILL)
     proc.wait()
     gone, alive = psutil.wait_procs(workers, timeout=15)
