@@ -33,6 +33,7 @@ import json
 import os
 import shutil
 import tempfile
+import uuid
 from collections.abc import Iterable, Iterator
 from pathlib import Path
 
@@ -329,9 +330,11 @@ def obj_mark(kind: Kind) -> str:
 
 @contextlib.contextmanager
 def atomic_path(path: str | Path, *, overwrite: bool) -> Iterator[Path]:
-    """Yield a temporary path beside ``path``; fsync it and rename it onto ``path`` only on success.
+    """Yield a temporary path beside ``path``; fsync it and move it onto ``path`` only on success.
 
-    ``overwrite`` False refuses an existing ``path``; the ownership checks of
+    Without ``overwrite`` the move is a hard link that fails if ``path`` exists by then, so a
+    file that appeared meanwhile is never replaced. The temporary's name is unique per call, so
+    two threads writing the same output do not collide. The ownership checks of
     :func:`check_file_output` are the command's to make before its work starts.
     """
     path = Path(path)
@@ -340,13 +343,21 @@ def atomic_path(path: str | Path, *, overwrite: bool) -> Iterator[Path]:
     parent = path.parent if str(path.parent) else Path(".")
     if not parent.is_dir():
         raise OutputError(path, f"output folder {parent} does not exist")
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}-{uuid.uuid4().hex[:8]}")
     try:
         yield tmp
         if tmp.exists():
             with open(tmp, "rb+") as fh:
                 os.fsync(fh.fileno())
-        os.replace(tmp, path)
+        if overwrite:
+            os.replace(tmp, path)
+        else:
+            try:
+                os.link(tmp, path)
+            except FileExistsError as exc:
+                raise OutputExistsError(path) from exc
+            except OSError:  # a file system without hard links: the check above must do
+                os.replace(tmp, path)
         adopt(path)
     finally:
         tmp.unlink(missing_ok=True)

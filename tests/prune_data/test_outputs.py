@@ -120,3 +120,14 @@ def test_a_file_the_toolchain_writes_into_its_own_folder_output_is_counted_as_it
     write_json(out / "sub" / "labels.json", {"x": 1}, overwrite=False)  # as `label` writes beside a scan
     assert "sub/labels.json" in read_marker(out)["files"]
     _make(out, overwrite=True)  # so the folder is still the toolchain's to replace
+
+
+def test_a_file_that_appears_while_an_output_is_written_is_not_replaced(tmp_path):
+    from prune_data.outputs import atomic_path
+
+    out = tmp_path / "x.json"
+    with pytest.raises(OutputExistsError), atomic_path(out, overwrite=False) as tmp:
+        tmp.write_text("ours")
+        out.write_text("another writer's")  # after the check, before the rename
+    assert out.read_text() == "another writer's"
+    assert [p.name for p in tmp_path.iterdir()] == ["x.json"]
