@@ -25,8 +25,10 @@ Usage::
 from __future__ import annotations
 
 import ctypes
+import hashlib
 import importlib.machinery
 from dataclasses import dataclass
+from functools import cached_property
 from pathlib import Path
 
 import numpy as np
@@ -73,6 +75,13 @@ class World:
         if (caps[:, 6:] < 0).any():
             raise PruneEvalError("the tree's capsules have negative radii")
         object.__setattr__(self, "capsules", np.ascontiguousarray(caps))
+
+    @cached_property
+    def digest(self) -> str:
+        """SHA-1 of the capsules and the ground: two worlds with one digest are the same obstacles."""
+        h = hashlib.sha1(self.capsules.tobytes())
+        h.update(np.float64(self.ground_z_m).tobytes())
+        return h.hexdigest()
 
     @classmethod
     def from_skeleton(cls, skeleton, *, ground_z_m: float = 0.0, leftover_points_m: np.ndarray | None = None,

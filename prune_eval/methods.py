@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import enum
 import time
+from collections import OrderedDict
 from dataclasses import dataclass, field, fields, replace
 from functools import lru_cache
 from pathlib import Path
@@ -435,29 +436,36 @@ def angle_diverse_order(cost: np.ndarray, theta_idx: np.ndarray) -> np.ndarray:
     return by_cost[np.argsort(rank, kind="stable")]
 
 
-_CACHE: dict = {}
+_CACHE: OrderedDict = OrderedDict()
+CACHE_PER_KIND = 2
+"""Checkers and scenes kept per kind: the trials of one (tree, base) pose follow each other."""
 
 
-def _cached(key, make):
-    """One checker and one scene per (tree, base): trials of the same pose share them."""
-    if key not in _CACHE:
-        for old in [k for k in _CACHE if k[0] == key[0] and k[1:] != key[1:]]:
-            stale = _CACHE.pop(old)
-            if hasattr(stale, "close"):
-                stale.close()
-        _CACHE[key] = make()
+def _cached(kind: str, world: World, T_world_base: np.ndarray, make):
+    """One checker or scene per (world, base pose), keyed by their content, so that another tree
+    (another dataset or version with the same tree id, a Ray worker's next task) never gets it."""
+    key = (kind, world.digest, np.ascontiguousarray(T_world_base, dtype=np.float64).tobytes())
+    if key in _CACHE:
+        _CACHE.move_to_end(key)
+        return _CACHE[key]
+    same_kind = [k for k in _CACHE if k[0] == kind]
+    for old in same_kind[: max(len(same_kind) - CACHE_PER_KIND + 1, 0)]:
+        stale = _CACHE.pop(old)
+        if hasattr(stale, "close"):
+            stale.close()
+    _CACHE[key] = make()
     return _CACHE[key]
 
 
-def _checker(tree_id: str, base: int, leftovers: bool, world: World, T_world_base: np.ndarray) -> CollisionChecker:
-    return _cached(("checker", tree_id, base, leftovers), lambda: CollisionChecker(world, T_world_base))
+def _checker(world: World, T_world_base: np.ndarray) -> CollisionChecker:
+    return _cached("checker", world, T_world_base, lambda: CollisionChecker(world, T_world_base))
 
 
-def _scene(tree_id: str, base: int, world: World, T_world_base: np.ndarray, kind: str = "scene"):
+def _scene(world: World, T_world_base: np.ndarray, kind: str = "scene"):
     """The PyBullet scene of a world (``kind``: "scene" for execution, "plan-scene" for the model)."""
     from prune_eval.scene import Scene
 
-    return _cached((kind, tree_id, base), lambda: Scene(world, T_world_base))
+    return _cached(kind, world, T_world_base, lambda: Scene(world, T_world_base))
 
 
 def run_trial(tree: TreeModel, base_index: int, cut_index: int, config: MethodConfig, solvers: Solvers, *,
@@ -481,7 +489,7 @@ def run_trial(tree: TreeModel, base_index: int, cut_index: int, config: MethodCo
     world = tree.planning.around(shoulder, BODY_REACH_M)
     if config.leftovers and len(tree.leftover_points_m):
         world = world.with_points(tree.leftover_points_m)
-    checker = _checker(tree.tree_id, base_index, config.leftovers, world, T_world_base)
+    checker = _checker(world, T_world_base)
     target = world.cut_branch(cut.position_m)
     cut_checker = checker.ignoring(target)
     if config.pose_mode is PoseMode.CIRCLE:
@@ -523,7 +531,7 @@ def run_trial(tree: TreeModel, base_index: int, cut_index: int, config: MethodCo
     candidates = [int(i) for i in order]
     if config.precheck_approach and config.approach:
         if config.precheck_exact or config.precheck_servo:
-            model_scene = _scene(tree.tree_id, base_index, world, T_world_base, kind="plan-scene")
+            model_scene = _scene(world, T_world_base, kind="plan-scene")
             model_target = set(np.flatnonzero(target).tolist())
         if config.precheck_exact:
             free = exact_step_free(model_scene, model_target, cut.position_m, config.servo)
@@ -590,7 +598,7 @@ def run_trial(tree: TreeModel, base_index: int, cut_index: int, config: MethodCo
                              speed_fraction=config.speed_fraction)
     exec_world = tree.execution.around(shoulder, BODY_REACH_M)
     exec_target = set(np.flatnonzero(exec_world.cut_branch(cut.position_m)).tolist())
-    scene = _scene(tree.tree_id, base_index, exec_world, T_world_base)
+    scene = _scene(exec_world, T_world_base)
     ex = execute(scene, traj, T_cut[k] if config.approach else None, cut.position_m,
                  target_capsules=exec_target, config=config.servo)
     if not config.approach and ex.status is ExecStatus.SUCCESS:

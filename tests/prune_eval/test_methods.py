@@ -152,3 +152,21 @@ def test_holistic_plus_plans_and_executes_a_cut_on_a_small_tree():
     # the model is the truth here, so an approach confirmed by servoing on the model succeeds
     for r in planned:
         assert r.valid_configs > 0 and r.overall_success and r.failure is Failure.NONE
+
+
+def test_cached_checkers_and_scenes_follow_the_world_not_the_tree_id():
+    """Two datasets (or versions) can hold a tree of the same id: one process must not serve
+    one's checker or scene for the other."""
+    from prune_eval.collision import World
+    from prune_eval.methods import _checker, _scene
+    from tests.prune_eval.conftest import small_tree_capsules
+
+    T = np.eye(4)
+    T[:3, 3] = [0.0, -0.8, 0.0]
+    a, b = World(small_tree_capsules(0)), World(small_tree_capsules(1))
+    assert _checker(a, T) is _checker(World(small_tree_capsules(0)), T)  # same obstacles: shared
+    assert _checker(a, T) is not _checker(b, T)
+    T2 = T.copy()
+    T2[0, 3] = 0.3
+    assert _checker(a, T) is not _checker(a, T2)
+    assert _scene(a, T) is not _scene(b, T)
