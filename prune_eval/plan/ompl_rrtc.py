@@ -26,8 +26,6 @@ from prune_eval.plan.rrtc import RRTCConfig, validated_ends
 from prune_eval.plan.smooth import shortcut
 
 
-_SEEDED = False
-
 
 def plan_ompl_rrtc(checker: CollisionChecker, q_start: np.ndarray, q_goals: np.ndarray, *,
                    config: RRTCConfig = RRTCConfig(), direct_first: bool = False) -> PlanResult:
@@ -41,12 +39,12 @@ def plan_ompl_rrtc(checker: CollisionChecker, q_start: np.ndarray, q_goals: np.n
     if done is not None:
         return done
     res = checker.states_per_rad
+    # OMPL's seed generator is process-wide: seeding it before every plan makes each plan follow its
+    # own seed, whatever ran before it in the process (it says "changing seed now will not lead to
+    # deterministic sampling" after its first use, yet restarts the sequence: tested)
+    ou.setLogLevel(ou.LogLevel.LOG_NONE)
+    ou.RNG.setSeed((config.seed % 0x7FFFFFFE) + 1)
     ou.setLogLevel(ou.LogLevel.LOG_WARN)
-    global _SEEDED
-    if not _SEEDED:
-        # OMPL's generator is process-wide and takes a seed only before its first use
-        ou.RNG.setSeed(config.seed + 1)
-        _SEEDED = True
     dof = len(start)
     space = ob.RealVectorStateSpace(dof)
     bounds = ob.RealVectorBounds(dof)

@@ -49,6 +49,19 @@ def test_vectorized_planner_is_deterministic_for_a_seed(problem):
     assert a.iterations == b.iterations
 
 
+def test_an_ompl_plan_follows_its_own_seed_whatever_ran_before(problem):
+    """OMPL's generator is process-wide: a trial's seed must fix its plan in any order of trials."""
+    checker, goals = problem
+
+    def raw(seed):
+        return plan_ompl_rrtc(checker, Q_READY_RAD, goals[:1], config=RRTCConfig(seed=seed, timeout_s=10.0)).raw_path_rad
+
+    first = raw(5)
+    raw(6)
+    np.testing.assert_array_equal(raw(5), first)
+    assert not np.array_equal(raw(6), first)
+
+
 def test_several_goals_and_invalid_ends(problem):
     checker, goals = problem
     res = plan_rrtc(checker, Q_READY_RAD, goals, config=RRTCConfig(seed=1))
