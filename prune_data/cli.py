@@ -339,7 +339,7 @@ def _tree_points(path: Path):
 def model(
     cloud_path: Path = typer.Argument(..., help="A tree point cloud (a labelled LAZ uses its tree points)."),
     output: Path = typer.Option(..., "--output", "-o", help="Output stem: writes STEM.parquet and STEM.ply (AdTree's skeleton layout)."),
-    mesh: Optional[Path] = typer.Option(None, "--mesh", help="Also write the cylinder mesh (.ply or .obj)."),
+    mesh: Optional[Path] = typer.Option(None, "--mesh", help="Also write the cylinder mesh (.ply or .obj), in the input's coordinates like the skeleton."),
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace outputs this command wrote earlier (never the input cloud)."),
 ) -> None:
     """Reconstruct a skeleton with radii from a tree point cloud (the AdTree step)."""
@@ -361,8 +361,8 @@ def model(
         world = Skeleton(result.skeleton.xyz_m + cloud.origin, result.skeleton.parent, result.skeleton.radius_m)
         write_skeleton_parquet(world, outs[0], extra={"radius_fitted": result.fitted})
         write_adtree_ply(world, outs[1], overwrite=overwrite)
-        if mesh:
-            write_ply(skeleton_mesh(result.skeleton), mesh, overwrite=overwrite)
+        if mesh:  # in the frame of the skeleton files: the input's (world) coordinates, float64
+            write_ply(skeleton_mesh(world), mesh, overwrite=overwrite)
     except PruneDataError as exc:
         fail(exc)
     if result.dropped_points:

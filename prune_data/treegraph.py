@@ -236,9 +236,10 @@ def _skeleton_of_table(t) -> Skeleton:
 
 
 def write_adtree_ply(skel: Skeleton, path: str | Path, *, overwrite: bool = False) -> None:
-    """Write the skeleton in AdTree's layout: binary PLY, ``vertex`` x, y, z, radius (float32)
-    and ``edge`` vertex_indices; one chain per branch, each side chain starting with a copy of
-    its junction vertex, as AdTree writes them."""
+    """Write the skeleton in AdTree's layout: binary PLY, ``vertex`` x, y, z (float64, so that
+    georeferenced coordinates stay exact: float32 steps are 0.5 m at UTM northings), radius
+    (float32) and ``edge`` vertex_indices; one chain per branch, each side chain starting with a
+    copy of its junction vertex, as AdTree writes them."""
     from prune_data.outputs import atomic_path, ply_mark
 
     verts: list[np.ndarray] = []
@@ -248,11 +249,11 @@ def write_adtree_ply(skel: Skeleton, path: str | Path, *, overwrite: bool = Fals
         base = len(verts)
         for k, v in enumerate(chain):
             r = skel.radius_m[chain[1]] if (k == 0 and br.junction >= 0 and len(chain) > 1) else skel.radius_m[v]
-            verts.append(np.array([*skel.xyz_m[v], r], dtype=np.float32))
+            verts.append((*skel.xyz_m[v], r))
         edges.extend((base + k, base + k + 1) for k in range(len(chain) - 1))
     header = (
         f"ply\nformat binary_little_endian 1.0\n{ply_mark(Kind.SKELETON_PLY)}\n"
-        f"element vertex {len(verts)}\nproperty float x\nproperty float y\nproperty float z\nproperty float radius\n"
+        f"element vertex {len(verts)}\nproperty double x\nproperty double y\nproperty double z\nproperty float radius\n"
         f"element edge {len(edges)}\nproperty list uint32 int vertex_indices\nend_header\n"
     ).encode()
     edge_rec = np.zeros(len(edges), dtype=np.dtype([("n", "<u4"), ("a", "<i4"), ("b", "<i4")]))
@@ -260,4 +261,5 @@ def write_adtree_ply(skel: Skeleton, path: str | Path, *, overwrite: bool = Fals
     if edges:
         edge_rec["a"], edge_rec["b"] = np.asarray(edges).T
     with atomic_path(path, overwrite=overwrite) as tmp:
-        tmp.write_bytes(header + np.asarray(verts, dtype="<f4").tobytes() + edge_rec.tobytes())
+        vertex_rec = np.array(verts, dtype=np.dtype([("x", "<f8"), ("y", "<f8"), ("z", "<f8"), ("r", "<f4")]))
+        tmp.write_bytes(header + vertex_rec.tobytes() + edge_rec.tobytes())

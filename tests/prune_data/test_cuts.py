@@ -62,7 +62,8 @@ def test_model_and_cuts_commands(tmp_path):
 
     grown = _grow(SynthConfig(), 0, 1, "spindle", "elshof")
     pts, labels = _labelled_surface(grown, np.random.default_rng(0), n=60000)
-    origin, low = np.array([1000.0, 2000.0, 0.0]), pts.min(axis=0)
+    # a UTM-scale origin, where float32 steps are 0.5 m: every output must keep the input's coordinates
+    origin, low = np.array([512345.0, 5801234.0, 120.0]), pts.min(axis=0)
     write_labelled_laz(tmp_path / "t.laz", PointCloud(pts - low, origin, tmp_path / "t.laz"), labels, np.zeros(len(pts), np.float32))
     runner = CliRunner()
     r = runner.invoke(app, ["model", str(tmp_path / "t.laz"), "-o", str(tmp_path / "m"), "--mesh", str(tmp_path / "mesh.ply")])
@@ -70,8 +71,14 @@ def test_model_and_cuts_commands(tmp_path):
     skel = read_skeleton_parquet(tmp_path / "m.parquet")
     ply = read_adtree_ply(tmp_path / "m.ply")
     assert ply.n_vertices == skel.n_vertices
-    np.testing.assert_allclose(np.sort(ply.xyz_m[:, 2]), np.sort(skel.xyz_m[:, 2]), atol=1e-3)
-    assert (tmp_path / "mesh.ply").stat().st_size > 0
+    np.testing.assert_allclose(np.sort(ply.xyz_m, axis=0), np.sort(skel.xyz_m, axis=0), rtol=0, atol=1e-6)
+    assert np.abs(skel.xyz_m - (pts.mean(axis=0) - low + origin)).max() < 5.0  # world coordinates, not local
+    import plyfile
+
+    mesh_v = plyfile.PlyData.read(str(tmp_path / "mesh.ply"))["vertex"].data
+    mesh_xyz = np.column_stack([mesh_v[a] for a in "xyz"])
+    lo, hi = skel.xyz_m.min(axis=0) - skel.radius_m.max(), skel.xyz_m.max(axis=0) + skel.radius_m.max()
+    assert (mesh_xyz >= lo - 1e-6).all() and (mesh_xyz <= hi + 1e-6).all()  # the mesh in the skeleton's frame
     r = runner.invoke(app, ["cuts", str(tmp_path / "t.laz"), "-o", str(tmp_path / "c.parquet"), "--skeleton", str(tmp_path / "m.parquet")])
     assert r.exit_code == 0, r.output
     found = pq.read_table(tmp_path / "c.parquet").to_pandas()[["x", "y", "z"]].to_numpy()
