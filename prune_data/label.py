@@ -29,9 +29,9 @@ import numpy as np
 from prune_data import __version__
 from prune_data.change import ChangeConfig, ChangeMethod, detect_changes, distances_to
 from prune_data.config import config_hash, config_to_dict, file_sha256
-from prune_data.errors import InputError, RegistrationError
+from prune_data.errors import ConfigError, InputError, RegistrationError
 from prune_data.frames import apply_transform, load_transform, transform_points
-from prune_data.io import PointCloud, json_text, labelled_las, read_cloud, write_las_to
+from prune_data.io import TOF_SUFFIXES, PointCloud, json_text, labelled_las, read_cloud, write_las_to
 from prune_data.outputs import Kind, atomic_path, check_file_output
 from prune_data.register import RegisterConfig, RegistrationResult, register
 from prune_data.segment import SegmentConfig, SegmentResult, segment_tree
@@ -179,7 +179,18 @@ def sidecar_path(out_path: str | Path) -> Path:
 
 
 def load_input(path: str | Path, *, transform: str | Path | None, intrinsics: str | Path | None) -> PointCloud:
-    """Read a cloud and move it by the transform file, if one is given."""
+    """Read a cloud and move it by the transform file, if one is given.
+
+    Raises
+    ------
+    ConfigError
+        A depth frame without a transform: its points are in the camera frame (z forward, y
+        down), while segmentation (the ground below) and registration (yaw about z) need z up.
+    """
+    if Path(path).suffix.lower() in TOF_SUFFIXES and transform is None:
+        raise ConfigError(f"{path}: a depth frame's points are in the camera frame (z forward, y down), and labelling "
+                          "needs the world frame (z up); give --transform T_world_camera (--transform-after for the "
+                          "after frame)")
     cloud = read_cloud(path, intrinsics=intrinsics)
     if transform is not None:
         cloud = apply_transform(cloud, load_transform(transform))

@@ -460,3 +460,13 @@ def test_every_command_refuses_missing_empty_and_wrong_inputs(w, name, args, kin
     before = snapshot(w)
     refused(invoke(app, args(w, given)))
     assert snapshot(w) == before
+
+
+def test_a_depth_frame_without_a_transform_is_refused(w):
+    """Its points are in the camera frame (z forward): segmentation and registration need z up."""
+    from PIL import Image
+
+    Image.fromarray(np.full((8, 8), 1500, np.uint16)).save(w / "d.png")
+    (w / "d.json").write_text(json.dumps({"fx": 5, "fy": 5, "cx": 4, "cy": 4, "width": 8, "height": 8}))
+    refused(invoke(app, ["label", w / "d.png", w / "src" / "t1" / "after.laz", "-o", w / "o.laz"]), "d.png", "--transform")
+    assert not (w / "o.laz").exists()
