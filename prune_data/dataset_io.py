@@ -500,7 +500,9 @@ def export_dataset(ref: str, out_dir: Path, *, overwrite: bool = False) -> dict[
             if r["before_xyz"] is not None and len(r["before_xyz"]):
                 cloud = PointCloud(r["before_xyz"].astype(np.float64), origin, d / "before.laz")
                 labels = r["before_label"] if r["before_label"] is not None else np.zeros(cloud.n_points, np.uint8)
-                write_labelled_laz(d / "before.laz", cloud, labels.astype(np.uint8), np.zeros(cloud.n_points, np.float32))
+                # the dataset keeps no change distances: NaN says unknown, where 0 would claim "unchanged"
+                write_labelled_laz(d / "before.laz", cloud, labels.astype(np.uint8),
+                                   np.full(cloud.n_points, np.nan, np.float32))
             if r["after_xyz"] is not None and len(r["after_xyz"]):
                 write_points_las(d / "after.laz", r["after_xyz"].astype(np.float64) + origin)
             if r["skeleton_xyz"] is not None:

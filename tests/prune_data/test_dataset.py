@@ -93,6 +93,7 @@ def test_export_round_trip(pairs_dir, tmp_path):
     assert r.exit_code == 0, r.output
     las = laspy.read(out / "tree2" / "before.laz")
     np.testing.assert_array_equal(las.prune_label, read_tree(ds, "tree2")["before_label"])
+    assert np.isnan(las.change_distance).all()  # not stored in the dataset: unknown, never a made-up 0
     trees = pq.read_table(out / "trees.parquet").to_pandas()
     assert sorted(trees.tree_id) == ["model1", "tree0", "tree1", "tree2"]
     skel = pq.read_table(out / "skeletons.parquet").to_pandas()
