@@ -284,7 +284,7 @@ def report_cmd(
         summary = write_report(runs, output, overwrite=overwrite)
     except PruneEvalError as exc:
         fail(exc)
-    table = Table(title=f"report: {output}")
+    table = Table(title=f"report: {output} (reachable trials pooled per row)")
     for col in ("method", "trials", "planning success", "overall success", "median planning s"):
         table.add_column(col)
     for m, row in summary.items():

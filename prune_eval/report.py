@@ -7,7 +7,10 @@ Figure 9: the share of reachable trials per failure type), ``report.md`` and ``r
 the tables, each run's dataset version and config.
 
 Ratios are over reachable trials only (DESIGN.md section 5). Methods appear in the paper's order,
-then ours.
+then ours. Runs are pooled only where they share the method, the dataset version and the method
+config: a method whose runs differ in either appears once per (dataset@version, config) with both
+in its label. The tables pool the trials of a row; the figure's bars are means over trees, which
+the tables give too (``*_mean_trees``).
 
 Usage::
 
@@ -16,6 +19,7 @@ Usage::
 
 from __future__ import annotations
 
+import hashlib
 import html
 import json
 from pathlib import Path
@@ -26,10 +30,32 @@ import pandas as pd
 from prune_eval.errors import PruneEvalError
 from prune_eval.methods import METHODS
 
-FAILURE_ORDER = ["no_ik", "no_valid_config", "plan_timeout", "joint_limit", "velocity_limit", "collision", "not_converged"]
+FAILURE_ORDER = ["no_ik", "no_valid_config", "plan_timeout", "joint_limit", "velocity_limit", "collision", "not_converged",
+                 "error"]
+
+
+def run_identity(config: dict) -> tuple[str, str, str]:
+    """(method, dataset@version, method config hash) of a run's ``config.json``: what may be pooled."""
+    from prune_eval.runner import _stored_ref
+
+    digest = hashlib.sha256(json.dumps(config["method"], sort_keys=True).encode()).hexdigest()[:8]
+    return config["run"]["method"], _stored_ref(config), digest
+
+
+def _labels(configs: list[dict]) -> list[str]:
+    """Each run's row label: its method, with its dataset version and config where runs of the method differ."""
+    ids = [run_identity(c) for c in configs]
+    out = []
+    for method, ref, digest in ids:
+        variants = {(r, d) for m, r, d in ids if m == method}
+        # the dataset's folder name keeps the label short; the runs table names the whole path
+        short = f"{Path(ref.rsplit('@', 1)[0]).name}@{ref.rsplit('@', 1)[1]}"
+        out.append(method if len(variants) == 1 else f"{method} ({short}, config {digest})")
+    return out
 
 
 def load_runs(run_dirs: list[Path]) -> tuple[pd.DataFrame, list[dict]]:
+    """The runs' trials, with ``method`` set to each run's row label (see ``_labels``), and their configs."""
     frames, configs = [], []
     for d in run_dirs:
         d = Path(d)
@@ -43,16 +69,28 @@ def load_runs(run_dirs: list[Path]) -> tuple[pd.DataFrame, list[dict]]:
             configs.append(json.loads((d / "config.json").read_text()))
         except (OSError, ValueError) as exc:
             raise PruneEvalError(f"{d / 'config.json'}: unreadable ({type(exc).__name__}: {exc})") from exc
+    for frame, label in zip(frames, _labels(configs), strict=True):
+        frame["method"] = label
     return pd.concat(frames, ignore_index=True), configs
 
 
-def _order(methods) -> list[str]:
-    known = [m for m in METHODS if m in set(methods)]
-    return known + sorted(set(methods) - set(known))
+def _order(labels) -> list[str]:
+    """Row labels in the paper's order of their methods, then ours, then any other."""
+    names = list(METHODS)
+
+    def key(label: str):
+        method = label.split(" (")[0]
+        return (names.index(method) if method in names else len(names), label)
+
+    return sorted(set(labels), key=key)
 
 
 def summarize(results: pd.DataFrame) -> tuple[pd.DataFrame, pd.DataFrame]:
-    """Per method and per (method, tree): planning and overall success ratios and planning time."""
+    """Per row (method) and per (method, tree): planning and overall success ratios and planning time.
+
+    ``planning_success`` and ``overall_success`` pool the reachable trials of a row; the
+    ``*_mean_trees`` columns are the means over its trees, which the comparison figure's bars show.
+    """
     r = results[results["reachable"]].copy()
     per_tree = r.groupby(["method", "tree_id"]).agg(
         trials=("overall_success", "size"), planning_success=("planning_success", "mean"),
@@ -66,8 +104,10 @@ def summarize(results: pd.DataFrame) -> tuple[pd.DataFrame, pd.DataFrame]:
         ok_times = rm.loc[rm["planning_success"], "planning_time_s"]
         rows.append({
             "method": m, "trials": len(rm), "trees": len(t),
-            "planning_success": rm["planning_success"].mean(), "planning_success_sd_trees": t["planning_success"].std(ddof=0),
-            "overall_success": rm["overall_success"].mean(), "overall_success_sd_trees": t["overall_success"].std(ddof=0),
+            "planning_success": rm["planning_success"].mean(), "planning_success_mean_trees": t["planning_success"].mean(),
+            "planning_success_sd_trees": t["planning_success"].std(ddof=0),
+            "overall_success": rm["overall_success"].mean(), "overall_success_mean_trees": t["overall_success"].mean(),
+            "overall_success_sd_trees": t["overall_success"].std(ddof=0),
             "planning_time_median_s": ok_times.median() if len(ok_times) else np.nan,
             "planning_time_mean_s": ok_times.mean() if len(ok_times) else np.nan,
             "unreachable": int((results["method"] == m).sum() - len(rm)),
@@ -172,11 +212,14 @@ def _write_report_into(out_dir: Path, run_dirs: list[Path], results: pd.DataFram
     plot_comparison(summary, per_tree, out_dir / "comparison.png")
     plot_failures(fail, out_dir / "failures.png")
     runs_table = pd.DataFrame([{
-        "run": Path(d).resolve().name, "method": c["run"]["method"], "dataset": c["dataset"],
-        "version": c["dataset_version"], "bases": ",".join(map(str, c["run"]["bases"])),
+        "run": Path(d).resolve().name, "method": label, "dataset": c["dataset"],
+        "version": c["dataset_version"], "method config": run_identity(c)[2], "bases": ",".join(map(str, c["run"]["bases"])),
         "timeout_s": c["run"]["timeout_s"], "seconds": c.get("seconds", ""), "git": (c.get("git_sha") or "")[:10],
-    } for d, c in zip(run_dirs, configs)])
-    md = ["# Pruning evaluation report", "", "![comparison](comparison.png)", "", "## Per method (reachable trials)", "",
+    } for d, c, label in zip(run_dirs, configs, _labels(configs), strict=True)])
+    pooled = ("Reachable trials, pooled per row; `*_mean_trees` are means over trees, as the figure's bars. A row "
+              "pools runs of one method on one dataset version with one method config; a method whose runs differ "
+              "in either has a row per (dataset@version, config).")
+    md = ["# Pruning evaluation report", "", "![comparison](comparison.png)", "", "## Per method", "", pooled, "",
           _md_table(summary), "", "## Failures (share of reachable trials)", "", "![failures](failures.png)", "",
           _md_table(fail.reset_index()), "", "## Runs", "", _md_table(runs_table), "", "## Method configs", ""]
     for c in configs:
@@ -184,7 +227,7 @@ def _write_report_into(out_dir: Path, run_dirs: list[Path], results: pd.DataFram
     text = "\n".join(md)
     (out_dir / "report.md").write_text(text)
     body = (f"<h1>Pruning evaluation report</h1><img src='comparison.png' width='100%'>"
-            f"<h2>Per method (reachable trials)</h2>{summary.to_html(index=False, float_format='%.3f')}"
+            f"<h2>Per method</h2><p>{html.escape(pooled)}</p>{summary.to_html(index=False, float_format='%.3f')}"
             f"<h2>Failures</h2><img src='failures.png' width='80%'>{fail.to_html(float_format='%.3f')}"
             f"<h2>Runs</h2>{runs_table.to_html(index=False)}"
             + "".join(f"<h3>{html.escape(c['run']['method'])}</h3><pre>{html.escape(json.dumps(c['method'], indent=1))}</pre>"

@@ -145,3 +145,27 @@ def test_report_numbers_match_the_results(tiny_dataset, tmp_path):
     assert summary["vamp-rrtc"]["trials"] == len(reach)
     assert summary["vamp-rrtc"]["overall_success"] == pytest.approx(reach["overall_success"].mean())
     assert np.isfinite(summary["vamp-rrtc"]["planning_success"])
+
+
+def test_report_pools_only_runs_of_one_dataset_version_and_config(tiny_dataset, tmp_path):
+    from prune_data.dataset import write_records
+    from tests.prune_eval.conftest import tree_record
+
+    ds = tmp_path / "ds.lance"
+    import shutil
+
+    shutil.copytree(tiny_dataset, ds)
+    base = dict(method="vamp-rrtc", trees=("t0",), bases=(1,), workers=1, out=str(tmp_path / "runs"), record="none")
+    a = run(RunConfig(dataset=str(ds), **base))
+    b = run(RunConfig(dataset=str(ds), **base))  # the same version and config: pooled with a
+    write_records(ds, [tree_record("t0")], message="v2", properties={"tool": "test"})
+    c = run(RunConfig(dataset=str(ds), **base))  # a new version: a row of its own
+    summary = write_report([a, b, c], tmp_path / "rep")
+    assert len(summary) == 2 and all(k.startswith("vamp-rrtc (") for k in summary), list(summary)
+    (v1,) = [k for k in summary if "@1," in k]
+    assert summary[v1]["trials"] == 2 * summary[next(k for k in summary if k != v1)]["trials"]
+    text = (tmp_path / "rep" / "report.md").read_text()
+    assert "pooled per row" in text and "means over trees" in text
+    one = write_report([a, b], tmp_path / "rep2")
+    assert list(one) == ["vamp-rrtc"]
+    assert one["vamp-rrtc"]["overall_success_mean_trees"] == pytest.approx(one["vamp-rrtc"]["overall_success"])
