@@ -52,7 +52,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from prune_data.errors import ConfigError
-from prune_data.geometry import kdtree, median_spacing, radius_components, voxel_downsample
+from prune_data.geometry import check_shape, kdtree, median_spacing, radius_components, voxel_downsample
 
 DISTANCE_CAP_M = 1.0
 BOUNDARY_CELLS = 6
@@ -119,7 +119,8 @@ class ChangeResult:
 
 def distances_to(query: np.ndarray, reference: np.ndarray) -> np.ndarray:
     """Distance from each query point to its nearest reference point, capped at 1 m, (N,) float64."""
-    assert query.ndim == 2 and query.shape[1] == 3 and reference.ndim == 2 and reference.shape[1] == 3
+    check_shape(query, (None, 3), "query points")
+    check_shape(reference, (None, 3), "reference points")
     if reference.shape[0] == 0:
         return np.full(query.shape[0], DISTANCE_CAP_M)
     dist, _ = kdtree(reference).query(query, k=1, distance_upper_bound=DISTANCE_CAP_M, workers=-1)
@@ -191,7 +192,8 @@ def detect_changes(
     after : (M, 3) float64, optional
         The aligned after scan; needed for the region method's boundary refinement.
     """
-    assert before.ndim == 2 and before.shape[1] == 3 and distance_m.shape == (before.shape[0],)
+    check_shape(before, (None, 3), "before points")
+    check_shape(distance_m, (before.shape[0],), "change distances")
     seeds = distance_m > config.radius_m
     if config.method is ChangeMethod.RADIUS or before.shape[0] < 2:
         return ChangeResult(removed=seeds, distance_m=distance_m)

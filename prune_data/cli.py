@@ -12,6 +12,7 @@ Usage::
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import enum
 import json
@@ -323,6 +324,17 @@ def _is_cylinder_model(path: Path) -> bool:
     return (len(first) == 1 and first[0].replace(".", "", 1).isdigit()) or "radius" in [w.lower() for w in first]
 
 
+@contextlib.contextmanager
+def _naming(path: Path):
+    """Reconstruction and cut errors know no file: name the one they came from."""
+    from prune_data.errors import ReconstructionError, SkeletonError
+
+    try:
+        yield
+    except (ReconstructionError, SkeletonError) as exc:
+        raise InputError(path, str(exc)) from exc
+
+
 def _tree_points(path: Path):
     """A cloud's tree points (a labelled LAZ drops its 255s) and labels if it has them."""
     from prune_data.io import read_cloud
@@ -356,7 +368,7 @@ def model(
         for o, kind in zip(outs, kinds, strict=True):
             check_file_output(o, kind, overwrite=overwrite, inputs=[cloud_path])
         cloud, keep, _ = _tree_points(cloud_path)
-        with err.status("reconstructing"):
+        with err.status("reconstructing"), _naming(cloud_path):
             result = reconstruct(cloud.points_local[keep])
         world = Skeleton(result.skeleton.xyz_m + cloud.origin, result.skeleton.parent, result.skeleton.radius_m)
         write_skeleton_parquet(world, outs[0], extra={"radius_fitted": result.fitted})
@@ -392,13 +404,14 @@ def cuts(
         cloud, keep, labels = _tree_points(labelled)
         if labels is None:
             raise ConfigError(f"{labelled}: has no prune_label dimension; label it first (prune-data label)")
-        if skeleton is not None:
-            s = read_skeleton_parquet(skeleton)
-            skel = Skeleton(s.xyz_m - cloud.origin, s.parent, s.radius_m)
-        else:
-            with err.status("reconstructing"):
-                skel = reconstruct(cloud.points_local[keep]).skeleton
-        found = define_cuts(skel, cloud.points_local, labels, method=CutMethod(method))
+        with _naming(labelled):
+            if skeleton is not None:
+                s = read_skeleton_parquet(skeleton)
+                skel = Skeleton(s.xyz_m - cloud.origin, s.parent, s.radius_m)
+            else:
+                with err.status("reconstructing"):
+                    skel = reconstruct(cloud.points_local[keep]).skeleton
+            found = define_cuts(skel, cloud.points_local, labels, method=CutMethod(method))
         write_cuts_parquet(output, [c.position_m + cloud.origin for c in found], [c.normal for c in found],
                            [c.radius_m for c in found], [c.vertex for c in found], [c.source for c in found], overwrite=overwrite)
     except PruneDataError as exc:
@@ -439,7 +452,7 @@ def propose_cuts_cmd(
             skel, origin = read_adtree_ply(source), np.zeros(3)
         else:
             cloud, keep, _ = _tree_points(source)
-            with err.status("reconstructing"):
+            with err.status("reconstructing"), _naming(source):
                 skel, origin = reconstruct(cloud.points_local[keep]).skeleton, cloud.origin
         found = propose_cuts(skel, RuleConfig.for_structure(structure.value))
         write_cuts_parquet(output, [c.position_m + origin for c in found], [c.normal for c in found], [c.radius_m for c in found],

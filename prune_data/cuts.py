@@ -36,8 +36,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
-from prune_data.errors import InputError
-from prune_data.geometry import median_spacing, radius_components
+from prune_data.errors import ReconstructionError
+from prune_data.geometry import check_shape, median_spacing, radius_components
 from prune_data.treegraph import Skeleton
 
 LOCAL_M = 0.04
@@ -79,10 +79,10 @@ class DefinedCut:
 
 def vertex_labels(skel: Skeleton, points: np.ndarray, labels: np.ndarray) -> np.ndarray:
     """The label of the nearest labelled (0 or 1) point of every skeleton vertex."""
-    assert points.ndim == 2 and points.shape == (len(labels), 3)
+    check_shape(points, (len(labels), 3), "labelled points")
     use = (labels == 0) | (labels == 1)
     if not use.any():
-        raise InputError("labels", "no point is labelled 0 or 1: cuts need a labelled cloud")
+        raise ReconstructionError("no point is labelled 0 or 1: cuts need a labelled cloud")
     _, idx = cKDTree(points[use]).query(skel.xyz_m, k=1, workers=-1)
     return labels[use][idx].astype(np.uint8)
 
@@ -96,7 +96,7 @@ def define_cuts(skel: Skeleton, points: np.ndarray, labels: np.ndarray, *, metho
         return [DefinedCut(skel.xyz_m[c].copy(), _unit(skel.xyz_m[c] - skel.xyz_m[p[c]]), float(skel.radius_m[c]),
                            int(c), method.value) for c in change]
     if not ((labels == 0) | (labels == 1)).any():
-        raise InputError("labels", "no point is labelled 0 or 1: cuts need a labelled cloud")
+        raise ReconstructionError("no point is labelled 0 or 1: cuts need a labelled cloud")
     cuts = _point_cuts(points, labels, source=method.value)
     if not cuts:
         return []

@@ -38,6 +38,7 @@ from prune_data.errors import (
     SchemaVersionError,
     UnknownRefError,
 )
+from prune_data.geometry import check_shape
 
 SCHEMA_VERSION = 1
 POINT_SCALE_M = 1e-4
@@ -289,7 +290,7 @@ class TreeRecord:
         truth = self.truth or {}
         n_before = len(self.before_xyz)
         if self.before_label is not None:
-            assert self.before_label.shape == (n_before,)
+            check_shape(self.before_label, (n_before,), f"{self.tree_id}: before labels")
 
         def lst(values, typ):
             return pa.array([None if values is None else values], type=typ)

@@ -44,6 +44,14 @@ class ConfigError(PruneDataError):
     """A configuration value or command-line option is invalid."""
 
 
+class ShapeError(PruneDataError):
+    """An array handed to a stage has the wrong shape (checked where data enters, never by ``assert``)."""
+
+
+class ReconstructionError(PruneDataError):
+    """A skeleton or cuts cannot be made from what was given (too few points, no labelled points)."""
+
+
 class SkeletonError(PruneDataError):
     """A skeleton is not a tree: shapes disagree, parents do not precede children, NaN values."""
 

@@ -22,6 +22,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from prune_data.errors import TransformError
+from prune_data.geometry import check_shape
 from prune_data.io import PointCloud, local_origin
 
 RIGID_TOL = 1e-5
@@ -182,5 +183,5 @@ def apply_transform(cloud: PointCloud, T_target_source: np.ndarray) -> PointClou
 
 def transform_points(points: np.ndarray, T: np.ndarray) -> np.ndarray:
     """Apply a (4, 4) transform to (N, 3) points."""
-    assert points.ndim == 2 and points.shape[1] == 3, points.shape
+    check_shape(points, (None, 3), "points")
     return points @ T[:3, :3].T + T[:3, 3]

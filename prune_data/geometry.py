@@ -15,6 +15,17 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
+from prune_data.errors import ShapeError
+
+
+def check_shape(array: np.ndarray, shape: tuple[int | None, ...], name: str) -> np.ndarray:
+    """``array`` if its shape matches ``shape`` (``None`` matches any length), else a ShapeError naming it."""
+    got = np.shape(array)
+    if len(got) != len(shape) or any(want is not None and g != want for g, want in zip(got, shape)):
+        want = "(" + ", ".join("N" if w is None else str(w) for w in shape) + ")"
+        raise ShapeError(f"{name} must have shape {want}, got {got}")
+    return array
+
 
 def kdtree(points: np.ndarray) -> cKDTree:
     """A cKDTree built for speed on scan-sized clouds.
@@ -36,8 +47,9 @@ def voxel_downsample(points: np.ndarray, voxel_m: float) -> tuple[np.ndarray, np
     inverse : (N,) int64
         Voxel index of every input point.
     """
-    assert points.ndim == 2 and points.shape[1] == 3, points.shape
-    assert voxel_m > 0
+    check_shape(points, (None, 3), "points")
+    if not voxel_m > 0:
+        raise ShapeError(f"voxel size must be positive, got {voxel_m}")
     cells = np.floor((points - points.min(axis=0)) / voxel_m).astype(np.int64)
     dims = cells.max(axis=0) + 1
     keys = (cells[:, 0] * dims[1] + cells[:, 1]) * dims[2] + cells[:, 2]

@@ -25,6 +25,7 @@ from typing import Any
 import numpy as np
 
 from prune_data.errors import InputError
+from prune_data.geometry import check_shape
 from prune_data.outputs import Kind, atomic_path, parquet_mark
 
 LAS_SUFFIXES = (".las", ".laz")
@@ -425,7 +426,8 @@ def labelled_las(cloud: PointCloud, labels: np.ndarray, change_distance_m: np.nd
     import laspy
 
     n = cloud.n_points
-    assert labels.shape == (n,) and change_distance_m.shape == (n,)
+    check_shape(labels, (n,), "labels")
+    check_shape(change_distance_m, (n,), "change distances")
     points_world = cloud.points_world
     if cloud.las is not None:
         las = laspy.convert(cloud.las, file_version="1.4")
@@ -479,14 +481,14 @@ def write_points_las(
     import laspy
 
     points_world = np.asarray(points_world, dtype=np.float64)
-    assert points_world.ndim == 2 and points_world.shape[1] == 3, points_world.shape
+    check_shape(points_world, (None, 3), "points")
     header = laspy.LasHeader(version="1.4", point_format=6)
     header.scales = np.full(3, NEW_LAS_SCALE_M)
     header.offsets = local_origin(points_world)
     las = laspy.LasData(header)
     las.x, las.y, las.z = points_world[:, 0], points_world[:, 1], points_world[:, 2]
     if intensity is not None:
-        assert intensity.shape == (points_world.shape[0],)
+        check_shape(intensity, (points_world.shape[0],), "intensity")
         las.intensity = intensity.astype(np.uint16)
     write_las(path, las, overwrite=overwrite)
 

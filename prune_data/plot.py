@@ -14,6 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
+from prune_data.geometry import check_shape
+
 COLOURS = {0: "#2f6fb3", 1: "#d62728", 255: "#b0b0b0"}
 NAMES = {0: "kept", 1: "removed", 255: "not tree"}
 
@@ -31,7 +33,8 @@ def render_clouds(panels: list[tuple[str, np.ndarray, np.ndarray]], path: str | 
     rng = np.random.default_rng(seed)
     fig, axes = plt.subplots(2, len(panels), figsize=(3.2 * len(panels), 8.5), squeeze=False)
     for col, (name, pts, labels) in enumerate(panels):
-        assert pts.ndim == 2 and pts.shape[1] == 3 and labels.shape == (len(pts),)
+        check_shape(pts, (None, 3), f"{name} points")
+        check_shape(labels, (len(pts),), f"{name} labels")
         keep = rng.permutation(len(pts))[:max_points]
         pts, labels = pts[keep], labels[keep]
         order = np.argsort(labels == 1)  # removed points on top

@@ -27,7 +27,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from prune_data.errors import ConfigError, RegistrationError
-from prune_data.geometry import median_spacing
+from prune_data.geometry import check_shape, median_spacing
 
 
 @dataclass(frozen=True)
@@ -186,7 +186,8 @@ def register(
     """
     import open3d as o3d
 
-    assert before.ndim == 2 and before.shape[1] == 3 and after.ndim == 2 and after.shape[1] == 3
+    check_shape(before, (None, 3), "before points")
+    check_shape(after, (None, 3), "after points")
     check_overlap(before, after, config.max_offset_m)
     reg = o3d.pipelines.registration
     v = config.coarse_voxel_m

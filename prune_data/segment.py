@@ -24,7 +24,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from prune_data.errors import ConfigError
-from prune_data.geometry import kdtree, radius_components, voxel_downsample
+from prune_data.geometry import check_shape, kdtree, radius_components, voxel_downsample
 
 
 class GroundMethod(str, enum.Enum):
@@ -150,7 +150,7 @@ def statistical_outliers(points: np.ndarray, *, neighbors: int, std_ratio: float
 
 def segment_tree(points_local: np.ndarray, origin: np.ndarray, config: SegmentConfig, *, seed: int) -> SegmentResult:
     """Run crop, ground removal, clustering and outlier removal; see :class:`SegmentConfig`."""
-    assert points_local.ndim == 2 and points_local.shape[1] == 3, points_local.shape
+    check_shape(points_local, (None, 3), "points")
     rng = np.random.default_rng(seed)
     keep = np.ones(points_local.shape[0], dtype=bool)
     removed: dict[str, int] = {}

@@ -38,8 +38,8 @@ import numpy as np
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components, dijkstra
 
-from prune_data.errors import ConfigError, InputError
-from prune_data.geometry import kdtree, median_spacing, voxel_downsample
+from prune_data.errors import ConfigError, ReconstructionError
+from prune_data.geometry import check_shape, kdtree, median_spacing, voxel_downsample
 from prune_data.treegraph import Skeleton
 
 PIPE_EXPONENT = 2.5
@@ -85,9 +85,9 @@ class Reconstruction:
 def reconstruct(points: np.ndarray, config: ReconstructConfig = ReconstructConfig()) -> Reconstruction:
     """Reconstruct a skeleton; see the module docstring."""
     points = np.asarray(points, dtype=np.float64)
-    assert points.ndim == 2 and points.shape[1] == 3, points.shape
+    check_shape(points, (None, 3), "points")
     if len(points) < 20:
-        raise InputError("cloud", f"{len(points)} points are too few to reconstruct a tree (need at least 20)")
+        raise ReconstructionError(f"{len(points)} points are too few to reconstruct a tree (need at least 20)")
     centres, inverse = voxel_downsample(points, config.voxel_m)
     n = len(centres)
     # sparse scans (the AdTree samples have 1.4-2 cm spacing) need wider level sets

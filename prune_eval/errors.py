@@ -15,3 +15,7 @@ class PruneEvalError(PruneError):
 
 class RunStateError(PruneEvalError):
     """A run folder cannot be resumed as asked: its journal, config or code differ, or it is in use."""
+
+
+class PlanningSetupError(PruneEvalError):
+    """A trial cannot be set up: a tree without a skeleton, a robot or IK asset that does not load."""

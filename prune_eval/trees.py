@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from prune_eval.collision import World
-from prune_eval.errors import PruneEvalError
+from prune_eval.errors import PlanningSetupError
 from prune_eval.methods import Cut, TreeModel
 
 EXAMPLE_TREES = 2
@@ -120,7 +120,7 @@ def tree_from_row(row: dict, *, with_leftovers: bool = False) -> TreeModel:
     cuts = [Cut(np.asarray(c["position"], np.float64), np.asarray(c["normal"], np.float64), float(c["radius"]))
             for c in cuts_raw]
     if row.get("skeleton_xyz") is None:
-        raise PruneEvalError(f"tree {tree_id}: no skeleton in the dataset (run the dataset build with reconstruction)")
+        raise PlanningSetupError(f"tree {tree_id}: no skeleton in the dataset (run the dataset build with reconstruction)")
     ground = float(np.min(row["skeleton_xyz"][:, 2]))
     planning = _skeleton_world(row["skeleton_xyz"], row["skeleton_parent"], row["skeleton_radius"], ground)
     truth = _skeleton_world(row.get("truth_skeleton_xyz"), row.get("truth_skeleton_parent"),
@@ -143,14 +143,10 @@ def list_tree_ids(ref: str) -> list[str]:
 
 
 def load_tree(ref: str, tree_id: str, *, with_leftovers: bool = False) -> TreeModel:
+    """One tree of a dataset version; the dataset's own errors (a leaf of ``PruneError``) pass as they are."""
     from prune_data.dataset import read_tree
-    from prune_data.errors import PruneDataError
 
-    try:
-        row = read_tree(ref, tree_id)
-    except PruneDataError as exc:
-        raise PruneEvalError(str(exc)) from exc
-    return tree_from_row(row, with_leftovers=with_leftovers)
+    return tree_from_row(read_tree(ref, tree_id), with_leftovers=with_leftovers)
 
 
 def dataset_version(ref: str) -> int:

@@ -23,6 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
+from prune_data.geometry import check_shape
 from prune_eval.errors import PruneEvalError
 from prune_eval.ik.flow import Precision
 from prune_eval.robot import URDF_PATH, Robot, frames_into, load_robot
@@ -196,7 +197,7 @@ def refine_and_filter_poses(q0: np.ndarray, T_base_tcp: np.ndarray, robot: Robot
                             give_up_m: float = np.inf) -> list[IKResult]:
     """``refine_and_filter`` for P poses (P, 4, 4) at once, seeds (P, M, 7): one result per pose."""
     P, M = q0.shape[:2]
-    assert T_base_tcp.shape == (P, 4, 4), T_base_tcp.shape
+    check_shape(T_base_tcp, (P, 4, 4), "TCP poses")
     q = np.ascontiguousarray(q0, dtype=np.float64).reshape(P * M, -1).copy()
     targets = np.ascontiguousarray(np.repeat(T_base_tcp, M, axis=0), dtype=np.float64)
     pos, ang = refine_dls(q, targets, steps, damping, robot.q_lower_rad, robot.q_upper_rad,

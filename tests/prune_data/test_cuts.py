@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 from prune_data.cuts import CutMethod, define_cuts, vertex_labels
-from prune_data.errors import InputError
+from prune_data.errors import ReconstructionError
 from prune_data.synth.mesh import sample_surface, skeleton_mesh
 from prune_data.synth.orchard import SynthConfig, _grow
 from prune_data.treegraph import Skeleton
@@ -47,7 +47,7 @@ def test_cuts_on_a_true_skeleton_find_the_true_cuts(index):
 
 def test_no_labels_is_an_error():
     skel = Skeleton(np.array([[0, 0, 0], [0, 0, 1.0]]), np.array([-1, 0]), np.array([0.01, 0.01]))
-    with pytest.raises(InputError, match="labelled 0 or 1"):
+    with pytest.raises(ReconstructionError, match="labelled 0 or 1"):
         vertex_labels(skel, np.zeros((3, 3)), np.full(3, 255, np.uint8))
 
 

@@ -470,3 +470,9 @@ def test_a_depth_frame_without_a_transform_is_refused(w):
     (w / "d.json").write_text(json.dumps({"fx": 5, "fy": 5, "cx": 4, "cy": 4, "width": 8, "height": 8}))
     refused(invoke(app, ["label", w / "d.png", w / "src" / "t1" / "after.laz", "-o", w / "o.laz"]), "d.png", "--transform")
     assert not (w / "o.laz").exists()
+
+
+def test_too_few_points_to_reconstruct_name_the_file(w):
+    write_points(w / "few.xyz", np.random.default_rng(0).uniform(0, 1, (12, 3)))
+    refused(invoke(app, ["model", w / "few.xyz", "-o", w / "m"]), "few.xyz", "too few to reconstruct")
+    assert not (w / "m.parquet").exists()

@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
-from prune_data.errors import InputError
+from prune_data.errors import ReconstructionError
 from prune_data.skeleton import ReconstructConfig, cylinder_distance, reconstruct
 from prune_data.synth.mesh import sample_surface, skeleton_mesh
 from prune_data.synth.tree import VARIETIES, make_tree
@@ -29,7 +29,7 @@ def test_reconstruction_follows_a_true_tree():
 
 
 def test_too_few_points():
-    with pytest.raises(InputError, match="too few"):
+    with pytest.raises(ReconstructionError, match="too few"):
         reconstruct(np.zeros((5, 3)))
 
 

@@ -38,7 +38,9 @@ def test_tree_from_the_dataset(tiny_dataset):
     assert tree.truth.near(NEIGHBOUR_CUT["position"], 0.0).any()
     assert tree.truth.near(np.array([0.0, 0.25, 1.2]), 0.0).any() and not tree.planning.near(np.array([0.0, 0.25, 1.2]), 0.0).any()
     assert tree.bases().shape == (8, 4, 4)
-    with pytest.raises(PruneEvalError, match="no tree"):
+    from prune_data.errors import DatasetError
+
+    with pytest.raises(DatasetError, match="no tree 'nope'"):  # the dataset's own error, its type kept
         load_tree(tiny_dataset, "nope")
 
 
