@@ -51,6 +51,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
+from prune_data.config import enum_value
 from prune_data.errors import ConfigError
 from prune_data.geometry import check_shape, kdtree, median_spacing, radius_components, voxel_downsample
 
@@ -87,7 +88,7 @@ class ChangeConfig:
     boundary_passes: int = 3
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "method", ChangeMethod(self.method))
+        object.__setattr__(self, "method", enum_value(ChangeMethod, self.method, "method"))
         if not self.radius_m > 0:
             raise ConfigError(f"radius_m must be positive, got {self.radius_m}")
         if not (self.weak_factor > 0 and self.weak_min_m > 0 and self.weak_spacing >= 0 and self.local_spacing >= 0):

@@ -27,6 +27,15 @@ from prune_data.errors import ConfigError, InputError
 C = TypeVar("C")
 
 
+def enum_value(cls: type[enum.Enum], value: Any, name: str) -> enum.Enum:
+    """``value`` as a member of ``cls``; a ConfigError that lists the valid values otherwise."""
+    try:
+        return cls(value)
+    except ValueError as exc:
+        choices = ", ".join(str(m.value) for m in cls)
+        raise ConfigError(f"{name} must be one of {choices}, got {value!r}") from exc
+
+
 def config_to_dict(config: Any) -> dict[str, Any]:
     """A JSON-ready dict of a (nested) dataclass config; enums become their values."""
 

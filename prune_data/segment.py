@@ -23,6 +23,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from prune_data.config import enum_value
 from prune_data.errors import ConfigError
 from prune_data.geometry import check_shape, kdtree, radius_components, voxel_downsample
 
@@ -69,7 +70,7 @@ class SegmentConfig:
     outlier_std_ratio: float = 3.0
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "ground", GroundMethod(self.ground))
+        object.__setattr__(self, "ground", enum_value(GroundMethod, self.ground, "ground"))
         if (self.crop_min_world is None) != (self.crop_max_world is None):
             raise ConfigError("crop box needs both a minimum and a maximum corner")
         if self.crop_min_world is not None:

@@ -53,11 +53,11 @@ def test_height_ground_method():
         ({"crop_min_world": (0, 0, 0)}, "both"),
         ({"crop_min_world": (1, 0, 0), "crop_max_world": (0, 1, 1)}, "below"),
         ({"ground_distance_m": -1}, "positive"),
-        ({"ground": "sky"}, "sky"),
+        ({"ground": "sky"}, "ground must be one of ransac, height, none, got 'sky'"),
     ],
 )
 def test_bad_segment_config(kwargs, message):
-    with pytest.raises((ConfigError, ValueError), match=message):
+    with pytest.raises(ConfigError, match=message):
         SegmentConfig(**kwargs)
 
 
