@@ -1,10 +1,14 @@
 """The ``prune-eval`` command line.
 
-Takes the question whether the evaluation stack works (``info``: versions of PyBullet, OMPL,
-torch, rerun, Lance, Ray and the Panda URDF) and the training of the IK flow (``train-ik``).
+Takes a method and a dataset version and gives runs (``run``: trials, results, recordings), their
+recordings in the viewer (``view``), reports over runs (``report``), the state of the evaluation
+stack (``info``: versions of PyBullet, OMPL, torch, rerun, Lance, Ray, the shipped URDF and IK
+weights) and the training of the IK flow (``train-ik``).
 
 Usage::
 
+    prune-eval run --method holistic --dataset trees.lance@v1.0
+    prune-eval report runs/2*_* -o reports/now
     prune-eval info
     prune-eval train-ik --minutes 50 -o weights.pt
 """
@@ -68,29 +72,17 @@ def stack_status() -> dict[str, str | None]:
     return status
 
 
-def panda_urdf() -> Path | None:
-    """The Franka Panda URDF that ships with pybullet_data, if present."""
-    try:
-        import pybullet_data
-    except ImportError:
-        return None
-    path = Path(pybullet_data.getDataPath()) / "franka_panda" / "panda.urdf"
-    return path if path.exists() else None
-
-
 @app.command(epilog="**Examples**\n\nprune-eval info\n\nprune-eval info --strict")
 def info(
-    strict: bool = typer.Option(False, "--strict", help="Exit 1 unless every package imports and the URDFs and weights are found."),
+    strict: bool = typer.Option(False, "--strict", help="Exit 1 unless every package imports and the shipped URDF and IK weights are found."),
 ) -> None:
-    """Show which parts of the evaluation stack import, their versions, the Panda URDFs and the IK weights."""
+    """Show which parts of the evaluation stack import, their versions, the shipped Panda URDF and the IK weights."""
     status = stack_status()
-    urdf = panda_urdf()
     table = Table(title=f"prune-eval {__version__}", title_justify="left")
     table.add_column("package")
     table.add_column("version")
     for name, ver in status.items():
         table.add_row(name, ver or "[red]missing[/]")
-    table.add_row("panda.urdf", str(urdf) if urdf else "[red]missing[/]")
     from prune_eval.ik.flow import WEIGHTS_PATH
     from prune_eval.robot import URDF_PATH
 
@@ -98,7 +90,7 @@ def info(
     for name, path in shipped.items():
         table.add_row(name, str(path) if path.exists() else "[red]missing[/]")
     out.print(table)
-    missing = [n for n, v in status.items() if v is None] + ([] if urdf else ["panda.urdf"])
+    missing = [n for n, v in status.items() if v is None]
     missing += [n for n, path in shipped.items() if not path.exists()]
     if strict and missing:
         err.print(f"[bold red]error:[/] missing: {', '.join(missing)}")

@@ -1,20 +1,23 @@
+from importlib.metadata import version
+
 from typer.testing import CliRunner
 
-from prune_eval.cli import app, panda_urdf, stack_status
+from prune_eval.cli import STACK, app
+from prune_eval.ik.flow import WEIGHTS_PATH
+from prune_eval.robot import URDF_PATH
 
 runner = CliRunner()
 
 
-def test_info_lists_the_stack():
+def test_info_lists_the_installed_stack_and_the_shipped_assets():
+    """The dev install has every part of the stack: --strict passes, and each package is shown with
+    the version its installed metadata gives, the URDF and the weights with the paths they ship at."""
     r = runner.invoke(app, ["info", "--strict"])
-    status = stack_status()
-    missing = [n for n, v in status.items() if v is None]
-    assert (r.exit_code == 0) == (not missing and panda_urdf() is not None), r.output
-    for name in status:
-        assert name in r.output
-    assert "panda_pruner.urdf" in r.output and "IK flow weights" in r.output
-
-
-def test_panda_urdf_is_found():
-    path = panda_urdf()
-    assert path is not None and path.name == "panda.urdf"
+    assert r.exit_code == 0, r.output
+    text = " ".join(r.output.split())
+    for dist in STACK:
+        assert f"{dist} {version(dist)}" in " ".join(text.replace("│", " ").split()), dist
+    assert URDF_PATH.name == "panda_pruner.urdf" and URDF_PATH.exists() and URDF_PATH.is_relative_to(
+        WEIGHTS_PATH.parents[2])
+    flat = r.output.replace("\n", "").replace("│", "").replace(" ", "")
+    assert str(URDF_PATH).replace(" ", "") in flat and str(WEIGHTS_PATH).replace(" ", "") in flat

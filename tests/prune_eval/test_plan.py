@@ -106,12 +106,23 @@ def test_timeout_is_reported(problem):
     assert capped.iterations <= 1
 
 
-def test_shortcut_keeps_the_ends_and_shortens(problem):
+def _length(path):
+    return float(np.linalg.norm(np.diff(path, axis=0), axis=1).sum())
+
+
+def test_shortcut_keeps_the_ends_and_validity_and_shortens(problem):
     checker, goals = problem
     res = plan_rrtc(checker, Q_READY_RAD, goals[:1], config=RRTCConfig(seed=2, shortcut_attempts=0))
     short = shortcut(checker, res.raw_path_rad, attempts=300, seed=0)
     np.testing.assert_allclose(short[[0, -1]], res.raw_path_rad[[0, -1]])
-    assert len(short) <= len(res.raw_path_rad)
+    assert all(checker.valid_motion(a, b) for a, b in zip(short[:-1], short[1:]))
+    assert _length(short) <= _length(res.raw_path_rad) + 1e-9
+    # a detour around nothing: the one shortcut there is must be taken
+    q0 = Q_READY_RAD
+    q1 = q0 + np.array([0.1, 0.0, 0.05, 0.0, 0.0, 0.05, 0.0])
+    assert checker.valid_motion(q0, q1)
+    detour = np.array([q0, q0 + np.array([0.0, -0.4, 0.0, 0.3, 0.0, 0.0, 0.2]), q1])
+    np.testing.assert_allclose(shortcut(checker, detour, attempts=50, seed=0), [q0, q1])
 
 
 def test_time_parameterization_respects_the_limits():
