@@ -2,14 +2,21 @@
 
 Each cylinder model in ``qsm_models/`` (CearLab, real trees) stands at the origin; the robot takes
 the 8 base poses of DESIGN.md in front of it. For every (tree, base) the same random
-configurations (uniform within the joint limits) go through our checker (single core, several
-repeats, median) and through PyBullet (``performCollisionDetection`` + ``getContactPoints`` on the
-real collision meshes, the tree as convex round cones). Motions: from a valid configuration
-towards a random one, 1 rad long, checked at 32 states per radian.
+configurations (uniform within the joint limits) go through both engines, each warm (one pass
+first) and timed as the median of several repeats on one core, each by its quickest path to the
+same boolean: our checker's batched call, and PyBullet's per-configuration loop of one joint-state
+call, ``performCollisionDetection`` and ``getContactPoints`` on the real collision meshes (the tree
+as convex round cones; ``Scene.any_contact_batch``). ``ratio_to_pybullet`` is the median of their
+time ratios. The checks of correctness use PyBullet's confirmed contacts (``Scene.contacts``,
+which re-queries each pair against stale manifolds), timed apart as
+``ratio_to_pybullet_confirmed``. Motions: from a valid configuration towards a random one, at most
+1 rad long (clipped to the joint limits), checked at 32 states per radian; ``states_per_edge`` is
+the measured mean of the states a full check of a motion visits, and ``us_per_state_free_motions``
+the time per state over the motions found free (every state tested, no early exit).
 
-Reported: microseconds per configuration check and per motion, the ratio of PyBullet's time to
-ours on the same configurations, PyBullet collisions our checker misses (must be zero) and how
-conservative it is (the share of our collisions that PyBullet finds free).
+Reported: microseconds per configuration check and per motion, the ratios, PyBullet collisions our
+checker misses (must be zero) and how conservative it is (the share of our collisions that PyBullet
+finds free).
 
 Usage::
 
@@ -68,7 +75,7 @@ def main() -> None:
     bases_used = (0, 5) if args.quick else tuple(range(8))
     robot = load_robot()
     rng = np.random.default_rng(args.seed)
-    rows, us_cfg, us_edge, us_fk, ratios = [], [], [], [], []
+    rows, us_cfg, us_edge, us_fk, ratios, ratios_confirmed, states_all, us_state_free = [], [], [], [], [], [], [], []
     missed = ours_hits = pb_hits = conservative = 0
     console = Console(stderr=True)
     for path in models:
@@ -90,11 +97,19 @@ def main() -> None:
             q_to = np.clip(q_to, robot.q_lower_rad, robot.q_upper_rad)
             t_edge = _median_us(lambda: checker.valid_motions(q_from, q_to), len(q_from), repeats)
             edge_ok = checker.valid_motions(q_from, q_to)
+            states = np.ceil(np.linalg.norm(q_to - q_from, axis=1) * checker.states_per_rad)
+            free_from, free_to = q_from[edge_ok], q_to[edge_ok]
+            t_free = _median_us(lambda: checker.valid_motions(free_from, free_to), max(len(free_from), 1), repeats)
+            states_all.append(float(states.mean()))
+            us_state_free.append(t_free / max(float(states[edge_ok].mean()), 1.0) if edge_ok.any() else np.nan)
             sub = q[:n_pb]
+            t_ours_sub = _median_us(lambda: checker.valid(sub), len(sub), repeats)
             with Scene(world, T_world_base) as scene:
+                scene.any_contact_batch(sub[:20])  # warm
+                t_pb = _median_us(lambda: scene.any_contact_batch(sub), len(sub), max(repeats // 2, 1))
                 t0 = time.perf_counter()
                 pb_coll = scene.in_collision_batch(sub)
-                t_pb = (time.perf_counter() - t0) / len(sub) * 1e6
+                t_pb_confirmed = (time.perf_counter() - t0) / len(sub) * 1e6
             ours_coll = ~valid[:n_pb]
             m = int((pb_coll & ~ours_coll).sum())
             missed += m
@@ -104,13 +119,15 @@ def main() -> None:
             us_cfg.append(t_cfg)
             us_edge.append(t_edge)
             us_fk.append(t_fk)
-            ratios.append(t_pb / t_cfg)
+            ratios.append(t_pb / t_ours_sub)
+            ratios_confirmed.append(t_pb_confirmed / t_ours_sub)
             rows.append((path.stem, b, len(world.capsules), t_cfg, t_fk, t_edge, float(edge_ok.mean()), t_pb,
-                         t_pb / t_cfg, float(pb_coll.mean()), float(ours_coll.mean()), m))
+                         t_pb / t_ours_sub, float(pb_coll.mean()), float(ours_coll.mean()), m))
             console.print(f"{path.stem} base {b}: {t_cfg:.2f} us/config, pybullet {t_pb:.0f} us, missed {m}")
 
-    table = Table(title="Collision checking: sphere checker vs PyBullet (same configurations, one core)")
-    for col in ("tree", "base", "capsules", "us/config", "us FK only", "us/motion (1 rad)", "motions free",
+    table = Table(title="Collision checking: sphere checker vs PyBullet (same configurations, warm, one core, "
+                        "each engine's quickest path)")
+    for col in ("tree", "base", "capsules", "us/config", "us FK only", "us/motion (<= 1 rad)", "motions free",
                 "PyBullet us", "ratio", "PyBullet hit", "ours hit", "missed"):
         table.add_column(col, justify="right")
     for r in rows:
@@ -121,8 +138,10 @@ def main() -> None:
         "us_per_config": round(statistics.median(us_cfg), 3),
         "us_per_config_fk_only": round(statistics.median(us_fk), 3),
         "us_per_edge": round(statistics.median(us_edge), 2),
-        "states_per_edge": 32,
+        "states_per_edge": round(statistics.median(states_all), 1),
+        "us_per_state_free_motions": round(float(np.nanmedian(us_state_free)), 3),
         "ratio_to_pybullet": round(statistics.median(ratios), 1),
+        "ratio_to_pybullet_confirmed": round(statistics.median(ratios_confirmed), 1),
         "pybullet_collisions_missed": missed,
         "pybullet_collisions": pb_hits,
         "conservative_share": round(conservative / max(ours_hits, 1), 3),

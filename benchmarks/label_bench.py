@@ -9,13 +9,15 @@ georeferenced coordinates), written as LAZ files and labelled through
 - registration error against the true transform, and whether any wrong alignment passed the gate;
 - pairs made of two different trees, which must be refused;
 - a large pair (1M + 1M points; 250k + 250k with --quick), labelled in a fresh process, against
-  the bare work on the same files (read both, one cKDTree query, one open3d ICP), also in a fresh
-  process: wall time, peak memory and their ratio;
+  the bare work on the same files (read both, one cKDTree query, one open3d ICP started at the
+  true transform, which labelling has to find), also in a fresh process: wall time, peak memory
+  and their ratio, ``ratio_to_bare_from_true_transform``;
 - with ``--orchard DIR`` instead: every tree of a ``prune-data synth`` orchard, F1 over all wood
   (the target tree and the parts of its neighbours in the file) and over the target tree alone;
 - with ``--data ../shared/data``: the real TLS scans in ``real_scans/`` as before clouds, read from
-  their own files, with an after cloud made from each by removing three 20 cm balls of crown,
-  keeping 70% of the rest with 2 mm of fresh noise, and moving it like a re-scan.
+  their own files, with a synthetic after cloud made from each by removing three 20 cm balls of
+  crown, keeping 70% of the rest with 2 mm of fresh noise, and moving it like a re-scan
+  (``f1_min_real_scan_synthetic_after``: a real before scan, not a real pair).
 
 Usage::
 
@@ -309,7 +311,7 @@ def main() -> None:
     )
     out.print(speed)
     if real:
-        rt = Table(title="real scans (before = the file itself; after made from it)")
+        rt = Table(title="real before scans with synthetic after clouds (three 20 cm balls removed)")
         for col in ["scan", "points", "tree points", "removed", "region F1", "radius F1", "fitness", "RMSE mm", "s"]:
             rt.add_column(col, justify="right")
         for r in real:
@@ -334,12 +336,12 @@ def main() -> None:
         "seconds_large": big["seconds_wall"],
         "points_large": big["points_before"] + big["points_after"],
         "peak_gb": big["peak_gb"],
-        "ratio_to_bare": big["ratio_to_bare"],
+        "ratio_to_bare_from_true_transform": big["ratio_to_bare"],
         "machine": machine(),
         "quick": bool(args.quick),
     }
     if real:
-        headline["f1_real_min"] = min((r.get("region_f1", 0.0) for r in real), default=None)
+        headline["f1_min_real_scan_synthetic_after"] = min((r.get("region_f1", 0.0) for r in real), default=None)
     print(json.dumps(headline))
 
 

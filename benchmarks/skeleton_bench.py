@@ -7,10 +7,14 @@ labelling or the per-tree split. Reported: cut precision and recall (a match lie
 5 cm), median cut position error, normal angle error and relative radius error of
 matched cuts, mean point-to-surface distance, and completeness (the share of the true
 length of branches at least 1 cm thick that lies within 2 cm of the skeleton), the ratio of
-the skeleton's length to the true one, and the time for a tree resampled to 1M points.
+the skeleton's length to the true one, and the time to reconstruct a dense scan: one tree of the
+simulator scanned by its TLS at a fine angular step, so that the tree alone holds at least 1M
+points (``seconds_1m_dense_tls``, ``points_dense_tls``).
 Real scans (``--data ../shared/data``): run time, total skeleton length and mean
-point-to-surface distance, ours beside AdTree's own output in ``adtree_reference/``
-(AdTree's run time on this machine kind, from the data README: tree1 0.76 s, tree7 1.26 s).
+point-to-surface distance, ours beside AdTree's own output in ``adtree_reference/``. AdTree's
+run time is measured when an ``AdTree`` binary is on PATH (``adtree_seconds_measured_<scan>``);
+otherwise the figure the data README gives for this machine kind is shown, named as such
+(``adtree_seconds_reference_<scan>``: tree1 0.76 s, tree7 1.26 s), never as if measured here.
 
 Usage::
 
@@ -35,7 +39,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from benchmarks._common import machine  # noqa: E402
 
-ADTREE_SECONDS = {"tree1": 0.76, "tree7": 1.26}
+ADTREE_REFERENCE_SECONDS = {"tree1": 0.76, "tree7": 1.26}
+"""AdTree's wall time on this machine kind, as ``../shared/data/README.md`` reports it: a reference
+figure taken from elsewhere, shown beside ours only under that name."""
+DENSE_POINTS = 1_000_000
 
 
 def axis_samples(skel, min_radius_m: float = 0.0, step_m: float = 0.005) -> np.ndarray:
@@ -101,21 +108,47 @@ def evaluate_tree(tree_dir: Path) -> dict:
     return row
 
 
-def million_points(tree_dir: Path, n: int = 1_000_000) -> dict:
-    """Reconstruction time at 1M points: a tree's target points repeated with 1 mm of noise."""
+def dense_scan(work: Path) -> dict:
+    """Reconstruction time on a dense scan: one spindle tree of the simulator, scanned by its TLS at
+    finer and finer angular steps until the tree alone (truth part 0) holds ``DENSE_POINTS``."""
     import pyarrow.parquet as pq
 
     from prune_data.io import read_cloud
     from prune_data.skeleton import reconstruct
+    from prune_data.synth.orchard import SynthConfig, synthesize
+    from prune_data.synth.sensors import TLSConfig
 
-    cloud = read_cloud(tree_dir / "before.laz")
-    on = (pq.read_table(tree_dir / "truth" / "before_points.parquet").to_pandas().part == 0).to_numpy()
+    step = 0.05
+    while True:
+        out = work / f"dense_{step:.3f}"
+        synthesize(SynthConfig(trees=1, structure="spindle", tls=TLSConfig(angular_step_deg=step), workers=1), out)
+        tree = next(p for p in out.iterdir() if (p / "truth").is_dir())
+        cloud = read_cloud(tree / "before.laz")
+        on = (pq.read_table(tree / "truth" / "before_points.parquet").to_pandas().part == 0).to_numpy()
+        if on.sum() >= DENSE_POINTS or step < 0.01:
+            break
+        step *= float(np.sqrt(on.sum() / DENSE_POINTS)) * 0.95  # points grow as the step's inverse square
     pts = cloud.points_local[on]
-    rng = np.random.default_rng(0)
-    big = pts[rng.integers(0, len(pts), n)] + rng.normal(0, 0.001, (n, 3))
     t0 = time.perf_counter()
-    rec = reconstruct(big)
-    return {"seconds_1m": time.perf_counter() - t0, "vertices_1m": rec.skeleton.n_vertices}
+    rec = reconstruct(pts)
+    return {"seconds_1m_dense_tls": time.perf_counter() - t0, "points_dense_tls": int(len(pts)),
+            "angular_step_deg_dense_tls": round(step, 4), "vertices_dense_tls": rec.skeleton.n_vertices}
+
+
+def adtree_seconds(path: Path, work: Path) -> float | None:
+    """AdTree's median wall time on ``path`` over 3 runs, when an ``AdTree`` binary is on PATH."""
+    import shutil
+    import subprocess
+
+    exe = shutil.which("AdTree")
+    if exe is None:
+        return None
+    times = []
+    for k in range(3):
+        t0 = time.perf_counter()
+        subprocess.run([exe, str(path), str(work / f"adtree_{k}"), "-s"], check=True, capture_output=True)
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times)
 
 
 def picture(tree_dir: Path, path: Path) -> None:
@@ -137,7 +170,7 @@ def picture(tree_dir: Path, path: Path) -> None:
                           title=f"{tree_dir.name}: reconstruction over its points, detected (x) and true (o) cuts")
 
 
-def real_scans(data: Path) -> list[dict]:
+def real_scans(data: Path, work: Path) -> list[dict]:
     from prune_data.dataset_io import read_adtree_ply
     from prune_data.io import read_cloud
     from prune_data.skeleton import cylinder_distance, reconstruct
@@ -157,7 +190,8 @@ def real_scans(data: Path) -> list[dict]:
         ad = read_adtree_ply(data / "real_scans" / "adtree_reference" / f"{name}_skeleton.ply")
         ad = Skeleton(ad.xyz_m - cloud.origin, ad.parent, ad.radius_m)
         rows.append({
-            "scan": name, "seconds": statistics.median(times), "adtree_seconds": ADTREE_SECONDS[name],
+            "scan": name, "seconds": statistics.median(times), "adtree_seconds_measured": adtree_seconds(path, work),
+            "adtree_seconds_reference": ADTREE_REFERENCE_SECONDS[name],
             "length_m": float(rec.skeleton.subtree_length_m[0]), "adtree_length_m": float(ad.subtree_length_m[0]),
             "fit_mean_m": float(np.mean(np.abs(cylinder_distance(rec.skeleton, cloud.points_local)))),
             "adtree_fit_mean_m": float(np.mean(np.abs(cylinder_distance(ad, cloud.points_local)))),
@@ -181,11 +215,11 @@ def main() -> None:
             synthesize(SynthConfig(trees=4 if args.quick else 21), orchard)
         trees = sorted(p for p in orchard.iterdir() if (p / "truth").is_dir())
         rows = [evaluate_tree(t) for t in trees]
-        large = million_points(trees[0])
+        large = dense_scan(Path(tmp))
         if args.picture:
             spindle = next((t for t in trees if json.loads((t / "meta.json").read_text())["structure"] == "spindle"), trees[0])
             picture(spindle, args.picture)
-    real = real_scans(args.data) if args.data else []
+        real = real_scans(args.data, Path(tmp)) if args.data else []
     t = Table(title="reconstruction and cuts against truth (target tree points, true labels)")
     cols = ["tree", "points", "vertices", "s", "true cuts", "a1 P/R", "refined P/R", "pos cm", "normal deg", "radius err", "fit mm", "length", "complete"]
     for c in cols:
@@ -198,13 +232,18 @@ def main() -> None:
     console.print(t)
     if real:
         rt = Table(title="real scans: ours beside AdTree's own output")
-        for c in ("scan", "seconds", "AdTree s", "length m", "AdTree length m", "fit mean mm", "AdTree fit mean mm"):
+        for c in ("scan", "seconds", "AdTree s (measured)", "AdTree s (reference: data README)", "length m",
+                  "AdTree length m", "fit mean mm", "AdTree fit mean mm"):
             rt.add_column(c, justify="right")
         for r in real:
-            rt.add_row(r["scan"], f"{r['seconds']:.2f}", f"{r['adtree_seconds']:.2f}", f"{r['length_m']:.1f}", f"{r['adtree_length_m']:.1f}",
+            measured = "-" if r["adtree_seconds_measured"] is None else f"{r['adtree_seconds_measured']:.2f}"
+            rt.add_row(r["scan"], f"{r['seconds']:.2f}", measured, f"{r['adtree_seconds_reference']:.2f}",
+                       f"{r['length_m']:.1f}", f"{r['adtree_length_m']:.1f}",
                        f"{r['fit_mean_m'] * 1000:.1f}", f"{r['adtree_fit_mean_m'] * 1000:.1f}")
         console.print(rt)
-    console.print(f"1,000,000 points ({trees[0].name} resampled): {large['seconds_1m']:.2f} s, {large['vertices_1m']} vertices")
+    console.print(f"dense TLS scan of one simulated tree ({large['points_dense_tls']:,} tree points, angular step "
+                  f"{large['angular_step_deg_dense_tls']} deg): {large['seconds_1m_dense_tls']:.2f} s, "
+                  f"{large['vertices_dense_tls']} vertices")
     console.print(f"machine: {machine()}")
     med = lambda k: float(np.nanmedian([r[k] for r in rows]))  # noqa: E731
     tot = lambda k: sum(r.get(k, 0) for r in rows)  # noqa: E731
@@ -223,6 +262,9 @@ def main() -> None:
         headline[f"seconds_{r['scan']}"] = r["seconds"]
         headline[f"fit_mean_m_{r['scan']}"] = r["fit_mean_m"]
         headline[f"adtree_fit_mean_m_{r['scan']}"] = r["adtree_fit_mean_m"]
+        headline[f"adtree_seconds_reference_{r['scan']}"] = r["adtree_seconds_reference"]
+        if r["adtree_seconds_measured"] is not None:
+            headline[f"adtree_seconds_measured_{r['scan']}"] = r["adtree_seconds_measured"]
     print(json.dumps(headline))
 
 

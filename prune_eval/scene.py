@@ -183,6 +183,20 @@ class Scene:
         """(N,) bool: PyBullet finds a penetrating contact at each configuration."""
         return np.array([self.in_collision(q) for q in np.atleast_2d(q_rad)])
 
+    def any_contact_batch(self, q_rad: np.ndarray) -> np.ndarray:
+        """(N,) bool by PyBullet's quickest path for the boolean: all joints set in one call,
+        collision detection, any penetrating contact of the robot. PyBullet has no call for many
+        configurations at once, so this is a Python loop of three calls each. It skips the stale-
+        manifold confirmation of :meth:`contacts`, so it may report a contact that is not there."""
+        pb, c_id, robot = self.pb, self.client, self.robot
+        joints = list(range(pb.getNumJoints(robot, physicsClientId=c_id)))[: np.shape(q_rad)[-1]]
+        out = np.zeros(len(np.atleast_2d(q_rad)), bool)
+        for k, q in enumerate(np.atleast_2d(q_rad)):
+            pb.resetJointStatesMultiDof(robot, joints, [[float(v)] for v in q], physicsClientId=c_id)
+            pb.performCollisionDetection(physicsClientId=c_id)
+            out[k] = any(c[8] < 0 for c in pb.getContactPoints(bodyA=robot, physicsClientId=c_id))
+        return out
+
 
 def _quat_z_to(direction: np.ndarray) -> list[float]:
     """quat_xyzw of the shortest rotation taking +z to ``direction`` (a unit vector)."""
