@@ -92,6 +92,9 @@ def main() -> None:
             base34 = np.ascontiguousarray(T_world_base[:3])
             t_fk = _median_us(lambda: fk_batch(q, base34, robot.step_origin, robot.step_joint), n_cfg, repeats)
             q_from = q[valid][:n_edges]
+            if len(q_from) == 0:  # a base pose where no sampled configuration is free: no motions to time
+                console.print(f"{path.stem} base {b}: no free configuration among {n_cfg:,}; motions skipped")
+                q_from = q[:1]
             q_dir = robot.sample(len(q_from), rng) - q_from
             q_to = q_from + q_dir / np.linalg.norm(q_dir, axis=1, keepdims=True)
             q_to = np.clip(q_to, robot.q_lower_rad, robot.q_upper_rad)

@@ -17,9 +17,24 @@ is reported too, as ``median_ms_*_first_round``; solve rates count the first rou
 PBS: every solved plan of ours is time-parameterized at half speed and executed in PyBullet, then
 servoed to the cut pose (r_c = 0.01 m).
 
+Like for like: OMPL's validity check is a Python callback per state ("OMPL through a Python
+callback"), and ours tries the straight motion first, which solves most problems without a search.
+The headline, ``speedup_searched_paired``, is therefore the median over the problems that needed a
+search (ours did not solve them by the straight motion), paired per problem, of OMPL's time with the
+same straight-motion check first over ours. ``speedup_median`` (OMPL as shipped, medians over each
+planner's solved problems) is kept for continuity under its own name.
+
+VAMP (``--vamp``, when the ``vamp`` module imports; nothing is installed): the paper's own
+vectorized planner on the same starts, goals and trees, in its base frame, with its own Panda (the
+Franka hand, not our pruner, so a goal may be invalid for it: counted apart), capsules of the
+larger end radius (VAMP has no round cones) and a ground cuboid 3 cm below the ground (VAMP checks
+its base link against every obstacle). Its times are its own clock (``PlanningResult.nanoseconds``,
+the C++ solve) and the wall time of the Python call; ``*_searched_vamp`` pairs it with ours on the
+searched problems both solved.
+
 Usage::
 
-    python benchmarks/plan_bench.py [--quick] --data ../shared/data [--orchard /tmp/orchard21]
+    python benchmarks/plan_bench.py [--quick] --data ../shared/data [--orchard /tmp/orchard21] [--vamp]
 """
 
 from __future__ import annotations
@@ -40,9 +55,51 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from benchmarks._common import machine  # noqa: E402
 
-R_APPROACH_M = 0.12
-R_CUT_M = 0.01
 REACH_M = 0.85
+"""Cuts within this distance of the shoulder make problems: nearer than the evaluator's reach gate
+(``prune_eval.methods.REACH_M``, 0.995 m), so that the approach pose, 12 cm farther out, is within
+reach too."""
+VAMP_GROUND_DROP_M = 0.03
+
+
+def vamp_environment(caps: np.ndarray, T_world_base: np.ndarray, ground_z_m: float):
+    """The world's capsules in the base frame as VAMP capsules (the larger end radius) and a ground cuboid."""
+    import vamp
+    from scipy.spatial.transform import Rotation
+
+    T_base_world = np.linalg.inv(T_world_base)
+    env = vamp.Environment()
+    for cap in caps:
+        p0 = T_base_world[:3, :3] @ cap[:3] + T_base_world[:3, 3]
+        p1 = T_base_world[:3, :3] @ cap[3:6] + T_base_world[:3, 3]
+        axis = p1 - p0
+        length = float(np.linalg.norm(axis))
+        radius = float(max(cap[6], cap[7]))
+        if length < 1e-9:
+            env.add_sphere(vamp.Sphere(p0.tolist(), radius))
+            continue
+        # VAMP's capsule lies along its local z; Euler angles in its static x-y-z convention
+        rot, _ = Rotation.align_vectors([axis / length], [[0.0, 0.0, 1.0]])
+        env.add_capsule(vamp.Cylinder(((p0 + p1) / 2).tolist(), rot.as_euler("xyz").tolist(), radius, length))
+    ground_z = ground_z_m - T_world_base[2, 3] - VAMP_GROUND_DROP_M
+    env.add_cuboid(vamp.Cuboid([0.0, 0.0, ground_z - 0.05], [0.0, 0.0, 0.0], [5.0, 5.0, 0.05]))
+    return env
+
+
+def plan_vamp(env, start: np.ndarray, goal: np.ndarray) -> dict:
+    """One VAMP RRT-Connect plan: solved, its own clock and the Python call's wall time (s)."""
+    import time
+
+    import vamp
+
+    settings = vamp.RRTCSettings()
+    settings.range = vamp.ROBOT_RRT_RANGES["panda"]
+    rng = vamp.panda.xorshift()  # the same stream for every problem: a run is repeatable
+    s, g = np.asarray(start, np.float32), np.asarray(goal, np.float32)
+    t0 = time.perf_counter()
+    res = vamp.panda.rrtc(s, g, env, settings, rng)
+    wall = time.perf_counter() - t0
+    return {"solved": bool(res.solved), "s": res.nanoseconds * 1e-9, "wall_s": wall}
 
 
 def qsm_trees(data: Path) -> list[tuple[str, np.ndarray, np.ndarray, np.ndarray]]:
@@ -85,10 +142,18 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--repeats", type=int, default=5,
                     help="rounds per problem that every planner solved; times are each problem's median")
+    ap.add_argument("--vamp", action="store_true", help="run VAMP beside ours (needs the vamp module; installs nothing)")
     args = ap.parse_args()
+    if args.vamp:
+        try:
+            import vamp  # noqa: F401
+        except ImportError:
+            sys.exit("--vamp: the vamp module does not import; install the wheel into this environment "
+                     "(pip install --no-deps ../shared/anchors/vamp/vamp_planner-*.whl)")
 
     from prune_eval.collision import CollisionChecker, World
     from prune_eval.ik.solvers import free_ik_farthest_from_limits
+    from prune_eval.methods import MethodConfig
     from prune_eval.plan.ompl_rrtc import plan_ompl_rrtc
     from prune_eval.plan.rrtc import RRTCConfig, plan_rrtc
     from prune_eval.plan.smooth import time_parameterize
@@ -97,6 +162,7 @@ def main() -> None:
     from prune_eval.scene import Scene
     from prune_eval.servo import execute
 
+    method = MethodConfig("holistic")  # the evaluator's radii of the approach and cut poses
     per_base = args.per_base or (1 if args.quick else 3)
     timeout = 5.0 if args.quick else 30.0
     trees = qsm_trees(args.data)
@@ -114,6 +180,7 @@ def main() -> None:
         bases = base_poses(lo, hi)
         for b, T_world_base in enumerate(bases[:2] if args.quick else bases):
             checker = CollisionChecker(world, T_world_base)
+            venv = vamp_environment(caps, T_world_base, world.ground_z_m) if args.vamp else None
             shoulder = T_world_base[:3, 3] + [0, 0, SHOULDER_HEIGHT_M]
             near = np.flatnonzero(np.linalg.norm(cut_pos - shoulder, axis=1) < REACH_M)
             rng.shuffle(near)
@@ -123,8 +190,8 @@ def main() -> None:
                     break
                 t_c, v_c = cut_pos[c], cut_normal[c]
                 theta = facing_theta(t_c, v_c, T_world_base[:3, 3])
-                T_a = pose_generating(t_c, v_c, R_APPROACH_M, [theta])[0]
-                T_c = pose_generating(t_c, v_c, R_CUT_M, [theta])[0]
+                T_a = pose_generating(t_c, v_c, method.r_approach_m, [theta])[0]
+                T_c = pose_generating(t_c, v_c, method.r_cut_m, [theta])[0]
                 goal = free_ik_farthest_from_limits(checker, T_a, seed=int(c), robot=robot)
                 if goal is None:
                     continue
@@ -134,6 +201,8 @@ def main() -> None:
                     # load both planners' compiled code before the first timed problem
                     plan_rrtc(checker, Q_READY_RAD, goal[None], config=cfg)
                     plan_ompl_rrtc(checker, Q_READY_RAD, goal[None], config=cfg)
+                    if venv is not None:
+                        plan_vamp(venv, Q_READY_RAD, goal)
                 vec = plan_rrtc(checker, Q_READY_RAD, goal[None], config=cfg)
                 omp = plan_ompl_rrtc(checker, Q_READY_RAD, goal[None], config=cfg)
                 omd = plan_ompl_rrtc(checker, Q_READY_RAD, goal[None], config=cfg, direct_first=True)
@@ -141,6 +210,15 @@ def main() -> None:
                          "ompl_direct_s_first": omd.planning_time_s}
                 times = {"vec_s": [vec.planning_time_s], "ompl_s": [omp.planning_time_s],
                          "ompl_direct_s": [omd.planning_time_s]}
+                vamp_row = {}
+                if venv is not None:
+                    import vamp
+
+                    ends_ok = bool(vamp.panda.validate(np.asarray(Q_READY_RAD, np.float32), venv)) and bool(
+                        vamp.panda.validate(np.asarray(goal, np.float32), venv))
+                    vp = plan_vamp(venv, Q_READY_RAD, goal) if ends_ok else {"solved": False, "s": np.nan, "wall_s": np.nan}
+                    vamp_row = {"vamp_ends_valid": ends_ok, "vamp_solved": vp["solved"]}
+                    times["vamp_s"], times["vamp_wall_s"] = [vp["s"]], [vp["wall_s"]]
                 if vec.solved and omp.solved and omd.solved:
                     # the first round runs on cold caches (the checker's grid was just built, IK ran in
                     # between) and in a fixed order; further rounds, interleaved, time each planner warm
@@ -150,6 +228,10 @@ def main() -> None:
                                                               config=cfg).planning_time_s)
                         times["ompl_direct_s"].append(plan_ompl_rrtc(checker, Q_READY_RAD, goal[None], config=cfg,
                                                                      direct_first=True).planning_time_s)
+                        if vamp_row.get("vamp_solved"):
+                            vp = plan_vamp(venv, Q_READY_RAD, goal)
+                            times["vamp_s"].append(vp["s"])
+                            times["vamp_wall_s"].append(vp["wall_s"])
                 pbs_status, converge = None, float("nan")
                 if vec.solved:
                     traj = time_parameterize(vec.path_rad, robot.qd_max_rad_s, QDD_MAX_RAD_S2, dt_s=0.01,
@@ -161,7 +243,7 @@ def main() -> None:
                 rows.append({"tree": name, "base": b, "cut": int(c), "direct": vec.iterations == 0, "vec_solved": vec.solved,
                              "vec_iter": vec.iterations, "ompl_solved": omp.solved, "ompl_vertices": omp.iterations,
                              "ompl_direct_solved": omd.solved, "pbs": pbs_status, "pbs_converge_s": converge,
-                             **first, **{k: statistics.median(v) for k, v in times.items()}})
+                             **vamp_row, **first, **{k: statistics.median(v) for k, v in times.items()}})
             console.print(f"{name} base {b}: {made} problems")
 
     def rate(key, limit):
@@ -177,8 +259,20 @@ def main() -> None:
     pbs = [r["pbs"] for r in rows if r["pbs"] is not None]
     breakdown = collections.Counter(pbs)
     conv = [r["pbs_converge_s"] for r in rows if r["pbs"] == "success"]
+    searched = [r for r in rows if not r["direct"]]
+    paired = [(r["vec_s"], r["ompl_direct_s"]) for r in searched if r["vec_solved"] and r["ompl_direct_solved"]]
+    vamp_pairs = [(r["vec_s"], r["vamp_s"], r["vamp_wall_s"]) for r in searched if r["vec_solved"] and r.get("vamp_solved")]
+
+    def ms(values):
+        return round(statistics.median(values) * 1e3, 4) if values else None
+
     result = {
         "problems": len(rows),
+        "problems_searched": len(searched),
+        # the headline: like for like (the same first step), paired per problem, on the problems that needed a search
+        "speedup_searched_paired": round(statistics.median([o / v for v, o in paired]), 2) if paired else None,
+        "median_ms_searched_ours": ms([v for v, _ in paired]),
+        "median_ms_searched_ompl_python_callback": ms([o for _, o in paired]),
         "solve_rate_vec": round(rate("vec", timeout), 3),
         "solve_rate_ompl": round(rate("ompl", timeout), 3),
         "solve_rate_vec_1s": round(rate("vec", 1.0), 3),
@@ -208,6 +302,17 @@ def main() -> None:
         if any(r["ompl_direct_solved"] and not r["direct"] for r in rows) else None,
         "median_iterations_vec": int(statistics.median([r["vec_iter"] for r in rows])) if rows else None,
         "median_tree_vertices_ompl": int(statistics.median([r["ompl_vertices"] for r in rows])) if rows else None,
+        **({
+            "vamp_robot": "VAMP's Panda with the Franka hand (ours: Panda with the pruner)",
+            "vamp_ends_invalid": sum(not r["vamp_ends_valid"] for r in rows),
+            "solve_rate_vamp": round(float(np.mean([r["vamp_solved"] for r in rows])), 3) if rows else None,
+            "problems_searched_vamp_paired": len(vamp_pairs),
+            "median_ms_searched_ours_vamp_paired": ms([v for v, _, _ in vamp_pairs]),
+            "median_ms_searched_vamp": ms([a for _, a, _ in vamp_pairs]),
+            "median_ms_searched_vamp_python_call": ms([w for _, _, w in vamp_pairs]),
+            "ratio_searched_paired_vamp_over_ours": round(statistics.median([a / v for v, a, _ in vamp_pairs]), 3)
+            if vamp_pairs else None,
+        } if args.vamp else {}),
         "pbs_success_rate": round(breakdown["success"] / len(pbs), 3) if pbs else None,
         "pbs_failures": {k: v for k, v in breakdown.items() if k != "success"},
         "pbs_median_converge_s": round(statistics.median(conv), 2) if conv else None,
@@ -215,7 +320,8 @@ def main() -> None:
         "machine": machine(),
         "quick": args.quick,
     }
-    table = Table(title="Planning: vectorized RRT-Connect vs OMPL RRT-Connect (same checker), and PBS")
+    table = Table(title="Planning: our vectorized RRT-Connect vs OMPL's RRT-Connect through a Python callback "
+                        "(our checker)" + (" and VAMP" if args.vamp else "") + ", and PBS")
     table.add_column("measure")
     table.add_column("value", justify="right")
     for key, value in result.items():
