@@ -284,12 +284,14 @@ def _number_rows(path: Path, lines: list[str], width: int, *, first_line: int) -
     return np.array(rows, dtype=np.float64)
 
 
-def _check_model_values(path: Path, xyz: np.ndarray, radius: np.ndarray) -> None:
-    """A model's positions and radii are finite and its radii positive."""
+def _check_model_values(path: Path, xyz: np.ndarray, radius: np.ndarray, *, allow_zero_radius: bool = False) -> None:
+    """A model's positions and radii are finite and its radii positive (or, where allowed, zero)."""
     if not (np.isfinite(xyz).all() and np.isfinite(radius).all()):
         raise InputError(path, "holds NaN or infinite positions or radii")
-    if (radius <= 0).any():
-        raise InputError(path, f"{int((radius <= 0).sum())} cylinder(s) or vertices have a radius of zero or less")
+    bad = radius < 0 if allow_zero_radius else radius <= 0
+    if bad.any():
+        what = "below zero" if allow_zero_radius else "of zero or less"
+        raise InputError(path, f"{int(bad.sum())} cylinder(s) or vertices have a radius {what}")
 
 
 def _is_number(s: str) -> bool:
@@ -420,7 +422,8 @@ def read_adtree_ply(path: Path):
     ab = np.array(pairs, dtype=np.int64).reshape(-1, 2)
     if len(ab) and (ab.min() < 0 or ab.max() >= len(verts)):
         raise InputError(path, f"an edge names a vertex outside 0-{len(verts) - 1}")
-    _check_model_values(path, verts[:, :3], verts[:, 3])
+    # AdTree writes a radius of 0 where it fits none (most vertices of its `-s` skeletons): allowed here
+    _check_model_values(path, verts[:, :3], verts[:, 3], allow_zero_radius=True)
     edges = {"a": ab[:, 0], "b": ab[:, 1]}
     # AdTree writes disjoint chains whose first vertex repeats a vertex of the parent chain: merge equal positions
     uniq, inv = np.unique(np.round(verts[:, :3], 6), axis=0, return_inverse=True)

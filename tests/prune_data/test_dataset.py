@@ -235,7 +235,8 @@ def test_cylinder_models(tmp_path):
 
 def test_adtree_skeleton_ply(tmp_path):
     # two chains: 0-1-2 and a branch 1-3 written as its own chain starting at a copy of vertex 1
-    verts = np.array([[0, 0, 0, 0.03], [0, 0, 1, 0.02], [0, 0, 2, 0.01], [0, 0, 1, 0.01], [1, 0, 1.5, 0.005]], np.float32)
+    # AdTree's own `-s` skeletons carry radius 0 at most vertices: the tip's here
+    verts = np.array([[0, 0, 0, 0.03], [0, 0, 1, 0.02], [0, 0, 2, 0.0], [0, 0, 1, 0.01], [1, 0, 1.5, 0.005]], np.float32)
     edges = [(0, 1), (1, 2), (3, 4)]
     header = ("ply\nformat binary_little_endian 1.0\nelement vertex 5\nproperty float x\nproperty float y\nproperty float z\n"
               "property float radius\nelement edge 3\nproperty list uint32 int vertex_indices\nend_header\n").encode()
