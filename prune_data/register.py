@@ -138,24 +138,75 @@ def _yaw_candidates(before: np.ndarray, after: np.ndarray, config: RegisterConfi
     return out
 
 
+RANSAC_MAX_ITERATIONS = 100_000
+RANSAC_BATCH = 256
+RANSAC_CONFIDENCE = 0.999
+EDGE_SIMILARITY = 0.9
+
+
+def _kabsch(P: np.ndarray, Q: np.ndarray) -> np.ndarray:
+    """Rigid transforms (B, 4, 4) that best move the point sets P (B, K, 3) onto Q (B, K, 3)."""
+    cp, cq = P.mean(axis=1, keepdims=True), Q.mean(axis=1, keepdims=True)
+    H = np.einsum("bki,bkj->bij", P - cp, Q - cq)
+    U, _, Vt = np.linalg.svd(H)
+    d = np.sign(np.linalg.det(Vt.transpose(0, 2, 1) @ U.transpose(0, 2, 1)))
+    D = np.tile(np.eye(3), (len(P), 1, 1))
+    D[:, 2, 2] = d
+    R = Vt.transpose(0, 2, 1) @ D @ U.transpose(0, 2, 1)
+    T = np.tile(np.eye(4), (len(P), 1, 1))
+    T[:, :3, :3] = R
+    T[:, :3, 3] = cq[:, 0] - np.einsum("bij,bj->bi", R, cp[:, 0])
+    return T
+
+
 def _feature_candidate(source, target, config: RegisterConfig, seed: int) -> np.ndarray | None:
+    """A pose from FPFH feature matches by RANSAC, deterministic for a seed.
+
+    Open3D's FPFH features (each point's depends on its neighbours only) are matched mutually in
+    feature space by a kd-tree; RANSAC then draws triplets of matches from a seeded numpy
+    generator, keeps those whose edge lengths agree within 10 %, and scores each pose by the matches
+    it brings within 1.5 coarse voxels. Open3D's own RANSAC shares its generator between threads,
+    so its result changed from run to run with the thread schedule.
+    """
     import open3d as o3d
+    from scipy.spatial import cKDTree
 
     reg = o3d.pipelines.registration
     v = config.coarse_voxel_m
     param = o3d.geometry.KDTreeSearchParamHybrid(radius=5.0 * v, max_nn=100)
-    f_src = reg.compute_fpfh_feature(source, param)
-    f_tgt = reg.compute_fpfh_feature(target, param)
-    o3d.utility.random.seed(seed)
-    result = reg.registration_ransac_based_on_feature_matching(
-        source, target, f_src, f_tgt, True, 1.5 * v,
-        reg.TransformationEstimationPointToPoint(False), 3,
-        [reg.CorrespondenceCheckerBasedOnEdgeLength(0.9), reg.CorrespondenceCheckerBasedOnDistance(1.5 * v)],
-        reg.RANSACConvergenceCriteria(100000, 0.999),
-    )
-    T = np.asarray(result.transformation).copy()
-    if result.fitness == 0:
+    f_src = np.asarray(reg.compute_fpfh_feature(source, param).data).T
+    f_tgt = np.asarray(reg.compute_fpfh_feature(target, param).data).T
+    p_src, p_tgt = np.asarray(source.points), np.asarray(target.points)
+    _, to_tgt = cKDTree(f_tgt).query(f_src, k=1)
+    _, back = cKDTree(f_src).query(f_tgt[to_tgt], k=1)
+    mutual = np.flatnonzero(back == np.arange(len(f_src)))
+    P, Q = p_src[mutual], p_tgt[to_tgt[mutual]]
+    if len(P) < 3:
         return None
+    rng = np.random.default_rng(seed)
+    inlier_m = 1.5 * v
+    best_count, best_T, tried, needed = 0, None, 0, RANSAC_MAX_ITERATIONS
+    while tried < min(needed, RANSAC_MAX_ITERATIONS):
+        idx = rng.integers(0, len(P), (RANSAC_BATCH, 3))
+        tried += RANSAC_BATCH
+        a, b = P[idx], Q[idx]
+        ea = np.linalg.norm(a - np.roll(a, 1, axis=1), axis=2)
+        eb = np.linalg.norm(b - np.roll(b, 1, axis=1), axis=2)
+        ok = (np.minimum(ea, eb) >= EDGE_SIMILARITY * np.maximum(ea, eb)).all(axis=1) & (ea > 1e-9).all(axis=1)
+        if not ok.any():
+            continue
+        T = _kabsch(a[ok], b[ok])
+        moved = np.einsum("bij,nj->bni", T[:, :3, :3], P) + T[:, None, :3, 3]
+        counts = (np.linalg.norm(moved - Q[None], axis=2) < inlier_m).sum(axis=1)
+        k = int(np.argmax(counts))
+        if counts[k] > best_count:
+            best_count, best_T = int(counts[k]), T[k]
+            share = best_count / len(P)
+            needed = int(np.ceil(np.log(1 - RANSAC_CONFIDENCE) / np.log(max(1 - share**3, 1e-12))))
+    if best_T is None or best_count < 3:
+        return None
+    inliers = np.linalg.norm(P @ best_T[:3, :3].T + best_T[:3, 3] - Q, axis=1) < inlier_m
+    T = _kabsch(P[inliers][None], Q[inliers][None])[0]
     yaw, pitch, roll = Rotation.from_matrix(T[:3, :3]).as_euler("zyx", degrees=True)
     if abs(yaw) > config.max_yaw_deg or max(abs(pitch), abs(roll)) > config.max_tilt_deg:
         return None

@@ -35,11 +35,31 @@ def test_recovers_rescan_misalignment(make_small_pair, seed):
     assert not result.problems(RegisterConfig())
 
 
-def test_is_deterministic(make_small_pair):
+def test_is_deterministic_under_load(make_small_pair):
+    """The labels are fixed by the config: the same registration with another process loading the
+    cores (Open3D's own RANSAC shared its generator between threads and changed with their
+    schedule), and the feature candidate the same pose for a seed."""
+    import subprocess
+    import sys
+
+    from prune_data.register import _feature_candidate, _pcd
+
     (before, after), _ = _tree_points(make_small_pair(2))
-    a = register(before, after, RegisterConfig(), seed=0)
-    b = register(before, after, RegisterConfig(), seed=0)
-    np.testing.assert_allclose(a.T_before_after, b.T_before_after, rtol=0, atol=1e-9)
+    quiet = register(before, after, RegisterConfig(), seed=0)
+    load = subprocess.Popen([sys.executable, "-c", "import numpy as np\nwhile True: np.linalg.svd(np.ones((300, 300)))"])
+    try:
+        loaded = [register(before, after, RegisterConfig(), seed=0) for _ in range(2)]
+        src, tgt = _pcd(after, RegisterConfig().coarse_voxel_m), _pcd(before, RegisterConfig().coarse_voxel_m)
+        poses = [_feature_candidate(src, tgt, RegisterConfig(), seed=0) for _ in range(3)]
+    finally:
+        load.kill()
+        load.wait()
+    for r in loaded:
+        np.testing.assert_allclose(r.T_before_after, quiet.T_before_after, rtol=0, atol=1e-9)
+        assert r.chosen == quiet.chosen
+    assert poses[0] is not None
+    for T in poses[1:]:
+        np.testing.assert_array_equal(T, poses[0])
 
 
 def test_non_overlapping_scans_are_refused(make_small_pair):
