@@ -39,45 +39,12 @@ from prune_data.errors import (
     UnknownRefError,
 )
 from prune_data.geometry import check_shape
+from prune_data.schema import HASHED, POINT_SCALE_M, SCHEMA_VERSION, decode_row, encode_row, schema  # noqa: F401 (re-exported)
 
-SCHEMA_VERSION = 1
-POINT_SCALE_M = 1e-4
-"""Scan points are stored as LAS stores them: int32 per axis in units of 0.1 mm, offset by
-the row's float64 ``origin``. Lance compresses integer lists (bitpacking) but not float32
-ones, which made the dataset three times the size of the LAZ files it came from."""
 STORAGE_VERSION = "2.2"
 TREE_ID = re.compile(r"[A-Za-z0-9_.-]+")
 """A tree id matches this whole (``re.fullmatch``: no trailing newline slips through ``$``)."""
 TREE_ID_MAX = 128
-STRING_COLUMNS = ("structure", "variety", "site", "row", "source")
-POINTS = pa.list_(pa.list_(pa.float32(), 3))
-CUT = pa.struct([
-    ("position", pa.list_(pa.float32(), 3)), ("normal", pa.list_(pa.float32(), 3)),
-    ("radius", pa.float32()), ("vertex", pa.int32()), ("source", pa.string()),
-])
-FIELDS = [
-    ("tree_id", pa.string()),
-    *[(c, pa.string()) for c in STRING_COLUMNS],
-    ("captured_before", pa.date32()), ("captured_after", pa.date32()),
-    ("origin", pa.list_(pa.float64(), 3)),
-    *[(f"{cloud}_{axis}", pa.list_(pa.int32())) for cloud in ("before", "after") for axis in "xyz"],
-    ("before_label", pa.list_(pa.uint8())),
-    ("T_before_after", pa.list_(pa.float64(), 16)),
-    ("registration_fitness", pa.float64()), ("registration_rmse", pa.float64()),
-    ("skeleton_xyz", POINTS), ("skeleton_parent", pa.list_(pa.int32())), ("skeleton_radius", pa.list_(pa.float32())),
-    ("cuts", pa.list_(CUT)),
-    ("truth_label", pa.list_(pa.uint8())), ("truth_part", pa.list_(pa.uint8())),
-    ("truth_skeleton_xyz", POINTS), ("truth_skeleton_parent", pa.list_(pa.int32())),
-    ("truth_skeleton_radius", pa.list_(pa.float32())), ("truth_cuts", pa.list_(CUT)),
-    ("label_config", pa.string()), ("source_sha256", pa.string()),
-    ("n_before", pa.int64()), ("n_after", pa.int64()), ("n_cuts", pa.int64()),
-    ("column_sha256", pa.string()), ("content_sha256", pa.string()),
-]
-HASHED = [name for name, _ in FIELDS if name not in ("column_sha256", "content_sha256")]
-
-
-def schema() -> pa.Schema:
-    return pa.schema([pa.field(n, t) for n, t in FIELDS], metadata={"prune_schema_version": str(SCHEMA_VERSION)})
 
 
 def check_tree_id(tree_id: str) -> str:
@@ -249,25 +216,18 @@ def _finish(table: pa.Table) -> pa.Table:
     col = [json.dumps(h, sort_keys=True) for h in hashes]
     content = [hashlib.sha256(c.encode()).hexdigest() for c in col]
     table = table.append_column("column_sha256", pa.array(col)).append_column("content_sha256", pa.array(content))
-    return table.select([n for n, _ in FIELDS]).cast(schema())
-
-
-def _points(points_local: np.ndarray | None):
-    if points_local is None:
-        return None
-    return np.asarray(points_local, dtype=np.float32).reshape(-1, 3)
-
-
-def _cut_structs(cuts: list[dict] | None):
-    if cuts is None:
-        return None
-    return [{"position": [float(v) for v in c["position"]], "normal": [float(v) for v in c["normal"]],
-             "radius": float(c["radius"]), "vertex": int(c["vertex"]), "source": str(c["source"])} for c in cuts]
+    return table.select(schema().names).cast(schema())
 
 
 @dataclass
 class TreeRecord:
-    """One tree's row before it is written; points are relative to ``origin`` (float64)."""
+    """One tree's row before it is written; points are relative to ``origin`` (float64).
+
+    ``meta`` holds the text features (structure, variety, site, row, source) and the capture
+    dates; ``skeleton`` is (xyz, parent, radius); ``truth`` may hold ``label``, ``part``,
+    ``skeleton`` and ``cuts``. :meth:`values` flattens it into the features of
+    :mod:`prune_data.schema`, which decide how each is stored.
+    """
 
     tree_id: str
     origin: np.ndarray
@@ -284,73 +244,33 @@ class TreeRecord:
     label_config: dict | None = None
     source_sha256: dict | None = None
 
-    def table(self) -> pa.Table:
+    def values(self) -> dict[str, Any]:
+        """The row as ``{feature name: value}`` (see :data:`prune_data.schema.FEATURES`)."""
         check_tree_id(self.tree_id)
-        meta = self.meta or {}
-        truth = self.truth or {}
+        meta, truth = self.meta or {}, self.truth or {}
         n_before = len(self.before_xyz)
         if self.before_label is not None:
             check_shape(self.before_label, (n_before,), f"{self.tree_id}: before labels")
-
-        def lst(values, typ):
-            return pa.array([None if values is None else values], type=typ)
-
-        def pts(values):
-            if values is None:
-                return pa.array([None], type=POINTS)
-            flat = pa.FixedSizeListArray.from_arrays(pa.array(_points(values).reshape(-1)), 3)
-            return pa.ListArray.from_arrays(pa.array([0, len(flat)], pa.int32()), flat)
-
-        def scan(values, axis):
-            if values is None:
-                return pa.array([None], type=pa.list_(pa.int32()))
-            q = np.round(np.asarray(values, np.float64)[:, axis] / POINT_SCALE_M)
-            if np.abs(q).max(initial=0) >= 2**31:
-                raise ConfigError(f"{self.tree_id}: points lie more than 214 km from the origin")
-            return pa.ListArray.from_arrays(pa.array([0, len(q)], pa.int32()), pa.array(q.astype(np.int32)))
-
-        skel = self.skeleton
-        tskel = truth.get("skeleton")
-        cols: dict[str, pa.Array] = {
-            "tree_id": pa.array([self.tree_id]),
-            **{c: pa.array([None if meta.get(c) is None else str(meta[c])], pa.string()) for c in STRING_COLUMNS},
-            "captured_before": pa.array([_date(meta.get("captured_before"))], pa.date32()),
-            "captured_after": pa.array([_date(meta.get("captured_after"))], pa.date32()),
-            "origin": pa.array([np.asarray(self.origin, np.float64).tolist()], pa.list_(pa.float64(), 3)),
-            **{f"{cloud}_{a}": scan(values, k) for cloud, values in (("before", self.before_xyz), ("after", self.after_xyz))
-               for k, a in enumerate("xyz")},
-            "before_label": lst(None if self.before_label is None else np.asarray(self.before_label, np.uint8), pa.list_(pa.uint8())),
-            "T_before_after": pa.array([None if self.T_before_after is None else np.asarray(self.T_before_after, float).reshape(-1).tolist()], pa.list_(pa.float64(), 16)),
-            "registration_fitness": pa.array([self.registration_fitness], pa.float64()),
-            "registration_rmse": pa.array([self.registration_rmse], pa.float64()),
-            "skeleton_xyz": pts(None if skel is None else skel[0]),
-            "skeleton_parent": lst(None if skel is None else np.asarray(skel[1], np.int32), pa.list_(pa.int32())),
-            "skeleton_radius": lst(None if skel is None else np.asarray(skel[2], np.float32), pa.list_(pa.float32())),
-            "cuts": pa.array([_cut_structs(self.cuts)], pa.list_(CUT)),
-            "truth_label": lst(truth.get("label"), pa.list_(pa.uint8())),
-            "truth_part": lst(truth.get("part"), pa.list_(pa.uint8())),
-            "truth_skeleton_xyz": pts(None if tskel is None else tskel[0]),
-            "truth_skeleton_parent": lst(None if tskel is None else np.asarray(tskel[1], np.int32), pa.list_(pa.int32())),
-            "truth_skeleton_radius": lst(None if tskel is None else np.asarray(tskel[2], np.float32), pa.list_(pa.float32())),
-            "truth_cuts": pa.array([_cut_structs(truth.get("cuts"))], pa.list_(CUT)),
-            "label_config": pa.array([None if self.label_config is None else json.dumps(self.label_config, sort_keys=True)]),
-            "source_sha256": pa.array([json.dumps(self.source_sha256 or {}, sort_keys=True)]),
-            "n_before": pa.array([n_before], pa.int64()),
-            "n_after": pa.array([None if self.after_xyz is None else len(self.after_xyz)], pa.int64()),
-            "n_cuts": pa.array([None if self.cuts is None else len(self.cuts)], pa.int64()),
+        skel, tskel = self.skeleton, truth.get("skeleton")
+        return {
+            "tree_id": self.tree_id,
+            **{k: meta.get(k) for k in ("structure", "variety", "site", "row", "source", "captured_before", "captured_after")},
+            "origin": self.origin, "before_xyz": self.before_xyz, "after_xyz": self.after_xyz,
+            "before_label": self.before_label, "T_before_after": self.T_before_after,
+            "registration_fitness": self.registration_fitness, "registration_rmse": self.registration_rmse,
+            "skeleton_xyz": None if skel is None else skel[0], "skeleton_parent": None if skel is None else skel[1],
+            "skeleton_radius": None if skel is None else skel[2], "cuts": self.cuts,
+            "truth_label": truth.get("label"), "truth_part": truth.get("part"),
+            "truth_skeleton_xyz": None if tskel is None else tskel[0],
+            "truth_skeleton_parent": None if tskel is None else tskel[1],
+            "truth_skeleton_radius": None if tskel is None else tskel[2], "truth_cuts": truth.get("cuts"),
+            "label_config": self.label_config, "source_sha256": self.source_sha256 or {},
+            "n_before": n_before, "n_after": None if self.after_xyz is None else len(self.after_xyz),
+            "n_cuts": None if self.cuts is None else len(self.cuts),
         }
-        return _finish(pa.table(cols))
 
-
-def _date(value):
-    import datetime as dt
-
-    if value in (None, ""):
-        return None
-    try:
-        return dt.date.fromisoformat(str(value)[:10])
-    except ValueError as exc:
-        raise ConfigError(f"capture date {value!r} is not an ISO date (YYYY-MM-DD)") from exc
+    def table(self) -> pa.Table:
+        return _finish(pa.table(encode_row(self.values())))
 
 
 def commit_properties(message: str, *, config_sha256: str | None, sources: dict[str, str]) -> dict[str, str]:
@@ -509,33 +429,10 @@ def read_tree(ref: str | Path, tree_id: str) -> dict[str, Any]:
     return row_dict(table, 0)
 
 
-def _points_np(col: pa.ChunkedArray, i: int) -> np.ndarray | None:
-    v = col[i]
-    if not v.is_valid:
-        return None
-    return np.asarray(v.values.flatten().to_numpy(zero_copy_only=False), dtype=np.float32).reshape(-1, 3)
-
-
 def row_dict(table: pa.Table, i: int) -> dict[str, Any]:
-    """A row as Python values; scan points come back as ``before_xyz``/``after_xyz``,
-    (N, 3) float64 metres relative to ``origin``."""
-    out: dict[str, Any] = {}
-    for cloud in ("before", "after"):
-        axes = [table[f"{cloud}_{a}"][i] for a in "xyz"]
-        out[f"{cloud}_xyz"] = None if not axes[0].is_valid else np.column_stack(
-            [np.asarray(v.values.to_numpy(zero_copy_only=False), np.float64) * POINT_SCALE_M for v in axes])
-    for name, typ in FIELDS:
-        if name[:-2] in ("before", "after") and name[-2] == "_":
-            continue
-        col = table[name]
-        if typ == POINTS:
-            out[name] = _points_np(col, i)
-        elif pa.types.is_list(typ) and not pa.types.is_struct(typ.value_type):
-            v = col[i]
-            out[name] = None if not v.is_valid else np.asarray(v.values.to_numpy(zero_copy_only=False))
-        else:
-            out[name] = col[i].as_py()
-    return out
+    """A row as ``{feature name: value}``: arrays as numpy, scan points as ``before_xyz``/``after_xyz``,
+    (N, 3) float64 metres relative to ``origin`` (:func:`prune_data.schema.decode_row`)."""
+    return decode_row(table, i)
 
 
 def missing_files(path: str | Path, version: int) -> list[str]:
@@ -613,7 +510,7 @@ def verify(ref: str | Path) -> tuple[int, list[str]]:
     ds = open_dataset(ref)
     problems = []
     got = {f.name: f.type for f in ds.schema}
-    for name, typ in FIELDS:
+    for name, typ in ((f.name, f.type) for f in schema()):
         if name not in got:
             problems.append(f"column {name} is missing")
         elif got[name] != typ:

@@ -487,6 +487,7 @@ def export_dataset(ref: str, out_dir: Path, *, overwrite: bool = False) -> dict[
     from prune_data.dataset import parse_ref
     from prune_data.io import write_labelled_laz, write_points_las
     from prune_data.outputs import Kind, staged_dir
+    from prune_data.schema import export_row
 
     ds = open_dataset(ref)
     out_dir = Path(out_dir)
@@ -515,10 +516,7 @@ def export_dataset(ref: str, out_dir: Path, *, overwrite: bool = False) -> dict[
             for k, c in enumerate(r["cuts"] or []):
                 p = np.asarray(c["position"]) + origin
                 cut_rows.append((tid, k, *p, *c["normal"], c["radius"], c["vertex"], c["source"]))
-            trees.append({k: r[k] for k in ("tree_id", "structure", "variety", "site", "row", "source", "n_before", "n_after",
-                                            "n_cuts", "registration_fitness", "registration_rmse", "content_sha256")}
-                         | {"origin_x": origin[0], "origin_y": origin[1], "origin_z": origin[2],
-                            "T_before_after": None if r["T_before_after"] is None else json.dumps(list(r["T_before_after"]))})
+            trees.append(export_row(r))
         write_parquet(tmp / "trees.parquet", pa.Table.from_pylist(trees), overwrite=True)
         names = ["tree_id", "vertex_id", "x", "y", "z", "radius", "parent"]
         write_parquet(tmp / "skeletons.parquet", pa.table({n: [row[i] for row in skel_rows] for i, n in enumerate(names)},

@@ -9,6 +9,7 @@ from pathlib import Path
 
 import laspy
 import numpy as np
+import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 from typer.testing import CliRunner
@@ -292,3 +293,24 @@ def test_import_model_with_proposed_cuts(tmp_path):
     assert cuts[1]["normal"][1] > 0.99
     r = runner.invoke(app, ["dataset", "import-model", str(model), "--tree-id", "m2", "--propose-cuts", "--dataset", str(ds)])
     assert r.exit_code == 1 and "--structure 2d or spindle" in r.output
+
+
+def test_the_schema_is_declared_once_and_the_docs_list_it():
+    """Writer, reader and verify derive from prune_data.schema.FEATURES; the docs' table names each."""
+    from prune_data.schema import FEATURES, decode_row, encode_row, schema
+
+    assert [c for f in FEATURES for c in f.columns] == schema().names
+    rng = np.random.default_rng(0)
+    values = {"tree_id": "t", "origin": [1.0, 2.0, 3.0], "before_xyz": rng.uniform(0, 1, (5, 3)),
+              "before_label": np.array([0, 1, 1, 255, 0], np.uint8), "cuts": [
+                  {"position": [0.1, 0.2, 0.3], "normal": [1, 0, 0], "radius": 0.01, "vertex": 2, "source": "x"}],
+              "source_sha256": {"a": "b"}, "captured_before": "2022-01-26"}
+    table = pa.table(encode_row(values))
+    back = decode_row(table.append_column("column_sha256", pa.array([None], pa.string()))
+                      .append_column("content_sha256", pa.array([None], pa.string())), 0)
+    np.testing.assert_allclose(back["before_xyz"], values["before_xyz"], atol=0.5e-4)
+    np.testing.assert_array_equal(back["before_label"], values["before_label"])
+    assert back["cuts"][0]["vertex"] == 2 and back["after_xyz"] is None and str(back["captured_before"]) == "2022-01-26"
+    doc = (ROOT / "docs" / "dataset.md").read_text()
+    for f in FEATURES:
+        assert f.name.split("_xyz")[0] in doc, f.name
