@@ -297,29 +297,9 @@ def write_records(path: str | Path, records: Iterator[TreeRecord] | list[TreeRec
     callables, asked only once every row is written (a build knows its skipped trees and its
     sources' hashes only then). Returns the new version.
     """
-    import dataclasses
-
-    import lance
-
     path = check_write_target(path)
     if _is_dataset(path) and not replace_all:
-        message, properties = _now(message), _now(properties)
-        props = {**properties, "message": message}
-        ds = open_dataset(path)
-        table = pa.concat_tables([r.table() for r in records])
-        ids = table["tree_id"].to_pylist()
-        if len(set(ids)) != len(ids):
-            raise DatasetError(f"{path}: duplicate tree ids in one write: {sorted({i for i in ids if ids.count(i) > 1})}")
-        builder = ds.merge_insert("tree_id").when_matched_update_all().when_not_matched_insert_all()
-        try:
-            tx, _ = builder.execute_uncommitted(table)
-        except (OSError, RuntimeError, ValueError) as exc:
-            raise lance_error(path, exc, doing="writing the new rows") from exc
-        tx = dataclasses.replace(tx, transaction_properties={**props, "lance.commit.message": message})
-        try:
-            return lance.LanceDataset.commit(ds, tx, read_version=ds.version).version
-        except (OSError, RuntimeError, ValueError) as exc:
-            raise lance_error(path, exc, doing="committing") from exc
+        return upsert(path, open_dataset(path), records, message=_now(message), properties=_now(properties))
     if _is_dataset(path):
         open_dataset(path)  # refuses a newer schema, or a dataset that is not a tree dataset, before overwriting it
     seen: set[str] = set()
@@ -345,6 +325,33 @@ def write_records(path: str | Path, records: Iterator[TreeRecord] | list[TreeRec
         if failed:
             raise failed[0] from None
         raise
+
+
+def upsert(path: Path, ds, records: list[TreeRecord], *, message: str, properties: dict[str, str]) -> int:
+    """Add or replace rows by tree id, as one commit on top of ``ds`` (the version this writer read).
+
+    Another writer's commit since ``ds`` is either merged by Lance (both land) or refused with a
+    :class:`DatasetConflictError`, and then nothing of this write lands.
+    """
+    import dataclasses
+
+    import lance
+
+    props = {**properties, "message": message}
+    table = pa.concat_tables([r.table() for r in records])
+    ids = table["tree_id"].to_pylist()
+    if len(set(ids)) != len(ids):
+        raise DatasetError(f"{path}: duplicate tree ids in one write: {sorted({i for i in ids if ids.count(i) > 1})}")
+    builder = ds.merge_insert("tree_id").when_matched_update_all().when_not_matched_insert_all()
+    try:
+        tx, _ = builder.execute_uncommitted(table)
+    except (OSError, RuntimeError, ValueError) as exc:
+        raise lance_error(path, exc, doing="writing the new rows") from exc
+    tx = dataclasses.replace(tx, transaction_properties={**props, "lance.commit.message": message})
+    try:
+        return lance.LanceDataset.commit(ds, tx, read_version=ds.version).version
+    except (OSError, RuntimeError, ValueError) as exc:
+        raise lance_error(path, exc, doing="committing") from exc
 
 
 def _now(value):

@@ -193,8 +193,40 @@ def test_two_writers_both_land_or_one_conflicts(pairs_dir, tmp_path):
         if rc == 0:
             assert f"new{k}" in landed
         else:
-            assert "conflict" in stderr and f"new{k}" not in landed
+            assert "another writer committed first" in stderr and f"new{k}" not in landed
     assert landed, results
+    assert verify(ds)[1] == []
+
+
+def test_a_write_from_a_stale_version_lands_whole_or_not_at_all(pairs_dir, tmp_path):
+    """Two writers that read the same version, forced to overlap: the second commits on top of
+    the version it read after the first has committed."""
+    from prune_data.dataset import TreeRecord, upsert, write_records
+    from prune_data.errors import DatasetConflictError
+
+    ds = tmp_path / "trees.lance"
+    build_dataset(pairs_dir, ds, LabelConfig())
+    stale = open_dataset(ds)
+
+    def rec(tid, z):
+        return TreeRecord(tid, np.zeros(3), np.full((4, 3), z))
+
+    write_records(ds, [rec("first", 1.0)], message="first", properties={"tool": "test"})
+    try:
+        upsert(ds, stale, [rec("second", 2.0)], message="second", properties={"tool": "test"})
+    except DatasetConflictError:
+        assert "second" not in summary(ds)["tree_id"].to_pylist()
+    else:
+        assert {"first", "second"} <= set(summary(ds)["tree_id"].to_pylist())
+    # the same tree replaced by both: never a row half of each
+    stale = open_dataset(ds)
+    write_records(ds, [rec("first", 3.0)], message="again", properties={"tool": "test"})
+    try:
+        upsert(ds, stale, [rec("first", 4.0)], message="again", properties={"tool": "test"})
+    except DatasetConflictError:
+        pass
+    assert summary(ds)["tree_id"].to_pylist().count("first") == 1
+    assert read_tree(ds, "first")["before_xyz"][0, 2] in (3.0, 4.0)
     assert verify(ds)[1] == []
 
 
