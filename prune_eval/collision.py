@@ -86,11 +86,13 @@ class World:
     @classmethod
     def from_skeleton(cls, skeleton, *, ground_z_m: float = 0.0, leftover_points_m: np.ndarray | None = None,
                       leftover_radius_m: float = 0.01) -> World:
-        """One capsule per edge (child to parent) of a ``prune_data.treegraph.Skeleton``."""
+        """One capsule per edge (child to parent) of a ``prune_data.treegraph.Skeleton``, with the radii
+        of ``Skeleton.edge_radii``: a side branch's first capsule starts at the branch's own radius,
+        as the scans and the meshes show it, not at its parent's."""
         child = np.flatnonzero(skeleton.parent >= 0)
         par = skeleton.parent[child]
-        caps = np.column_stack([skeleton.xyz_m[child], skeleton.xyz_m[par],
-                                skeleton.radius_m[child], skeleton.radius_m[par]])
+        r_start, r_end = skeleton.edge_radii()
+        caps = np.column_stack([skeleton.xyz_m[child], skeleton.xyz_m[par], r_end[child], r_start[child]])
         return cls(_with_points(caps, leftover_points_m, leftover_radius_m), ground_z_m)
 
     @classmethod

@@ -53,6 +53,26 @@ class ServoConfig:
     angle_tolerance_rad: float = 0.02
     damping: float = 1e-4
     allowed_radius_m: float = 0.05
+    max_sweep_m: float = 0.004
+    """Contacts are checked between samples too, so that no point of the robot moves more than this
+    between two checks: the thinnest twigs are 4 mm thick, and a 20 ms sample of the moving stage
+    moves link frames 9-31 mm."""
+
+
+LINK_REACH_M = 0.35
+"""How far a point of a link lies from its frame's origin at most: the bound of how far a rotation
+moves it (the sweep is |frame origin's move| + angle * LINK_REACH_M)."""
+
+
+def sweep_m(robot, q0: np.ndarray, q1: np.ndarray, T_world_base: np.ndarray) -> float:
+    """An upper bound of how far any point of the robot moves from ``q0`` to ``q1``, m (frames'
+    origins and rotations; linear in between, as the interpolation is)."""
+    from scipy.spatial.transform import Rotation
+
+    f = robot.fk(np.vstack([q0, q1]), T_world_base)
+    move = np.linalg.norm(f[1, :, :3, 3] - f[0, :, :3, 3], axis=1)
+    angle = Rotation.from_matrix(np.einsum("fij,fkj->fik", f[1, :, :3, :3], f[0, :, :3, :3])).magnitude()
+    return float((move + angle * LINK_REACH_M).max())
 
 
 @dataclass(frozen=True)
@@ -141,16 +161,35 @@ def execute(scene: Scene, trajectory: Trajectory | None, T_world_cut: np.ndarray
         return ExecutionResult(status, np.array(ts), np.array(qs), np.array(qds), approach_start, pe, ae, in_jaw,
                                contact, converge)
 
+    def collides(q) -> Contact | None:
+        scene.set_q(q)
+        return offending_contact(scene.contacts(), set(target_capsules), cut_point, config.allowed_radius_m)
+
     def check(q, qd, t) -> tuple[ExecStatus | None, Contact | None]:
+        limit = None
+        if not robot.within_limits(q)[0]:
+            limit = ExecStatus.JOINT_LIMIT
+        elif (np.abs(qd) > robot.qd_max_rad_s * (1 + 1e-9)).any():
+            limit = ExecStatus.VELOCITY_LIMIT
+        if qs and limit is None:
+            # the motion since the last sample, at steps that move no point more than max_sweep_m:
+            # a twig thinner than a sample's move cannot slip between two checks
+            q_prev, t_prev = qs[-1], ts[-1]
+            n = int(np.ceil(sweep_m(robot, q_prev, q, T_world_base) / config.max_sweep_m))
+            for k in range(1, n):
+                q_k = q_prev + (k / n) * (q - q_prev)
+                bad = collides(q_k)
+                if bad is not None:  # the robot is recorded where it hit
+                    ts.append(t_prev + (k / n) * (t - t_prev))
+                    qs.append(q_k)
+                    qds.append(qd.copy())
+                    return ExecStatus.COLLISION, bad
         ts.append(t)
         qs.append(q.copy())
         qds.append(qd.copy())
-        if not robot.within_limits(q)[0]:
-            return ExecStatus.JOINT_LIMIT, None
-        if (np.abs(qd) > robot.qd_max_rad_s * (1 + 1e-9)).any():
-            return ExecStatus.VELOCITY_LIMIT, None
-        scene.set_q(q)
-        bad = offending_contact(scene.contacts(), set(target_capsules), cut_point, config.allowed_radius_m)
+        if limit is not None:
+            return limit, None
+        bad = collides(q)
         if bad is not None:
             return ExecStatus.COLLISION, bad
         return None, None

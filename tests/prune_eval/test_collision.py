@@ -194,3 +194,17 @@ def test_a_motion_with_a_nan_end_is_invalid(world_and_base):
     bad[2] = np.nan
     assert not checker.valid_motion(Q_READY_RAD, bad)
     assert not checker.valid(bad)[0]
+
+
+def test_a_lateral_starts_at_its_own_radius_not_its_parents():
+    """The capsule world is the tree the scans show: a side branch's first capsule has the side
+    branch's radius at its base, as the meshes and the skeleton's edge radii have it."""
+    from prune_data.treegraph import Skeleton
+
+    xyz = np.array([[0, 0, 0], [0, 0, 0.8], [0, 0, 1.6], [0.3, 0, 0.9]], float)
+    skel = Skeleton(xyz, np.array([-1, 0, 1, 1]), np.array([0.05, 0.045, 0.03, 0.008]))
+    caps = World.from_skeleton(skel).capsules
+    lateral = caps[np.isclose(caps[:, 0], 0.3)][0]
+    np.testing.assert_allclose(lateral[6:], [0.008, 0.008])  # not 0.045 at the junction
+    leader = caps[np.isclose(caps[:, 2], 1.6)][0]
+    np.testing.assert_allclose(leader[6:], [0.03, 0.045])  # the leader still tapers from its parent

@@ -96,3 +96,25 @@ def test_pbs_law_and_jaw_test():
     assert np.linalg.norm((J @ capped)[:3]) == pytest.approx(0.1, rel=5e-3)
     assert cut_in_jaw(T, T[:3, 3])
     assert not cut_in_jaw(T, T[:3, 3] + 0.03 * T[:3, 1])
+
+
+def test_a_twig_between_two_samples_is_a_collision():
+    """A 4 mm twig that the TCP passes through between two samples of the moving stage, touching
+    neither: the swept motion is checked, so it is a collision, not a success."""
+    from prune_eval.plan.smooth import Trajectory
+
+    robot = load_robot()
+    T_world_base = np.eye(4)
+    q0 = Q_READY_RAD.copy()
+    q1 = q0 + np.array([0.4, 0, 0, 0, 0, 0, 0])  # one joint: the TCP sweeps sideways about 12 cm
+    p0, pm, p1 = (robot.tcp_pose(q, T_world_base)[0][:3, 3] for q in (q0, (q0 + q1) / 2, q1))
+    assert np.linalg.norm(p1 - p0) > 0.1
+    twig = np.array([[*(pm - [0, 0, 0.01]), *(pm + [0, 0, 0.01]), 0.002, 0.002]])  # 2 cm of twig, at mid-sweep
+    traj = Trajectory(np.array([0.0, 0.02]), np.array([q0, q1]), np.zeros((2, 7)))
+    with Scene(World(twig, ground_z_m=-1.0), T_world_base) as scene:
+        for q in (q0, q1):
+            scene.set_q(q)
+            assert not scene.contacts()  # neither sample touches it
+        res = execute(scene, traj, None, None)
+    assert res.status is ExecStatus.COLLISION and res.contact is not None
+    assert 0.0 < res.t_s[-1] < 0.02  # the robot is shown where it hit, between the samples
