@@ -141,9 +141,10 @@ def train_ik(
         flow = train_flow(config, log_path=log_path, init=start,
                           progress=lambda step, loss, _: bar.update(task, completed=step, loss=loss))
     flow.save(output)
-    tmp = output.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps({"config": asdict(config), "card": flow.card}, indent=2))
-    tmp.replace(output.with_suffix(".json"))
+    from prune_data.outputs import atomic_path
+
+    with atomic_path(output.with_suffix(".json"), overwrite=True) as tmp:
+        tmp.write_text(json.dumps({"config": asdict(config), "card": flow.card}, indent=2))
     out.print(f"trained {flow.card['steps']} steps in {flow.card['train_minutes']} min, loss {flow.card['final_loss']}: {output}")
 
 

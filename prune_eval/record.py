@@ -19,6 +19,7 @@ Usage::
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import numpy as np
@@ -119,6 +120,8 @@ def write_recording(path: Path, trees: dict, rows: list[dict], traces: dict, *, 
             rec.log("world/execution/trace", rr.LineStrips3D([tcp], colors=(255, 160, 0)))
     rec.flush()
     del rec
+    with open(tmp, "rb+") as fh:
+        os.fsync(fh.fileno())
     tmp.replace(path)
     return path
 

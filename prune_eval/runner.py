@@ -199,12 +199,13 @@ def trial_keys(config: RunConfig, ref: str | None = None) -> list[tuple[str, int
 
 
 def _save_trace(path: Path, trace: TrialTrace) -> None:
-    tmp = path.with_name(path.name + ".tmp.npz")
+    from prune_data.outputs import atomic_path
+
     arrays = {k: np.asarray(v) for k, v in trace.__dict__.items() if k not in ("q_chosen", "message")}
     if trace.q_chosen is not None:
         arrays["q_chosen"] = np.asarray(trace.q_chosen)
-    np.savez(tmp, message=np.array(trace.message), **arrays)
-    tmp.replace(path)
+    with atomic_path(path, overwrite=True) as tmp, open(tmp, "wb") as fh:
+        np.savez(fh, message=np.array(trace.message), **arrays)
 
 
 def _load_trace(path: Path) -> TrialTrace:

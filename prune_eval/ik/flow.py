@@ -223,10 +223,11 @@ class IKFlow:
     def save(self, path: Path) -> None:
         import torch
 
+        from prune_data.outputs import atomic_path
+
         path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_suffix(".tmp")
-        torch.save({"config": asdict(self.config), "state": self.model.state_dict(), "card": self.card}, tmp)
-        tmp.replace(path)
+        with atomic_path(path, overwrite=True) as tmp:
+            torch.save({"config": asdict(self.config), "state": self.model.state_dict(), "card": self.card}, tmp)
 
 
 def load_flow(path: Path = WEIGHTS_PATH) -> IKFlow:
