@@ -121,15 +121,19 @@ def train_ik(
 
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
-    from prune_data.outputs import Kind, check_file_output
+    from prune_data.outputs import Kind, atomic_path, check_file_output, check_folder_takes_files, check_suffix
     from prune_eval.ik.flow import FlowConfig, load_flow, train_flow
 
-    output.parent.mkdir(parents=True, exist_ok=True)
-    check_file_output(output, Kind.IK_WEIGHTS, overwrite=overwrite, inputs=[init] if init else [])
+    if output.parent.is_dir():
+        check_file_output(output, Kind.IK_WEIGHTS, overwrite=overwrite, inputs=[init] if init else [])
+    else:  # a new folder: nothing there to replace, only the name and a writable ancestor to check
+        check_suffix(output, Kind.IK_WEIGHTS)
+        check_folder_takes_files(output, make_parents=True)
     for sibling in (output.with_suffix(".json"), output.with_suffix(".log.jsonl")):
         if sibling.exists() and not overwrite:
             fail(f"{sibling}: exists (the weights' card and log go there); pass --overwrite to replace them")
     start = load_flow(init) if init is not None else None
+    output.parent.mkdir(parents=True, exist_ok=True)
     if start is not None:
         couplings, hidden = start.config.couplings, start.config.hidden
     config = FlowConfig(couplings=couplings, hidden=hidden, batch=batch, steps=steps, minutes=minutes, seed=seed,
@@ -141,8 +145,6 @@ def train_ik(
         flow = train_flow(config, log_path=log_path, init=start,
                           progress=lambda step, loss, _: bar.update(task, completed=step, loss=loss))
     flow.save(output)
-    from prune_data.outputs import atomic_path
-
     with atomic_path(output.with_suffix(".json"), overwrite=True) as tmp:
         tmp.write_text(json.dumps({"config": asdict(config), "card": flow.card}, indent=2))
     out.print(f"trained {flow.card['steps']} steps in {flow.card['train_minutes']} min, loss {flow.card['final_loss']}: {output}")

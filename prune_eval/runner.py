@@ -224,9 +224,26 @@ class Journal:
     dropped: list[tuple[int, str, str]]  # (line number, why, the line)
 
 
-def _is_record(row: object) -> bool:
-    return isinstance(row, dict) and all(
-        isinstance(row.get(k), t) and not (t is int and isinstance(row.get(k), bool)) for k, t in JOURNAL_KEYS.items())
+def _as_record(row: object) -> dict | None:
+    """``row`` with its key fields in their types, or None if it is not a trial record (numbers that
+    JSON wrote for numpy values pass: 1.0 for a flag, 3.0 for an index)."""
+    if not isinstance(row, dict):
+        return None
+    out = dict(row)
+    for key, typ in JOURNAL_KEYS.items():
+        v = out.get(key)
+        if typ is str:
+            ok = isinstance(v, str)
+        elif typ is bool:
+            ok = isinstance(v, bool) or (isinstance(v, (int, float)) and v in (0, 1))
+            v = bool(v) if ok else v
+        else:
+            ok = isinstance(v, (int, float)) and not isinstance(v, bool) and float(v).is_integer()
+            v = int(v) if ok else v
+        if not ok:
+            return None
+        out[key] = v
+    return out
 
 
 def read_journal(run_dir: Path) -> Journal:
@@ -244,10 +261,10 @@ def read_journal(run_dir: Path) -> Journal:
         text = raw.decode("utf-8", "replace")
         last_cut_short = i == len(lines) and not data.endswith(b"\n")
         try:
-            row = json.loads(text)
+            row = _as_record(json.loads(text))
         except json.JSONDecodeError:
             row = None
-        if not _is_record(row):
+        if row is None:
             dropped.append((i, "cut short by a kill" if last_cut_short else "not a trial record", text))
             continue
         key = (row["tree_id"], row["base_pose"], row["cut_id"])

@@ -191,3 +191,14 @@ def test_train_ik_replaces_only_its_own_weights(tmp_path):
     refused(invoke(app, ["train-ik", "-o", tmp_path / "w.pt", "--overwrite", "--steps", "1"]), "not a weights file of the IK flow")
     refused(invoke(app, ["train-ik", "-o", tmp_path / "w.txt", "--steps", "1"]), "written as .pt")
     assert (tmp_path / "w.pt").read_bytes() == b"mine"
+
+
+def test_a_journal_record_written_from_numpy_values_is_still_a_record():
+    """JSON writes numpy flags and indices as 1.0 and 3.0: such a line is a trial, not garbage."""
+    from prune_eval.runner import _as_record
+
+    row = _as_record({"tree_id": "t", "base_pose": 3.0, "cut_id": 1, "overall_success": 1.0, "reachable": True})
+    assert row["base_pose"] == 3 and isinstance(row["base_pose"], int) and row["overall_success"] is True
+    assert _as_record({"tree_id": "t", "base_pose": 2.5, "cut_id": 1, "overall_success": 1, "reachable": 1}) is None
+    assert _as_record({"tree_id": 7, "base_pose": 1, "cut_id": 1, "overall_success": 1, "reachable": 1}) is None
+    assert _as_record([1, 2]) is None
