@@ -80,7 +80,7 @@ def info(
     status = stack_status()
     table = Table(title=f"prune-eval {__version__}", title_justify="left")
     table.add_column("package")
-    table.add_column("version")
+    table.add_column("version", overflow="fold")  # paths whole, never cut with an ellipsis
     for name, ver in status.items():
         table.add_row(name, ver or "[red]missing[/]")
     from prune_eval.ik.flow import WEIGHTS_PATH
