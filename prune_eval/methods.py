@@ -61,6 +61,9 @@ class Failure(enum.Enum):
     VELOCITY_LIMIT = "velocity_limit"
     COLLISION = "collision"
     NOT_CONVERGED = "not_converged"
+    MISSED_CUT = "missed_cut"  # the servoing converged, but the cut point is not in the jaw
+    INVALID_START = "invalid_start"  # the ready pose collides where the robot stands
+    INVALID_GOAL = "invalid_goal"  # no candidate configuration is valid for the planner's checker
     UNREACHABLE = "unreachable"
     ERROR = "error"  # the trial's code raised: the run records it and goes on
 
@@ -281,7 +284,13 @@ class Solvers:
 def _exec_failure(status: ExecStatus) -> Failure:
     return {ExecStatus.JOINT_LIMIT: Failure.JOINT_LIMIT, ExecStatus.VELOCITY_LIMIT: Failure.VELOCITY_LIMIT,
             ExecStatus.COLLISION: Failure.COLLISION, ExecStatus.NOT_CONVERGED: Failure.NOT_CONVERGED,
-            ExecStatus.MISSED_CUT: Failure.NOT_CONVERGED}.get(status, Failure.NONE)
+            ExecStatus.MISSED_CUT: Failure.MISSED_CUT}.get(status, Failure.NONE)
+
+
+def _plan_failure(status: PlanStatus | None) -> Failure:
+    """The failure of a trial whose planning ended with ``status`` (None: no time was left to plan)."""
+    return {PlanStatus.INVALID_START: Failure.INVALID_START,
+            PlanStatus.INVALID_GOAL: Failure.INVALID_GOAL}.get(status, Failure.PLAN_TIMEOUT)
 
 
 def _approach_precheck(free, q: np.ndarray, T_base_cut: np.ndarray, robot, steps: int = PRECHECK_STEPS,
@@ -576,7 +585,7 @@ def run_trial(tree: TreeModel, base_index: int, cut_index: int, config: MethodCo
             break
     result.planning_time_s = time.perf_counter() - t0
     if chosen < 0:
-        result.failure = Failure.PLAN_TIMEOUT
+        result.failure = _plan_failure(plan.status if plan else None)
         trace.message = f"planning failed ({plan.status.value if plan else 'no time left'})"
         return result, trace
     k = int(cands.pose_idx[chosen])
@@ -616,7 +625,7 @@ def run_trial(tree: TreeModel, base_index: int, cut_index: int, config: MethodCo
         ok = ex.success
     result.execution_time_s = float(ex.t_s[-1]) if len(ex.t_s) else 0.0
     result.failure = Failure.NONE if ok else (_exec_failure(ex.status) if ex.status is not ExecStatus.SUCCESS
-                                              else Failure.NOT_CONVERGED)
+                                              else Failure.MISSED_CUT)
     result.overall_success = ok
     trace.exec_t_s, trace.exec_q_rad = ex.t_s, ex.q_rad
     contact = ""

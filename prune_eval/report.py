@@ -30,8 +30,8 @@ import pandas as pd
 from prune_eval.errors import PruneEvalError
 from prune_eval.methods import METHODS
 
-FAILURE_ORDER = ["no_ik", "no_valid_config", "plan_timeout", "joint_limit", "velocity_limit", "collision", "not_converged",
-                 "error"]
+FAILURE_ORDER = ["no_ik", "no_valid_config", "invalid_start", "invalid_goal", "plan_timeout", "joint_limit",
+                 "velocity_limit", "collision", "not_converged", "missed_cut", "error"]
 
 
 def run_identity(config: dict) -> tuple[str, str, str]:
@@ -173,7 +173,7 @@ def plot_failures(table: pd.DataFrame, path: Path) -> Path:
     ax.set_ylabel("share of reachable trials")
     ax.set_ylim(0, 1)
     ax.legend(fontsize=8, ncol=4)
-    ax.set_title("Failure diagnosis (planning: no_ik, no_valid_config, plan_timeout; execution: the rest)")
+    ax.set_title("Failure diagnosis (planning: no_ik to plan_timeout; execution: joint_limit to missed_cut; error: the trial raised)")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)

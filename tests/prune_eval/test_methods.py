@@ -170,3 +170,21 @@ def test_cached_checkers_and_scenes_follow_the_world_not_the_tree_id():
     T2[0, 3] = 0.3
     assert _checker(a, T) is not _checker(a, T2)
     assert _scene(a, T) is not _scene(b, T)
+
+
+def test_an_invalid_start_is_its_own_failure_not_a_timeout():
+    """A branch through the arm at its ready pose: planning cannot start, which is not a timeout."""
+    from prune_eval.methods import Cut, Failure, Solvers, TreeModel, _exec_failure, run_trial
+    from prune_eval.robot import Q_READY_RAD
+    from prune_eval.servo import ExecStatus
+
+    caps = np.vstack([CAPS, [[0, 0, 0.3, 0.15, 0, 0.45, 0.01, 0.008]]])
+    base = 4
+    free = TreeModel("t", World(caps), [Cut(CUT, NORMAL, 0.01)])  # the base poses face the tree's cuts
+    elbow = load_robot().fk(Q_READY_RAD, free.bases()[base])[0][4, :3, 3]
+    blocked = World(np.vstack([caps, [[*elbow, *elbow, 0.05, 0.05]]]))
+    tree = TreeModel("t", blocked, [Cut(CUT, NORMAL, 0.01)], truth=blocked)
+    result, _ = run_trial(tree, base, 0, METHODS["holistic"], Solvers.load(), seed=0)
+    assert result.reachable and result.valid_configs > 0
+    assert result.failure is Failure.INVALID_START and not result.planning_success
+    assert _exec_failure(ExecStatus.MISSED_CUT) is Failure.MISSED_CUT  # not "not converged"
