@@ -365,6 +365,13 @@ class _Candidates:
                            np.concatenate([self.cost, more.cost]))
 
 
+def sub_seed(seed: int, *keys: int) -> int:
+    """A seed of its own for each (seed, keys): the poses of a round, each try of a pose and each
+    widening round draw from streams that never overlap (plain offsets did: round 1's first tries
+    repeated round 0's second)."""
+    return int(np.random.SeedSequence([seed, *keys]).generate_state(1)[0] & 0x7FFFFFFF)
+
+
 def _candidates(cut: Cut, thetas: np.ndarray, r_approach_m: float, config: MethodConfig, solvers: Solvers,
                 T_base_world: np.ndarray, goal_checker: CollisionChecker, seed: int) -> _Candidates:
     """Lines 1-8 of Algorithm 2: poses at the angles, an IK set for each goal pose, and the cost."""
@@ -377,9 +384,9 @@ def _candidates(cut: Cut, thetas: np.ndarray, r_approach_m: float, config: Metho
     else:
         sets = []
         for k in range(len(T_b)):
-            res = solvers.tracik.solve(T_b[k], 1, seed=seed + k)
+            res = solvers.tracik.solve(T_b[k], 1, seed=sub_seed(seed, k, 0))
             if len(res) == 0:
-                res = solvers.tracik.solve(T_b[k], config.tracik_seeds, seed=seed + 1000 + k)
+                res = solvers.tracik.solve(T_b[k], config.tracik_seeds, seed=sub_seed(seed, k, 1))
                 res = type(res)(res.q_rad[:1], res.position_error_m[:1], res.angle_error_rad[:1])
             sets.append(res)
     q_all = [res.q_rad for res in sets]
@@ -518,7 +525,7 @@ def run_trial(tree: TreeModel, base_index: int, cut_index: int, config: MethodCo
             break
         rounds += 1
         cands = cands.extended(_candidates(cut, *search, config, solvers, T_base_world, goal_checker,
-                                           seed + 1000 * rounds))
+                                           sub_seed(seed, 1000 + rounds)))
     _show(trace, cands, checker, cut_checker)
     result.ik_solutions = len(cands.q_rad)
     if len(cands.q_rad) == 0:
@@ -558,7 +565,7 @@ def run_trial(tree: TreeModel, base_index: int, cut_index: int, config: MethodCo
                 break
             rounds += 1
             more = _candidates(cut, more_thetas, r_a, config, solvers, T_base_world, goal_checker,
-                               seed + 1000 * rounds)
+                               sub_seed(seed, 1000 + rounds))
             first = len(cands.q_rad)
             cands = cands.extended(more)
             passing = _dry_run(cands, first, free, T_base_world, robot, steps, config, wanted, confirm)

@@ -188,3 +188,12 @@ def test_an_invalid_start_is_its_own_failure_not_a_timeout():
     assert result.reachable and result.valid_configs > 0
     assert result.failure is Failure.INVALID_START and not result.planning_success
     assert _exec_failure(ExecStatus.MISSED_CUT) is Failure.MISSED_CUT  # not "not converged"
+
+
+def test_the_seeds_of_poses_tries_and_widening_rounds_never_collide():
+    from prune_eval.methods import sub_seed
+
+    seeds = [sub_seed(7, 1000 + r) for r in range(3)]
+    tries = [sub_seed(s, k, attempt) for s in [7, *seeds] for k in range(32) for attempt in (0, 1)]
+    assert len(set(tries)) == len(tries)
+    assert sub_seed(7, 3, 1) == sub_seed(7, 3, 1)  # and they are the same on every run
