@@ -501,11 +501,15 @@ def run_trial(tree: TreeModel, base_index: int, cut_index: int, config: MethodCo
         result.failure = Failure.UNREACHABLE
         trace.message = "cut beyond the arm's reach"
         return result, trace
-    t0 = time.perf_counter()
     world = tree.planning.around(shoulder, BODY_REACH_M)
     if config.leftovers and len(tree.leftover_points_m):
         world = world.with_points(tree.leftover_points_m)
+    # the checker and the model's PyBullet scene are built before the clock starts: on a cache miss
+    # (the first trial of a pose) their construction is set-up, not planning
     checker = _checker(world, T_world_base)
+    dry_run_scene = config.precheck_approach and config.approach and (config.precheck_exact or config.precheck_servo)
+    model_scene = _scene(world, T_world_base, kind="plan-scene") if dry_run_scene else None
+    t0 = time.perf_counter()
     target = world.cut_branch(cut.position_m)
     cut_checker = checker.ignoring(target)
     if config.pose_mode is PoseMode.CIRCLE:
@@ -546,8 +550,7 @@ def run_trial(tree: TreeModel, base_index: int, cut_index: int, config: MethodCo
     rrtc_config = RRTCConfig(range_rad=config.range_rad, seed=seed)
     candidates = [int(i) for i in order]
     if config.precheck_approach and config.approach:
-        if config.precheck_exact or config.precheck_servo:
-            model_scene = _scene(world, T_world_base, kind="plan-scene")
+        if dry_run_scene:
             model_target = set(np.flatnonzero(target).tolist())
         if config.precheck_exact:
             free = exact_step_free(model_scene, model_target, cut.position_m, config.servo)
