@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from prune_eval.collision import World
+from prune_data.label import LABEL_NOT_TREE
 from prune_eval.errors import PlanningSetupError
 from prune_eval.methods import Cut, TreeModel
 
@@ -94,7 +95,7 @@ def leftover_points(row: dict) -> np.ndarray:
     pts, lab = row.get("before_xyz"), row.get("before_label")
     if pts is None or lab is None or row.get("skeleton_xyz") is None:
         return np.zeros((0, 3))
-    tree_pts = pts[lab != 255]
+    tree_pts = pts[lab != LABEL_NOT_TREE]
     skel = Skeleton(np.asarray(row["skeleton_xyz"], np.float64), np.asarray(row["skeleton_parent"], np.int64),
                     np.asarray(row["skeleton_radius"], np.float64))
     far = tree_pts[cylinder_distance(skel, tree_pts) > LEFTOVER_M]
@@ -103,6 +104,28 @@ def leftover_points(row: dict) -> np.ndarray:
     centers, inverse = voxel_downsample(far, LEFTOVER_VOXEL_M)
     # a twig leaves many points in a voxel; scanner noise and stray returns leave one or two
     return centers[np.bincount(inverse) >= LEFTOVER_MIN_POINTS]
+
+
+GROUND_MIN_POINTS = 100
+GROUND_PERCENTILE = 1.0
+
+
+def ground_z_m(row: dict) -> float:
+    """The ground's height under a tree: the 1st percentile of the height of the scan's points that
+    segmentation took for not-tree (the ground among them), never above the skeleton's lowest vertex.
+
+    The lowest reconstructed vertex alone sits above the ground by the segmentation's ground band
+    and half a level set. A row without such points (a model, a ToF frame of the crown) falls back
+    to the lowest vertex.
+    """
+    lowest = float(np.min(row["skeleton_xyz"][:, 2]))
+    pts, lab = row.get("before_xyz"), row.get("before_label")
+    if pts is None or lab is None or len(pts) != len(lab):
+        return lowest
+    other = pts[lab == LABEL_NOT_TREE]
+    if len(other) < GROUND_MIN_POINTS:
+        return lowest
+    return min(float(np.percentile(other[:, 2], GROUND_PERCENTILE)), lowest)
 
 
 def tree_from_row(row: dict, *, with_leftovers: bool = False) -> TreeModel:
@@ -121,7 +144,7 @@ def tree_from_row(row: dict, *, with_leftovers: bool = False) -> TreeModel:
             for c in cuts_raw]
     if row.get("skeleton_xyz") is None:
         raise PlanningSetupError(f"tree {tree_id}: no skeleton in the dataset (run the dataset build with reconstruction)")
-    ground = float(np.min(row["skeleton_xyz"][:, 2]))
+    ground = ground_z_m(row)
     planning = _skeleton_world(row["skeleton_xyz"], row["skeleton_parent"], row["skeleton_radius"], ground)
     truth = _skeleton_world(row.get("truth_skeleton_xyz"), row.get("truth_skeleton_parent"),
                             row.get("truth_skeleton_radius"), ground)

@@ -171,3 +171,19 @@ def test_report_pools_only_runs_of_one_dataset_version_and_config(tiny_dataset, 
     one = write_report([a, b], tmp_path / "rep2")
     assert list(one) == ["vamp-rrtc"]
     assert one["vamp-rrtc"]["overall_success_mean_trees"] == pytest.approx(one["vamp-rrtc"]["overall_success"])
+
+
+def test_the_ground_is_the_scans_not_the_lowest_vertex():
+    """The skeleton's lowest vertex sits above the ground by the segmentation's ground band: the
+    evaluator takes the ground from the scan's not-tree points below the tree."""
+    from prune_eval.trees import ground_z_m, tree_from_row
+
+    rng = np.random.default_rng(0)
+    ground = np.column_stack([rng.uniform(-1, 1, (500, 2)), rng.normal(0.0, 0.003, 500)])
+    trunk = np.column_stack([rng.normal(0, 0.02, (300, 2)), rng.uniform(0.06, 1.5, 300)])
+    row = {"tree_id": "t", "cuts": [], "skeleton_xyz": np.array([[0, 0, 0.06], [0, 0, 1.5]]),
+           "skeleton_parent": np.array([-1, 0]), "skeleton_radius": np.array([0.03, 0.02]),
+           "before_xyz": np.vstack([ground, trunk]), "before_label": np.r_[np.full(500, 255), np.zeros(300)].astype(np.uint8)}
+    assert abs(ground_z_m(row)) < 0.01
+    assert abs(tree_from_row(row).planning.ground_z_m) < 0.01
+    assert ground_z_m({**row, "before_xyz": None}) == pytest.approx(0.06)  # a model: its lowest vertex
