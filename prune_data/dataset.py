@@ -387,19 +387,17 @@ def _create(path: Path, reader, records, *, message, properties) -> int:
 
     import lance
 
-    from prune_data.outputs import STAGE, sweep_stale_stages
+    from prune_data.outputs import MARKER, save_marker, stage_path, sweep_stale_stages
 
     if not path.parent.is_dir():
         raise DatasetError(f"{path}: folder {path.parent} does not exist")
     sweep_stale_stages(path)
-    stage = path.with_name(f".{path.name}{STAGE}{os.getpid()}")
+    stage = stage_path(path)
     shutil.rmtree(stage, ignore_errors=True)
     try:
         stage.mkdir()
-        from prune_data.outputs import MARK, MARKER
-
         # the marker tells sweep_stale_stages that a killed write of ours left this folder
-        (stage / MARKER).write_text(json.dumps({"tool": MARK, "kind": "dataset", "state": "partial"}))
+        save_marker(stage, {"kind": "dataset", "state": "partial"})
         version = _write_all(path, stage, reader, "create", message, properties)
         (stage / MARKER).unlink()
         try:
@@ -442,11 +440,11 @@ def row_dict(table: pa.Table, i: int) -> dict[str, Any]:
     return decode_row(table, i)
 
 
-def missing_files(path: str | Path, version: int) -> list[str]:
-    """The data files a version names that are not on disk (relative to the dataset folder)."""
-    ds = open_dataset(f"{parse_ref(path)[0]}@{version}")
-    root = parse_ref(path)[0]
-    return [f"data/{f.path}" for frag in ds.get_fragments() for f in frag.data_files() if not (root / "data" / f.path).exists()]
+def missing_files(ds, root: Path, fragments=None) -> list[str]:
+    """The data files of an open version (or of ``fragments`` of it) that are not on disk, relative to
+    the dataset folder ``root``."""
+    return [f"data/{f.path}" for frag in (ds.get_fragments() if fragments is None else fragments)
+            for f in frag.data_files() if not (root / "data" / f.path).exists()]
 
 
 def log(path: str | Path) -> list[dict[str, Any]]:
@@ -458,6 +456,7 @@ def log(path: str | Path) -> list[dict[str, Any]]:
     for name, info in listed.items():
         tags.setdefault(int(info["version"]), []).append(name)
     out = []
+    root = parse_ref(path)[0]
     with reading(path, "listing its versions"):
         versions = ds.versions()
     for v in versions:
@@ -468,7 +467,7 @@ def log(path: str | Path) -> list[dict[str, Any]]:
             "version": v["version"], "time": v["timestamp"], "rows": int(v["metadata"].get("total_rows", 0)),
             "message": props.get("message") or props.get("__lance_commit_message") or "",
             "tool": props.get("tool", ""), "tags": tags.get(v["version"], []), "properties": props,
-            "missing": missing_files(path, v["version"]),
+            "missing": missing_files(ds.checkout_version(v["version"]), root),
         })
     return out
 
@@ -477,11 +476,11 @@ def tag(path: str | Path, name: str, version: int | None) -> int:
     """Tag a version (default: the latest); tags are never moved silently."""
     ds = open_dataset(path)
     with reading(path, "reading its tags"):
-        ds.tags.list()
+        tags = ds.tags.list()
     if not TREE_ID.fullmatch(name) or name.isdigit() or len(name) > TREE_ID_MAX:
         raise ConfigError(f"tag {name!r} is invalid: letters, digits, '_', '.', '-', not a bare number")
-    if name in ds.tags.list():
-        raise DatasetError(f"{path}: tag {name!r} exists (version {ds.tags.list()[name]['version']})")
+    if name in tags:
+        raise DatasetError(f"{path}: tag {name!r} exists (version {tags[name]['version']})")
     known = [v["version"] for v in ds.versions()]
     version = known[-1] if version is None else version
     if version not in known:
@@ -530,9 +529,9 @@ def verify(ref: str | Path) -> tuple[int, list[str]]:
     n = 0
     for fragment in ds.get_fragments():
         files = [f.path for f in fragment.data_files()]
-        missing = [f for f in files if not (root / "data" / f).exists()]
+        missing = missing_files(ds, root, [fragment])
         if missing:
-            problems.append(f"{root}: data file data/{missing[0]} is missing (fragment {fragment.fragment_id})")
+            problems.append(f"{root}: data file {missing[0]} is missing (fragment {fragment.fragment_id})")
             continue
         try:
             tables = [pa.Table.from_batches([b]) for b in fragment.to_batches(batch_size=4)]

@@ -26,7 +26,7 @@ from prune_data.config import config_hash, config_to_dict, file_sha256
 from prune_data.dataset import DatasetError, TreeRecord, check_tree_id, commit_properties, open_dataset, row_dict, write_records
 from prune_data.errors import InputError
 from prune_data.io import SUPPORTED_SUFFIXES, PointCloud, read_cloud, write_parquet
-from prune_data.label import LabelConfig, LabelResult, label_pair
+from prune_data.label import LabelConfig, LabelResult, label_pair, read_pair
 
 META_KEYS = ("structure", "variety", "site", "row", "source", "captured_before", "captured_after")
 
@@ -155,7 +155,6 @@ def build_dataset(src_dir: Path, out: Path, config: LabelConfig, *, overwrite: b
     is written. The commit records every source file's SHA-256, taken when it was read.
     """
     from prune_data.errors import PruneDataError
-    from prune_data.label import read_pair
 
     src_dir, out = Path(src_dir), Path(out)
     pairs = find_pairs(src_dir)

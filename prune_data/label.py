@@ -212,6 +212,8 @@ def check_distinct_files(before_path: str | Path, after_path: str | Path) -> dic
     for p in (before_path, after_path):
         if not p.exists():
             raise InputError(p, "no such file")
+        if not p.is_file():
+            raise InputError(p, "is not a file")
     if os.path.samefile(before_path, after_path):
         raise InputError(after_path, f"is the same file as the before scan {before_path}; give the scan after pruning")
     sha = {"before": file_sha256(before_path), "after": file_sha256(after_path)}

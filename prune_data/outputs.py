@@ -230,12 +230,21 @@ def sweep_stale_stages(path: Path) -> list[Path]:
     return removed
 
 
-def write_marker(folder: Path, kind: Kind, *, state: str, extra: dict | None = None) -> None:
-    files = sorted(_listed_files(folder))
-    data = {"tool": MARK, "kind": kind.value, "state": state, "files": files, **(extra or {})}
-    tmp = folder / f"{MARKER}.tmp"
-    tmp.write_text(json.dumps(data, indent=1) + "\n")
+def stage_path(path: Path) -> Path:
+    """The hidden staging sibling this process builds ``path`` in (``sweep_stale_stages`` knows the name)."""
+    return path.with_name(f".{path.name}{STAGE}{os.getpid()}")
+
+
+def save_marker(folder: Path, data: dict) -> None:
+    """Write a folder's marker (``data`` without the ``tool`` key, which this adds) atomically."""
+    tmp = folder / f"{MARKER}.tmp-{os.getpid()}"
+    tmp.write_text(json.dumps({"tool": MARK, **data}, indent=1) + "\n")
     os.replace(tmp, folder / MARKER)
+
+
+def write_marker(folder: Path, kind: Kind, *, state: str, extra: dict | None = None) -> None:
+    """Mark ``folder`` as an output of ``kind``, listing every file it holds now."""
+    save_marker(folder, {"kind": kind.value, "state": state, "files": sorted(_listed_files(folder)), **(extra or {})})
 
 
 @contextlib.contextmanager
@@ -252,7 +261,7 @@ def staged_dir(path: str | Path, kind: Kind, *, overwrite: bool, inputs: Iterabl
     check_dir_output(path, kind, overwrite=overwrite, inputs=inputs)
     path.parent.mkdir(parents=True, exist_ok=True)
     sweep_stale_stages(path)
-    stage = path.with_name(f".{path.name}{STAGE}{os.getpid()}")
+    stage = stage_path(path)
     shutil.rmtree(stage, ignore_errors=True)
     stage.mkdir()
     write_marker(stage, kind, state="partial")
@@ -300,10 +309,10 @@ def made_by_toolchain(path: str | Path, kind: Kind) -> bool:
         if path.suffix.lower() == ".ply":
             with open(path, "rb") as fh:
                 head = fh.read(4096)
-            return f"comment {MARK} {kind.value}".encode() in head.split(b"end_header")[0]
+            return ply_mark(kind).encode() in head.split(b"end_header")[0]
         if path.suffix.lower() == ".obj":
             with open(path, "rb") as fh:
-                return fh.readline().strip() == f"# {MARK} {kind.value}".encode()
+                return fh.readline().strip() == obj_mark(kind).encode()
         if kind is Kind.IK_WEIGHTS:
             import torch
 
@@ -376,7 +385,5 @@ def adopt(path: Path) -> None:
         if marker.get("state") != "complete" or rel in marker.get("files", []):
             return
         marker["files"] = sorted({*marker.get("files", []), rel})
-        tmp = folder / f"{MARKER}.tmp-{os.getpid()}"
-        tmp.write_text(json.dumps(marker, indent=1) + "\n")
-        os.replace(tmp, folder / MARKER)
+        save_marker(folder, {k: v for k, v in marker.items() if k != "tool"})
         return

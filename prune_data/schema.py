@@ -64,6 +64,10 @@ ARROW: dict[Codec, pa.DataType] = {
 }
 
 
+NUMPY_LISTS: dict[Codec, type] = {Codec.LABELS: np.uint8, Codec.INDICES: np.int32, Codec.RADII: np.float32}
+"""The codecs stored as a plain list of numbers, with the numpy type of their values."""
+
+
 @dataclass(frozen=True)
 class Feature:
     """One value of a tree's row.
@@ -201,12 +205,8 @@ def encode(feature: Feature, value: Any) -> dict[str, pa.Array]:
         arr = pa.array([None if value is None else int(value)], pa.int64())
     elif c in (Codec.VEC3, Codec.MATRIX):
         arr = _list(None if value is None else np.asarray(value, np.float64).reshape(-1).tolist(), ARROW[c])
-    elif c is Codec.LABELS:
-        arr = _list(None if value is None else np.asarray(value, np.uint8), ARROW[c])
-    elif c is Codec.INDICES:
-        arr = _list(None if value is None else np.asarray(value, np.int32), ARROW[c])
-    elif c is Codec.RADII:
-        arr = _list(None if value is None else np.asarray(value, np.float32), ARROW[c])
+    elif c in NUMPY_LISTS:
+        arr = _list(None if value is None else np.asarray(value, NUMPY_LISTS[c]), ARROW[c])
     elif c is Codec.VERTICES:
         arr = _vertices(value)
     else:  # Codec.CUTS
@@ -237,7 +237,7 @@ def decode(feature: Feature, table: pa.Table, i: int) -> Any:
         if not v.is_valid:
             return None
         return np.asarray(v.values.flatten().to_numpy(zero_copy_only=False), dtype=np.float32).reshape(-1, 3)
-    if c in (Codec.LABELS, Codec.INDICES, Codec.RADII):
+    if c in NUMPY_LISTS:
         return None if not v.is_valid else np.asarray(v.values.to_numpy(zero_copy_only=False))
     return v.as_py()
 

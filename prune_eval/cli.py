@@ -15,6 +15,7 @@ Usage::
 
 from __future__ import annotations
 
+import dataclasses
 import importlib
 import json
 from pathlib import Path
@@ -180,7 +181,6 @@ def run_cmd(
     """Run a method over every (tree, base pose, cut) of a dataset version; results, recording, runs/latest."""
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
-    from prune_eval.methods import METHODS
     from prune_eval.runner import ALLOWED_ON_RESUME, RunConfig, parse_bases
     from prune_eval.runner import resume as resume_run
     from prune_eval.runner import run as start_run
@@ -195,8 +195,6 @@ def run_cmd(
     else:
         if force:
             fail("--force goes with --resume only")
-        if method not in METHODS:
-            fail(f"--method must be one of {', '.join(METHODS)}; got {method!r}")
         # every setting is checked before the example dataset is made or any trial runs
         config = RunConfig(method=method, dataset=dataset or "example", trees=tuple(t for t in trees.split(",") if t),
                            bases=parse_bases(bases), timeout_s=timeout, workers=workers, executor=executor,
@@ -219,7 +217,7 @@ def run_cmd(
                 from prune_eval.trees import example_dataset
 
                 bar.update(task, description="making the example dataset (once)")
-                config = RunConfig(**{**config.__dict__, "dataset": example_dataset()})
+                config = dataclasses.replace(config, dataset=example_dataset())
                 bar.update(task, description="trials")
             run_dir = start_run(config, progress=progress)
     for notice in notices:

@@ -147,6 +147,7 @@ def work(ref: str, tree_id: str, base: int, cut: int, config: MethodConfig, seed
     return result.row(), (trace if keep else None)
 
 
+@lru_cache(maxsize=1)
 def _git_sha() -> str | None:
     try:
         return subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, check=True,
@@ -155,6 +156,7 @@ def _git_sha() -> str | None:
         return None
 
 
+@lru_cache(maxsize=1)
 def _versions() -> dict:
     from importlib.metadata import PackageNotFoundError, version
 
@@ -402,7 +404,7 @@ def _check_out(out: Path) -> None:
         raise PruneEvalError(f"{out}: cannot write run folders there ({exc.problem})") from exc
 
 
-def run(config: RunConfig, *, progress=None, notices: list[str] | None = None) -> Path:
+def run(config: RunConfig, *, progress=None) -> Path:
     """Start a new run; returns the run folder.
 
     The dataset reference is pinned to the version it names now (``config.json`` keeps
@@ -538,7 +540,11 @@ def _read_config(run_dir: Path) -> dict:
 
 def load_config(run_dir: Path) -> RunConfig:
     """The run's ``RunConfig`` as its ``config.json`` holds it, validated."""
-    data = dict(_read_config(Path(run_dir))["run"])
+    return _run_config(_read_config(Path(run_dir)), run_dir)
+
+
+def _run_config(stored: dict, run_dir: Path) -> RunConfig:
+    data = dict(stored["run"])
     try:
         data["trees"] = tuple(data["trees"])
         data["bases"] = tuple(data["bases"])
@@ -580,7 +586,7 @@ def resume(run_dir: Path, *, progress=None, force: bool = False, notices: list[s
         raise RunStateError(f"{run_dir}: a resume continues the run as its config.json says; only "
                             f"{', '.join(ALLOWED_ON_RESUME)} may change, not {', '.join(bad)}")
     stored = _read_config(run_dir)
-    config = load_config(run_dir)
+    config = _run_config(stored, run_dir)
     if changes:
         config = replace(config, **changes)
     differences = _differences(stored, config)
