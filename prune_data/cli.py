@@ -267,7 +267,8 @@ class SynthSensor(str, enum.Enum):
         "**Examples**\n\n"
         "prune-data synth --out orchard/\n\n"
         "prune-data synth --out spindles/ --trees 6 --structure spindle --seed 3\n\n"
-        "prune-data synth --out lab/ --trees 2 --sensor tof --overwrite"
+        "prune-data synth --out lab/ --trees 2 --sensor tof --overwrite\n\n"
+        "prune-data synth --models ../shared/data/qsm_models --out orchard_real/"
     )
 )
 def synth(
@@ -279,13 +280,18 @@ def synth(
     angular_step: float = typer.Option(0.1, "--angular-step", help="TLS angular step in degrees (smaller: denser)."),
     noise: float = typer.Option(0.003, "--noise", help="TLS range noise (standard deviation) in metres."),
     workers: int = typer.Option(2, "--workers", help="Trees simulated in parallel."),
+    models: Optional[list[Path]] = typer.Option(
+        None, "--models", help="Real tree geometry: a folder of tree models, or model files (repeat the option): CearLab "
+                               "QSM .txt, TreeQSM .csv, AdTree skeleton .ply. Replaces the procedural trees and --trees."),
+    variants: int = typer.Option(2, "--variants", help="With --models: rows, each holding every model once (own yaw, tilt, pruning)."),
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace an earlier orchard of this command in OUT (nothing else)."),
 ) -> None:
-    """Simulate an orchard with ground truth: pruned procedural apple trees scanned before and after.
+    """Simulate an orchard with ground truth: pruned trees scanned before and after.
 
-    Per tree: `before.laz`, `after.laz`, `meta.json` and `truth/` (per-point labels and
-    part ids of the before cloud, true skeleton and cuts as Parquet, true mesh as PLY,
-    true `T_before_after`); a `manifest.json` for the orchard.
+    The trees are procedural apple trees, or real trees read from cylinder models
+    (`--models`). Per tree: `before.laz`, `after.laz`, `meta.json` and `truth/` (per-point
+    labels and part ids of the before cloud, true skeleton and cuts as Parquet, true mesh as
+    PLY, true `T_before_after`); a `manifest.json` for the orchard.
     """
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
@@ -298,12 +304,14 @@ def synth(
             raise ConfigError(f"--trees must be at least 1, got {trees}")
         if workers < 1:
             raise ConfigError(f"--workers must be at least 1, got {workers}")
-        check_dir_output(out_dir, Kind.ORCHARD, overwrite=overwrite)
+        model_files = _model_files(models or [])
+        check_dir_output(out_dir, Kind.ORCHARD, overwrite=overwrite, inputs=model_files)
         config = SynthConfig(trees=trees, seed=seed, structure=structure.value, sensor=sensor.value,
-                             tls=TLSConfig(angular_step_deg=angular_step, range_noise_m=noise), workers=workers)
+                             tls=TLSConfig(angular_step_deg=angular_step, range_noise_m=noise), workers=workers,
+                             models=tuple(str(p.resolve()) for p in model_files), variants=variants)
         with Progress(TextColumn("simulating"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
                       TextColumn("{task.description}"), console=err) as bar:
-            task = bar.add_task("", total=trees)
+            task = bar.add_task("", total=config.trees)
             manifest = synthesize(config, out_dir, overwrite=overwrite,
                                   progress=lambda tree_id: bar.update(task, advance=1, description=tree_id))
     except PruneDataError as exc:
@@ -315,6 +323,24 @@ def synth(
         f"wrote {len(metas)} trees to {out_dir} in {manifest['seconds']:.0f} s: "
         f"{sum(cuts)} cuts ({min(cuts)}-{max(cuts)} per tree), median {int(np.median(pts)):,} points per before scan"
     )
+
+
+def _model_files(paths: list[Path]) -> list[Path]:
+    """The model files named, a folder standing for its files with a model suffix (sorted)."""
+    from prune_data.dataset_io import MODEL_SUFFIXES
+
+    files: list[Path] = []
+    for p in paths:
+        if p.is_dir():
+            found = sorted(f for f in p.iterdir() if f.is_file() and f.suffix.lower() in MODEL_SUFFIXES)
+            if not found:
+                raise InputError(p, f"holds no tree model ({', '.join(MODEL_SUFFIXES)})")
+            files.extend(found)
+        elif not p.exists():
+            raise InputError(p, "no such file or folder")
+        else:
+            files.append(p)
+    return files
 
 
 def _is_cylinder_model(path: Path) -> bool:

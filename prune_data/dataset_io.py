@@ -303,15 +303,51 @@ def _is_number(s: str) -> bool:
 
 JOIN_M = 1e-4
 """A cylinder whose start lies this close to another's end continues it."""
+ROOT_BAND_M = 0.1
+"""The root is the thickest cylinder starting within this of the lowest start: a drooping twig
+can reach below the stem's base, and must not become the root."""
+MAX_GAP_M = 0.1
+"""A cylinder list (without parents) whose pieces lie farther apart than this, and than twice
+their radius, is two trees or a damaged file, not one tree."""
+MODEL_SUFFIXES = (".txt", ".csv", ".ply")
 
 
-def cylinders_to_skeleton(start, axis, radius, parent):
+def read_model(path: Path):
+    """A tree model as a :class:`~prune_data.treegraph.Skeleton`: a CearLab QSM text or TreeQSM
+    cylinder table (``.txt``, ``.csv``) or an AdTree skeleton PLY (``.ply``).
+
+    Raises
+    ------
+    InputError
+        No such file, an unknown format, NaN or non-positive radii, a model that is not one
+        connected tree.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(path, "no such file" if not path.exists() else "is not a file")
+    suffix = path.suffix.lower()
+    if suffix == ".ply":
+        return read_adtree_ply(path)
+    if suffix in (".txt", ".csv"):
+        return cylinders_to_skeleton(*read_cylinders(path), path=path)
+    raise InputError(path, f"is not a tree model: the suffix must be one of {', '.join(MODEL_SUFFIXES)} "
+                           "(CearLab QSM text, TreeQSM cylinder table, AdTree skeleton PLY)")
+
+
+def cylinders_to_skeleton(start, axis, radius, parent, *, path: Path | None = None):
     """A skeleton from cylinders, each lateral joined where it starts along its parent.
 
     ``parent`` -2 (the CearLab text format, which has no parents) means: the cylinder whose end
     meets this start, else the cylinder whose axis passes nearest to it. A cylinder that starts
     part way along its parent (QSM laterals do) splits the parent there, so that the junction
-    keeps its height instead of falling to the parent's end or to the root.
+    keeps its height instead of falling to the parent's end or to the root. The root is the
+    thickest cylinder starting within ``ROOT_BAND_M`` of the lowest start.
+
+    Raises
+    ------
+    InputError
+        (naming ``path``) the cylinders are not one tree: a table with several roots, or a
+        parentless list with a piece farther than ``MAX_GAP_M`` from the rest.
     """
     from scipy.spatial import cKDTree
 
@@ -322,14 +358,24 @@ def cylinders_to_skeleton(start, axis, radius, parent):
     radius = np.asarray(radius, np.float64)
     parent = np.asarray(parent, np.int64).copy()
     n = len(start)
-    root = int(np.argmin(start[:, 2]))
+    low = np.flatnonzero(start[:, 2] <= start[:, 2].min() + ROOT_BAND_M)
+    root = int(low[np.argmax(radius[low])])
     at_t = np.ones(n)  # where along its parent each cylinder starts (1 = the parent's end)
     if (parent == -2).all():
         d, j = cKDTree(end).query(start, k=2)
         parent = np.where(d[:, 0] < JOIN_M, np.where(j[:, 0] == np.arange(n), j[:, 1], j[:, 0]), -1)
         parent[np.arange(n) == parent] = -1
-        _join_pieces(parent, at_t, start, end, root)
+        gap, piece = _join_pieces(parent, at_t, start, end, root)
+        far = gap > np.maximum(MAX_GAP_M, 2.0 * radius[piece])
+        if far.any():
+            k = int(np.argmax(np.where(far, gap, -1.0)))
+            raise InputError(path or Path("model"), f"is not one connected tree: the cylinder on line {int(piece[k]) + 2} "
+                                                    f"starts {gap[k]:.2f} m from every other piece ({int(far.sum())} such piece(s))")
     else:
+        roots = np.flatnonzero(parent < 0)
+        if len(roots) > 1:
+            raise InputError(path or Path("model"), f"is not one connected tree: {len(roots)} cylinders have no parent "
+                                                    f"(rows {', '.join(str(int(r) + 2) for r in roots[:5])}...)")
         has = np.flatnonzero(parent >= 0)
         at_t[has] = _on_axis(start[has], start[parent[has]], end[parent[has]])[1]
     parent[root] = -1
@@ -370,9 +416,10 @@ def _on_axis(p, a, b) -> tuple[np.ndarray, np.ndarray]:
     return np.linalg.norm(w - t[..., None] * ab, axis=-1), t
 
 
-def _join_pieces(parent, at_t, start, end, root: int) -> None:
+def _join_pieces(parent, at_t, start, end, root: int) -> tuple[np.ndarray, np.ndarray]:
     """Join the chains that end-matching left apart, in place: nearest first (as Prim's tree
-    grows), each piece's first cylinder to the nearest axis of the pieces already joined."""
+    grows), each piece's first cylinder to the nearest axis of the pieces already joined.
+    Returns each joined piece's gap (m) and its first cylinder."""
     n = len(start)
     piece = np.arange(n)
     for c in range(n):
@@ -395,6 +442,7 @@ def _join_pieces(parent, at_t, start, end, root: int) -> None:
         left[i] = False
         parent[firsts[i]], at_t[firsts[i]] = best_host[i], best_t[i]
         new = np.flatnonzero(piece == piece[firsts[i]])
+    return best_d, firsts
 
 
 def read_adtree_ply(path: Path):
@@ -453,7 +501,7 @@ def model_record(path: Path, tree_id: str, *, meta: dict, propose_for: str | Non
     path = Path(path)
     if not path.exists():
         raise InputError(path, "no such file")
-    skel = read_adtree_ply(path) if path.suffix.lower() == ".ply" else cylinders_to_skeleton(*read_cylinders(path))
+    skel = read_model(path)
     origin = np.floor(skel.xyz_m.min(axis=0))
     cuts = None
     if propose_for is not None:

@@ -44,7 +44,8 @@ def cylinders(start: np.ndarray, end: np.ndarray, r_start: np.ndarray, r_end: np
     e = start.shape[0]
     axis = end - start
     length = np.linalg.norm(axis, axis=1, keepdims=True)
-    axis = axis / np.maximum(length, 1e-12)
+    # a zero-length piece (a model's repeated point) is a flat disc: any axis frames it
+    axis = np.where(length > 1e-12, axis / np.maximum(length, 1e-12), [[0.0, 0.0, 1.0]])
     u, w = _frames(axis)
     ang = 2 * np.pi * np.arange(sides) / sides
     ring = np.cos(ang)[None, :, None] * u[:, None, :] + np.sin(ang)[None, :, None] * w[:, None, :]

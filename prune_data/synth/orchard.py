@@ -9,7 +9,12 @@ skeleton and cuts as Parquet, the true mesh as PLY, the true ``T_before_after``)
 a ``manifest.json``. The same config gives the same files.
 
 Layout: rows along x, ``row_spacing_m`` apart in y; 2D trees are walls in their row's
-x-z plane. Each tree's files hold what lies within ``crop_margin_m`` of the tree in x
+x-z plane. With ``models`` (cylinder models of real trees, :mod:`prune_data.synth.models`),
+each of ``variants`` rows holds every model once, in a shuffled order, each with its own
+yaw, a tilt of up to ``model_tilt_deg``, its stake, and its own pruning (the rule engine's
+``model`` rules and ``random_cuts`` random subtree removals); trees stand apart by
+``model_overlap`` of the sum of their crowns' half-widths, so neighbours' branches
+interlock, and the scan positions stand ``model_clearance_m`` outside the row's widest crown. Each tree's files hold what lies within ``crop_margin_m`` of the tree in x
 and y, as the paper's orchard scan was split per tree. ``mixed`` is the paper's orchard: three rows of 2D trees (Elshof and Gaia)
 and one row of Elshof spindles. Each scan sees the target tree, its neighbours in the
 row, rough ground, poles, three trellis wires and a drip line; scan positions stand in
@@ -78,6 +83,12 @@ class SynthConfig:
     max_cuts: int = 10
     crop_margin_m: float = 0.4
     workers: int = 2
+    models: tuple[str, ...] = ()
+    variants: int = 2
+    model_tilt_deg: float = 3.0
+    random_cuts: tuple[int, int] = (1, 3)
+    model_overlap: float = 0.85
+    model_clearance_m: tuple[float, float] = (0.4, 0.8)
 
     def __post_init__(self) -> None:
         if self.trees < 1:
@@ -92,19 +103,76 @@ class SynthConfig:
             raise ConfigError("--angular-step must be positive and --noise non-negative")
         if not (self.tree_spacing_m > 0 and self.row_spacing_m > 0):
             raise ConfigError("tree and row spacing must be positive")
+        if self.models:
+            if self.variants < 1:
+                raise ConfigError(f"--variants must be at least 1, got {self.variants}")
+            # a model orchard holds every model in every variant row
+            object.__setattr__(self, "trees", len(self.models) * self.variants)
+        if not 0 <= self.random_cuts[0] <= self.random_cuts[1]:
+            raise ConfigError(f"random_cuts must be a range (lo <= hi, both >= 0), got {self.random_cuts}")
 
 
 @dataclass(frozen=True)
 class TreeSpec:
+    """One tree of the layout. Procedural trees stand at ``index * tree_spacing_m``; a model
+    tree (``model`` a file path, ``variety`` its stem) at ``x_m`` with its own pose."""
+
     tree_id: str
     row: int
     index: int
     structure: str
     variety: str
+    model: str | None = None
+    x_m: float = 0.0
+    yaw_deg: float = 0.0
+    tilt_deg: float = 0.0
+    tilt_azimuth_deg: float = 0.0
+    scan_offset_m: float = 0.0
+
+
+def _model_rows(config: SynthConfig) -> list[list[TreeSpec]]:
+    """Each variant a row of every model, shuffled; the first and last carry a virtual neighbour
+    each (index -1 and n), the row's last and first model, so every tree has two neighbours."""
+    from prune_data.dataset_io import read_model
+    from prune_data.synth.models import crown_half_extent, posed_model
+
+    skeletons = {m: read_model(Path(m)) for m in config.models}
+    rows = []
+    for r in range(config.variants):
+        rng = np.random.default_rng([config.seed, r, 0, 3])
+        order = [config.models[i] for i in rng.permutation(len(config.models))]
+        order = [order[-1], *order, order[0]]
+        poses = [(rng.uniform(0, 360), rng.uniform(0, config.model_tilt_deg), rng.uniform(0, 360)) for _ in order]
+        half = [crown_half_extent(posed_model(skeletons[m], yaw_deg=y, tilt_deg=t, tilt_azimuth_deg=a))
+                for m, (y, t, a) in zip(order, poses)]
+        x = [0.0]
+        for k in range(1, len(order)):
+            x.append(x[-1] + max(config.model_overlap * (half[k - 1][0] + half[k][0]), config.tree_spacing_m))
+        offset = max(h[1] for h in half) + rng.uniform(*config.model_clearance_m)
+        rows.append([
+            TreeSpec(f"r{r}_{Path(m).stem}", r, k - 1, "model", Path(m).stem, model=m, x_m=x[k] - x[1], yaw_deg=y,
+                     tilt_deg=t, tilt_azimuth_deg=a, scan_offset_m=offset)
+            for k, (m, (y, t, a)) in enumerate(zip(order, poses))
+        ])
+    return rows
+
+
+def neighbours(config: SynthConfig, rows: list[list[TreeSpec]], spec: TreeSpec) -> tuple[TreeSpec, TreeSpec]:
+    """The trees either side of ``spec`` in its row (procedural rows grow them past the row's ends)."""
+    if spec.model is None:
+        return tuple(dataclasses.replace(spec, index=k) for k in (spec.index - 1, spec.index + 1))
+    row = rows[spec.row]
+    return row[spec.index], row[spec.index + 2]
 
 
 def layout(config: SynthConfig) -> list[list[TreeSpec]]:
-    """Rows of tree specs; ``mixed`` is three 2D rows (Elshof, Gaia, Elshof) and one spindle row."""
+    """Rows of tree specs; ``mixed`` is three 2D rows (Elshof, Gaia, Elshof) and one spindle row.
+
+    Model rows (``config.models``) hold a virtual neighbour at each end; :func:`trees_of`
+    gives the trees to simulate.
+    """
+    if config.models:
+        return _model_rows(config)
     if config.structure == "mixed":
         rows = [("2d", "elshof"), ("2d", "gaia"), ("2d", "elshof"), ("spindle", "elshof")]
     elif config.structure == "2d":
@@ -125,12 +193,28 @@ class _GrownTree:
     base_xyz: np.ndarray
 
 
-def _grow(config: SynthConfig, row: int, index: int, structure: str, variety: str) -> _GrownTree:
-    rng = np.random.default_rng([config.seed, row, index + 1, 1])
-    skel = make_tree(rng, structure, VARIETIES[variety])
-    base = np.array([index * config.tree_spacing_m, row * config.row_spacing_m, 0.0])
-    skel = dataclasses.replace(skel, xyz_m=skel.xyz_m + base)
-    cuts = propose_cuts(skel, RuleConfig.for_structure(structure, max_cuts=config.max_cuts))
+def trees_of(rows: list[list[TreeSpec]]) -> list[TreeSpec]:
+    """The trees to simulate, without model rows' virtual end neighbours."""
+    return [s for row in rows for s in row if s.model is None or 0 <= s.index < len(row) - 2]
+
+
+def _grow(config: SynthConfig, spec: TreeSpec) -> _GrownTree:
+    rng = np.random.default_rng([config.seed, spec.row, spec.index + 1, 1])
+    if spec.model is None:
+        skel = make_tree(rng, spec.structure, VARIETIES[spec.variety])
+        base = np.array([spec.index * config.tree_spacing_m, spec.row * config.row_spacing_m, 0.0])
+        skel = dataclasses.replace(skel, xyz_m=skel.xyz_m + base)
+        cuts = propose_cuts(skel, RuleConfig.for_structure(spec.structure, max_cuts=config.max_cuts))
+    else:
+        from prune_data.dataset_io import read_model
+        from prune_data.synth.models import posed_model, prune_model
+
+        skel = posed_model(read_model(Path(spec.model)), yaw_deg=spec.yaw_deg, tilt_deg=spec.tilt_deg,
+                           tilt_azimuth_deg=spec.tilt_azimuth_deg)
+        base = np.array([spec.x_m, spec.row * config.row_spacing_m, 0.0])
+        skel = dataclasses.replace(skel, xyz_m=skel.xyz_m + base)
+        cuts = prune_model(skel, rng, max_cuts=config.max_cuts, random_cuts=int(rng.integers(config.random_cuts[0],
+                                                                                               config.random_cuts[1] + 1)))
     split, inserted, new_of = skel.insert_on_edges(
         np.array([c.vertex for c in cuts], dtype=np.int64), np.array([c.edge_t for c in cuts]),
         np.array([c.radius_m for c in cuts]))
@@ -141,10 +225,16 @@ def _grow(config: SynthConfig, row: int, index: int, structure: str, variety: st
     return _GrownTree(split, removed, cuts, inserted, base)
 
 
-def _row_clutter(config: SynthConfig, rng: np.random.Generator, row: int, x_lo: float, x_hi: float, n_in_row: int):
+def _row_clutter(config: SynthConfig, rng: np.random.Generator, row: int, x_lo: float, x_hi: float, n_in_row: int,
+                 trees: list[_GrownTree], half_width_m: float):
     y = row * config.row_spacing_m
-    meshes = [(ground_mesh(rng, (x_lo, x_hi), (y - 0.5 * config.row_spacing_m, y + 0.5 * config.row_spacing_m)), PART_GROUND)]
-    for k in range(-1, n_in_row + 1):
+    meshes = [(ground_mesh(rng, (x_lo, x_hi), (y - half_width_m, y + half_width_m)), PART_GROUND)]
+    if config.models:
+        # each model tree has its stake, 6 cm beside the trunk along the row
+        for g in trees:
+            bx, by = g.base_xyz[:2]
+            meshes.append((rod_mesh([bx + 0.06, by, -0.3], [bx + 0.06, by, 1.8], 0.012, sides=12), PART_POLE))
+    for k in range(-1, n_in_row + 1) if not config.models else ():
         if k % config.pole_every == 0:
             px = (k + 0.5) * config.tree_spacing_m
             if x_lo <= px <= x_hi:
@@ -155,17 +245,17 @@ def _row_clutter(config: SynthConfig, rng: np.random.Generator, row: int, x_lo: 
     return meshes
 
 
-def synth_tree(config: SynthConfig, spec: TreeSpec, n_in_row: int, out_dir: Path) -> dict:
-    """Simulate, scan and write one tree; returns its summary for the manifest."""
+def synth_tree(config: SynthConfig, spec: TreeSpec, near: tuple[TreeSpec, TreeSpec], n_in_row: int, out_dir: Path) -> dict:
+    """Simulate, scan and write one tree (``near``: its neighbours); returns its summary for the manifest."""
     t0 = time.perf_counter()
-    grown = {k: _grow(config, spec.row, k, spec.structure, spec.variety)
-             for k in (spec.index - 1, spec.index, spec.index + 1)}
-    me = grown[spec.index]
+    me = _grow(config, spec)
+    # scene meshes: the target tree, its two neighbours, then clutter; trees know their removed edges
+    trees = [me, *(_grow(config, s) for s in near)]
     rng = np.random.default_rng([config.seed, spec.row, spec.index + 1, 2])
     x = me.base_xyz[0]
-    clutter = _row_clutter(config, rng, spec.row, x - 2.4, x + 2.4, n_in_row)
-    # scene meshes: the target tree, its two neighbours, then clutter; trees know their removed edges
-    trees = [grown[spec.index]] + [g for k, g in grown.items() if k != spec.index]
+    reach = 2.4 if spec.model is None else max(2.4, float(np.abs(me.skeleton.xyz_m[:, 0] - x).max()) + 1.0)
+    half_width = 0.5 * config.row_spacing_m if spec.model is None else spec.scan_offset_m + 0.5
+    clutter = _row_clutter(config, rng, spec.row, x - reach, x + reach, n_in_row, trees, half_width)
     meshes = {}
     for phase in ("before", "after"):
         wood = [(skeleton_mesh(g.skeleton, keep=None if phase == "before" else ~g.removed), PART_TREE if i == 0 else PART_NEIGHBOUR)
@@ -184,7 +274,7 @@ def synth_tree(config: SynthConfig, spec: TreeSpec, n_in_row: int, out_dir: Path
     for phase in ("before", "after"):
         scene = Scene(meshes[phase])
         if config.sensor == "tls":
-            hits = _tls_campaign(scene, config, rng, me.base_xyz, lo, hi, spec.row)
+            hits = _tls_campaign(scene, config, rng, me.base_xyz, lo, hi, spec)
             m = config.crop_margin_m
             inside = ((hits.points[:, :2] >= lo[:2] - m) & (hits.points[:, :2] <= hi[:2] + m)).all(axis=1)
             hits = Hits(hits.points[inside], hits.part[inside], hits.mesh[inside], hits.triangle[inside],
@@ -217,11 +307,17 @@ def synth_tree(config: SynthConfig, spec: TreeSpec, n_in_row: int, out_dir: Path
     height = float(me.skeleton.xyz_m[:, 2].max() - me.base_xyz[2])
     meta = {
         "tree_id": spec.tree_id, "structure": spec.structure, "variety": spec.variety, "row": str(spec.row),
-        "site": "synthetic orchard", "source": "synthetic", "sensor": config.sensor,
+        "site": "synthetic orchard", "source": "synthetic" if spec.model is None else "synthetic from model",
+        "sensor": config.sensor,
         "position_world": (me.base_xyz + origin).tolist(), "mesh_origin_world": origin.tolist(),
         "height_m": height, "branches": len(me.skeleton.branches()), "cuts": len(me.cuts),
         "cut_rules": [c.rule.value for c in me.cuts], "points": counts, "seconds": time.perf_counter() - t0,
     }
+    if spec.model is not None:
+        from prune_data.config import file_sha256
+
+        meta["model"] = {"path": spec.model, "sha256": file_sha256(Path(spec.model)), "yaw_deg": spec.yaw_deg,
+                         "tilt_deg": spec.tilt_deg, "tilt_azimuth_deg": spec.tilt_azimuth_deg}
     write_json(tree_dir / "meta.json", meta, overwrite=True)
     return meta
 
@@ -236,14 +332,17 @@ def _apply(T: np.ndarray, pts: np.ndarray) -> np.ndarray:
     return pts @ T[:3, :3].T + T[:3, 3]
 
 
-def _tls_campaign(scene: Scene, config: SynthConfig, rng, base, lo, hi, row) -> Hits:
-    y_row = row * config.row_spacing_m
+def _tls_campaign(scene: Scene, config: SynthConfig, rng, base, lo, hi, spec: TreeSpec) -> Hits:
+    y_row = spec.row * config.row_spacing_m
     per_side = [config.scan_positions // 2 + config.scan_positions % 2, config.scan_positions // 2]
+    # a wide crown is scanned from farther along the alley, as its own part of the row
+    spread = 1.0 if spec.model is None else max(1.0, 0.5 * float(hi[0] - lo[0]))
     parts = []
     for side, n in zip((-1.0, 1.0), per_side):
         for k in range(n):
-            x = base[0] + (np.linspace(-1.0, 1.0, n)[k] if n > 1 else 0.0) + rng.normal(0, 0.25)
-            pos = np.array([x, y_row + side * rng.uniform(*config.scan_offset_m), rng.uniform(1.3, 1.7)])
+            x = base[0] + (np.linspace(-spread, spread, n)[k] if n > 1 else 0.0) + rng.normal(0, 0.25)
+            offset = rng.uniform(*config.scan_offset_m) if spec.model is None else spec.scan_offset_m + rng.normal(0, 0.1)
+            pos = np.array([x, y_row + side * offset, rng.uniform(1.3, 1.7)])
             parts.append(tls_scan(scene, pos, lo, hi, config.tls, rng))
     return Hits.concat(parts)
 
@@ -313,7 +412,7 @@ def synthesize(config: SynthConfig, out_dir: Path, *, overwrite: bool = False,
 
 def _synthesize_into(config: SynthConfig, out_dir: Path, progress: Callable[[str], None] | None) -> dict:
     rows = layout(config)
-    jobs = [(config, spec, len(row), out_dir) for row in rows for spec in row]
+    jobs = [(config, spec, neighbours(config, rows, spec), len(rows[spec.row]), out_dir) for spec in trees_of(rows)]
     t0 = time.perf_counter()
     metas = []
     if config.workers > 1 and len(jobs) > 1:

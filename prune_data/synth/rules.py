@@ -23,6 +23,13 @@ of precedence (a branch removed by one rule is not judged again):
 Each cut lies on the removed branch just outside its collar: ``collar_m`` beyond the
 parent's surface, with the normal along the branch.
 
+``rules`` names the rules that apply; ``max_branch_radius_m`` leaves thicker branches to
+the saw. The ``model`` structure (a tree read from a cylinder model, of any training) applies
+only the rules that judge young wood (water sprouts, crowded, inward, crossing) to branches
+up to 1.5 cm in radius (a hand pruner's reach): the scaffold rules assume a central leader,
+and QSM models floor every radius at 5 mm, which makes every lateral of a thin leader
+"thick".
+
 Usage::
 
     cuts = propose_cuts(skel, RuleConfig.for_structure("spindle"))
@@ -47,6 +54,11 @@ class Rule(str, enum.Enum):
     CROWDED = "crowded"
     INWARD = "inward"
     CROSSING = "crossing"
+    RANDOM = "random"
+    """Not a rule of the engine: a whole subtree the simulator removes at random (``synth --models``)."""
+
+
+RULE_STRUCTURES = ("2d", "spindle", "model")
 
 
 @dataclass(frozen=True)
@@ -63,12 +75,17 @@ class RuleConfig:
     crossing_clearance_m: float = 0.005
     collar_m: float = 0.015
     max_cuts: int = 10
+    rules: tuple[Rule, ...] = tuple(r for r in Rule if r is not Rule.RANDOM)
+    max_branch_radius_m: float = float("inf")
 
     @classmethod
     def for_structure(cls, structure: str, **overrides) -> RuleConfig:
-        if structure not in ("2d", "spindle"):
-            raise ConfigError(f"structure must be 2d or spindle, got {structure!r}")
-        base = {"thick_ratio": 0.5 if structure == "2d" else 1.0 / 3.0}
+        if structure not in RULE_STRUCTURES:
+            raise ConfigError(f"structure must be one of {', '.join(RULE_STRUCTURES)}, got {structure!r}")
+        if structure == "model":
+            base = {"rules": (Rule.WATER_SPROUT, Rule.CROWDED, Rule.INWARD, Rule.CROSSING), "max_branch_radius_m": 0.015}
+        else:
+            base = {"thick_ratio": 0.5 if structure == "2d" else 1.0 / 3.0}
         base.update(overrides)
         return cls(**base)
 
@@ -146,7 +163,7 @@ def propose_cuts(skel: Skeleton, config: RuleConfig) -> list[Cut]:
         return False
 
     def take(b: Branch, rule: Rule) -> None:
-        if not is_removed(b):
+        if rule in config.rules and skel.radius_m[b.vertices[0]] <= config.max_branch_radius_m and not is_removed(b):
             removed_branch[b.index] = True
             chosen.append((b, rule))
 
