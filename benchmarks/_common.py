@@ -40,3 +40,24 @@ def run_child(args: list[str]) -> dict:
     result = json.loads(proc.stdout.strip().splitlines()[-1])
     result["wall_s"] = wall
     return result
+
+
+GEOMETRIES = ("procedural", "real_geometry")
+"""How a simulated tree got its wood: the procedural generator, or a cylinder model of a real tree
+(``prune-data synth --models``). Benchmarks report the two apart; JSON keys of the second end
+in ``_real_geometry``."""
+
+
+def orchard_trees(folders: list[Path]) -> list[tuple[Path, dict, str]]:
+    """Every tree folder of the given ``prune-data synth`` orchards, with its meta and geometry."""
+    out = []
+    for folder in folders:
+        for tree_dir in sorted(p for p in Path(folder).iterdir() if (p / "truth").is_dir()):
+            meta = json.loads((tree_dir / "meta.json").read_text())
+            out.append((tree_dir, meta, "real_geometry" if meta.get("model") else "procedural"))
+    return out
+
+
+def suffix(geometry: str) -> str:
+    """The JSON key suffix of a geometry: none for procedural trees, ``_real_geometry`` for models."""
+    return "" if geometry == "procedural" else f"_{geometry}"

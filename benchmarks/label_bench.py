@@ -12,8 +12,11 @@ georeferenced coordinates), written as LAZ files and labelled through
   the bare work on the same files (read both, one cKDTree query, one open3d ICP started at the
   true transform, which labelling has to find), also in a fresh process: wall time, peak memory
   and their ratio, ``ratio_to_bare_from_true_transform``;
-- with ``--orchard DIR`` instead: every tree of a ``prune-data synth`` orchard, F1 over all wood
-  (the target tree and the parts of its neighbours in the file) and over the target tree alone;
+- with ``--orchard DIR`` (repeatable) instead: every tree of ``prune-data synth`` orchards, F1 of
+  ``region``, ``radius`` and ``m3c2`` over all wood (the target tree and the parts of its neighbours
+  in the file) and over the target tree alone, and the share of missed removed points within 1 cm
+  of kept wood; procedural trees and real-geometry trees (``synth --models``) are reported apart,
+  the second's JSON keys ending in ``_real_geometry``;
 - with ``--data ../shared/data``: the real TLS scans in ``real_scans/`` as before clouds, read from
   their own files, with a synthetic after cloud made from each by removing three 20 cm balls of
   crown, keeping 70% of the rest with 2 mm of fresh noise, and moving it like a re-scan
@@ -22,7 +25,7 @@ georeferenced coordinates), written as LAZ files and labelled through
 Usage::
 
     python benchmarks/label_bench.py [--quick] [--pairs N] [--data ../shared/data]
-    python benchmarks/label_bench.py --orchard orchard/
+    python benchmarks/label_bench.py --orchard orchard/ --orchard orchard_real/
 """
 
 from __future__ import annotations
@@ -41,7 +44,7 @@ from rich.table import Table
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from benchmarks._common import machine, peak_rss_gb, run_child  # noqa: E402
+from benchmarks._common import GEOMETRIES, machine, orchard_trees, peak_rss_gb, run_child, suffix  # noqa: E402
 from prune_data.change import ChangeConfig, ChangeMethod  # noqa: E402
 from prune_data.errors import RegistrationError  # noqa: E402
 from prune_data.label import LabelConfig, label_files  # noqa: E402
@@ -150,21 +153,21 @@ def real_scan_pairs(data: Path, work: Path, console: Console) -> list[dict]:
     return rows
 
 
-def orchard_pairs(orchard: Path, work: Path, console: Console) -> list[dict]:
-    """Label every tree of a ``prune-data synth`` folder with both methods, against its truth."""
+def orchard_pairs(orchards: list[Path], work: Path, console: Console) -> list[dict]:
+    """Label every tree of the given ``prune-data synth`` folders with every method, against its truth."""
     import pyarrow.parquet as pq
 
     rows = []
-    for tree_dir in sorted(p for p in orchard.iterdir() if (p / "truth").is_dir()):
-        meta = json.loads((tree_dir / "meta.json").read_text())
+    for tree_dir, meta, geometry in orchard_trees(orchards):
         table = pq.read_table(tree_dir / "truth" / "before_points.parquet")
         truth, part = table["label"].to_numpy(), table["part"].to_numpy()
         T_true = np.asarray(json.loads((tree_dir / "truth" / "T_before_after.json").read_text())["T_before_after"])
-        row = {"tree": tree_dir.name, "structure": meta["structure"], "points": len(truth), "cuts": meta["cuts"]}
+        row = {"tree": tree_dir.name, "geometry": geometry, "structure": meta["structure"], "points": len(truth),
+               "cuts": meta["cuts"]}
         for method in ChangeMethod:
             try:
                 result, _ = label_files(tree_dir / "before.laz", tree_dir / "after.laz", work / f"{tree_dir.name}_{method.value}.laz",
-                                        LabelConfig(change=ChangeConfig(method=method)))
+                                        LabelConfig(change=ChangeConfig(method=method)), overwrite=True)
             except RegistrationError as exc:
                 row["error"] = str(exc)
                 break
@@ -172,41 +175,71 @@ def orchard_pairs(orchard: Path, work: Path, console: Console) -> list[dict]:
                 row[f"{method.value}_{k}"] = v
             on_tree = part == 0
             row[f"{method.value}_f1_target"] = scores(result.labels[on_tree], truth[on_tree])["f1"]
-            rot, trans = alignment_error(result.T_before_after, T_true, np.asarray(meta["position_world"]) + [0, 0, 1.0])
-            row.update(rot_err_deg=rot, trans_err_m=trans, fitness=result.registration.fitness, seconds=result.timings_s["total"])
+            row[f"{method.value}_seconds"] = result.timings_s["total"]
+            if method is ChangeMethod.REGION:
+                rot, trans = alignment_error(result.T_before_after, T_true, np.asarray(meta["position_world"]) + [0, 0, 1.0])
+                row.update(rot_err_deg=rot, trans_err_m=trans, fitness=result.registration.fitness,
+                           seconds=result.timings_s["total"])
+                row["missed_within_1cm_of_kept"] = _missed_near_kept(tree_dir, result.labels, truth)
         rows.append(row)
-        console.log(f"{tree_dir.name}: " + (row.get("error") or f"F1 region {row['region_f1']:.3f}, radius {row['radius_f1']:.3f}"))
+        console.log(f"{tree_dir.name}: " + (row.get("error") or "F1 " + ", ".join(f"{m.value} {row[f'{m.value}_f1']:.3f}" for m in ChangeMethod)))
     return rows
 
 
-def orchard_main(orchard: Path, console: Console) -> None:
+def _missed_near_kept(tree_dir: Path, labels: np.ndarray, truth: np.ndarray) -> float:
+    """The share of missed removed points that lie within 1 cm of kept wood (where the issue's label gaps are)."""
+    from scipy.spatial import cKDTree
+
+    from prune_data.io import read_cloud
+
+    missed = (truth == 1) & (labels != 1)
+    if not missed.any() or not (truth == 0).any():
+        return float("nan")
+    pts = read_cloud(tree_dir / "before.laz").points_local
+    d, _ = cKDTree(pts[truth == 0]).query(pts[missed], k=1)
+    return float((d < 0.01).mean())
+
+
+def orchard_main(orchards: list[Path], console: Console) -> None:
     with tempfile.TemporaryDirectory(prefix="label_bench_") as tmp:
-        rows = orchard_pairs(orchard, Path(tmp), console)
-    ok = [r for r in rows if "error" not in r]
-    table = Table(title=f"labelling the simulated orchard {orchard} (label 1 = removed)")
-    for col in ["tree", "structure", "points", "cuts", "region P/R", "region F1", "region F1 target", "radius P/R",
-                "radius F1", "radius F1 target", "rot err deg", "trans err mm", "s"]:
-        table.add_column(col, justify="right")
-    for r in rows:
-        if "error" in r:
-            table.add_row(r["tree"], r["structure"], f"{r['points']:,}", str(r["cuts"]), r["error"], *[""] * 8)
+        rows = orchard_pairs(orchards, Path(tmp), console)
+    methods = [m.value for m in ChangeMethod]
+    headline: dict = {}
+    for geometry in GEOMETRIES:
+        mine = [r for r in rows if r["geometry"] == geometry]
+        if not mine:
             continue
-        table.add_row(
-            r["tree"], r["structure"], f"{r['points']:,}", str(r["cuts"]),
-            f"{r['region_precision']:.3f}/{r['region_recall']:.3f}", f"{r['region_f1']:.3f}", f"{r['region_f1_target']:.3f}",
-            f"{r['radius_precision']:.3f}/{r['radius_recall']:.3f}", f"{r['radius_f1']:.3f}", f"{r['radius_f1_target']:.3f}",
-            f"{r['rot_err_deg']:.3f}", f"{r['trans_err_m'] * 1000:.1f}", f"{r['seconds']:.1f}",
-        )
-    Console(width=220).print(table)
-    med = lambda k: statistics.median(r[k] for r in ok)  # noqa: E731
-    print(json.dumps({
-        "trees": len(rows), "refused": len(rows) - len(ok),
-        "f1_min": min(r["region_f1"] for r in ok), "f1_median": med("region_f1"),
-        "f1_target_min": min(r["region_f1_target"] for r in ok), "f1_target_median": med("region_f1_target"),
-        "f1_radius_min": min(r["radius_f1"] for r in ok), "f1_radius_median": med("radius_f1"),
-        "rot_err_deg_max": max(r["rot_err_deg"] for r in ok), "seconds_median": med("seconds"),
-        "machine": machine(), "quick": False,
-    }))
+        ok = [r for r in mine if "error" not in r]
+        table = Table(title=f"labelling the simulated orchard, {geometry.replace('_', ' ')} trees (label 1 = removed; "
+                            "F1 over all wood in the file, and over the target tree)")
+        for col in ["tree", "structure", "points", "cuts", *(f"{m} P/R" for m in methods), *(f"{m} F1" for m in methods),
+                    "region F1 target", "missed near kept", "rot err deg", "trans err mm", "s"]:
+            table.add_column(col, justify="right")
+        for r in mine:
+            if "error" in r:
+                table.add_row(r["tree"], r["structure"], f"{r['points']:,}", str(r["cuts"]), r["error"])
+                continue
+            table.add_row(
+                r["tree"], r["structure"], f"{r['points']:,}", str(r["cuts"]),
+                *(f"{r[f'{m}_precision']:.3f}/{r[f'{m}_recall']:.3f}" for m in methods), *(f"{r[f'{m}_f1']:.3f}" for m in methods),
+                f"{r['region_f1_target']:.3f}", f"{r['missed_within_1cm_of_kept']:.2f}",
+                f"{r['rot_err_deg']:.3f}", f"{r['trans_err_m'] * 1000:.1f}", f"{r['seconds']:.1f}",
+            )
+        Console(width=240).print(table)
+        med = lambda k: statistics.median(r[k] for r in ok)  # noqa: E731
+        sfx = suffix(geometry)
+        headline.update({
+            f"trees{sfx}": len(mine), f"refused{sfx}": len(mine) - len(ok),
+            f"f1_min{sfx}": min(r["region_f1"] for r in ok), f"f1_median{sfx}": med("region_f1"),
+            f"f1_target_min{sfx}": min(r["region_f1_target"] for r in ok), f"f1_target_median{sfx}": med("region_f1_target"),
+            f"f1_radius_min{sfx}": min(r["radius_f1"] for r in ok), f"f1_radius_median{sfx}": med("radius_f1"),
+            f"f1_m3c2_min{sfx}": min(r["m3c2_f1"] for r in ok), f"f1_m3c2_median{sfx}": med("m3c2_f1"),
+            # the issue's bar: the default never below the paper's rule on any tree
+            f"trees_below_radius{sfx}": sum(r["region_f1"] < r["radius_f1"] for r in ok),
+            f"missed_within_1cm_of_kept_median{sfx}": float(np.nanmedian([r["missed_within_1cm_of_kept"] for r in ok])),
+            f"rot_err_deg_max{sfx}": max(r["rot_err_deg"] for r in ok), f"seconds_median{sfx}": med("seconds"),
+        })
+    print(json.dumps({**headline, "machine": machine(), "quick": False}))
 
 
 def child_label(before: str, after: str, out: str) -> None:
@@ -268,7 +301,9 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true", help="3 pairs and a 250k-point large pair, about a minute")
     ap.add_argument("--pairs", type=int, default=None, help="number of accuracy pairs [10, quick 3]")
     ap.add_argument("--data", type=Path, default=None, help="the shared data folder, for the real-scan pairs")
-    ap.add_argument("--orchard", type=Path, default=None, help="a prune-data synth folder: label its trees instead of the pairs")
+    ap.add_argument("--orchard", type=Path, action="append", default=None,
+                    help="a prune-data synth folder (repeat for several): label its trees instead of the pairs; "
+                         "procedural and real-geometry trees are reported apart")
     ap.add_argument("--child-label", nargs=3, help=argparse.SUPPRESS)
     ap.add_argument("--child-bare", nargs=3, help=argparse.SUPPRESS)
     args = ap.parse_args()

@@ -1,11 +1,15 @@
 """Reconstruction and cut-defining benchmark, against ground truth and against AdTree.
 
-Synthetic orchard (``prune-data synth`` truth): each tree's before points on the target
-tree (truth part 0) with their true labels go through ``reconstruct`` and ``define_cuts``
-(both methods), so that this measures reconstruction and cut defining alone, not the
-labelling or the per-tree split. Reported: cut precision and recall (a match lies within
-5 cm), median cut position error, normal angle error and relative radius error of
-matched cuts, mean point-to-surface distance, and completeness (the share of the true
+Simulated orchards (``prune-data synth`` truth; ``--orchard`` repeatable, procedural trees and
+real-geometry trees from ``synth --models`` reported apart, the second's keys ending in
+``_real_geometry``): each tree's before points on the target tree (truth part 0, the per-tree
+split taken as given) go through ``reconstruct`` and ``define_cuts`` (both methods) twice: with
+the labels ``prune-data label`` gives the pair (what a user gets: keys ``cut_recall``,
+``cut_precision``, ...) and with the true labels (cut defining alone: keys ending in
+``_true_labels``). Reported: cut precision and recall (found and true cuts matched one to one
+within 3 cm, so that two cuts found at one true cut count once), median position error against
+the true cut (on the branch axis just outside the collar), normal angle error and relative
+radius error of matched cuts, mean point-to-surface distance, and completeness (the share of the true
 length of branches at least 1 cm thick that lies within 2 cm of the skeleton), the ratio of
 the skeleton's length to the true one, and the time to reconstruct a dense scan: one tree of the
 simulator scanned by its TLS at a fine angular step, so that the tree alone holds at least 1M
@@ -18,7 +22,8 @@ otherwise the figure the data README gives for this machine kind is shown, named
 
 Usage::
 
-    python benchmarks/skeleton_bench.py [--quick] [--orchard DIR] [--data ../shared/data]
+    python benchmarks/skeleton_bench.py [--quick] [--orchard DIR ...] [--data ../shared/data]
+    python benchmarks/skeleton_bench.py --orchard orchard/ --orchard orchard_real/
 """
 
 from __future__ import annotations
@@ -37,7 +42,7 @@ from rich.table import Table
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from benchmarks._common import machine  # noqa: E402
+from benchmarks._common import GEOMETRIES, machine, orchard_trees, suffix  # noqa: E402
 
 ADTREE_REFERENCE_SECONDS = {"tree1": 0.76, "tree7": 1.26}
 """AdTree's wall time on this machine kind, as ``../shared/data/README.md`` reports it: a reference
@@ -54,19 +59,63 @@ def axis_samples(skel, min_radius_m: float = 0.0, step_m: float = 0.005) -> np.n
     return a[seg] + t[:, None] * (b[seg] - a[seg])
 
 
-def evaluate_tree(tree_dir: Path) -> dict:
+MATCH_M = 0.03
+"""A found cut matches a true one within this distance, one to one (the issue's 3 cm)."""
+
+
+def match_cuts(found_pos: np.ndarray, true_pos: np.ndarray, within_m: float = MATCH_M) -> tuple[np.ndarray, np.ndarray]:
+    """One-to-one matches (found index, true index) of least total distance, each pair within ``within_m``:
+    two found cuts near one true cut match it once, so duplicates cost precision."""
+    from scipy.optimize import linear_sum_assignment
+
+    if not len(found_pos) or not len(true_pos):
+        return np.zeros(0, int), np.zeros(0, int)
+    d = np.linalg.norm(found_pos[:, None] - true_pos[None], axis=2)
+    rows, cols = linear_sum_assignment(np.where(d < within_m, d, 1e3))
+    keep = d[rows, cols] < within_m
+    return rows[keep], cols[keep]
+
+
+def score_cuts(found, t_pos: np.ndarray, t_nrm: np.ndarray, t_rad: np.ndarray, prefix: str) -> dict:
+    """Precision, recall, counts and the matched cuts' position, normal and radius errors."""
+    pos = np.array([c.position_m for c in found]).reshape(-1, 3)
+    fi, ti = match_cuts(pos, t_pos)
+    nan = float("nan")
+    out = {f"{prefix}_found": len(found), f"{prefix}_matched": len(fi),
+           f"{prefix}_precision": len(fi) / len(found) if found else nan,
+           f"{prefix}_recall": len(fi) / len(t_pos) if len(t_pos) else nan}
+    if len(fi):
+        nrm = np.array([c.normal for c in found])[fi]
+        rad = np.array([c.radius_m for c in found])[fi]
+        cosang = np.abs(np.einsum("ij,ij->i", nrm, t_nrm[ti]))
+        out.update({
+            f"{prefix}_pos_m": float(np.median(np.linalg.norm(pos[fi] - t_pos[ti], axis=1))),
+            f"{prefix}_normal_deg": float(np.median(np.degrees(np.arccos(np.clip(cosang, 0, 1))))),
+            f"{prefix}_radius_rel": float(np.median(np.abs(rad - t_rad[ti]) / t_rad[ti])),
+        })
+    else:
+        out.update({f"{prefix}_{k}": nan for k in ("pos_m", "normal_deg", "radius_rel")})
+    return out
+
+
+def evaluate_tree(tree_dir: Path, work: Path) -> dict:
+    """Reconstruct the target tree and define its cuts from its true labels and from the labels
+    ``prune-data label`` gives the pair, against the true cuts."""
     import pyarrow.parquet as pq
     from scipy.spatial import cKDTree
 
     from prune_data.cuts import CutMethod, define_cuts
     from prune_data.io import read_cloud
+    from prune_data.label import LabelConfig, label_files
     from prune_data.skeleton import cylinder_distance, reconstruct
     from prune_data.treegraph import read_skeleton_parquet
 
     cloud = read_cloud(tree_dir / "before.laz")
     truth = pq.read_table(tree_dir / "truth" / "before_points.parquet").to_pandas()
     on = (truth.part == 0).to_numpy()
-    pts, labels = cloud.points_local[on], truth.label.to_numpy()[on]
+    pts, true_labels = cloud.points_local[on], truth.label.to_numpy()[on]
+    labelled, _ = label_files(tree_dir / "before.laz", tree_dir / "after.laz", work / f"{tree_dir.name}.laz", LabelConfig(),
+                              overwrite=True)
     t0 = time.perf_counter()
     rec = reconstruct(pts)
     seconds = time.perf_counter() - t0
@@ -80,26 +129,10 @@ def evaluate_tree(tree_dir: Path) -> dict:
     t_rad = cuts_t["radius"].to_numpy()
     row = {"tree": tree_dir.name, "points": int(on.sum()), "vertices": skel.n_vertices, "seconds": seconds,
            "true_cuts": len(t_pos)}
-    for method in CutMethod:
-        found = define_cuts(skel, pts, labels, method=method)
-        if not found or not len(t_pos):
-            row.update({f"{method.value}_{k}": float("nan") for k in ("precision", "recall", "pos_m", "normal_deg", "radius_rel")})
-            continue
-        pos = np.array([c.position_m for c in found])
-        d = np.linalg.norm(pos[:, None] - t_pos[None], axis=2)
-        match = d.argmin(axis=1)
-        ok = d.min(axis=1) < 0.05
-        cosang = np.abs(np.einsum("ij,ij->i", np.array([c.normal for c in found])[ok], t_nrm[match[ok]]))
-        rad = np.array([c.radius_m for c in found])[ok]
-        row[f"{method.value}_found"], row[f"{method.value}_found_ok"] = len(found), int(ok.sum())
-        row[f"{method.value}_true_ok"] = int((d.min(axis=0) < 0.05).sum())
-        row.update({
-            f"{method.value}_precision": float(ok.mean()),
-            f"{method.value}_recall": float((d.min(axis=0) < 0.05).mean()),
-            f"{method.value}_pos_m": float(np.median(d.min(axis=1)[ok])) if ok.any() else float("nan"),
-            f"{method.value}_normal_deg": float(np.median(np.degrees(np.arccos(np.clip(cosang, 0, 1))))) if ok.any() else float("nan"),
-            f"{method.value}_radius_rel": float(np.median(np.abs(rad - t_rad[match[ok]]) / t_rad[match[ok]])) if ok.any() else float("nan"),
-        })
+    for source, labels in (("labelled", labelled.labels[on]), ("true", true_labels)):
+        for method in CutMethod:
+            found = define_cuts(skel, pts, labels, method=method)
+            row.update(score_cuts(found, t_pos, t_nrm, t_rad, f"{source}_{method.value}"))
     row["fit_mean_m"] = float(np.mean(np.abs(cylinder_distance(skel, pts))))
     row["length_ratio"] = float(skel.subtree_length_m[0] / true_skel.subtree_length_m[0])
     thick = axis_samples(true_skel, min_radius_m=0.005)
@@ -199,37 +232,75 @@ def real_scans(data: Path, work: Path) -> list[dict]:
     return rows
 
 
+def summary(rows: list[dict], sfx: str) -> dict:
+    """The JSON keys of one geometry: medians over trees and pooled counts, for each label source and method."""
+    med = lambda k: float(np.nanmedian([r[k] for r in rows]))  # noqa: E731
+    tot = lambda k: sum(r.get(k, 0) for r in rows)  # noqa: E731
+    out = {}
+    for source, lsfx in (("labelled", ""), ("true", "_true_labels")):
+        for method, msfx in (("refined", ""), ("algorithm1", "_algorithm1")):
+            p = f"{source}_{method}"
+            out[f"cut_recall{msfx}{lsfx}{sfx}"] = med(f"{p}_recall")
+            out[f"cut_precision{msfx}{lsfx}{sfx}"] = med(f"{p}_precision")
+            out[f"cut_recall_pooled{msfx}{lsfx}{sfx}"] = tot(f"{p}_matched") / max(tot("true_cuts"), 1)
+            out[f"cut_precision_pooled{msfx}{lsfx}{sfx}"] = tot(f"{p}_matched") / max(tot(f"{p}_found"), 1)
+        out[f"cut_position_error_median_m{lsfx}{sfx}"] = med(f"{source}_refined_pos_m")
+        out[f"normal_error_median_deg{lsfx}{sfx}"] = med(f"{source}_refined_normal_deg")
+        out[f"radius_error_median{lsfx}{sfx}"] = med(f"{source}_refined_radius_rel")
+    out.update({f"completeness{sfx}": med("completeness"), f"fit_mean_m{sfx}": med("fit_mean_m"),
+                f"length_ratio{sfx}": med("length_ratio"), f"trees{sfx}": len(rows)})
+    return out
+
+
 def main() -> None:
     from prune_data.synth.orchard import SynthConfig, synthesize
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--quick", action="store_true", help="a 4-tree orchard")
-    ap.add_argument("--orchard", type=Path, default=None)
+    ap.add_argument("--orchard", type=Path, action="append", default=None,
+                    help="a prune-data synth folder (repeat for several; default: a fresh 21-tree procedural orchard); "
+                         "procedural and real-geometry trees are reported apart")
     ap.add_argument("--data", type=Path, default=None)
     ap.add_argument("--picture", type=Path, default=None, help="render the first spindle tree's reconstruction and cuts to this PNG")
     args = ap.parse_args()
-    console = Console(width=200)
+    console = Console(width=220)
     with tempfile.TemporaryDirectory(prefix="skeleton_bench_") as tmp:
-        orchard = args.orchard or Path(tmp) / "orchard"
-        if args.orchard is None:
-            synthesize(SynthConfig(trees=4 if args.quick else 21), orchard)
-        trees = sorted(p for p in orchard.iterdir() if (p / "truth").is_dir())
-        rows = [evaluate_tree(t) for t in trees]
+        orchards = args.orchard
+        if orchards is None:
+            orchards = [Path(tmp) / "orchard"]
+            synthesize(SynthConfig(trees=4 if args.quick else 21), orchards[0])
+        trees = orchard_trees(orchards)
+        rows = []
+        for tree_dir, _, geometry in trees:
+            rows.append({**evaluate_tree(tree_dir, Path(tmp)), "geometry": geometry})
+            console.log(f"{tree_dir.name}: cuts found {rows[-1]['labelled_refined_found']} of {rows[-1]['true_cuts']}, "
+                        f"matched {rows[-1]['labelled_refined_matched']}")
         large = dense_scan(Path(tmp))
         if args.picture:
-            spindle = next((t for t in trees if json.loads((t / "meta.json").read_text())["structure"] == "spindle"), trees[0])
+            spindle = next((t for t, meta, _ in trees if meta["structure"] == "spindle"), trees[0][0])
             picture(spindle, args.picture)
         real = real_scans(args.data, Path(tmp)) if args.data else []
-    t = Table(title="reconstruction and cuts against truth (target tree points, true labels)")
-    cols = ["tree", "points", "vertices", "s", "true cuts", "a1 P/R", "refined P/R", "pos cm", "normal deg", "radius err", "fit mm", "length", "complete"]
-    for c in cols:
-        t.add_column(c, justify="right")
-    for r in rows:
-        t.add_row(r["tree"], f"{r['points']:,}", str(r["vertices"]), f"{r['seconds']:.2f}", str(r["true_cuts"]),
-                  f"{r['algorithm1_precision']:.2f}/{r['algorithm1_recall']:.2f}", f"{r['refined_precision']:.2f}/{r['refined_recall']:.2f}",
-                  f"{r['refined_pos_m'] * 100:.1f}", f"{r['refined_normal_deg']:.0f}", f"{r['refined_radius_rel']:.2f}",
-                  f"{r['fit_mean_m'] * 1000:.1f}", f"{r['length_ratio']:.2f}", f"{r['completeness']:.2f}")
-    console.print(t)
+    headline = {}
+    for geometry in GEOMETRIES:
+        mine = [r for r in rows if r["geometry"] == geometry]
+        if not mine:
+            continue
+        t = Table(title=f"reconstruction and cuts, {geometry.replace('_', ' ')} trees: the target tree's points, cuts from "
+                        f"the labels of prune-data label (and from the true labels), matched one to one within {MATCH_M * 100:.0f} cm")
+        cols = ["tree", "points", "vertices", "s", "true cuts", "refined P/R", "pos cm", "normal deg", "radius err",
+                "a1 P/R", "true labels: refined P/R", "pos cm ", "fit mm", "length", "complete"]
+        for c in cols:
+            t.add_column(c, justify="right")
+        for r in mine:
+            t.add_row(r["tree"], f"{r['points']:,}", str(r["vertices"]), f"{r['seconds']:.2f}", str(r["true_cuts"]),
+                      f"{r['labelled_refined_precision']:.2f}/{r['labelled_refined_recall']:.2f}",
+                      f"{r['labelled_refined_pos_m'] * 100:.1f}", f"{r['labelled_refined_normal_deg']:.0f}",
+                      f"{r['labelled_refined_radius_rel']:.2f}",
+                      f"{r['labelled_algorithm1_precision']:.2f}/{r['labelled_algorithm1_recall']:.2f}",
+                      f"{r['true_refined_precision']:.2f}/{r['true_refined_recall']:.2f}", f"{r['true_refined_pos_m'] * 100:.1f}",
+                      f"{r['fit_mean_m'] * 1000:.1f}", f"{r['length_ratio']:.2f}", f"{r['completeness']:.2f}")
+        console.print(t)
+        headline.update(summary(mine, suffix(geometry)))
     if real:
         rt = Table(title="real scans: ours beside AdTree's own output")
         for c in ("scan", "seconds", "AdTree s (measured)", "AdTree s (reference: data README)", "length m",
@@ -245,19 +316,7 @@ def main() -> None:
                   f"{large['angular_step_deg_dense_tls']} deg): {large['seconds_1m_dense_tls']:.2f} s, "
                   f"{large['vertices_dense_tls']} vertices")
     console.print(f"machine: {machine()}")
-    med = lambda k: float(np.nanmedian([r[k] for r in rows]))  # noqa: E731
-    tot = lambda k: sum(r.get(k, 0) for r in rows)  # noqa: E731
-    headline = {
-        "cut_recall": med("refined_recall"), "cut_precision": med("refined_precision"),
-        "cut_recall_pooled": tot("refined_true_ok") / max(tot("true_cuts"), 1),
-        "cut_precision_pooled": tot("refined_found_ok") / max(tot("refined_found"), 1),
-        "cut_recall_pooled_algorithm1": tot("algorithm1_true_ok") / max(tot("true_cuts"), 1),
-        "cut_precision_pooled_algorithm1": tot("algorithm1_found_ok") / max(tot("algorithm1_found"), 1),
-        "cut_recall_algorithm1": med("algorithm1_recall"), "cut_precision_algorithm1": med("algorithm1_precision"),
-        "cut_position_error_median_m": med("refined_pos_m"), "normal_error_median_deg": med("refined_normal_deg"),
-        "radius_error_median": med("refined_radius_rel"), "completeness": med("completeness"),
-        "fit_mean_m": med("fit_mean_m"), "length_ratio": med("length_ratio"), **large, "trees": len(rows), "machine": machine(), "quick": bool(args.quick),
-    }
+    headline.update({**large, "machine": machine(), "quick": bool(args.quick)})
     for r in real:
         headline[f"seconds_{r['scan']}"] = r["seconds"]
         headline[f"fit_mean_m_{r['scan']}"] = r["fit_mean_m"]

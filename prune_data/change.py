@@ -4,10 +4,16 @@ Takes the before tree points and the aligned after points, (N, 3) and (M, 3)
 float64 in one frame, and gives per-point labels (1 removed, 0 kept) and the
 distance of every before point to the after scan.
 
-Two methods:
+Three methods:
 
 ``radius`` (the paper's rule)
     A before point is removed when no after point lies within ``radius_m``.
+``m3c2`` (the geosciences' change distance; needs the ``m3c2`` extra, py4dgeo)
+    py4dgeo's M3C2 (Lague et al. 2013) with every before point a core point: normals from
+    the before scan within ``m3c2_normal_m``, after points counted within a cylinder of
+    radius ``m3c2_cylinder_m`` along the normal; a before point is removed when the
+    cylinder holds no after point within ``radius_m`` either way, or the distance exceeds
+    ``radius_m``. It measures along the surface normal instead of to the nearest point.
 ``region`` (default)
     Hysteresis on the same distances, over the tree's connectivity, then a boundary
     refinement:
@@ -63,6 +69,7 @@ BOUNDARY_CELLS = 6
 class ChangeMethod(str, enum.Enum):
     REGION = "region"
     RADIUS = "radius"
+    M3C2 = "m3c2"
 
 
 @dataclass(frozen=True)
@@ -86,6 +93,8 @@ class ChangeConfig:
     boundary_m: float | None = None
     boundary_shift: float = 0.4
     boundary_passes: int = 3
+    m3c2_normal_m: float = 0.02
+    m3c2_cylinder_m: float = 0.01
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "method", enum_value(ChangeMethod, self.method, "method"))
@@ -101,6 +110,8 @@ class ChangeConfig:
             raise ConfigError("min_region_points and boundary_passes must be >= 0")
         if not 0 < self.boundary_shift < 1:
             raise ConfigError(f"boundary_shift must lie in (0, 1), got {self.boundary_shift}")
+        if not (self.m3c2_normal_m > 0 and self.m3c2_cylinder_m > 0):
+            raise ConfigError("m3c2_normal_m and m3c2_cylinder_m must be positive")
 
 
 @dataclass(frozen=True)
@@ -195,6 +206,10 @@ def detect_changes(
     """
     check_shape(before, (None, 3), "before points")
     check_shape(distance_m, (before.shape[0],), "change distances")
+    if config.method is ChangeMethod.M3C2:
+        if after is None:
+            raise ConfigError("the m3c2 method needs the aligned after scan")
+        return ChangeResult(removed=m3c2_removed(before, after, config), distance_m=distance_m)
     seeds = distance_m > config.radius_m
     if config.method is ChangeMethod.RADIUS or before.shape[0] < 2:
         return ChangeResult(removed=seeds, distance_m=distance_m)
@@ -230,3 +245,23 @@ def detect_changes(
         for _ in range(config.boundary_passes):
             removed = _refine_boundary(before, removed, before_cells, after_cells, boundary_m, config.boundary_shift)
     return ChangeResult(removed=removed, distance_m=distance_m, weak_m=weak_m, connect_m=connect_m, boundary_m=boundary_m)
+
+
+def m3c2_removed(before: np.ndarray, after: np.ndarray, config: ChangeConfig) -> np.ndarray:
+    """The ``m3c2`` rule (module docstring): (N,) bool, removed where py4dgeo's M3C2 distance is
+    undefined within ``radius_m`` or larger than it."""
+    try:
+        import py4dgeo
+    except ImportError as exc:
+        raise ConfigError("--method m3c2 needs py4dgeo: pip install 'prune-toolchain[m3c2]'") from exc
+    import logging
+
+    logging.getLogger("py4dgeo").setLevel(logging.WARNING)
+    if len(after) == 0:
+        return np.ones(len(before), dtype=bool)
+    # py4dgeo keeps its own kd-trees; both clouds stay in the before cloud's local frame (metres)
+    m3c2 = py4dgeo.M3C2(epochs=(py4dgeo.Epoch(np.ascontiguousarray(before)), py4dgeo.Epoch(np.ascontiguousarray(after))),
+                        corepoints=np.ascontiguousarray(before), normal_radii=(config.m3c2_normal_m,),
+                        cyl_radius=config.m3c2_cylinder_m, max_distance=config.radius_m)
+    distances, _ = m3c2.run()
+    return ~(np.abs(distances) <= config.radius_m)
