@@ -85,6 +85,16 @@ class PointCloud:
         return replace(self, points_local=points_local, origin=origin)
 
 
+SCANNERS_SUFFIX = ".scanners.json"
+"""The sidecar beside a scan that names where the sensor stood: ``{"positions_m": [[x, y, z], ...]}``
+in the scan file's own coordinates (``before.laz`` -> ``before.scanners.json``)."""
+
+
+def write_scanners(path: str | Path, positions_m: np.ndarray) -> None:
+    """Write a ``.scanners.json`` sidecar (positions in the scan's coordinates)."""
+    write_json(path, {"positions_m": np.asarray(positions_m, dtype=np.float64).reshape(-1, 3).tolist()}, overwrite=True)
+
+
 def local_origin(points_world: np.ndarray) -> np.ndarray:
     """A whole-metre origin below the cloud's minimum corner, (3,) float64."""
     return np.floor(points_world.min(axis=0)).astype(np.float64)

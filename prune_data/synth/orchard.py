@@ -1,8 +1,9 @@
 """The orchard simulator behind ``prune-data synth``: rows of trees, pruned by the rule
 engine, scanned before and after by a simulated TLS or ToF sensor, with truth for every stage.
 
-Takes a :class:`SynthConfig` and gives, per tree, ``before.laz``, ``after.laz`` and
-``truth/`` (per-point labels and part ids of the before cloud in file order: label 1
+Takes a :class:`SynthConfig` and gives, per tree, ``before.laz``, ``after.laz`` (with
+``before.scanners.json`` and ``after.scanners.json``, the TLS scan positions in each file's
+coordinates) and ``truth/`` (per-point labels and part ids of the before cloud in file order: label 1
 removed wood, 0 kept wood, 255 not wood, for the target tree and the parts of its
 neighbours alike, whose part id tells them apart; the true
 skeleton and cuts as Parquet, the true mesh as PLY, the true ``T_before_after``), plus
@@ -41,7 +42,7 @@ import numpy as np
 from prune_data import __version__
 from prune_data.config import config_to_dict
 from prune_data.errors import ConfigError
-from prune_data.io import depth_to_points, write_json, write_parquet, write_points_las
+from prune_data.io import SCANNERS_SUFFIX, depth_to_points, write_json, write_parquet, write_points_las, write_scanners
 from prune_data.outputs import Kind, staged_dir
 from prune_data.synth.mesh import ground_mesh, rod_mesh, skeleton_mesh, write_ply
 from prune_data.synth.pairs import random_misalignment
@@ -274,13 +275,16 @@ def synth_tree(config: SynthConfig, spec: TreeSpec, near: tuple[TreeSpec, TreeSp
     for phase in ("before", "after"):
         scene = Scene(meshes[phase])
         if config.sensor == "tls":
-            hits = _tls_campaign(scene, config, rng, me.base_xyz, lo, hi, spec)
+            hits, scanners = _tls_campaign(scene, config, rng, me.base_xyz, lo, hi, spec)
             m = config.crop_margin_m
             inside = ((hits.points[:, :2] >= lo[:2] - m) & (hits.points[:, :2] <= hi[:2] + m)).all(axis=1)
             hits = Hits(hits.points[inside], hits.part[inside], hits.mesh[inside], hits.triangle[inside],
                         None if hits.intensity is None else hits.intensity[inside])
             pts = hits.points if phase == "before" else _apply(T_after_true, hits.points)
             write_points_las(tree_dir / f"{phase}.laz", pts + origin, intensity=hits.intensity, overwrite=True)
+            # where the scanner stood, moved with its campaign's points (a registered TLS project knows this)
+            write_scanners(tree_dir / f"{phase}{SCANNERS_SUFFIX}",
+                           (scanners if phase == "before" else _apply(T_after_true, scanners)) + origin)
             part, mesh_idx, tri = hits.part, hits.mesh, hits.triangle
         else:
             pts, part, mesh_idx, tri = _tof_capture(scene, config, rng, me.base_xyz, tree_dir, phase, T_after_true, origin)
@@ -332,19 +336,21 @@ def _apply(T: np.ndarray, pts: np.ndarray) -> np.ndarray:
     return pts @ T[:3, :3].T + T[:3, 3]
 
 
-def _tls_campaign(scene: Scene, config: SynthConfig, rng, base, lo, hi, spec: TreeSpec) -> Hits:
+def _tls_campaign(scene: Scene, config: SynthConfig, rng, base, lo, hi, spec: TreeSpec) -> tuple[Hits, np.ndarray]:
+    """The campaign's hits and its scan positions, (S, 3)."""
     y_row = spec.row * config.row_spacing_m
     per_side = [config.scan_positions // 2 + config.scan_positions % 2, config.scan_positions // 2]
     # a wide crown is scanned from farther along the alley, as its own part of the row
     spread = 1.0 if spec.model is None else max(1.0, 0.5 * float(hi[0] - lo[0]))
-    parts = []
+    parts, positions = [], []
     for side, n in zip((-1.0, 1.0), per_side):
         for k in range(n):
             x = base[0] + (np.linspace(-spread, spread, n)[k] if n > 1 else 0.0) + rng.normal(0, 0.25)
             offset = rng.uniform(*config.scan_offset_m) if spec.model is None else spec.scan_offset_m + rng.normal(0, 0.1)
             pos = np.array([x, y_row + side * offset, rng.uniform(1.3, 1.7)])
             parts.append(tls_scan(scene, pos, lo, hi, config.tls, rng))
-    return Hits.concat(parts)
+            positions.append(pos)
+    return Hits.concat(parts), np.array(positions)
 
 
 def _tof_capture(scene: Scene, config: SynthConfig, rng, base, tree_dir: Path, phase: str, T_after_true, origin):

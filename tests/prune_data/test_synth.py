@@ -134,6 +134,21 @@ def test_truth_transform_aligns_after_onto_before(orchard):
     assert np.median(d_aligned) < 0.01 < np.median(d_raw)
 
 
+def test_scan_positions_move_with_their_campaign(orchard):
+    out, manifest = orchard
+    meta = manifest["trees"][0]
+    tree_dir = out / meta["tree_id"]
+    T = np.asarray(json.loads((tree_dir / "truth" / "T_before_after.json").read_text())["T_before_after"])
+    before = np.asarray(json.loads((tree_dir / "before.scanners.json").read_text())["positions_m"])
+    after = np.asarray(json.loads((tree_dir / "after.scanners.json").read_text())["positions_m"])
+    assert before.shape == after.shape == (4, 3)
+    base = np.asarray(meta["position_world"])
+    for pos in (before, after @ T[:3, :3].T + T[:3, 3]):
+        # in the alleys either side of the row, at a tripod's height, in the tree's world frame
+        assert (np.abs(pos[:, 1] - base[1]) > 1.2).all() and ((pos[:, 2] - base[2] > 1.2) & (pos[:, 2] - base[2] < 1.8)).all()
+    assert not np.allclose(before, after)
+
+
 def test_same_seed_same_files(orchard, tmp_path):
     out, manifest = orchard
     again = synthesize(SynthConfig(trees=2, seed=1, tls=COARSE, workers=2), tmp_path / "again")
