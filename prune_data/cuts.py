@@ -9,9 +9,11 @@ Takes a :class:`~prune_data.treegraph.Skeleton` and labelled points (1 removed, 
     cut with t_c = the child vertex and v_c = child - parent.
 ``refined``
     from the points, not the skeleton: each connected piece of removed points (linked
-    within 4 point spacings, at least 20 points) is one removed branch; candidate cuts lie
-    at the large patches where it meets the kept points (at least half the size of its
-    largest: the ring around a stub), unless removed points lie on both sides of a patch
+    within 4 point spacings, at least 10 points: twice a cylinder's five parameters) is one
+    removed branch; candidate cuts lie at the large patches where it meets the kept points
+    (at least half the size of its largest: the ring around a stub), each at the quarter of
+    the patch closest to the kept points (a shoot leaving its parent at a slant stays within
+    the contact distance for centimetres, and the cut is where it meets the parent), unless removed points lie on both sides of a patch
     (a brush past another branch, not the end of the piece), with the normal along the
     piece's principal axis there and the radius as the points' median distance from that
     axis. The piece's cut is the thickest candidate (a tip resting on another branch is an
@@ -46,7 +48,11 @@ LINK_SPACINGS = 4.0
 """Removed points closer than this many point spacings belong to one removed piece."""
 CONTACT_SPACINGS = 3.0
 """Removed points this close (in spacings) to a kept point are where the piece was cut."""
-MIN_PIECE_POINTS = 20
+MIN_PIECE_POINTS = 10
+"""A removed piece needs twice as many points as a cylinder has parameters (axis direction 2,
+axis position 2, radius 1) to give a cut's normal and radius; a smaller one is a speck."""
+CORE_SHARE = 0.25
+"""The quarter of a contact patch closest to the kept points marks where the piece meets them."""
 BEHIND_M = 0.01
 MAX_BEHIND_SHARE = 0.25
 """A contact with more than this share of the nearby removed points 1 cm behind it is a
@@ -57,7 +63,6 @@ OCCLUDED_CONTACT_SHARE = 3.0
 MIN_PATCH_POINTS = 5
 PATCH_SHARE = 0.5
 """Besides the largest, a contact patch this share of it (and 5 points) is a junction of its own."""
-"""Smaller removed pieces are noise or fragments of a piece cut elsewhere."""
 
 
 class CutMethod(str, enum.Enum):
@@ -145,6 +150,9 @@ def _piece_ends(points, removed, kept, mine, gap, near, contact_m, link, source)
     ends = []
     for patch in big:
         ring = touching[patches == patch]
+        # a shoot leaving its parent at a slant lies within the contact distance for
+        # centimetres; the cut is where it meets the kept wood: the patch's closest points
+        ring = ring[gap[ring] <= np.quantile(gap[ring], CORE_SHARE)]
         start = 0.5 * (points[removed[ring]].mean(axis=0) + points[kept[near[ring]]].mean(axis=0))
         local = points[removed[mine]][np.linalg.norm(points[removed[mine]] - start, axis=1) < LOCAL_M]
         if len(local) < 5:

@@ -4,7 +4,7 @@ import pytest
 from prune_data.cuts import CutMethod, define_cuts, vertex_labels
 from prune_data.errors import ReconstructionError
 from prune_data.synth.mesh import sample_surface, skeleton_mesh
-from prune_data.synth.orchard import SynthConfig, _grow
+from prune_data.synth.orchard import SynthConfig, TreeSpec, _grow
 from prune_data.treegraph import Skeleton
 
 
@@ -29,7 +29,7 @@ def test_algorithm1_on_a_chain():
 
 @pytest.mark.parametrize("index", [0, 1, 2])
 def test_cuts_on_a_true_skeleton_find_the_true_cuts(index):
-    grown = _grow(SynthConfig(), 0, index, "2d" if index != 1 else "spindle", "elshof")
+    grown = _grow(SynthConfig(), TreeSpec("t", 0, index, "2d" if index != 1 else "spindle", "elshof"))
     pts, labels = _labelled_surface(grown, np.random.default_rng(index))
     truth = np.array([c.position_m for c in grown.cuts])
     for method in CutMethod:
@@ -43,6 +43,26 @@ def test_cuts_on_a_true_skeleton_find_the_true_cuts(index):
             assert recall >= 0.7 and precision >= 0.75 and np.median(matched) < 0.01, (recall, precision)
         else:
             assert recall >= 0.8, (method, recall)
+
+
+@pytest.mark.parametrize(("slant_deg", "n_points", "noise_m"), [(10.0, 30000, 0.0005), (12.0, 10000, 0.002)])
+def test_a_shoot_leaving_its_parent_at_a_slant_is_cut_where_it_meets_the_parent(slant_deg, n_points, noise_m):
+    # a 3 cm parent along x and a 5 mm shoot leaving it at a slant, kept up to 1.5 cm past where its
+    # axis leaves the parent's surface (the stub outside the collar) and removed beyond: the shoot
+    # stays within the contact distance of the parent for centimetres, and the cut must not drift
+    # out along it (the contact patch's centre lay 1.2 to 2 cm out)
+    d = np.array([np.cos(np.radians(slant_deg)), 0.0, np.sin(np.radians(slant_deg))])
+    j = np.array([0.3, 0.0, 0.0])
+    cut_t = 0.03 / np.sin(np.radians(slant_deg)) + 0.015
+    xyz = np.array([[0, 0, 0], j, [0.6, 0, 0], j + cut_t * d, j + (cut_t + 0.12) * d, j + (cut_t + 0.25) * d])
+    skel = Skeleton(xyz, np.array([-1, 0, 1, 1, 3, 4]), np.array([0.03, 0.03, 0.03, 0.005, 0.005, 0.004]))
+    mesh = skeleton_mesh(skel, sides=16)
+    pts, tri = sample_surface(mesh, n_points, np.random.default_rng(0))
+    pts += np.random.default_rng(1).normal(0, noise_m, pts.shape)
+    labels = np.isin(mesh.edge[tri], [4, 5]).astype(np.uint8)
+    (cut,) = define_cuts(skel, pts, labels)
+    assert np.linalg.norm(cut.position_m - xyz[3]) < 0.01
+    assert cut.normal @ d > 0.9
 
 
 def test_no_labels_is_an_error():
@@ -60,7 +80,7 @@ def test_model_and_cuts_commands(tmp_path):
     from prune_data.io import PointCloud, write_labelled_laz
     from prune_data.treegraph import read_skeleton_parquet
 
-    grown = _grow(SynthConfig(), 0, 1, "spindle", "elshof")
+    grown = _grow(SynthConfig(), TreeSpec("t", 0, 1, "spindle", "elshof"))
     pts, labels = _labelled_surface(grown, np.random.default_rng(0), n=60000)
     # a UTM-scale origin, where float32 steps are 0.5 m: every output must keep the input's coordinates
     origin, low = np.array([512345.0, 5801234.0, 120.0]), pts.min(axis=0)
