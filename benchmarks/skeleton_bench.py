@@ -9,7 +9,9 @@ the labels ``prune-data label`` gives the pair (what a user gets: keys ``cut_rec
 ``_true_labels``). Reported: cut precision and recall (found and true cuts matched one to one
 within 3 cm, so that two cuts found at one true cut count once), median position error against
 the true cut (on the branch axis just outside the collar), normal angle error and relative
-radius error of matched cuts, mean point-to-surface distance, and completeness (the share of the true
+radius error of matched cuts, the architecture statistics of the true trees
+(:mod:`prune_data.synth.calibration`, key ``calibration``: procedural against real geometry),
+mean point-to-surface distance, and completeness (the share of the true
 length of branches at least 1 cm thick that lies within 2 cm of the skeleton), the ratio of
 the skeleton's length to the true one, and the time to reconstruct a dense scan: one tree of the
 simulator scanned by its TLS at a fine angular step, so that the tree alone holds at least 1M
@@ -108,6 +110,7 @@ def evaluate_tree(tree_dir: Path, work: Path) -> dict:
     from prune_data.io import read_cloud
     from prune_data.label import LabelConfig, label_files
     from prune_data.skeleton import cylinder_distance, reconstruct
+    from prune_data.synth.calibration import tree_statistics
     from prune_data.treegraph import read_skeleton_parquet
 
     cloud = read_cloud(tree_dir / "before.laz")
@@ -138,7 +141,41 @@ def evaluate_tree(tree_dir: Path, work: Path) -> dict:
     thick = axis_samples(true_skel, min_radius_m=0.005)
     near, _ = cKDTree(axis_samples(skel)).query(thick)
     row["completeness"] = float((near < 0.02).mean())
+    row["architecture"] = tree_statistics(read_skeleton_parquet(tree_dir / "truth" / "skeleton.parquet"))
     return row
+
+
+def calibration_figure(by_geometry: dict[str, list[dict]], path: Path) -> None:
+    """Procedural against real-geometry trees: the distributions and per-tree figures of ``calibration``."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(1, 5, figsize=(17, 3.4))
+    colours = {"procedural": "tab:blue", "real_geometry": "tab:orange"}
+    for geometry, stats in by_geometry.items():
+        label = geometry.replace("_", " ")
+        for k, (key, scale, bins, title) in enumerate((
+            ("lateral_base_diameter_m", 1000.0, np.linspace(0, 60, 25), "lateral base diameter (mm)"),
+            ("branching_angle_deg", 1.0, np.linspace(0, 120, 25), "branching angle (deg)"),
+        )):
+            values = np.concatenate([np.asarray(s[key], float) for s in stats]) * scale
+            ax[k].hist(values, bins=bins, density=True, alpha=0.55, color=colours[geometry], label=label)
+            ax[k].set_title(title)
+        for k, (key, title) in enumerate((("laterals_per_m", "laterals per m of leader"),
+                                          ("touching_share", "branches touching another (< 1 cm)"),
+                                          ("tips_per_m", "tips per m of wood")), start=2):
+            values = [s[key] for s in stats]
+            x = list(by_geometry).index(geometry)
+            ax[k].boxplot([values], positions=[x], widths=0.5, patch_artist=True,
+                          boxprops={"facecolor": colours[geometry], "alpha": 0.55})
+            ax[k].set_xticks(range(len(by_geometry)), [g.replace("_", " ") for g in by_geometry])
+            ax[k].set_title(title)
+    ax[0].legend()
+    fig.suptitle("procedural trees (prune-data synth) against real tree geometry (synth --models, the QSM models)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
 
 
 def dense_scan(work: Path) -> dict:
@@ -262,6 +299,8 @@ def main() -> None:
                          "procedural and real-geometry trees are reported apart")
     ap.add_argument("--data", type=Path, default=None)
     ap.add_argument("--picture", type=Path, default=None, help="render the first spindle tree's reconstruction and cuts to this PNG")
+    ap.add_argument("--calibration-figure", type=Path, default=None,
+                    help="draw the architecture statistics, procedural against real geometry, to this PNG")
     args = ap.parse_args()
     console = Console(width=220)
     with tempfile.TemporaryDirectory(prefix="skeleton_bench_") as tmp:
@@ -316,6 +355,13 @@ def main() -> None:
                   f"{large['angular_step_deg_dense_tls']} deg): {large['seconds_1m_dense_tls']:.2f} s, "
                   f"{large['vertices_dense_tls']} vertices")
     console.print(f"machine: {machine()}")
+    from prune_data.synth.calibration import summarise
+
+    by_geometry = {g: [r["architecture"] for r in rows if r["geometry"] == g] for g in GEOMETRIES}
+    by_geometry = {g: v for g, v in by_geometry.items() if v}
+    headline["calibration"] = {g: summarise(v) for g, v in by_geometry.items()}
+    if args.calibration_figure:
+        calibration_figure(by_geometry, args.calibration_figure)
     headline.update({**large, "machine": machine(), "quick": bool(args.quick)})
     for r in real:
         headline[f"seconds_{r['scan']}"] = r["seconds"]
