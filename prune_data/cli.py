@@ -136,7 +136,7 @@ def label(
     after: Path = typer.Argument(..., help="Scan after pruning, same formats."),
     output: Optional[Path] = typer.Option(None, "--output", "-o", help="Labelled LAZ to write [default: BEFORE-STEM.labels.laz beside BEFORE]."),
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace outputs of an earlier label run (a labelled cloud and sidecar this toolchain wrote; never an input)."),
-    method: Optional[ChangeMethod] = typer.Option(None, "--method", help="Change detection: region (default) or radius (the paper's rule)."),
+    method: Optional[ChangeMethod] = typer.Option(None, "--method", help="Change detection: region (default), radius (the paper's rule) or m3c2 (py4dgeo's M3C2; the m3c2 extra)."),
     radius: Optional[float] = typer.Option(None, "--radius", help=f"Removed if no after point within this many metres [default: {_D.change.radius_m}]."),
     transform: Optional[Path] = typer.Option(None, "--transform", help="Rigid transform (JSON/.npy 4x4, or JSON/YAML translation + quaternion) into the world frame, applied to both scans first."),
     transform_after: Optional[Path] = typer.Option(None, "--transform-after", help="A different transform for the after scan."),

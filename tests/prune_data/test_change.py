@@ -68,3 +68,14 @@ def test_distance_is_capped():
 def test_bad_change_config(kwargs):
     with pytest.raises(ConfigError):
         ChangeConfig(**kwargs)
+
+
+def test_m3c2_labels_the_branch_the_after_scan_lacks():
+    # py4dgeo's M3C2 along each point's normal: the removed branch's cylinders hold no after point
+    before, after, truth = _scene(3)
+    d = distances_to(before, after)
+    result = detect_changes(before, d, ChangeConfig(method=ChangeMethod.M3C2), after=after)
+    tp = (result.removed & truth).sum()
+    assert tp / truth.sum() > 0.7 and tp / result.removed.sum() > 0.95
+    with pytest.raises(ConfigError, match="needs the aligned after scan"):
+        detect_changes(before, d, ChangeConfig(method=ChangeMethod.M3C2))
