@@ -5,7 +5,8 @@ ground and a pole, re-scan misalignment up to 30 deg yaw, 0.5 m, 3 deg tilt,
 georeferenced coordinates), written as LAZ files and labelled through
 ``label_files`` like the CLI does:
 
-- precision, recall, F1 and IoU of label 1 for ``region`` (default) and ``radius`` (the paper's rule);
+- precision, recall, F1 and IoU of label 1 for ``region`` (default), ``radius`` (the paper's rule)
+  and ``m3c2`` (py4dgeo's M3C2 distance);
 - registration error against the true transform, and whether any wrong alignment passed the gate;
 - pairs made of two different trees, which must be refused;
 - a large pair (1M + 1M points; 250k + 250k with --quick), labelled in a fresh process, against
@@ -363,6 +364,8 @@ def main() -> None:
         "f1_median": statistics.median(r["region_f1"] for r in rows),
         "f1_radius_min": min(r["radius_f1"] for r in rows),
         "f1_radius_median": statistics.median(r["radius_f1"] for r in rows),
+        "f1_m3c2_min": min(r["m3c2_f1"] for r in rows),
+        "f1_m3c2_median": statistics.median(r["m3c2_f1"] for r in rows),
         "iou_min": min(r["region_iou"] for r in rows),
         "rot_err_deg_max": max(r["rot_err_deg"] for r in rows),
         "trans_err_m_max": max(r["trans_err_m"] for r in rows),
