@@ -281,7 +281,7 @@ def synth(
     noise: float = typer.Option(0.003, "--noise", help="TLS range noise (standard deviation) in metres."),
     workers: int = typer.Option(2, "--workers", help="Trees simulated in parallel."),
     models: Optional[list[Path]] = typer.Option(
-        None, "--models", help="Real tree geometry: a folder of tree models, or model files (repeat the option): CearLab "
+        None, "--models", metavar="PATH", help="Real tree geometry: a folder of tree models, or model files (repeat the option): CearLab "
                                "QSM .txt, TreeQSM .csv, AdTree skeleton .ply. Replaces the procedural trees and --trees."),
     variants: int = typer.Option(2, "--variants", help="With --models: rows, each holding every model once (own yaw, tilt, pruning)."),
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace an earlier orchard of this command in OUT (nothing else)."),
