@@ -256,7 +256,13 @@ def m3c2_removed(before: np.ndarray, after: np.ndarray, config: ChangeConfig) ->
         raise ConfigError("--method m3c2 needs py4dgeo: pip install 'prune-toolchain[m3c2]'") from exc
     import logging
 
-    logging.getLogger("py4dgeo").setLevel(logging.WARNING)
+    # py4dgeo logs INFO to stdout and everything to a py4dgeo.log in the working folder, which
+    # no command of ours may write into: keep its warnings on stderr only
+    log = logging.getLogger("py4dgeo")
+    log.setLevel(logging.WARNING)
+    for handler in [h for h in log.handlers if isinstance(h, logging.FileHandler)]:
+        log.removeHandler(handler)
+        handler.close()
     if len(after) == 0:
         return np.ones(len(before), dtype=bool)
     # py4dgeo keeps its own kd-trees; both clouds stay in the before cloud's local frame (metres)

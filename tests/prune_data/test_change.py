@@ -70,8 +70,9 @@ def test_bad_change_config(kwargs):
         ChangeConfig(**kwargs)
 
 
-def test_m3c2_labels_the_branch_the_after_scan_lacks():
+def test_m3c2_labels_the_branch_the_after_scan_lacks(tmp_path, monkeypatch, capsys):
     # py4dgeo's M3C2 along each point's normal: the removed branch's cylinders hold no after point
+    monkeypatch.chdir(tmp_path)
     before, after, truth = _scene(3)
     d = distances_to(before, after)
     result = detect_changes(before, d, ChangeConfig(method=ChangeMethod.M3C2), after=after)
@@ -79,3 +80,5 @@ def test_m3c2_labels_the_branch_the_after_scan_lacks():
     assert tp / truth.sum() > 0.7 and tp / result.removed.sum() > 0.95
     with pytest.raises(ConfigError, match="needs the aligned after scan"):
         detect_changes(before, d, ChangeConfig(method=ChangeMethod.M3C2))
+    # py4dgeo's own log file and INFO lines stay out of the working folder and stdout
+    assert list(tmp_path.iterdir()) == [] and capsys.readouterr().out == ""
