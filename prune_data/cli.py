@@ -468,14 +468,11 @@ def propose_cuts_cmd(
         suffix = source.suffix.lower()
         if suffix == ".parquet":
             skel, origin = read_skeleton_parquet(source), np.zeros(3)
-        elif suffix in (".txt", ".csv") and _is_cylinder_model(source):
-            from prune_data.dataset_io import cylinders_to_skeleton, read_cylinders
+        elif (suffix in (".txt", ".csv") and _is_cylinder_model(source)) or (
+                suffix == ".ply" and b"element edge" in source.read_bytes()[:2048]):
+            from prune_data.dataset_io import read_model
 
-            skel, origin = cylinders_to_skeleton(*read_cylinders(source)), np.zeros(3)
-        elif suffix == ".ply" and b"element edge" in source.read_bytes()[:2048]:
-            from prune_data.dataset_io import read_adtree_ply
-
-            skel, origin = read_adtree_ply(source), np.zeros(3)
+            skel, origin = read_model(source), np.zeros(3)
         else:
             cloud, keep, _ = _tree_points(source)
             with err.status("reconstructing"), _naming(source):

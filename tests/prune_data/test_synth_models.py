@@ -149,3 +149,16 @@ def test_model_root_is_the_stem_not_a_twig_hanging_below_it(tmp_path):
     skel = read_model(write_model(tmp_path / "droop.txt", np.vstack([rows, droop])))
     np.testing.assert_allclose(skel.xyz_m[0], [0.0, 0.0, 0.0], atol=1e-9)
     assert skel.radius_m[0] == pytest.approx(0.03)
+
+
+def test_model_commands_name_a_model_that_is_not_one_tree(tmp_path):
+    rows = model_cylinders()
+    rows[-1, :3] += [3.0, 0.0, 0.0]
+    far = write_model(tmp_path / "far.txt", rows)
+    runner = CliRunner()
+    for args in (["propose-cuts", str(far), "--structure", "spindle", "-o", str(tmp_path / "c.parquet")],
+                 ["synth", "--models", str(far), "--out", str(tmp_path / "o")]):
+        res = runner.invoke(app, args)
+        assert res.exit_code == 1, res.output
+        assert "far.txt" in res.output and "not one connected tree" in res.output and "Traceback" not in res.output
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["far.txt"]
