@@ -19,7 +19,10 @@ Takes a :class:`~prune_data.treegraph.Skeleton` and labelled points (1 removed, 
     axis. The piece's cut is the thickest candidate (a tip resting on another branch is an
     end too, but a thin one); a piece with no candidate is searched again with a three
     times wider contact distance (a junction the scan saw only from afar), and gets no cut
-    if it still has none. Two removed branches that touch each other make one piece and
+    if it still has none. A piece whose cut has another removed piece on its branch
+    within 8 cm behind it (walking back along the cut's axis inside the branch's cylinder,
+    before the axis enters other wood) is a fragment beyond a label gap and gets no cut of
+    its own. Two removed branches that touch each other make one piece and
     get one cut: the price of not cutting at every brush. A skeleton
     built from sparse points often joins a thin shoot to its parent centimetres from
     where it grows, which would move the cut there; the skeleton vertex just past each
@@ -53,6 +56,9 @@ MIN_PIECE_POINTS = 10
 axis position 2, radius 1) to give a cut's normal and radius; a smaller one is a speck."""
 CORE_SHARE = 0.25
 """The quarter of a contact patch closest to the kept points marks where the piece meets them."""
+FRAGMENT_GAP_M = 0.08
+"""How far behind a cut another removed piece on the same branch makes it a fragment: twice the
+local window, longer than the label gaps inside removed branches of the real-geometry orchard."""
 BEHIND_M = 0.01
 MAX_BEHIND_SHARE = 0.25
 """A contact with more than this share of the nearby removed points 1 cm behind it is a
@@ -121,6 +127,12 @@ def _point_cuts(points: np.ndarray, labels: np.ndarray, *, source: str) -> list[
     comp = radius_components(points[removed], link, voxel_m=link / 3.0)
     gap, near = cKDTree(points[kept]).query(points[removed], k=1, workers=-1)
     contact_m = max(CONTACT_SPACINGS * spacing, 0.005)
+    used = np.flatnonzero((labels == 0) | (labels == 1))
+    used_tree = cKDTree(points[used])
+    # each used point's removed piece, -1 for kept points and for specks (too small to be a piece)
+    comp_of = np.full(len(used), -1)
+    comp_of[np.searchsorted(used, removed)] = np.where(np.bincount(comp)[comp] >= MIN_PIECE_POINTS, comp, -1)
+    used_points = points[used]
     out = []
     for k in np.unique(comp):
         mine = np.flatnonzero(comp == k)
@@ -132,9 +144,37 @@ def _point_cuts(points: np.ndarray, labels: np.ndarray, *, source: str) -> list[
             if ends:
                 # a shoot whose tip rests on another branch ends there too, but with its thin
                 # tip; its junction shows its base
-                out.append(max(ends, key=lambda c: c.radius_m))
+                cut = max(ends, key=lambda c: c.radius_m)
+                if not _is_fragment(used_points, used_tree, comp_of, k, cut, spacing):
+                    out.append(cut)
                 break
     return out
+
+
+def _is_fragment(points, tree, comp_of, piece, cut, spacing) -> bool:
+    """Whether another removed piece lies on this cut's branch just behind it: walking back along
+    the cut's axis for ``FRAGMENT_GAP_M`` inside the branch's cylinder, removed points of another
+    piece come before the axis enters other wood. Labels with a gap inside one removed branch
+    split it in two; the piece beyond the gap is a fragment and its boundary no cut."""
+    r = cut.radius_m
+    step = max(spacing, 0.002)
+    for t in np.arange(step, FRAGMENT_GAP_M, step):
+        c = cut.position_m - t * cut.normal
+        idx = np.asarray(tree.query_ball_point(c, r + 1.5 * spacing), dtype=np.int64)
+        if idx.size == 0:
+            continue
+        v = points[idx] - c
+        along = v @ cut.normal
+        slab = np.abs(along) < step
+        if not slab.any():
+            continue
+        ids = idx[slab]
+        if ((comp_of[ids] >= 0) & (comp_of[ids] != piece)).any():
+            return True
+        radial = np.linalg.norm(v[slab] - np.outer(along[slab], cut.normal), axis=1)
+        if (radial < 0.5 * r).any():  # the axis enters other wood: the junction, not a gap
+            return False
+    return False
 
 
 def _piece_ends(points, removed, kept, mine, gap, near, contact_m, link, source) -> list[DefinedCut]:

@@ -65,6 +65,22 @@ def test_a_shoot_leaving_its_parent_at_a_slant_is_cut_where_it_meets_the_parent(
     assert cut.normal @ d > 0.9
 
 
+def test_a_label_gap_inside_a_removed_branch_makes_no_second_cut():
+    # a shoot removed 1.5 cm outside its parent's surface, with 2.5 cm of its wood labelled kept
+    # half way out (a label gap): one cut at the junction, none at the gap
+    d = np.array([np.cos(np.radians(45.0)), 0.0, np.sin(np.radians(45.0))])
+    j = np.array([0.3, 0.0, 0.0])
+    cut_t = 0.03 / np.sin(np.radians(45.0)) + 0.015
+    xyz = np.array([[0, 0, 0], j, [0.6, 0, 0], j + cut_t * d, j + (cut_t + 0.3) * d])
+    skel = Skeleton(xyz, np.array([-1, 0, 1, 1, 3]), np.array([0.03, 0.03, 0.03, 0.006, 0.005]))
+    mesh = skeleton_mesh(skel, sides=16)
+    pts, tri = sample_surface(mesh, 30000, np.random.default_rng(0))
+    t = (pts - j) @ d
+    labels = ((mesh.edge[tri] == 4) & ~((t > cut_t + 0.1) & (t < cut_t + 0.125))).astype(np.uint8)
+    (cut,) = define_cuts(skel, pts, labels)
+    assert np.linalg.norm(cut.position_m - xyz[3]) < 0.01
+
+
 def test_no_labels_is_an_error():
     skel = Skeleton(np.array([[0, 0, 0], [0, 0, 1.0]]), np.array([-1, 0]), np.array([0.01, 0.01]))
     with pytest.raises(ReconstructionError, match="labelled 0 or 1"):
