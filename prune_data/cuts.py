@@ -13,7 +13,8 @@ Takes a :class:`~prune_data.treegraph.Skeleton` and labelled points (1 removed, 
     removed branch; candidate cuts lie at the large patches where it meets the kept points
     (at least half the size of its largest: the ring around a stub), each at the quarter of
     the patch closest to the kept points (a shoot leaving its parent at a slant stays within
-    the contact distance for centimetres, and the cut is where it meets the parent), unless removed points lie on both sides of a patch
+    the contact distance for centimetres, and the cut is where it meets the parent), unless
+    removed points lie on both sides of a patch
     (a brush past another branch, not the end of the piece), with the normal along the
     piece's principal axis there and the radius as the points' median distance from that
     axis. The piece's cut is the thickest candidate (a tip resting on another branch is an
