@@ -448,7 +448,8 @@ def cuts(
 @app.command("propose-cuts", epilog="**Examples**\n\nprune-data propose-cuts tree1.xyz --structure spindle -o cuts.parquet\n\nprune-data propose-cuts Apple_11_10_13.txt --structure spindle -o cuts.parquet\n\nprune-data propose-cuts model.parquet --structure 2d -o cuts.parquet")
 def propose_cuts_cmd(
     source: Path = typer.Argument(..., help="A skeleton (Parquet, AdTree PLY), a cylinder model (QSM text, TreeQSM CSV), or a tree point cloud to reconstruct first."),
-    structure: SynthStructure = typer.Option(..., "--structure", help="2d or spindle: sets the thick-lateral ratio (1/2 or 1/3)."),
+    structure: str = typer.Option(..., "--structure", help="2d or spindle (sets the thick-lateral ratio, 1/2 or 1/3), or model: "
+                                                            "the young-wood rules only, for trees of any training (QSM models)."),
     output: Path = typer.Option(..., "--output", "-o", help="Cuts as Parquet (x, y, z, nx, ny, nz, radius, vertex, source = rule)."),
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace a cuts table this toolchain wrote earlier (never an input)."),
 ) -> None:
@@ -456,12 +457,12 @@ def propose_cuts_cmd(
     from prune_data.cuts import write_cuts_parquet
     from prune_data.outputs import Kind, check_file_output
     from prune_data.skeleton import reconstruct
-    from prune_data.synth.rules import RuleConfig, propose_cuts
+    from prune_data.synth.rules import RULE_STRUCTURES, RuleConfig, propose_cuts
     from prune_data.treegraph import read_skeleton_parquet
 
     try:
-        if structure is SynthStructure.MIXED:
-            raise ConfigError("--structure must be 2d or spindle for one tree")
+        if structure not in RULE_STRUCTURES:
+            raise ConfigError(f"--structure must be one of {', '.join(RULE_STRUCTURES)}, got {structure!r}")
         check_file_output(output, Kind.CUTS, overwrite=overwrite, inputs=[source])
         if not source.is_file():
             raise InputError(source, "no such file")
@@ -477,7 +478,7 @@ def propose_cuts_cmd(
             cloud, keep, _ = _tree_points(source)
             with err.status("reconstructing"), _naming(source):
                 skel, origin = reconstruct(cloud.points_local[keep]).skeleton, cloud.origin
-        found = propose_cuts(skel, RuleConfig.for_structure(structure.value))
+        found = propose_cuts(skel, RuleConfig.for_structure(structure))
         write_cuts_parquet(output, [c.position_m + origin for c in found], [c.normal for c in found], [c.radius_m for c in found],
                            [c.vertex for c in found], [f"rule:{c.rule.value}" for c in found], overwrite=overwrite)
     except PruneDataError as exc:

@@ -205,14 +205,15 @@ def import_model(
     structure: Optional[str] = typer.Option(None, "--structure"), variety: Optional[str] = typer.Option(None, "--variety"),
     site: Optional[str] = typer.Option(None, "--site"), row: Optional[str] = typer.Option(None, "--row"),
     propose: bool = typer.Option(False, "--propose-cuts", help="Fill the cuts column with the pruning rule "
-                                 "engine's proposals for --structure (2d or spindle)."),
+                                 "engine's proposals for --structure (2d, spindle, or model: the young-wood rules only)."),
 ) -> None:
     """Add a tree that comes as a cylinder model or skeleton: a row with a skeleton and no scans."""
     from prune_data.dataset_io import model_record
+    from prune_data.synth.rules import RULE_STRUCTURES
 
     try:
-        if propose and structure not in ("2d", "spindle"):
-            raise ConfigError(f"--propose-cuts needs --structure 2d or spindle, got {structure!r}")
+        if propose and structure not in RULE_STRUCTURES:
+            raise ConfigError(f"--propose-cuts needs --structure {' or '.join(RULE_STRUCTURES)}, got {structure!r}")
         rec = model_record(model, tree_id, meta=_meta(structure, variety, site, row, None),
                            propose_for=structure if propose else None)
         version = _write_one(dataset, rec, f"import model {tree_id} from {model.name}")

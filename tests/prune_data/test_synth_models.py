@@ -162,3 +162,15 @@ def test_model_commands_name_a_model_that_is_not_one_tree(tmp_path):
         assert res.exit_code == 1, res.output
         assert "far.txt" in res.output and "not one connected tree" in res.output and "Traceback" not in res.output
     assert sorted(p.name for p in tmp_path.iterdir()) == ["far.txt"]
+
+
+def test_propose_cuts_for_a_model_uses_the_young_wood_rules(tmp_path):
+    model = write_model(tmp_path / "m.txt")
+    runner = CliRunner()
+    out = tmp_path / "c.parquet"
+    res = runner.invoke(app, ["propose-cuts", str(model), "--structure", "model", "-o", str(out)])
+    assert res.exit_code == 0, res.output
+    rules = set(pq.read_table(out).column("source").to_pylist())
+    assert rules and rules <= {"rule:water_sprout", "rule:crowded", "rule:inward", "rule:crossing"}
+    res = runner.invoke(app, ["propose-cuts", str(model), "--structure", "vase", "-o", str(tmp_path / "d.parquet")])
+    assert res.exit_code == 1 and "2d, spindle, model" in res.output
