@@ -288,7 +288,9 @@ def synth_tree(config: SynthConfig, spec: TreeSpec, near: tuple[TreeSpec, TreeSp
                            (scanners if phase == "before" else _apply(T_after_true, scanners)) + origin)
             part, mesh_idx, tri = hits.part, hits.mesh, hits.triangle
         else:
-            pts, part, mesh_idx, tri = _tof_capture(scene, config, rng, me.base_xyz, tree_dir, phase, T_after_true, origin)
+            # a model's crown is wide: the camera stands its distance from the crown's near side, not the trunk
+            near_y = me.base_xyz[1] if spec.model is None else float(me.skeleton.xyz_m[:, 1].min())
+            pts, part, mesh_idx, tri = _tof_capture(scene, config, rng, me.base_xyz, near_y, tree_dir, phase, T_after_true, origin)
         counts[phase] = int(len(pts))
         if phase == "before":
             labels = np.full(len(pts), 255, dtype=np.uint8)
@@ -354,11 +356,12 @@ def _tls_campaign(scene: Scene, config: SynthConfig, rng, base, lo, hi, spec: Tr
     return Hits.concat(parts), np.array(positions)
 
 
-def _tof_capture(scene: Scene, config: SynthConfig, rng, base, tree_dir: Path, phase: str, T_after_true, origin):
-    """One Kinect frame from in front of the tree; writes PNG, intrinsics, pose and LAZ."""
+def _tof_capture(scene: Scene, config: SynthConfig, rng, base, near_y: float, tree_dir: Path, phase: str, T_after_true, origin):
+    """One Kinect frame from in front of the tree (``tof_distance_m`` before ``near_y``, the tree's
+    near side); writes PNG, intrinsics, pose and LAZ."""
     from PIL import Image
 
-    cam = np.array([base[0] + rng.normal(0, 0.1), base[1] - rng.uniform(*config.tof_distance_m), rng.uniform(1.1, 1.4)])
+    cam = np.array([base[0] + rng.normal(0, 0.1), near_y - rng.uniform(*config.tof_distance_m), rng.uniform(1.1, 1.4)])
     R = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])  # columns: camera x, y, z in world
     T_true = np.eye(4)
     T_true[:3, :3], T_true[:3, 3] = R, cam

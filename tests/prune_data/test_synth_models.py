@@ -174,3 +174,15 @@ def test_propose_cuts_for_a_model_uses_the_young_wood_rules(tmp_path):
     assert rules and rules <= {"rule:water_sprout", "rule:crowded", "rule:inward", "rule:crossing"}
     res = runner.invoke(app, ["propose-cuts", str(model), "--structure", "vase", "-o", str(tmp_path / "d.parquet")])
     assert res.exit_code == 1 and "2d, spindle, model" in res.output
+
+
+def test_a_tof_frame_of_a_wide_model_is_taken_from_outside_its_crown(tmp_path):
+    rows = model_cylinders()
+    rows[:, [0, 1, 3, 4]] *= 4.0  # laterals 3 m long: the crown reaches past the procedural camera distance
+    model = write_model(tmp_path / "wide.txt", rows)
+    manifest = synthesize(SynthConfig(models=(str(model),), variants=1, workers=1, sensor="tof", max_cuts=2), tmp_path / "o")
+    meta = manifest["trees"][0]
+    tree = tmp_path / "o" / meta["tree_id"]
+    skel = read_skeleton_parquet(tree / "truth" / "skeleton.parquet")
+    cam = np.asarray(json.loads((tree / "before_T_world_camera.json").read_text())["matrix"])[:3, 3]
+    assert cam[1] < skel.xyz_m[:, 1].min() - 1.0
