@@ -123,9 +123,8 @@ def evaluate_tree(tree_dir: Path, work: Path) -> dict:
     rec = reconstruct(pts)
     seconds = time.perf_counter() - t0
     skel = rec.skeleton
-    true_skel = read_skeleton_parquet(tree_dir / "truth" / "skeleton.parquet")
-    true_xyz = true_skel.xyz_m - cloud.origin
-    true_skel = type(true_skel)(true_xyz, true_skel.parent, true_skel.radius_m)
+    true_world = read_skeleton_parquet(tree_dir / "truth" / "skeleton.parquet")
+    true_skel = type(true_world)(true_world.xyz_m - cloud.origin, true_world.parent, true_world.radius_m)
     cuts_t = pq.read_table(tree_dir / "truth" / "cuts.parquet").to_pandas()
     t_pos = cuts_t[["x", "y", "z"]].to_numpy() - cloud.origin
     t_nrm = cuts_t[["nx", "ny", "nz"]].to_numpy()
@@ -141,7 +140,7 @@ def evaluate_tree(tree_dir: Path, work: Path) -> dict:
     thick = axis_samples(true_skel, min_radius_m=0.005)
     near, _ = cKDTree(axis_samples(skel)).query(thick)
     row["completeness"] = float((near < 0.02).mean())
-    row["architecture"] = tree_statistics(read_skeleton_parquet(tree_dir / "truth" / "skeleton.parquet"))
+    row["architecture"] = tree_statistics(true_skel)
     return row
 
 

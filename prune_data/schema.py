@@ -111,11 +111,11 @@ class Feature:
 F = Feature
 FEATURES: tuple[Feature, ...] = (
     F("tree_id", Codec.TEXT, "()", "", "[A-Za-z0-9_.-]+ as a whole string, at most 128 characters; unique", export=True),
-    F("structure", Codec.TEXT, "()", "", "2d, spindle or unknown", export=True),
+    F("structure", Codec.TEXT, "()", "", "2d, spindle, model (a tree from a cylinder model) or unknown", export=True),
     F("variety", Codec.TEXT, "()", "", "free text", export=True),
     F("site", Codec.TEXT, "()", "", "free text", export=True),
     F("row", Codec.TEXT, "()", "", "free text", export=True),
-    F("source", Codec.TEXT, "()", "", "tls, tof, synthetic or model", export=True),
+    F("source", Codec.TEXT, "()", "", "tls, tof, synthetic, synthetic from model, or model", export=True),
     F("captured_before", Codec.DATE, "()", "", "date of the before scan"),
     F("captured_after", Codec.DATE, "()", "", "date of the after scan"),
     F("origin", Codec.VEC3, "(3,)", "source", "the local frame's origin in the source CRS, m", export=True),

@@ -159,7 +159,7 @@ def _model_rows(config: SynthConfig) -> list[list[TreeSpec]]:
     return rows
 
 
-def neighbours(config: SynthConfig, rows: list[list[TreeSpec]], spec: TreeSpec) -> tuple[TreeSpec, TreeSpec]:
+def neighbours(rows: list[list[TreeSpec]], spec: TreeSpec) -> tuple[TreeSpec, TreeSpec]:
     """The trees either side of ``spec`` in its row (procedural rows grow them past the row's ends)."""
     if spec.model is None:
         return tuple(dataclasses.replace(spec, index=k) for k in (spec.index - 1, spec.index + 1))
@@ -236,10 +236,10 @@ def _row_clutter(config: SynthConfig, rng: np.random.Generator, row: int, x_lo: 
         for g in trees:
             bx, by = g.base_xyz[:2]
             meshes.append((rod_mesh([bx + 0.06, by, -0.3], [bx + 0.06, by, 1.8], 0.012, sides=12), PART_POLE))
-    for k in range(-1, n_in_row + 1) if not config.models else ():
-        if k % config.pole_every == 0:
+    else:
+        for k in range(-1, n_in_row + 1):
             px = (k + 0.5) * config.tree_spacing_m
-            if x_lo <= px <= x_hi:
+            if k % config.pole_every == 0 and x_lo <= px <= x_hi:
                 meshes.append((rod_mesh([px, y, -0.3], [px, y, 2.8], 0.04, sides=16), PART_POLE))
     for z in config.wire_heights_m:
         meshes.append((rod_mesh([x_lo, y, z], [x_hi, y, z], 0.0015, sides=6), PART_WIRE))
@@ -422,7 +422,7 @@ def synthesize(config: SynthConfig, out_dir: Path, *, overwrite: bool = False,
 
 def _synthesize_into(config: SynthConfig, out_dir: Path, progress: Callable[[str], None] | None) -> dict:
     rows = layout(config)
-    jobs = [(config, spec, neighbours(config, rows, spec), len(rows[spec.row]), out_dir) for spec in trees_of(rows)]
+    jobs = [(config, spec, neighbours(rows, spec), len(rows[spec.row]), out_dir) for spec in trees_of(rows)]
     t0 = time.perf_counter()
     metas = []
     if config.workers > 1 and len(jobs) > 1:
