@@ -40,6 +40,10 @@ class TransformError(InputError):
     """A transform file does not hold a rigid 4x4 transform."""
 
 
+class SplitError(PathError):
+    """A row scan cannot be split into trees: no trunk found, before and after rows apart."""
+
+
 class ConfigError(PruneDataError):
     """A configuration value or command-line option is invalid."""
 

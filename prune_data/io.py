@@ -485,9 +485,13 @@ def write_labelled_laz(
 
 
 def write_points_las(
-    path: str | Path, points_world: np.ndarray, *, overwrite: bool = False, intensity: np.ndarray | None = None
+    path: str | Path, points_world: np.ndarray, *, overwrite: bool = False, intensity: np.ndarray | None = None,
+    extra: dict[str, np.ndarray] | None = None,
 ) -> None:
-    """Write bare points (and optional uint16 intensity) as a new LAS/LAZ (point format 6, 0.0001 m scale), atomically."""
+    """Write bare points (and optional uint16 intensity) as a new LAS/LAZ (point format 6, 0.0001 m scale), atomically.
+
+    ``extra`` adds extra dimensions, one (N,) array each, named by its key and typed by its dtype.
+    """
     import laspy
 
     points_world = np.asarray(points_world, dtype=np.float64)
@@ -495,8 +499,13 @@ def write_points_las(
     header = laspy.LasHeader(version="1.4", point_format=6)
     header.scales = np.full(3, NEW_LAS_SCALE_M)
     header.offsets = local_origin(points_world)
+    for name, values in (extra or {}).items():
+        header.add_extra_dim(laspy.ExtraBytesParams(name=name, type=np.asarray(values).dtype))
     las = laspy.LasData(header)
     las.x, las.y, las.z = points_world[:, 0], points_world[:, 1], points_world[:, 2]
+    for name, values in (extra or {}).items():
+        check_shape(np.asarray(values), (points_world.shape[0],), name)
+        las[name] = values
     if intensity is not None:
         check_shape(intensity, (points_world.shape[0],), "intensity")
         las.intensity = intensity.astype(np.uint16)

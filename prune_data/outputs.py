@@ -61,6 +61,7 @@ class Kind(str, enum.Enum):
     IK_WEIGHTS = "weights file of the IK flow"
     EXAMPLE = "example pair"
     ORCHARD = "simulated orchard"
+    SPLIT = "split row"
     EXPORT = "dataset export"
     REPORT = "report"
 

@@ -91,6 +91,9 @@ class SynthConfig:
     random_cuts: tuple[int, int] = (1, 3)
     model_overlap: float = 0.85
     model_clearance_m: tuple[float, float] = (0.4, 0.8)
+    rows: bool = False
+    row_scan_spacing_m: float = 2.0
+    row_scan_reach_m: float = 3.0
 
     def __post_init__(self) -> None:
         if self.trees < 1:
@@ -110,6 +113,10 @@ class SynthConfig:
                 raise ConfigError(f"--variants must be at least 1, got {self.variants}")
             # a model orchard holds every model in every variant row
             object.__setattr__(self, "trees", len(self.models) * self.variants)
+        if self.rows and self.sensor != "tls":
+            raise ConfigError("--rows scans whole rows with the TLS; a ToF camera sees one tree (use --sensor tls)")
+        if not (self.row_scan_spacing_m > 0 and self.row_scan_reach_m > 0):
+            raise ConfigError("row scan spacing and reach must be positive")
         if not 0 <= self.random_cuts[0] <= self.random_cuts[1]:
             raise ConfigError(f"random_cuts must be a range (lo <= hi, both >= 0), got {self.random_cuts}")
 
@@ -329,6 +336,83 @@ def synth_tree(config: SynthConfig, spec: TreeSpec, near: tuple[TreeSpec, TreeSp
     return meta
 
 
+ROWS_DIR = "rows"
+"""The folder of ``synth --rows``' row scans: ``rows/r<K>/before.laz``, ``after.laz``, ``trees.json``, ``truth/``."""
+TRUE_TREE = "true_tree"
+"""Extra dimension of a row scan: the point's true tree, 0 none, k + 1 the row's k-th tree (``trees.json``)."""
+TRUE_LABEL = "true_label"
+"""Extra dimension of a before row scan: the point's true label (1 removed wood, 0 kept wood, 255 not wood)."""
+
+
+def synth_row(config: SynthConfig, rows: list[list[TreeSpec]], r: int, out_dir: Path) -> dict:
+    """Simulate, scan and write row ``r`` whole, as a TLS campaign from both alleys sees it.
+
+    Writes ``rows/r<r>/before.laz`` and ``after.laz`` with the extra dimensions :data:`TRUE_TREE`
+    (both) and :data:`TRUE_LABEL` (before), the scan positions, ``trees.json`` (each tree's
+    number, id, base position and cuts) and ``truth/T_before_after.json``; the after campaign is
+    moved by one rigid offset about the row's centre. Returns the row's summary for the manifest.
+    """
+    t0 = time.perf_counter()
+    specs = [s for s in trees_of(rows) if s.row == r]
+    grown = [_grow(config, s) for s in specs]
+    rng = np.random.default_rng([config.seed, r, 0, 5])
+    xyz = np.concatenate([g.skeleton.xyz_m for g in grown])
+    lo, hi = xyz.min(axis=0) - [0.2, 0.2, 0.2], xyz.max(axis=0) + [0.2, 0.2, 0.1]
+    y_row = r * config.row_spacing_m
+    models = specs[0].model is not None
+    offset = max(s.scan_offset_m for s in specs) if models else None
+    half_width = offset + 0.5 if models else 0.5 * config.row_spacing_m
+    clutter = _row_clutter(config, rng, r, lo[0] - 1.0, hi[0] + 1.0, len(specs), grown, half_width)
+    centre = np.array([0.5 * (lo[0] + hi[0]), y_row, 0.0])
+    T_after_true = _about(random_misalignment(rng, max_yaw_deg=config.max_yaw_deg, max_offset_m=config.max_offset_m,
+                                              max_tilt_deg=config.max_tilt_deg), centre)
+    origin = np.asarray(config.origin_world, dtype=np.float64)
+    row_dir = out_dir / ROWS_DIR / f"r{r}"
+    (row_dir / "truth").mkdir(parents=True, exist_ok=True)
+    stations = np.arange(lo[0], hi[0] + 1e-9, config.row_scan_spacing_m)
+    counts = {}
+    for phase in ("before", "after"):
+        wood = [(skeleton_mesh(g.skeleton, keep=None if phase == "before" else ~g.removed), PART_TREE) for g in grown]
+        scene = Scene([*wood, *clutter])
+        parts, positions = [], []
+        for side in (-1.0, 1.0):
+            for x in stations:
+                dist = offset + rng.normal(0, 0.1) if models else rng.uniform(*config.scan_offset_m)
+                pos = np.array([x + rng.normal(0, 0.25), y_row + side * dist, rng.uniform(1.3, 1.7)])
+                box_lo = [pos[0] - config.row_scan_reach_m, lo[1], lo[2]]
+                box_hi = [pos[0] + config.row_scan_reach_m, hi[1], hi[2]]
+                parts.append(tls_scan(scene, pos, box_lo, box_hi, config.tls, rng))
+                positions.append(pos)
+        hits = Hits.concat(parts)
+        scanners = np.array(positions)
+        on_tree = hits.mesh < len(grown)
+        tree = np.where(on_tree, hits.mesh + 1, 0).astype(np.uint16)
+        extra = {TRUE_TREE: tree}
+        if phase == "before":
+            label = np.full(len(tree), 255, dtype=np.uint8)
+            for i, g in enumerate(grown):
+                on = hits.mesh == i
+                label[on] = g.removed[wood[i][0].edge[hits.triangle[on]]].astype(np.uint8)
+            extra[TRUE_LABEL] = label
+            counts["removed"] = int((label == 1).sum())
+            counts["tree"] = int(on_tree.sum())
+        pts = hits.points if phase == "before" else _apply(T_after_true, hits.points)
+        write_points_las(row_dir / f"{phase}.laz", pts + origin, intensity=hits.intensity, extra=extra, overwrite=True)
+        write_scanners(row_dir / f"{phase}{SCANNERS_SUFFIX}",
+                       (scanners if phase == "before" else _apply(T_after_true, scanners)) + origin)
+        counts[phase] = int(len(pts))
+    T_world = np.eye(4)
+    T_world[:3, 3] = origin
+    T_before_after = T_world @ np.linalg.inv(T_after_true) @ np.linalg.inv(T_world)
+    write_json(row_dir / "truth" / "T_before_after.json", {"T_before_after": T_before_after.tolist()}, overwrite=True)
+    trees = [{"true_tree": i + 1, "tree_id": s.tree_id, "structure": s.structure, "variety": s.variety,
+              "position_world": (g.base_xyz + origin).tolist(), "cuts": len(g.cuts)}
+             for i, (s, g) in enumerate(zip(specs, grown))]
+    write_json(row_dir / "trees.json", {"trees": trees}, overwrite=True)
+    return {"row": f"r{r}", "trees": len(specs), "cuts": sum(t["cuts"] for t in trees), "points": counts,
+            "seconds": time.perf_counter() - t0}
+
+
 def _about(T: np.ndarray, centre: np.ndarray) -> np.ndarray:
     A, B = np.eye(4), np.eye(4)
     A[:3, 3], B[:3, 3] = centre, -centre
@@ -406,6 +490,10 @@ def _task(args):
     return synth_tree(*args)
 
 
+def _row_task(args):
+    return synth_row(*args)
+
+
 def synthesize(config: SynthConfig, out_dir: Path, *, overwrite: bool = False,
                progress: Callable[[str], None] | None = None) -> dict:
     """Generate the orchard into ``out_dir``; returns the manifest.
@@ -422,29 +510,34 @@ def synthesize(config: SynthConfig, out_dir: Path, *, overwrite: bool = False,
 
 def _synthesize_into(config: SynthConfig, out_dir: Path, progress: Callable[[str], None] | None) -> dict:
     rows = layout(config)
-    jobs = [(config, spec, neighbours(rows, spec), len(rows[spec.row]), out_dir) for spec in trees_of(rows)]
+    if config.rows:
+        task, key = _row_task, "row"
+        jobs = [(config, rows, r, out_dir) for r in range(len(rows))]
+    else:
+        task, key = _task, "tree_id"
+        jobs = [(config, spec, neighbours(rows, spec), len(rows[spec.row]), out_dir) for spec in trees_of(rows)]
     t0 = time.perf_counter()
     metas = []
     if config.workers > 1 and len(jobs) > 1:
         # spawn, not fork: a forked child of a process that has run open3d's OpenMP threads can hang
         with ProcessPoolExecutor(max_workers=config.workers, mp_context=multiprocessing.get_context("spawn"),
                                  initializer=die_with_parent) as pool:
-            for meta in pool.map(_task, jobs):
+            for meta in pool.map(task, jobs):
                 metas.append(meta)
                 if progress:
-                    progress(meta["tree_id"])
+                    progress(meta[key])
     else:
         for job in jobs:
-            metas.append(_task(job))
+            metas.append(task(job))
             if progress:
-                progress(metas[-1]["tree_id"])
+                progress(metas[-1][key])
     manifest = {
         "generator": GENERATOR,
         "seed": config.seed,
         "config": config_to_dict(config),
         "parts": {str(i): name for i, name in enumerate(PARTS)},
         "labels": {"0": "kept", "1": "removed", "255": "not tree"},
-        "trees": metas,
+        "rows" if config.rows else "trees": metas,
         "seconds": time.perf_counter() - t0,
     }
     write_json(out_dir / "manifest.json", manifest, overwrite=True)
