@@ -268,7 +268,8 @@ class SynthSensor(str, enum.Enum):
         "prune-data synth --out orchard/\n\n"
         "prune-data synth --out spindles/ --trees 6 --structure spindle --seed 3\n\n"
         "prune-data synth --out lab/ --trees 2 --sensor tof --overwrite\n\n"
-        "prune-data synth --models ../shared/data/qsm_models --out orchard_real/"
+        "prune-data synth --models ../shared/data/qsm_models --out orchard_real/\n\n"
+        "prune-data synth --rows --out rows/"
     )
 )
 def synth(
@@ -284,6 +285,8 @@ def synth(
         None, "--models", metavar="PATH", help="Real tree geometry: a folder of tree models, or model files (repeat the option): CearLab "
                                "QSM .txt, TreeQSM .csv, AdTree skeleton .ply. Replaces the procedural trees and --trees."),
     variants: int = typer.Option(2, "--variants", help="With --models: rows, each holding every model once (own yaw, tilt, pruning)."),
+    rows: bool = typer.Option(False, "--rows", help="Scan each row whole instead of tree by tree: rows/r<K>/before.laz and after.laz "
+                              "with each point's true tree and label (extra dimensions true_tree, true_label), for prune-data split."),
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace an earlier orchard of this command in OUT (nothing else)."),
 ) -> None:
     """Simulate an orchard with ground truth: pruned trees scanned before and after.
@@ -291,12 +294,14 @@ def synth(
     The trees are procedural apple trees, or real trees read from cylinder models
     (`--models`). Per tree: `before.laz`, `after.laz`, `meta.json` and `truth/` (per-point
     labels and part ids of the before cloud, true skeleton and cuts as Parquet, true mesh as
-    PLY, true `T_before_after`); a `manifest.json` for the orchard.
+    PLY, true `T_before_after`); a `manifest.json` for the orchard. With `--rows`, each row is
+    one TLS campaign from both alleys instead: `rows/r<K>/before.laz`, `after.laz`, `trees.json`
+    and `truth/T_before_after.json`.
     """
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
     from prune_data.outputs import Kind, check_dir_output
-    from prune_data.synth.orchard import SynthConfig, synthesize
+    from prune_data.synth.orchard import SynthConfig, layout, synthesize
     from prune_data.synth.sensors import TLSConfig
 
     try:
@@ -308,14 +313,20 @@ def synth(
         check_dir_output(out_dir, Kind.ORCHARD, overwrite=overwrite, inputs=model_files)
         config = SynthConfig(trees=trees, seed=seed, structure=structure.value, sensor=sensor.value,
                              tls=TLSConfig(angular_step_deg=angular_step, range_noise_m=noise), workers=workers,
-                             models=tuple(str(p.resolve()) for p in model_files), variants=variants)
+                             models=tuple(str(p.resolve()) for p in model_files), variants=variants, rows=rows)
         with Progress(TextColumn("simulating"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
                       TextColumn("{task.description}"), console=err) as bar:
-            task = bar.add_task("", total=config.trees)
+            task = bar.add_task("", total=len(layout(config)) if rows else config.trees)
             manifest = synthesize(config, out_dir, overwrite=overwrite,
-                                  progress=lambda tree_id: bar.update(task, advance=1, description=tree_id))
+                                  progress=lambda name: bar.update(task, advance=1, description=name))
     except PruneDataError as exc:
         fail(exc)
+    if rows:
+        metas = manifest["rows"]
+        out.print(f"wrote {len(metas)} row scans of {sum(m['trees'] for m in metas)} trees to {out_dir / 'rows'} in "
+                  f"{manifest['seconds']:.0f} s: {sum(m['cuts'] for m in metas)} cuts, "
+                  f"{sum(m['points']['before'] for m in metas):,} + {sum(m['points']['after'] for m in metas):,} points")
+        return
     metas = manifest["trees"]
     cuts = [m["cuts"] for m in metas]
     pts = [m["points"]["before"] for m in metas]
@@ -484,6 +495,62 @@ def propose_cuts_cmd(
     except PruneDataError as exc:
         fail(exc)
     out.print(f"{len(found)} cuts proposed ({', '.join(sorted({c.rule.value for c in found})) or 'none'}) written to {output}")
+
+
+@app.command(epilog="**Examples**\n\nprune-data split row_before.laz row_after.laz --out trees/\n\n"
+                     "prune-data split block.copc.laz --out trees/ --prefix r3_\n\n"
+                     "prune-data split rows/r0/before.laz rows/r0/after.laz --out r0_trees/ --overwrite")
+def split(
+    before: Path = typer.Argument(..., help="Row scan before pruning (LAS/LAZ, COPC included; any size, it is streamed)."),
+    after: Optional[Path] = typer.Argument(None, help="The same row after pruning: registered onto BEFORE once, then split with the same trunks."),
+    out_dir: Path = typer.Option(..., "--out", help="Folder to write: <tree_id>/before.laz (+ after.laz, in BEFORE's frame), meta.json, and split.json."),
+    prefix: str = typer.Option("t", "--prefix", help="Tree ids are PREFIX000, PREFIX001, ... along the row."),
+    reach: float = typer.Option(2.0, "--reach", help="The farthest a crown reaches from its trunk in plan view, metres."),
+    chunk_points: int = typer.Option(2_000_000, "--chunk-points", help="Points read per chunk of each streamed pass."),
+    overwrite: bool = typer.Option(False, "--overwrite", help="Replace an earlier split in OUT (nothing else)."),
+    as_json: bool = typer.Option(False, "--json", help="Print split.json instead of the table."),
+) -> None:
+    """Split a row scan into one folder per tree, ready for `prune-data dataset build`.
+
+    Streams the file: finds the ground, the trunks standing on it, and gives each piece of wood
+    to the tree it grows from, along the wood (an interlocking branch goes to its own tree).
+    Trellis wires and posts carry no wood between trees. With AFTER, both campaigns get the same
+    tree ids. Two trunks too close to separate are named, never cut apart by guesswork.
+    """
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+    from prune_data.split import SplitConfig, split_rows
+
+    try:
+        config = SplitConfig(prefix=prefix, reach_m=reach, chunk_points=chunk_points)
+        from prune_data.dataset import check_tree_id
+
+        check_tree_id(f"{prefix}000")
+        with Progress(TextColumn("{task.description}"), BarColumn(), TextColumn("{task.percentage:>3.0f}%"),
+                      TimeElapsedColumn(), console=err) as bar:
+            task = bar.add_task("splitting", total=1.0)
+
+            def progress(stage: str, done: int, total: int) -> None:
+                bar.update(task, description=stage, completed=done / max(total, 1))
+
+            summary = split_rows(before, after, out_dir, config, overwrite=overwrite, progress=progress)
+    except PruneDataError as exc:
+        fail(exc)
+    for line in summary.merged:
+        err.print(f"[yellow]merged[/yellow] {line}")
+    if as_json:
+        out.print_json(json.dumps(summary.as_dict()))
+        return
+    table = Table(title=f"{len(summary.trees)} trees split from {before.name} into {out_dir}")
+    for col in ("tree", "x", "y", "trunk radius mm", "points before", "points after"):
+        table.add_column(col, justify="right")
+    for t in summary.trees:
+        table.add_row(t["tree_id"], f"{t['position_world'][0]:.2f}", f"{t['position_world'][1]:.2f}",
+                      f"{t['trunk_radius_m'] * 1000:.0f}", f"{t['points_before']:,}", f"{t['points_after']:,}")
+    out.print(table)
+    c = summary.counts
+    out.print(f"{c['assigned_before']:,} of {c['points_before']:,} before points in trees; posts left out: {len(summary.posts)}; "
+              f"{summary.seconds['total']:.1f} s")
 
 
 from prune_data.cli_dataset import dataset_app  # noqa: E402  (registers the sub-commands on import)

@@ -48,6 +48,7 @@ from __future__ import annotations
 
 import json
 import time
+import warnings
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -283,7 +284,9 @@ def _ground_pass(scan: _Scan, origin: np.ndarray, config: SplitConfig, lo_xy: np
             progress("ground", start + len(p), scan.n_points)
     z = zmin.reshape(shape)
     filled = np.isfinite(z)
-    med = ndimage.generic_filter(np.where(filled, z, np.nan), np.nanmedian, size=3, mode="nearest")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # a 3x3 window of empty cells has no median: filled below
+        med = ndimage.generic_filter(np.where(filled, z, np.nan), np.nanmedian, size=3, mode="nearest")
     med = np.where(np.isfinite(med), med, z)
     good = np.isfinite(med)
     _, (ii, jj) = ndimage.distance_transform_edt(~good, return_indices=True)
@@ -395,7 +398,9 @@ def _main_axis(xy: np.ndarray) -> np.ndarray:
 def _owners_in_graph(points: np.ndarray, seed_of: np.ndarray, config: SplitConfig, link_m: float) -> np.ndarray:
     """Owner per point (-1 none): the seed group nearest along the graph linking points within ``link_m``.
 
-    ``seed_of`` is (N,) int, the seed group of a seed point and -1 elsewhere.
+    ``seed_of`` is (N,) int, the seed group of a seed point and -1 elsewhere. Where two trees'
+    branches touch, a branch going on past the contact goes to the tree whose wood reaches the
+    contact first: the limit of ownership by distance along the wood.
     """
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import dijkstra
@@ -476,15 +481,21 @@ def _wires(centroid: np.ndarray, axis: np.ndarray, config: SplitConfig) -> np.nd
 
     In each ``wire_window_m`` stretch of the row, voxels are binned by (across, height) in
     cells of two voxels (on four grids shifted by a voxel, so a wire on a cell border is
-    found); a cell whose voxels cover ``wire_cover`` of the stretch's length is a wire, save
-    where wood goes on above and below it (a trunk or a branch through the wire).
+    found); a cell whose voxels cover ``wire_cover`` of the stretch's length (the last stretch,
+    up to twice as long, ends where the row does) is a wire, save where wood goes on above and
+    below it (a trunk or a branch through the wire). A row shorter than a stretch has no wire.
     """
     v = config.voxel_m
     along = centroid[:, :2] @ axis - float((centroid[:, :2] @ axis).min())
     across = centroid[:, :2] @ np.array([-axis[1], axis[0]])
-    steps = int(round(config.wire_window_m / v))
-    win = np.floor(along / config.wire_window_m).astype(np.int64)
-    step = np.clip(np.floor(along / v).astype(np.int64) - win * steps, 0, steps - 1)
+    # stretches of wire_window_m; the last one, up to twice as long, ends where the row does
+    n_win = max(1, int(along.max() // config.wire_window_m))
+    win = np.minimum(np.floor(along / config.wire_window_m).astype(np.int64), n_win - 1)
+    step = np.floor((along - win * config.wire_window_m) / v).astype(np.int64)
+    steps = int(step.max()) + 1
+    length = np.full(n_win, config.wire_window_m)
+    length[-1] = max(config.wire_window_m, along.max() - (n_win - 1) * config.wire_window_m)
+    need = config.wire_cover * length / v
     wire = np.zeros(len(centroid), bool)
     for shift_c in (0.0, v):
         for shift_z in (0.0, v):
@@ -494,7 +505,7 @@ def _wires(centroid: np.ndarray, axis: np.ndarray, config: SplitConfig) -> np.nd
             cell = cell.reshape(-1)
             runs = np.unique(cell * steps + step)
             cover = np.bincount(runs // steps, minlength=int(cell.max()) + 1)
-            wire |= cover[cell] >= config.wire_cover * steps
+            wire |= cover[cell] >= need[win]
     if wire.any() and (~wire).any():
         # wood through a wire (a trunk, a branch crossing it) goes on above and below it: not wire
         from scipy.spatial import cKDTree
@@ -647,6 +658,10 @@ def split_rows(before: Path, after: Path | None, out_dir: Path, config: SplitCon
         axis = _main_axis(np.array([t.xy for t in candidates]))
         wire_b = _wires(scan_b.centroid, axis, config)
         trees, posts = _find_posts(scan_b, candidates, wire_b, config)
+        if not trees:
+            raise SplitError(before, f"no tree found: the {len(posts)} stems standing on the ground carry no crown "
+                                     f"(less than {config.post_far_share:.0%} of their wood farther than "
+                                     f"{config.post_reach_m} m from the stem: posts or stakes)")
         trees = _renumber(trees, config.prefix)
         t1 = time.perf_counter()
         owner_b = _own(scan_b.centroid, trees, [t.seeds for t in trees], config, voxel_m=config.voxel_m,
