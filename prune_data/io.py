@@ -153,6 +153,21 @@ def read_cloud(path: str | Path, *, intrinsics: str | Path | None = None) -> Poi
     raise InputError(path, f"unknown extension {suffix!r}; expected one of {', '.join(SUPPORTED_SUFFIXES)}")
 
 
+READ_BYTES_PER_POINT = 3 * 8
+"""What reading a LAS/LAZ whole costs per point beyond its record: the float64 coordinates."""
+
+
+def available_memory_bytes() -> int:
+    """The memory this machine can give now (``MemAvailable``; the free pages where that is unknown)."""
+    try:
+        for line in Path("/proc/meminfo").read_text().splitlines():
+            if line.startswith("MemAvailable:"):
+                return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    return os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+
+
 def _read_las(path: Path) -> PointCloud:
     import laspy
 
@@ -170,6 +185,12 @@ def _read_las(path: Path) -> PointCloud:
                 if size < need:
                     raise InputError(path, f"truncated: header says {expected:,} points ({need:,} bytes), "
                                            f"the file has {size:,} bytes")
+            whole = expected * (int(header.point_format.size) + READ_BYTES_PER_POINT)
+            free = available_memory_bytes()
+            if whole > free:
+                raise InputError(path, f"holds {expected:,} points: reading it whole takes {whole / 1e9:.1f} GB, more than the "
+                                       f"{free / 1e9:.1f} GB of memory free; split a row scan with `prune-data split`, "
+                                       "which streams it")
         las = laspy.read(path)
         points_world = np.column_stack([np.asarray(las.x), np.asarray(las.y), np.asarray(las.z)])
     except InputError:

@@ -168,3 +168,17 @@ def test_split_reads_copc_and_refuses_a_broken_hierarchy(tmp_path):
     res = runner.invoke(app, ["split", str(broken), "--out", str(tmp_path / "o2")])
     assert res.exit_code == 1 and "COPC hierarchy is broken" in res.output and "broken.copc.laz" in res.output
     assert not (tmp_path / "o2").exists()
+
+
+def test_label_refuses_a_file_larger_than_memory(tmp_path, monkeypatch):
+    import prune_data.io as io
+
+    rng = np.random.default_rng(0)
+    write_row(tmp_path / "row.laz", _row(rng)[0])
+    write_row(tmp_path / "row_after.laz", _row(rng, pruned=True)[0])
+    monkeypatch.setattr(io, "available_memory_bytes", lambda: 1_000_000)
+    res = runner.invoke(app, ["label", str(tmp_path / "row.laz"), str(tmp_path / "row_after.laz")])
+    assert res.exit_code == 1 and "more than the 0.0 GB of memory free" in res.output and "prune-data split" in res.output
+    # split streams the same file within that memory
+    res = runner.invoke(app, ["split", str(tmp_path / "row.laz"), "--out", str(tmp_path / "o")])
+    assert res.exit_code == 0, res.output

@@ -197,3 +197,33 @@ def test_synth_cli_writes_manifest(tmp_path):
     assert manifest["config"]["tls"]["angular_step_deg"] == 0.3 and manifest["parts"]["5"] == "neighbour"
     las = laspy.read(tmp_path / "o" / manifest["trees"][0]["tree_id"] / "before.laz")
     assert las.intensity.max() > 0
+
+
+def test_rows_are_scanned_whole_with_true_tree_and_label(tmp_path):
+    from prune_data.synth.orchard import TRUE_LABEL, TRUE_TREE
+
+    config = SynthConfig(trees=3, structure="spindle", rows=True, tls=TLSConfig(angular_step_deg=0.3), workers=1)
+    manifest = synthesize(config, tmp_path / "o")
+    row = tmp_path / "o" / "rows" / "r0"
+    trees = json.loads((row / "trees.json").read_text())["trees"]
+    assert [t["true_tree"] for t in trees] == [1, 2, 3] and manifest["rows"][0]["trees"] == 3
+    before, after = laspy.read(row / "before.laz"), laspy.read(row / "after.laz")
+    tree_of, label = np.asarray(before[TRUE_TREE]), np.asarray(before[TRUE_LABEL])
+    assert set(np.unique(tree_of)) == {0, 1, 2, 3} and TRUE_LABEL not in after.point_format.extra_dimension_names
+    # wood has a label 0 or 1, everything else 255; removed wood is gone after pruning
+    assert (label[tree_of == 0] == 255).all() and set(np.unique(label[tree_of > 0])) <= {0, 1}
+    assert (label == 1).sum() == manifest["rows"][0]["points"]["removed"] > 0
+    assert len(before) == manifest["rows"][0]["points"]["before"]
+    # the after campaign is moved by the recorded rigid offset: applied to the after points, they meet the before scan
+    from scipy.spatial import cKDTree
+
+    T = np.asarray(json.loads((row / "truth" / "T_before_after.json").read_text())["T_before_after"])
+    a = np.column_stack([after.x, after.y, after.z])[np.asarray(after[TRUE_TREE]) > 0]
+    b = np.column_stack([before.x, before.y, before.z])[tree_of > 0]
+    d, _ = cKDTree(b).query(a @ T[:3, :3].T + T[:3, 3])
+    assert np.median(d) < 0.01
+
+
+def test_rows_need_the_tls():
+    with pytest.raises(ConfigError, match="--rows scans whole rows with the TLS"):
+        SynthConfig(rows=True, sensor="tof")
