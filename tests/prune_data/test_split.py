@@ -132,7 +132,7 @@ def test_split_names_trunks_it_merged(tmp_path):
 
 
 def _write_copc(path: Path, pts_world: np.ndarray) -> None:
-    copclib = pytest.importorskip("copclib")
+    import copclib
     cfg = copclib.CopcConfigWriter(6, copclib.Vector3(0.0001, 0.0001, 0.0001), copclib.Vector3(*np.floor(pts_world.min(0))))
     h = cfg.las_header
     h.min, h.max = copclib.Vector3(*pts_world.min(0)), copclib.Vector3(*pts_world.max(0))
