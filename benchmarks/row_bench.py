@@ -148,10 +148,10 @@ def main() -> None:
         if not mine:
             continue
         sfx = suffix(geometry)
-        wood_weighted = [r["split_accuracy"] for r in mine]
+        accuracy = [r["split_accuracy"] for r in mine]
         headline.update({
             f"rows{sfx}": len(mine),
-            f"split_accuracy{sfx}": min(wood_weighted), f"split_accuracy_median{sfx}": statistics.median(wood_weighted),
+            f"split_accuracy{sfx}": min(accuracy), f"split_accuracy_median{sfx}": statistics.median(accuracy),
             f"trees_found{sfx}": f"{sum(r['found'] for r in mine)}/{sum(r['trees'] for r in mine)}",
             f"f1_min_row{sfx}": min(r["f1_min_row"] for r in mine),
             f"f1_min_true_split{sfx}": min(r["f1_min_true_split"] for r in mine),

@@ -46,6 +46,7 @@ Usage::
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import time
 import warnings
@@ -58,6 +59,7 @@ import numpy as np
 from prune_data import __version__
 from prune_data.config import config_to_dict, file_sha256
 from prune_data.errors import ConfigError, InputError, PruneDataError, RegistrationError, SplitError
+from prune_data.frames import transform_points
 from prune_data.outputs import Kind, staged_dir
 
 SOURCE_INDEX = "source_index"
@@ -143,7 +145,6 @@ class _Scan:
     ground: _Ground | None = None
     keys: np.ndarray | None = None  # (V,) sorted voxel keys above the ground
     centroid: np.ndarray | None = None  # (V, 3) voxel centroids, local frame of this file
-    count: np.ndarray | None = None  # (V,) points per voxel
 
 
 @dataclass
@@ -161,13 +162,18 @@ class _Ground:
 
 @dataclass(frozen=True)
 class Trunk:
-    """A tree the split found: its id, plan-view centre (local frame), radius and base height."""
+    """A stem the split found: its id, plan-view centre (local frame), radius and base height.
+
+    ``stems`` holds the plan-view centres of the separate stems it joined (two trunks closer
+    than the trunk link), empty for one stem.
+    """
 
     tree_id: str
     xy: np.ndarray
     radius_m: float
     ground_z: float
     seeds: np.ndarray = field(repr=False)  # (S, 3) centroids of its trunk-slice voxels
+    stems: tuple[np.ndarray, ...] = ()
 
 
 @dataclass
@@ -204,10 +210,6 @@ def _open(path: Path):
     if int(reader.header.point_count) == 0:
         reader.close()
         raise InputError(path, "contains no points")
-    if any(v.user_id == "copc" and v.record_id == 1 for v in reader.header.vlrs):
-        reader.close()
-        _check_copc(path)
-        reader = laspy.open(path)
     return reader
 
 
@@ -256,12 +258,16 @@ def _xyz(pts, origin: np.ndarray) -> np.ndarray:
 
 
 def _header_box(path: Path) -> tuple[np.ndarray, np.ndarray, int]:
+    """The file's header box (mins, maxs) and point count, once its COPC hierarchy (if any) is checked."""
     reader = _open(path)
     try:
         h = reader.header
         lo, hi, n = np.asarray(h.mins, float), np.asarray(h.maxs, float), int(h.point_count)
+        copc = any(v.user_id == "copc" and v.record_id == 1 for v in h.vlrs)
     finally:
         reader.close()
+    if copc:
+        _check_copc(path)
     if not (np.isfinite(lo).all() and np.isfinite(hi).all() and (hi >= lo).all()):
         raise InputError(path, f"header bounds are not a box (mins {lo.tolist()}, maxs {hi.tolist()})")
     return lo, hi, n
@@ -310,29 +316,35 @@ def _above_ground(p: np.ndarray, ground: _Ground, config: SplitConfig) -> np.nda
     return p[:, 2] - ground.at(p[:, :2]) >= config.ground_height_m
 
 
+def _reduce(keys: np.ndarray, sums: np.ndarray, counts: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """One entry per voxel key (sorted): the coordinate sums and point counts added up."""
+    uniq, inv = np.unique(keys, return_inverse=True)
+    inv = inv.reshape(-1)
+    sums = np.column_stack([np.bincount(inv, weights=sums[:, k], minlength=len(uniq)) for k in range(3)])
+    return uniq, sums, np.bincount(inv, weights=counts, minlength=len(uniq)).astype(np.int64)
+
+
 def _voxel_pass(scan: _Scan, origin: np.ndarray, config: SplitConfig, progress: Progress | None) -> None:
-    """Centroid and count of every voxel above the ground, merged chunk by chunk."""
-    keys_all, sums_all, counts_all = np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros(0, np.int64)
+    """Centroid of every voxel above the ground. Each chunk is reduced on its own; the chunks are
+    merged when they hold more entries than the merged voxels, so a voxel costs O(1) amortised."""
+    merged = (np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros(0, np.int64))
+    pending: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
     for start, pts in _chunks(scan.path, config.chunk_points):
         p = _xyz(pts, origin)
         p = p[_above_ground(p, scan.ground, config)]
-        keys = _voxel_keys(p, scan, config.voxel_m)
-        keys_all = np.concatenate([keys_all, keys])
-        sums_all = np.concatenate([sums_all, p])
-        counts_all = np.concatenate([counts_all, np.ones(len(p), np.int64)])
-        uniq, inv = np.unique(keys_all, return_inverse=True)
-        inv = inv.reshape(-1)
-        sums_all = np.column_stack([np.bincount(inv, weights=sums_all[:, k], minlength=len(uniq)) for k in range(3)])
-        counts_all = np.bincount(inv, weights=counts_all, minlength=len(uniq)).astype(np.int64)
-        keys_all = uniq
+        pending.append(_reduce(_voxel_keys(p, scan, config.voxel_m), p, np.ones(len(p), np.int64)))
+        if sum(len(k) for k, _, _ in pending) > max(len(merged[0]), config.chunk_points):
+            merged = _reduce(*(np.concatenate(parts) for parts in zip(merged, *pending)))
+            pending = []
         if progress:
             progress("voxels", start + len(pts), scan.n_points)
-    scan.keys, scan.count = keys_all, counts_all
-    scan.centroid = sums_all / np.maximum(counts_all, 1)[:, None]
+    keys, sums, counts = _reduce(*(np.concatenate(parts) for parts in zip(merged, *pending)))
+    scan.keys = keys
+    scan.centroid = sums / np.maximum(counts, 1)[:, None]
 
 
-def _trunks(scan: _Scan, config: SplitConfig) -> tuple[list[Trunk], list[str]]:
-    """Trunk candidates (sorted along the row's main axis) and the merges to report."""
+def _trunks(scan: _Scan, config: SplitConfig) -> list[Trunk]:
+    """Trunk candidates, sorted along the row's main axis (ids are given once the posts are out)."""
     from prune_data.geometry import radius_components
 
     c = scan.centroid
@@ -350,11 +362,11 @@ def _trunks(scan: _Scan, config: SplitConfig) -> tuple[list[Trunk], list[str]]:
     n_layers = int(np.ceil((hi_s - lo_s) / v))
     full = layers >= config.trunk_fill * n_layers
     if not full.any():
-        return [], []
+        return []
     col_xy = np.column_stack([np.bincount(col_of, weights=c[in_slice][:, k])[full] / layers[full] for k in range(2)])
     comp = radius_components(col_xy, config.trunk_link_m)
     slice_idx = np.flatnonzero(in_slice)
-    candidates, merged = [], []
+    candidates = []
     for k in np.unique(comp):
         xy = col_xy[comp == k]
         if len(xy) < config.trunk_min_columns:
@@ -369,21 +381,18 @@ def _trunks(scan: _Scan, config: SplitConfig) -> tuple[list[Trunk], list[str]]:
         seeds = c[slice_idx[near]]
         candidates.append((centre, radius, seeds, big))
     if not candidates:
-        return [], []
+        return []
     centres = np.array([cand[0] for cand in candidates])
-    axis = _main_axis(centres)
-    order = np.argsort(centres @ axis)
-    trunks = []
-    for rank, i in enumerate(order):
-        centre, radius, seeds, big = candidates[i]
-        tree_id = f"{config.prefix}{rank:03d}"
-        ground_z = float(scan.ground.at(centre[None])[0])
-        trunks.append(Trunk(tree_id, centre, radius, ground_z, seeds))
-        if len(big) > 1:
-            where = " and ".join(f"({p[0]:.2f}, {p[1]:.2f})" for p in big)
-            merged.append(f"{tree_id}: trunks at {where} (local metres) stand closer than the trunk link "
-                          f"{config.trunk_link_m} m and were kept as one tree")
-    return trunks, merged
+    order = np.argsort(centres @ _main_axis(centres))
+    return [Trunk("", centre, radius, float(scan.ground.at(centre[None])[0]), seeds, tuple(big) if len(big) > 1 else ())
+            for centre, radius, seeds, big in (candidates[i] for i in order)]
+
+
+def _merge_notes(trees: list[Trunk], config: SplitConfig) -> list[str]:
+    """One line per tree that joined several stems: which, and why."""
+    return [f"{t.tree_id}: trunks at {' and '.join(f'({p[0]:.2f}, {p[1]:.2f})' for p in t.stems)} (local metres) "
+            f"stand closer than the trunk link {config.trunk_link_m} m and were kept as one tree"
+            for t in trees if t.stems]
 
 
 def _main_axis(xy: np.ndarray) -> np.ndarray:
@@ -426,12 +435,11 @@ def _owners_in_graph(points: np.ndarray, seed_of: np.ndarray, config: SplitConfi
     return owner
 
 
-def _own(points: np.ndarray, trunks: list[Trunk], seeds: list[np.ndarray], config: SplitConfig, *, voxel_m: float,
-         link_m: float, blocked: np.ndarray | None = None, exclude: list[Trunk] = ()) -> np.ndarray:
+def _own(points: np.ndarray, trunks: list[Trunk], config: SplitConfig, *, voxel_m: float, link_m: float,
+         blocked: np.ndarray | None = None, exclude: list[Trunk] = ()) -> np.ndarray:
     """Owner (trunk index, -1 none) of every point (M, 3), solved block by block.
 
-    ``seeds[k]`` is the (S, 3) seed points of trunk k (the points within ``voxel_m`` of one are
-    its seeds). ``blocked`` points (wires) and the columns of ``exclude`` (posts) are out of the
+    The points within ``voxel_m`` of a trunk's seeds are its seeds. ``blocked`` points (wires) and the columns of ``exclude`` (posts) are out of the
     graph, so that they carry no wood from tree to tree; afterwards each joins the owner of the
     nearest owned point within ``link_m`` (wood touching a wire), one step, not chained.
     """
@@ -462,7 +470,7 @@ def _own(points: np.ndarray, trunks: list[Trunk], seeds: list[np.ndarray], confi
         for k, t in enumerate(trunks):
             if not ((t.xy >= b_lo - margin).all() and (t.xy < b_hi + margin).all()):
                 continue
-            for hits in near_tree.query_ball_point(seeds[k], r=voxel_m):
+            for hits in near_tree.query_ball_point(t.seeds, r=voxel_m):
                 seed_of[hits] = k
         own = _owners_in_graph(sub, seed_of, config, link_m)
         pick = core[idx]
@@ -524,7 +532,7 @@ def _find_posts(scan: _Scan, trunks: list[Trunk], wire: np.ndarray, config: Spli
 
     coarse = 2.0 * config.voxel_m
     pts, _ = voxel_downsample(scan.centroid[~wire], coarse)
-    owner = _own(pts, trunks, [t.seeds for t in trunks], config, voxel_m=coarse, link_m=2.0 * config.link_m)
+    owner = _own(pts, trunks, config, voxel_m=coarse, link_m=2.0 * config.link_m)
     trees, posts = [], []
     for k, t in enumerate(trunks):
         mine = pts[owner == k, :2]
@@ -533,30 +541,27 @@ def _find_posts(scan: _Scan, trunks: list[Trunk], wire: np.ndarray, config: Spli
     return trees, posts
 
 
-def _renumber(trees: list[Trunk], prefix: str) -> list[Trunk]:
-    return [Trunk(f"{prefix}{k:03d}", t.xy, t.radius_m, t.ground_z, t.seeds) for k, t in enumerate(trees)]
+def _named(trees: list[Trunk], prefix: str) -> list[Trunk]:
+    return [dataclasses.replace(t, tree_id=f"{prefix}{k:03d}") for k, t in enumerate(trees)]
 
 
-def _scan_for(path: Path, origin: np.ndarray, lo_local: np.ndarray, size: np.ndarray, n: int, config: SplitConfig) -> _Scan:
+def _prepare(path: Path, box: tuple[np.ndarray, np.ndarray, int], origin: np.ndarray, config: SplitConfig,
+             progress: Progress | None) -> _Scan:
+    """The ground and voxel passes over one file, whose header box is ``box``."""
+    lo, hi, n = box
+    lo_local = lo - origin - config.voxel_m
+    size = hi - lo + 2 * config.voxel_m
     dims = np.maximum(np.ceil(size / config.voxel_m).astype(np.int64) + 1, 1)
     if float(np.prod(dims.astype(float))) >= 2.0 ** 62:
         raise InputError(path, f"spans {size.round(1).tolist()} m: too large a box for {config.voxel_m} m voxels")
-    return _Scan(path=path, n_points=n, lo=lo_local, dims=dims)
-
-
-def _prepare(path: Path, origin: np.ndarray, config: SplitConfig, progress: Progress | None) -> _Scan:
-    lo, hi, n = _header_box(path)
-    lo_local = lo - origin - config.voxel_m
-    size = hi - lo + 2 * config.voxel_m
-    scan = _scan_for(path, origin, lo_local, size, n, config)
+    scan = _Scan(path=path, n_points=n, lo=lo_local, dims=dims)
     scan.ground = _ground_pass(scan, origin, config, lo_local[:2], size[:2], progress)
     _voxel_pass(scan, origin, config, progress)
     return scan
 
 
-def _check_overlap(before: Path, after: Path, max_offset_m: float) -> None:
-    lo_b, hi_b, _ = _header_box(before)
-    lo_a, hi_a, _ = _header_box(after)
+def _check_overlap(before: Path, box_b, after: Path, box_a, max_offset_m: float) -> None:
+    (lo_b, hi_b, _), (lo_a, hi_a, _) = box_b, box_a
     gap = np.maximum(np.maximum(lo_a[:2] - hi_b[:2], lo_b[:2] - hi_a[:2]), 0.0)
     if (gap > max_offset_m).any():
         raise SplitError(after, f"does not overlap the before row {before}: their plan-view boxes are "
@@ -578,10 +583,6 @@ def _register_rows(before: _Scan, after: _Scan, seed: int) -> tuple[np.ndarray, 
         raise SplitError(after.path, f"does not match the before row: after registration only {result.fitness:.0%} of its "
                                      "wood lies on the before row's (are they the same row?)")
     return result.T_before_after, info
-
-
-def _apply(T: np.ndarray, p: np.ndarray) -> np.ndarray:
-    return p @ T[:3, :3].T + T[:3, 3]
 
 
 def _write_pass(scan: _Scan, owner: np.ndarray, trunks: list[Trunk], origin: np.ndarray, stage: Path, name: str,
@@ -618,7 +619,7 @@ def _write_pass(scan: _Scan, owner: np.ndarray, trunks: list[Trunk], origin: np.
                 for dim in src_header.point_format.dimension_names:
                     rec[dim] = part[dim]
                 if T is not None:
-                    moved = _apply(T, p[sel]) + origin
+                    moved = transform_points(p[sel], T) + origin
                     rec.x, rec.y, rec.z = moved[:, 0], moved[:, 1], moved[:, 2]
                 rec[SOURCE_INDEX] = (start + sel).astype(np.uint64)
                 w.write_points(rec)
@@ -644,13 +645,14 @@ def split_rows(before: Path, after: Path | None, out_dir: Path, config: SplitCon
     seconds: dict[str, float] = {}
     t0 = time.perf_counter()
     with staged_dir(out_dir, Kind.SPLIT, overwrite=overwrite, inputs=inputs) as stage:
-        lo, _, _ = _header_box(before)
+        box_b = _header_box(before)
+        box_a = _header_box(after) if after is not None else None
         if after is not None:
-            _check_overlap(before, after, 1.0)
-        origin = np.floor(lo)
-        scan_b = _prepare(before, origin, config, progress)
+            _check_overlap(before, box_b, after, box_a, 1.0)
+        origin = np.floor(box_b[0])
+        scan_b = _prepare(before, box_b, origin, config, progress)
         seconds["read_before"] = time.perf_counter() - t0
-        candidates, merged = _trunks(scan_b, config)
+        candidates = _trunks(scan_b, config)
         if not candidates:
             raise SplitError(before, "no trunk found: no column of points stands "
                                      f"{config.trunk_slice_m[0]}-{config.trunk_slice_m[1]} m above the ground "
@@ -662,21 +664,21 @@ def split_rows(before: Path, after: Path | None, out_dir: Path, config: SplitCon
             raise SplitError(before, f"no tree found: the {len(posts)} stems standing on the ground carry no crown "
                                      f"(less than {config.post_far_share:.0%} of their wood farther than "
                                      f"{config.post_reach_m} m from the stem: posts or stakes)")
-        trees = _renumber(trees, config.prefix)
+        trees = _named(trees, config.prefix)
         t1 = time.perf_counter()
-        owner_b = _own(scan_b.centroid, trees, [t.seeds for t in trees], config, voxel_m=config.voxel_m,
-                       link_m=config.link_m, blocked=wire_b, exclude=posts)
+        owner_b = _own(scan_b.centroid, trees, config, voxel_m=config.voxel_m, link_m=config.link_m, blocked=wire_b,
+                       exclude=posts)
         seconds["own_before"] = time.perf_counter() - t1
         T = None
         registration = None
         owner_a = scan_a = None
         if after is not None:
             t1 = time.perf_counter()
-            scan_a = _prepare(after, origin, config, progress)
+            scan_a = _prepare(after, box_a, origin, config, progress)
             T, registration = _register_rows(scan_b, scan_a, seed)
-            moved = _apply(T, scan_a.centroid)
-            owner_a = _own(moved, trees, [t.seeds for t in trees], config, voxel_m=config.voxel_m,
-                           link_m=config.link_m, blocked=_wires(moved, axis, config), exclude=posts)
+            moved = transform_points(scan_a.centroid, T)
+            owner_a = _own(moved, trees, config, voxel_m=config.voxel_m, link_m=config.link_m,
+                           blocked=_wires(moved, axis, config), exclude=posts)
             seconds["after"] = time.perf_counter() - t1
         t1 = time.perf_counter()
         n_b = _write_pass(scan_b, owner_b, trees, origin, stage, "before.laz", config, None, progress)
@@ -711,7 +713,7 @@ def split_rows(before: Path, after: Path | None, out_dir: Path, config: SplitCon
             trees=tree_rows,
             posts=[{"position_world": [float(p.xy[0] + origin[0]), float(p.xy[1] + origin[1])], "radius_m": p.radius_m}
                    for p in posts],
-            merged=merged, counts=counts, T_before_after=T_world, registration=registration, seconds=seconds,
+            merged=_merge_notes(trees, config), counts=counts, T_before_after=T_world, registration=registration, seconds=seconds,
             config=config_to_dict(config))
         (stage / "split.json").write_text(json.dumps(summary.as_dict(), indent=1) + "\n")
     return summary

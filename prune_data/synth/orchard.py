@@ -314,10 +314,7 @@ def synth_tree(config: SynthConfig, spec: TreeSpec, near: tuple[TreeSpec, TreeSp
                            extra={"removed": me.removed, "kind": np.array(KINDS)[kind].astype(str)})
     _write_cuts(tree_dir / "truth" / "cuts.parquet", me.cuts, origin)
     write_ply(skeleton_mesh(me.skeleton), tree_dir / "truth" / "mesh.ply")
-    T_world = np.eye(4)
-    T_world[:3, 3] = origin
-    T_before_after = T_world @ np.linalg.inv(T_after_true) @ np.linalg.inv(T_world)
-    write_json(tree_dir / "truth" / "T_before_after.json", {"T_before_after": T_before_after.tolist()}, overwrite=True)
+    _write_true_transform(tree_dir / "truth" / "T_before_after.json", T_after_true, origin)
     height = float(me.skeleton.xyz_m[:, 2].max() - me.base_xyz[2])
     meta = {
         "tree_id": spec.tree_id, "structure": spec.structure, "variety": spec.variety, "row": str(spec.row),
@@ -401,16 +398,19 @@ def synth_row(config: SynthConfig, rows: list[list[TreeSpec]], r: int, out_dir: 
         write_scanners(row_dir / f"{phase}{SCANNERS_SUFFIX}",
                        (scanners if phase == "before" else _apply(T_after_true, scanners)) + origin)
         counts[phase] = int(len(pts))
-    T_world = np.eye(4)
-    T_world[:3, 3] = origin
-    T_before_after = T_world @ np.linalg.inv(T_after_true) @ np.linalg.inv(T_world)
-    write_json(row_dir / "truth" / "T_before_after.json", {"T_before_after": T_before_after.tolist()}, overwrite=True)
+    _write_true_transform(row_dir / "truth" / "T_before_after.json", T_after_true, origin)
     trees = [{"true_tree": i + 1, "tree_id": s.tree_id, "structure": s.structure, "variety": s.variety,
               "position_world": (g.base_xyz + origin).tolist(), "cuts": len(g.cuts)}
              for i, (s, g) in enumerate(zip(specs, grown))]
     write_json(row_dir / "trees.json", {"trees": trees}, overwrite=True)
     return {"row": f"r{r}", "trees": len(specs), "cuts": sum(t["cuts"] for t in trees), "points": counts,
             "seconds": time.perf_counter() - t0}
+
+
+def _write_true_transform(path: Path, T_after_true: np.ndarray, origin: np.ndarray) -> None:
+    """The true ``T_before_after`` in world coordinates: the inverse of the misalignment the after
+    campaign got (in the simulation frame), moved to the world origin."""
+    write_json(path, {"T_before_after": _about(np.linalg.inv(T_after_true), origin).tolist()}, overwrite=True)
 
 
 def _about(T: np.ndarray, centre: np.ndarray) -> np.ndarray:
