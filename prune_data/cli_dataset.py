@@ -20,6 +20,7 @@ from rich.table import Table
 
 from prune_data.cli_console import err, fail, out
 from prune_data.errors import ConfigError, PruneDataError
+from prune_data.workers import Executor
 
 dataset_app = typer.Typer(help="Versioned tree datasets (Lance): build, log, tag, show, diff, export, verify.",
                           no_args_is_help=True, rich_markup_mode="markdown")
@@ -29,27 +30,42 @@ def _meta(structure, variety, site, row, source) -> dict:
     return {k: v for k, v in {"structure": structure, "variety": variety, "site": site, "row": row, "source": source}.items() if v is not None}
 
 
-@dataset_app.command(epilog="**Examples**\n\nprune-data dataset build orchard/ --out trees.lance\n\nprune-data dataset build campaign2/ --out trees.lance --overwrite --skip-failed")
+@dataset_app.command(epilog="**Examples**\n\nprune-data dataset build orchard/ --out trees.lance\n\n"
+                     "prune-data dataset build campaign2/ --out trees.lance --overwrite --skip-failed\n\n"
+                     "prune-data dataset build split/r0 split/r1 split/r2 --out block.lance --workers 2\n\n"
+                     "prune-data dataset build split/r* --out block.lance --executor ray --ray-address auto")
 def build(
-    src_dir: Path = typer.Argument(..., help="Folder of <tree_id>/before.* + <tree_id>/after.* (optional meta.json; the prune-data synth layout)."),
+    src_dirs: list[Path] = typer.Argument(..., help="Folders of <tree_id>/before.* + <tree_id>/after.* (optional meta.json; the prune-data synth and prune-data split layouts); several folders (the rows of a block) make one version."),
     out_path: Path = typer.Option(..., "--out", help="The dataset to write (a folder, e.g. trees.lance)."),
     overwrite: bool = typer.Option(False, "--overwrite", help="Write a new version holding only these trees into an existing dataset (older versions stay readable), or clear a half-written one."),
     skip_failed: bool = typer.Option(False, "--skip-failed", help="Leave out trees whose labelling fails instead of writing nothing."),
     config: Optional[Path] = typer.Option(None, "--config", help="Label config JSON (or a label sidecar) for every pair."),
+    workers: int = typer.Option(1, "--workers", min=1, help="Pairs labelled at once (worker processes, or Ray CPUs of a local Ray instance)."),
+    executor: Executor = typer.Option(Executor.LOCAL, "--executor", help="local (worker processes) or ray (Ray tasks: a local instance of --workers CPUs, or the cluster at --ray-address)."),
+    ray_address: Optional[str] = typer.Option(None, "--ray-address", help="With --executor ray: the cluster to join (e.g. auto, or ray://head:10001)."),
 ) -> None:
-    """Label every before/after pair of SRC_DIR into a dataset, as one new version."""
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+    """Label every before/after pair of SRC_DIRS into a dataset, as one new version.
+
+    The pairs are labelled, reconstructed and cut in parallel (--workers, --executor ray);
+    the dataset's rows are written in the folders' order, so the version is the same
+    whatever the workers. The progress bar counts every pair of every folder.
+    """
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
     from prune_data.config import load_config
-    from prune_data.dataset_io import build_dataset, find_pairs
+    from prune_data.dataset_io import build_dataset, find_block_pairs
     from prune_data.label import LabelConfig
 
     try:
+        if ray_address is not None and executor is not Executor.RAY:
+            raise ConfigError("--ray-address needs --executor ray")
         cfg = load_config(LabelConfig, config) if config else LabelConfig()
-        n = len(find_pairs(src_dir))
-        with Progress(TextColumn("building"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(), TextColumn("{task.description}"), console=err) as bar:
+        n = len(find_block_pairs(src_dirs))
+        with Progress(TextColumn("building"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(), TimeRemainingColumn(),
+                      TextColumn("{task.description}"), console=err) as bar:
             task = bar.add_task("", total=n)
-            version, skipped = build_dataset(src_dir, out_path, cfg, overwrite=overwrite, skip_failed=skip_failed,
+            version, skipped = build_dataset(src_dirs, out_path, cfg, overwrite=overwrite, skip_failed=skip_failed,
+                                             workers=workers, executor=executor, ray_address=ray_address,
                                              progress=lambda tid: bar.update(task, advance=1, description=tid))
     except PruneDataError as exc:
         fail(exc)

@@ -1,9 +1,10 @@
 """Filling and emptying the tree dataset: build from folders of pairs, hand-annotated clouds,
 cylinder models; export a version to plain files.
 
-Takes a folder of before/after pairs (the ``prune-data synth`` layout, or plain
-``<tree_id>/before.*`` + ``<tree_id>/after.*`` with an optional ``meta.json``; each pair
-is labelled, reconstructed and cut), an
+Takes folders of before/after pairs (the ``prune-data synth`` and ``prune-data split``
+layouts, or plain ``<tree_id>/before.*`` + ``<tree_id>/after.*`` with an optional
+``meta.json``; each pair is labelled, reconstructed and cut, in parallel workers or Ray
+tasks if asked), an
 annotated cloud, or a tree model (CearLab 7-column QSM text, TreeQSM cylinder CSV,
 AdTree skeleton PLY), and gives :class:`~prune_data.dataset.TreeRecord` rows; exports
 a version as LAZ per cloud and Parquet tables that DuckDB, Polars and CloudCompare read.
@@ -17,7 +18,7 @@ Usage::
 from __future__ import annotations
 
 import json
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -27,6 +28,7 @@ from prune_data.dataset import DatasetError, TreeRecord, check_tree_id, commit_p
 from prune_data.errors import InputError
 from prune_data.io import SUPPORTED_SUFFIXES, PointCloud, read_cloud, write_parquet
 from prune_data.label import LabelConfig, LabelResult, label_pair, read_pair
+from prune_data.workers import Executor, WorkerDiedError, ordered_map
 
 META_KEYS = ("structure", "variety", "site", "row", "source", "captured_before", "captured_after")
 
@@ -119,7 +121,7 @@ def pair_record(tree_id: str, before: PointCloud, after: PointCloud, result: Lab
     )
 
 
-def check_build_target(out: Path, src_dir: Path, *, overwrite: bool) -> None:
+def check_build_target(out: Path, src_dirs: Sequence[Path], *, overwrite: bool) -> None:
     """Before any labelling: ``out`` may take a build (the ownership rule of :mod:`prune_data.outputs`).
 
     A new path is created; an existing tree dataset gets a new version only with ``overwrite``
@@ -131,7 +133,7 @@ def check_build_target(out: Path, src_dir: Path, *, overwrite: bool) -> None:
     from prune_data.dataset import _is_dataset, check_write_target, half_written
     from prune_data.outputs import check_not_input
 
-    check_not_input(out, [src_dir])
+    check_not_input(out, list(src_dirs))
     if half_written(out):
         if not overwrite:
             raise DatasetError(f"{out}: a half-written dataset (a first build was killed); pass --overwrite to clear it")
@@ -146,44 +148,79 @@ def check_build_target(out: Path, src_dir: Path, *, overwrite: bool) -> None:
         raise DatasetError(f"{out}: folder {out.parent} does not exist")
 
 
-def build_dataset(src_dir: Path, out: Path, config: LabelConfig, *, overwrite: bool = False,
-                  progress: Callable[[str], None] | None = None, skip_failed: bool = False) -> tuple[int, list[str]]:
-    """Label, reconstruct and cut every pair under ``src_dir`` into ``out`` as one new version.
+def find_block_pairs(src_dirs: Sequence[Path]) -> list[tuple[str, Path, Path]]:
+    """:func:`find_pairs` of every folder, in order; a tree id found in two folders is refused."""
+    pairs: list[tuple[str, Path, Path]] = []
+    where: dict[str, Path] = {}
+    for src in src_dirs:
+        for tree_id, b, a in find_pairs(Path(src)):
+            if tree_id in where:
+                raise DatasetError(f"tree id {tree_id!r} is in both {where[tree_id]} and {src}; "
+                                   "give the rows distinct prefixes (prune-data split --prefix)")
+            where[tree_id] = Path(src)
+            pairs.append((tree_id, b, a))
+    return pairs
 
-    Returns (version, skipped). With ``skip_failed`` a tree that fails at any stage (reading,
-    labelling, reconstruction, cuts) is left out and named in ``skipped``; without it, nothing
-    is written. The commit records every source file's SHA-256, taken when it was read.
+
+def tree_record(tree_id: str, b_path: Path, a_path: Path, config: LabelConfig) -> tuple[TreeRecord | None, dict[str, str], str]:
+    """One pair read, labelled, reconstructed and cut (runs in a worker of a parallel build).
+
+    Returns (record, its sources' SHA-256 by ``<tree_id>/<file name>``, "") or, for a pair the
+    toolchain refuses, (None, {}, the reason): a refusal is an answer, not a crash of the worker.
     """
     from prune_data.errors import PruneDataError
 
-    src_dir, out = Path(src_dir), Path(out)
-    pairs = find_pairs(src_dir)
-    check_build_target(out, src_dir, overwrite=overwrite)
+    try:
+        pair = read_pair(b_path, a_path)
+        result = label_pair(pair.before, pair.after, config)
+        mine = {f"{tree_id}/{b_path.name}": pair.sha256["before"], f"{tree_id}/{a_path.name}": pair.sha256["after"]}
+        record = pair_record(tree_id, pair.before, pair.after, result, config, meta=read_meta(b_path.parent),
+                             sources=mine, truth=_truth(b_path.parent))
+    except PruneDataError as exc:
+        return None, {}, str(exc)
+    return record, mine, ""
+
+
+def build_dataset(src_dirs: Path | Sequence[Path], out: Path, config: LabelConfig, *, overwrite: bool = False,
+                  progress: Callable[[str], None] | None = None, skip_failed: bool = False, workers: int = 1,
+                  executor: Executor | str = Executor.LOCAL, ray_address: str | None = None) -> tuple[int, list[str]]:
+    """Label, reconstruct and cut every pair under ``src_dirs`` into ``out`` as one new version.
+
+    ``src_dirs`` is one folder of ``<tree_id>/`` pairs or several (the rows of a block, each
+    split by ``prune-data split``). The pairs are labelled by ``workers`` worker processes, or
+    Ray tasks with ``executor="ray"``; the rows are written in the folders' order whatever the
+    workers, so a parallel build writes the same dataset as a sequential one. Returns (version,
+    skipped). With ``skip_failed`` a tree that fails at any stage (reading, labelling,
+    reconstruction, cuts) is left out and named in ``skipped``; without it, nothing is written.
+    The commit records every source file's SHA-256, taken when it was read.
+    """
+    src_dirs = [Path(src_dirs)] if isinstance(src_dirs, (str, Path)) else [Path(p) for p in src_dirs]
+    out = Path(out)
+    pairs = find_block_pairs(src_dirs)
+    check_build_target(out, src_dirs, overwrite=overwrite)
     sources: dict[str, str] = {}
     skipped: list[str] = []
 
     def records() -> Iterator[TreeRecord]:
-        for tree_id, b_path, a_path in pairs:
-            try:
-                pair = read_pair(b_path, a_path)
-                result = label_pair(pair.before, pair.after, config)
-                mine = {f"{tree_id}/{b_path.name}": pair.sha256["before"], f"{tree_id}/{a_path.name}": pair.sha256["after"]}
-                record = pair_record(tree_id, pair.before, pair.after, result, config, meta=read_meta(b_path.parent),
-                                     sources=mine, truth=_truth(b_path.parent))
-            except PruneDataError as exc:
-                if not skip_failed:
-                    raise DatasetError(f"{tree_id}: {exc} (nothing was written; --skip-failed leaves such trees out)") from exc
-                skipped.append(f"{tree_id}: {exc}")
+        jobs = [(tree_id, b, a, config) for tree_id, b, a in pairs]
+        try:
+            for (tree_id, _, _), (record, mine, why) in zip(
+                    pairs, ordered_map(tree_record, jobs, workers=workers, executor=executor, ray_address=ray_address)):
+                if record is None:
+                    if not skip_failed:
+                        raise DatasetError(f"{tree_id}: {why} (nothing was written; --skip-failed leaves such trees out)")
+                    skipped.append(f"{tree_id}: {why}")
+                else:
+                    sources.update(mine)
+                    yield record
                 if progress:
                     progress(tree_id)
-                continue
-            sources.update(mine)
-            yield record
-            if progress:
-                progress(tree_id)
+        except WorkerDiedError as exc:
+            raise DatasetError(f"{out}: {exc}; nothing was written (fewer --workers hold less memory)") from exc
 
     def message() -> str:
-        return f"build {len(pairs) - len(skipped)} trees from {src_dir}" + (f" ({len(skipped)} skipped)" if skipped else "")
+        where = ", ".join(str(p) for p in src_dirs)
+        return f"build {len(pairs) - len(skipped)} trees from {where}" + (f" ({len(skipped)} skipped)" if skipped else "")
 
     # the message and the sources are known only once every tree is read: both are asked for then
     version = write_records(out, records(), message=message, replace_all=True,

@@ -57,6 +57,52 @@ def test_build_show_and_read_back(pairs_dir, tmp_path):
         build_dataset(pairs_dir, ds, LabelConfig())
 
 
+def _rows(ds: Path) -> list[dict]:
+    table = open_dataset(ds).to_table()
+    return table.to_pylist()
+
+
+def test_parallel_builds_of_a_block_write_the_sequential_dataset(pairs_dir, tmp_path):
+    """Two folders (two rows of a block), labelled by 2 local workers and by 2 Ray tasks: the
+    same rows, in the folders' order, as one worker; the bar counts every pair of both."""
+    second = tmp_path / "row2"
+    second.mkdir()
+    (pairs_dir / "tree2").rename(second / "tree2")
+    write_pair(make_pair(5, density_per_m2=12000.0), second / "tree5")
+    runs = {}
+    for name, workers, executor in (("seq", 1, "local"), ("local", 2, "local"), ("ray", 2, "ray")):
+        seen: list[str] = []
+        version, skipped = build_dataset([pairs_dir, second], tmp_path / f"{name}.lance", LabelConfig(), workers=workers,
+                                         executor=executor, progress=seen.append)
+        assert version == 1 and not skipped and seen == ["tree0", "tree1", "tree2", "tree5"]
+        runs[name] = _rows(tmp_path / f"{name}.lance")
+    for name in ("local", "ray"):
+        assert [r["tree_id"] for r in runs[name]] == ["tree0", "tree1", "tree2", "tree5"]
+        for a, b in zip(map(dict, runs[name]), map(dict, runs["seq"])):
+            hash_a, hash_b = json.loads(a.pop("column_sha256")), json.loads(b.pop("column_sha256"))
+            a.pop("content_sha256"), b.pop("content_sha256")  # hashes of the columns above
+            assert hash_a.keys() == hash_b.keys()
+            for key in a:
+                va, vb = np.asarray(a[key]), np.asarray(b[key])
+                if key in hash_a and va.dtype.kind != "f":
+                    assert hash_a[key] == hash_b[key], (name, key)
+                if va.dtype.kind == "f":  # one thread per worker against two: sums rounded in another order
+                    np.testing.assert_allclose(va, vb, rtol=0, atol=1e-9, err_msg=f"{name} {key}")
+                else:
+                    assert np.array_equal(va, vb), (name, key)
+
+
+def test_a_block_with_one_tree_id_twice_is_refused(pairs_dir, tmp_path):
+    other = tmp_path / "row2"
+    (other / "tree1").mkdir(parents=True)
+    write_pair(make_pair(7, density_per_m2=12000.0), other / "tree1")
+    r = runner.invoke(app, ["dataset", "build", str(pairs_dir), str(other), "--out", str(tmp_path / "ds.lance"), "--workers", "2"])
+    assert r.exit_code == 1 and "'tree1' is in both" in r.output and "--prefix" in r.output
+    assert "Traceback" not in r.output and not (tmp_path / "ds.lance").exists()
+    r = runner.invoke(app, ["dataset", "build", str(pairs_dir), "--out", str(tmp_path / "ds.lance"), "--ray-address", "auto"])
+    assert r.exit_code == 1 and "--ray-address needs --executor ray" in r.output
+
+
 def test_versions_tags_diff_and_label_into_dataset(pairs_dir, tmp_path):
     ds = tmp_path / "trees.lance"
     build_dataset(pairs_dir, ds, LabelConfig())
