@@ -8,6 +8,7 @@ import platform
 import resource
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -28,6 +29,55 @@ def machine() -> str:
 def peak_rss_gb() -> float:
     """Peak resident memory of this process so far, GB."""
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e6  # Linux reports KiB
+
+
+def _process_tree_rss_bytes(root: int) -> int:
+    """Resident memory of ``root`` and every process descending from it (Linux /proc), bytes."""
+    children: dict[int, list[int]] = {}
+    for d in Path("/proc").iterdir():
+        if not d.name.isdigit():
+            continue
+        try:
+            ppid = int((d / "stat").read_text().rsplit(")", 1)[1].split()[1])
+        except (OSError, IndexError, ValueError):
+            continue  # ended while being read
+        children.setdefault(ppid, []).append(int(d.name))
+    total, todo = 0, [root]
+    page = os.sysconf("SC_PAGE_SIZE")
+    while todo:
+        pid = todo.pop()
+        todo.extend(children.get(pid, ()))
+        try:
+            total += int(Path(f"/proc/{pid}/statm").read_text().split()[1]) * page
+        except (OSError, IndexError, ValueError):
+            pass
+    return total
+
+
+class ProcessTreeMemory:
+    """The peak, in GB, of the resident memory of this process and all its descendants (worker
+    processes, a local Ray instance), sampled every ``every_s`` seconds while in the ``with`` block.
+
+    Shared pages (Ray's object store) count once per process that maps them: an upper bound.
+    """
+
+    def __init__(self, every_s: float = 0.25) -> None:
+        self.every_s, self.peak_gb = every_s, 0.0
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._sample, daemon=True)
+
+    def _sample(self) -> None:
+        while not self._stop.is_set():
+            self.peak_gb = max(self.peak_gb, _process_tree_rss_bytes(os.getpid()) / 1e9)
+            self._stop.wait(self.every_s)
+
+    def __enter__(self) -> "ProcessTreeMemory":
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self._stop.set()
+        self._thread.join()
 
 
 def run_child(args: list[str]) -> dict:

@@ -12,11 +12,24 @@ real-geometry trees are reported apart, keys of the second ending in ``_real_geo
   (the after points moved by the split's row registration), so that the difference is the
   split's alone.
 
+With ``--block``, a whole simulated block (a ``synth --rows`` folder of several rows, e.g. 10
+rows of the 11 real-geometry trees: 113M + 112M points) goes through what a campaign does,
+in this process: ``prune-data split ROWS --executor ray`` (every row streamed, ``--workers``
+rows at once), then ``dataset build`` of every pair into one dataset on a local Ray instance
+of ``--workers`` workers. It reports
+``seconds_row_100m`` (split and build, wall), ``peak_gb_row_100m`` (the peak resident memory of
+this process and all its workers together, sampled), ``ratio_to_bare`` (against the bare
+minimum in the same process: reading every row file whole and one nearest-neighbour query of
+the before row's points in the after row's kd-tree, within the label radius) and ``speedup_ray_2_workers`` (the same split and build
+on one-worker Ray instances, over the two-worker ones; each instance started fresh).
+
 Usage::
 
     prune-data synth --rows --out rows_proc/
     prune-data synth --rows --models ../shared/data/qsm_models --out rows_real/
     python benchmarks/row_bench.py --rows rows_proc/ --rows rows_real/
+    prune-data synth --rows --models ../shared/data/qsm_models --variants 10 --out block/
+    python benchmarks/row_bench.py --block block/
 """
 
 from __future__ import annotations
@@ -36,11 +49,12 @@ from rich.table import Table
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from benchmarks._common import GEOMETRIES, machine, peak_rss_gb, suffix  # noqa: E402
+from benchmarks._common import GEOMETRIES, ProcessTreeMemory, machine, peak_rss_gb, suffix  # noqa: E402
 from benchmarks.label_bench import scores  # noqa: E402
+from prune_data.dataset_io import build_dataset  # noqa: E402
 from prune_data.io import write_points_las  # noqa: E402
 from prune_data.label import LabelConfig, label_files  # noqa: E402
-from prune_data.split import SOURCE_INDEX, SplitConfig, split_rows  # noqa: E402
+from prune_data.split import SOURCE_INDEX, SplitConfig, split_block, split_rows  # noqa: E402
 from prune_data.synth.orchard import ROWS_DIR, TRUE_LABEL, TRUE_TREE  # noqa: E402
 
 
@@ -121,11 +135,78 @@ def row_scores(row_dir: Path, work: Path, console: Console) -> dict:
     return row
 
 
+def _points(path: Path) -> int:
+    with laspy.open(path) as f:
+        return f.header.point_count
+
+
+def _bare_s(rows: list[Path]) -> float:
+    """Read every row file whole and query the before row's points in the after row's kd-tree,
+    within the label radius (the question change detection asks of each point)."""
+    from scipy.spatial import cKDTree
+
+    radius_m = LabelConfig().change.radius_m
+    t0 = time.perf_counter()
+    for row in rows:
+        b, a = laspy.read(row / "before.laz"), laspy.read(row / "after.laz")
+        cKDTree(np.column_stack([a.x, a.y, a.z])).query(np.column_stack([b.x, b.y, b.z]), k=1,
+                                                         distance_upper_bound=radius_m, workers=-1)
+    return time.perf_counter() - t0
+
+
+def _block_run(folder: Path, work: Path, workers: int, console: Console) -> tuple[float, float, int, int]:
+    """``prune-data split ROWS --workers N --executor ray`` then ``dataset build SPLIT --workers N
+    --executor ray``: (split seconds, build seconds, trees, trees skipped)."""
+    t0 = time.perf_counter()
+    summaries = split_block(folder / ROWS_DIR, work / "split", SplitConfig(), workers=workers, executor="ray",
+                            progress=lambda row: console.log(f"{workers} workers: split {row}, {time.perf_counter() - t0:.0f} s"))
+    split_s = time.perf_counter() - t0
+    trees = sum(len(s.trees) for s in summaries.values())
+    t1 = time.perf_counter()
+    _, skipped = build_dataset([work / "split"], work / "block.lance", LabelConfig(), skip_failed=True, workers=workers,
+                               executor="ray")
+    build_s = time.perf_counter() - t1
+    console.log(f"{workers} workers: split {split_s:.0f} s, built {trees - len(skipped)} of {trees} trees in {build_s:.0f} s")
+    return split_s, build_s, trees, len(skipped)
+
+
+def block_scores(folder: Path, workers: int, console: Console) -> dict:
+    rows = sorted((folder / ROWS_DIR).iterdir())
+    n_before = sum(_points(r / "before.laz") for r in rows)
+    n_after = sum(_points(r / "after.laz") for r in rows)
+    console.log(f"block: {len(rows)} rows, {n_before:,} + {n_after:,} points")
+    bare = _bare_s(rows)
+    console.log(f"bare (read + one kd-tree query): {bare:.1f} s")
+    with tempfile.TemporaryDirectory(prefix="row_bench_block_") as tmp:
+        with ProcessTreeMemory() as memory:
+            split_s, build_s, trees, skipped = _block_run(folder, Path(tmp) / "n", workers, console)
+    with tempfile.TemporaryDirectory(prefix="row_bench_block_") as tmp:
+        split_1_s, build_1_s, _, _ = _block_run(folder, Path(tmp) / "one", 1, console)
+    seconds = split_s + build_s
+    return {"block_rows": len(rows), "block_points_before": n_before, "block_points_after": n_after,
+            "block_trees": trees, "block_trees_skipped": skipped,
+            "seconds_row_100m": seconds, "split_s_row_100m": split_s, "build_s_row_100m": build_s,
+            "peak_gb_row_100m": memory.peak_gb, "bare_s_row_100m": bare, "ratio_to_bare": seconds / bare,
+            "seconds_row_100m_1_worker": split_1_s + build_1_s,
+            f"speedup_ray_{workers}_workers": (split_1_s + build_1_s) / seconds,
+            f"speedup_ray_{workers}_workers_split": split_1_s / split_s,
+            f"speedup_ray_{workers}_workers_build": build_1_s / build_s}
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--rows", type=Path, action="append", required=True, help="A prune-data synth --rows folder (repeatable).")
+    parser.add_argument("--rows", type=Path, action="append", default=[], help="A prune-data synth --rows folder (repeatable).")
+    parser.add_argument("--block", type=Path, help="A prune-data synth --rows folder of several rows, timed as one block.")
+    parser.add_argument("--workers", type=int, default=2, help="Ray workers of the block's build [default: 2].")
     args = parser.parse_args()
+    if not args.rows and not args.block:
+        parser.error("give --rows, --block or both")
     console = Console(stderr=True)
+    if args.block:
+        block = block_scores(args.block, args.workers, console)
+        if not args.rows:
+            print(json.dumps({**block, "machine": machine()}))
+            return
     results = []
     for folder in args.rows:
         manifest = json.loads((folder / "manifest.json").read_text())
@@ -157,6 +238,8 @@ def main() -> None:
             f"f1_min_true_split{sfx}": min(r["f1_min_true_split"] for r in mine),
             f"split_s_per_million_points{sfx}": statistics.median(r["split_s"] / (r["points"] / 1e6) for r in mine),
         })
+    if args.block:
+        headline.update(block)
     print(json.dumps({**headline, "peak_gb": peak_rss_gb(), "machine": machine()}))
 
 

@@ -30,6 +30,7 @@ from prune_data.config import load_config
 from prune_data.errors import ConfigError, InputError, PruneDataError
 from prune_data.label import LabelConfig, LabelResult, ScanPair, label_files, sidecar_path
 from prune_data.segment import GroundMethod
+from prune_data.workers import Executor
 
 app = typer.Typer(
     name="prune-data",
@@ -499,58 +500,85 @@ def propose_cuts_cmd(
 
 @app.command(epilog="**Examples**\n\nprune-data split row_before.laz row_after.laz --out trees/\n\n"
                      "prune-data split block.copc.laz --out trees/ --prefix r3_\n\n"
-                     "prune-data split rows/r0/before.laz rows/r0/after.laz --out r0_trees/ --overwrite")
+                     "prune-data split rows/r0/before.laz rows/r0/after.laz --out r0_trees/ --overwrite\n\n"
+                     "prune-data split rows/ --out split/ --workers 2   # then: prune-data dataset build split/* --out block.lance")
 def split(
-    before: Path = typer.Argument(..., help="Row scan before pruning (LAS/LAZ, COPC included; any size, it is streamed)."),
+    before: Path = typer.Argument(..., help="Row scan before pruning (LAS/LAZ, COPC included; any size, it is streamed), or a folder of rows (<row>/before.* and <row>/after.*, the synth --rows layout): a block."),
     after: Optional[Path] = typer.Argument(None, help="The same row after pruning: registered onto BEFORE once, then split with the same trunks."),
-    out_dir: Path = typer.Option(..., "--out", help="Folder to write: <tree_id>/before.laz (+ after.laz, in BEFORE's frame), meta.json, and split.json."),
-    prefix: str = typer.Option("t", "--prefix", help="Tree ids are PREFIX000, PREFIX001, ... along the row."),
+    out_dir: Path = typer.Option(..., "--out", help="Folder to write: <tree_id>/before.laz (+ after.laz, in BEFORE's frame), meta.json, and split.json; for a block, one such folder per row."),
+    prefix: str = typer.Option("t", "--prefix", help="Tree ids are PREFIX000, PREFIX001, ... along the row (ROW_PREFIX000 in a block)."),
     reach: float = typer.Option(2.0, "--reach", help="The farthest a crown reaches from its trunk in plan view, metres."),
     chunk_points: int = typer.Option(2_000_000, "--chunk-points", help="Points read per chunk of each streamed pass."),
+    workers: int = typer.Option(1, "--workers", min=1, help="Rows of a block split at once (each holds one row's voxels)."),
+    executor: Executor = typer.Option(Executor.LOCAL, "--executor", help="local (worker processes) or ray (Ray tasks), for a block."),
+    ray_address: Optional[str] = typer.Option(None, "--ray-address", help="With --executor ray: the cluster to join."),
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace an earlier split in OUT (nothing else)."),
-    as_json: bool = typer.Option(False, "--json", help="Print split.json instead of the table."),
+    as_json: bool = typer.Option(False, "--json", help="Print split.json instead of the table (for a block: the rows' split.json by row)."),
 ) -> None:
     """Split a row scan into one folder per tree, ready for `prune-data dataset build`.
 
     Streams the file: finds the ground, the trunks standing on it, and gives each piece of wood
     to the tree it grows from, along the wood (an interlocking branch goes to its own tree).
     Trellis wires and posts carry no wood between trees. With AFTER, both campaigns get the same
-    tree ids. Two trunks too close to separate are named, never cut apart by guesswork.
+    tree ids. Two trunks too close to separate are named, never cut apart by guesswork. A
+    folder of rows is split row by row, --workers rows at once, into OUT/<row>/.
     """
-    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
-    from prune_data.split import SplitConfig, split_rows
+    from prune_data.split import SplitConfig, split_block, split_rows
 
     try:
         config = SplitConfig(prefix=prefix, reach_m=reach, chunk_points=chunk_points)
         from prune_data.dataset import check_tree_id
 
         check_tree_id(f"{prefix}000")
-        with Progress(TextColumn("{task.description}"), BarColumn(), TextColumn("{task.percentage:>3.0f}%"),
-                      TimeElapsedColumn(), console=err) as bar:
-            task = bar.add_task("splitting", total=1.0)
+        if ray_address is not None and executor is not Executor.RAY:
+            raise ConfigError("--ray-address needs --executor ray")
+        if before.is_dir():
+            if after is not None:
+                raise ConfigError(f"{before} is a folder of rows: each row's after scan is <row>/after.*, give no AFTER")
+            with Progress(TextColumn("splitting rows"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+                          TextColumn("{task.description}"), console=err) as bar:
+                from prune_data.split import find_rows
 
-            def progress(stage: str, done: int, total: int) -> None:
-                bar.update(task, description=stage, completed=done / max(total, 1))
+                task = bar.add_task("", total=len(find_rows(before)))
+                summaries = split_block(before, out_dir, config, overwrite=overwrite, workers=workers, executor=executor,
+                                        ray_address=ray_address, progress=lambda row: bar.update(task, advance=1, description=row))
+        else:
+            if workers > 1 or executor is not Executor.LOCAL:
+                raise ConfigError("--workers and --executor split the rows of a block (a folder); one row is one stream")
+            with Progress(TextColumn("{task.description}"), BarColumn(), TextColumn("{task.percentage:>3.0f}%"),
+                          TimeElapsedColumn(), console=err) as bar:
+                task = bar.add_task("splitting", total=1.0)
 
-            summary = split_rows(before, after, out_dir, config, overwrite=overwrite, progress=progress)
+                def progress(stage: str, done: int, total: int) -> None:
+                    bar.update(task, description=stage, completed=done / max(total, 1))
+
+                summaries = {"": split_rows(before, after, out_dir, config, overwrite=overwrite, progress=progress)}
     except PruneDataError as exc:
         fail(exc)
-    for line in summary.merged:
-        err.print(f"[yellow]merged[/yellow] {line}")
+    for summary in summaries.values():
+        for line in summary.merged:
+            err.print(f"[yellow]merged[/yellow] {line}")
     if as_json:
-        out.print_json(json.dumps(summary.as_dict()))
+        shown = summaries[""].as_dict() if "" in summaries else {k: v.as_dict() for k, v in summaries.items()}
+        out.print_json(json.dumps(shown))
         return
-    table = Table(title=f"{len(summary.trees)} trees split from {before.name} into {out_dir}")
+    block = "" not in summaries
+    table = Table(title=f"{sum(len(s.trees) for s in summaries.values())} trees split from {before.name} into {out_dir}")
     for col in ("tree", "x", "y", "trunk radius mm", "points before", "points after"):
         table.add_column(col, justify="right")
-    for t in summary.trees:
-        table.add_row(t["tree_id"], f"{t['position_world'][0]:.2f}", f"{t['position_world'][1]:.2f}",
-                      f"{t['trunk_radius_m'] * 1000:.0f}", f"{t['points_before']:,}", f"{t['points_after']:,}")
+    for summary in summaries.values():
+        for t in summary.trees:
+            table.add_row(t["tree_id"], f"{t['position_world'][0]:.2f}", f"{t['position_world'][1]:.2f}",
+                          f"{t['trunk_radius_m'] * 1000:.0f}", f"{t['points_before']:,}", f"{t['points_after']:,}")
     out.print(table)
-    c = summary.counts
-    out.print(f"{c['assigned_before']:,} of {c['points_before']:,} before points in trees; posts left out: {len(summary.posts)}; "
-              f"{summary.seconds['total']:.1f} s")
+    assigned = sum(s.counts["assigned_before"] for s in summaries.values())
+    total = sum(s.counts["points_before"] for s in summaries.values())
+    posts = sum(len(s.posts) for s in summaries.values())
+    rows = f" in {len(summaries)} rows" if block else ""
+    out.print(f"{assigned:,} of {total:,} before points in trees{rows}; posts left out: {posts}; "
+              f"{sum(s.seconds['total'] for s in summaries.values()):.1f} s of splitting")
 
 
 from prune_data.cli_dataset import dataset_app  # noqa: E402  (registers the sub-commands on import)

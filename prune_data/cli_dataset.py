@@ -32,10 +32,10 @@ def _meta(structure, variety, site, row, source) -> dict:
 
 @dataset_app.command(epilog="**Examples**\n\nprune-data dataset build orchard/ --out trees.lance\n\n"
                      "prune-data dataset build campaign2/ --out trees.lance --overwrite --skip-failed\n\n"
-                     "prune-data dataset build split/r0 split/r1 split/r2 --out block.lance --workers 2\n\n"
+                     "prune-data dataset build split/ --out block.lance --workers 2   # a split block: all its rows\n\n"
                      "prune-data dataset build split/r* --out block.lance --executor ray --ray-address auto")
 def build(
-    src_dirs: list[Path] = typer.Argument(..., help="Folders of <tree_id>/before.* + <tree_id>/after.* (optional meta.json; the prune-data synth and prune-data split layouts); several folders (the rows of a block) make one version."),
+    src_dirs: list[Path] = typer.Argument(..., help="Folders of <tree_id>/before.* + <tree_id>/after.* (optional meta.json; the prune-data synth and prune-data split layouts); several folders, or a prune-data split block folder (its rows), make one version."),
     out_path: Path = typer.Option(..., "--out", help="The dataset to write (a folder, e.g. trees.lance)."),
     overwrite: bool = typer.Option(False, "--overwrite", help="Write a new version holding only these trees into an existing dataset (older versions stay readable), or clear a half-written one."),
     skip_failed: bool = typer.Option(False, "--skip-failed", help="Leave out trees whose labelling fails instead of writing nothing."),

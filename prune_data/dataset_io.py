@@ -148,11 +148,22 @@ def check_build_target(out: Path, src_dirs: Sequence[Path], *, overwrite: bool) 
         raise DatasetError(f"{out}: folder {out.parent} does not exist")
 
 
+def _block_rows(src: Path) -> list[Path]:
+    """The row folders of a ``prune-data split`` block folder, in the block's order; else ``[src]``."""
+    from prune_data.outputs import Kind, read_marker
+
+    marker = read_marker(src)
+    if marker and marker.get("kind") == Kind.SPLIT_BLOCK.value and marker.get("state") == "complete":
+        return [src / row for row in marker.get("rows", [])]
+    return [src]
+
+
 def find_block_pairs(src_dirs: Sequence[Path]) -> list[tuple[str, Path, Path]]:
-    """:func:`find_pairs` of every folder, in order; a tree id found in two folders is refused."""
+    """:func:`find_pairs` of every folder, in order (a split block folder: of each of its rows);
+    a tree id found in two folders is refused."""
     pairs: list[tuple[str, Path, Path]] = []
     where: dict[str, Path] = {}
-    for src in src_dirs:
+    for src in (row for folder in src_dirs for row in _block_rows(Path(folder))):
         for tree_id, b, a in find_pairs(Path(src)):
             if tree_id in where:
                 raise DatasetError(f"tree id {tree_id!r} is in both {where[tree_id]} and {src}; "

@@ -62,6 +62,7 @@ class Kind(str, enum.Enum):
     EXAMPLE = "example pair"
     ORCHARD = "simulated orchard"
     SPLIT = "split row"
+    SPLIT_BLOCK = "split block"
     EXPORT = "dataset export"
     REPORT = "report"
 

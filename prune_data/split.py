@@ -39,9 +39,14 @@ Stages:
 Two trunks closer than the trunk link form one candidate: the split reports which (``merged``
 in ``split.json`` and on the command line) and never invents a boundary between them.
 
+A block (a folder of rows, ``<row>/before.*`` and ``<row>/after.*``, the ``synth --rows``
+layout) is split row by row in parallel (:func:`split_block`): ``OUT/<row>/`` as above, tree
+ids ``<row>_<prefix>NNN``, so that ``prune-data dataset build OUT/*`` takes the whole block.
+
 Usage::
 
     summary = split_rows(Path("row_before.laz"), Path("row_after.laz"), Path("trees/"), SplitConfig())
+    summaries = split_block(Path("rows/"), Path("split/"), SplitConfig(), workers=2)
 """
 
 from __future__ import annotations
@@ -61,6 +66,7 @@ from prune_data.config import config_to_dict, file_sha256
 from prune_data.errors import ConfigError, InputError, PruneDataError, RegistrationError, SplitError
 from prune_data.frames import transform_points
 from prune_data.outputs import Kind, staged_dir
+from prune_data.workers import Executor, WorkerDiedError, ordered_map
 
 SOURCE_INDEX = "source_index"
 """Extra dimension of a split file: the point's index in the row file it came from."""
@@ -717,3 +723,75 @@ def split_rows(before: Path, after: Path | None, out_dir: Path, config: SplitCon
             config=config_to_dict(config))
         (stage / "split.json").write_text(json.dumps(summary.as_dict(), indent=1) + "\n")
     return summary
+
+
+ROW_SUFFIXES = (".las", ".laz")
+
+
+def _row_scan(folder: Path, stem: str) -> Path | None:
+    hits = [p for p in sorted(folder.iterdir()) if p.is_file() and p.name.lower().startswith(stem + ".")
+            and p.suffix.lower() in ROW_SUFFIXES]
+    return hits[0] if hits else None
+
+
+def find_rows(rows_dir: Path) -> list[tuple[str, Path, Path | None]]:
+    """(row name, before scan, after scan or None) of every sub-folder of ``rows_dir`` holding a
+    ``before.las``/``.laz`` (``before.copc.laz`` included), in name order."""
+    rows_dir = Path(rows_dir)
+    if not rows_dir.is_dir():
+        raise InputError(rows_dir, "is not a folder")
+    rows = []
+    for folder in sorted(p for p in rows_dir.iterdir() if p.is_dir() and not p.name.startswith(".")):
+        before = _row_scan(folder, "before")
+        if before is not None:
+            rows.append((folder.name, before, _row_scan(folder, "after")))
+    if not rows:
+        raise InputError(rows_dir, "holds no <row>/before.las or <row>/before.laz (the prune-data synth --rows layout)")
+    return rows
+
+
+def _split_one(before: Path, after: Path | None, out_dir: Path, config: SplitConfig, seed: int) -> SplitSummary | str:
+    """One row of a block (runs in a worker); a refusal comes back as its message."""
+    try:
+        return split_rows(before, after, out_dir, config, seed=seed)
+    except PruneDataError as exc:
+        return str(exc)
+
+
+def split_block(rows_dir: Path, out_dir: Path, config: SplitConfig, *, overwrite: bool = False, seed: int = 0,
+                workers: int = 1, executor: Executor | str = Executor.LOCAL, ray_address: str | None = None,
+                progress: Callable[[str], None] | None = None) -> dict[str, SplitSummary]:
+    """Split every row of ``rows_dir`` (see :func:`find_rows`) into ``out_dir/<row>/``, ``workers`` rows at once.
+
+    Each row is split by :func:`split_rows` with the tree-id prefix ``<row>_<config.prefix>``.
+    ``out_dir`` is one staged folder: the whole block appears, or (a row refused, a worker
+    killed) nothing does. ``progress(row)`` is called as each row is done. Returns the rows'
+    summaries by row name. Memory: ``workers`` rows' voxels at a time.
+    """
+    rows_dir, out_dir = Path(rows_dir), Path(out_dir)
+    rows = find_rows(rows_dir)
+    for name, _, _ in rows:
+        _check_prefix(f"{name}_{config.prefix}")
+    inputs = [rows_dir] + [p for _, b, a in rows for p in (b, a) if p is not None]
+    summaries: dict[str, SplitSummary] = {}
+    with staged_dir(out_dir, Kind.SPLIT_BLOCK, overwrite=overwrite, inputs=inputs,
+                    extra={"rows": [name for name, _, _ in rows]}) as stage:
+        jobs = [(b, a, stage / name, dataclasses.replace(config, prefix=f"{name}_{config.prefix}"), seed)
+                for name, b, a in rows]
+        try:
+            for (name, before, _), result in zip(rows, ordered_map(_split_one, jobs, workers=workers, executor=executor,
+                                                                   ray_address=ray_address)):
+                if isinstance(result, str):
+                    raise SplitError(out_dir, f"row {name} refused, nothing written: {result}")
+                summaries[name] = result
+                if progress:
+                    progress(name)
+        except WorkerDiedError as exc:
+            raise SplitError(out_dir, f"{exc}; nothing written (fewer --workers hold less memory)") from exc
+    return summaries
+
+
+def _check_prefix(prefix: str) -> None:
+    from prune_data.dataset import check_tree_id
+
+    check_tree_id(f"{prefix}000")

@@ -182,3 +182,48 @@ def test_label_refuses_a_file_larger_than_memory(tmp_path, monkeypatch):
     # split streams the same file within that memory
     res = runner.invoke(app, ["split", str(tmp_path / "row.laz"), "--out", str(tmp_path / "o")])
     assert res.exit_code == 0, res.output
+
+
+def _block(root: Path) -> Path:
+    rows = root / "rows"
+    for k in range(2):
+        (rows / f"r{k}").mkdir(parents=True)
+        parts, _ = _row(np.random.default_rng(10 + k))
+        write_row(rows / f"r{k}" / "before.laz", parts)
+        after_parts, _ = _row(np.random.default_rng(20 + k), pruned=True)
+        write_row(rows / f"r{k}" / "after.laz", after_parts, shift=(0.1, 0.05, 0.0))
+    return rows
+
+
+def test_a_block_splits_row_by_row_in_parallel_as_each_row_alone(tmp_path):
+    from prune_data.dataset_io import find_block_pairs
+
+    rows = _block(tmp_path)
+    r = runner.invoke(app, ["split", str(rows), "--out", str(tmp_path / "split"), "--workers", "2", "--chunk-points", "20000"])
+    assert r.exit_code == 0, r.output
+    assert "in 2 rows" in r.output
+    for k in range(2):
+        alone = tmp_path / f"alone{k}"
+        split_rows(rows / f"r{k}" / "before.laz", rows / f"r{k}" / "after.laz", alone,
+                   SplitConfig(chunk_points=20_000, prefix=f"r{k}_t"))
+        in_block = _owned(tmp_path / "split" / f"r{k}")
+        assert list(in_block) == [f"r{k}_t000", f"r{k}_t001"]
+        for tid, idx in _owned(alone).items():
+            np.testing.assert_array_equal(in_block[tid], idx)
+    # dataset build takes the block folder as its rows, in order
+    pairs = find_block_pairs([tmp_path / "split"])
+    assert [p[0] for p in pairs] == ["r0_t000", "r0_t001", "r1_t000", "r1_t001"]
+
+
+def test_a_block_with_a_row_that_cannot_split_writes_nothing(tmp_path):
+    rows = _block(tmp_path)
+    (rows / "r2").mkdir()
+    write_row(rows / "r2" / "before.laz", [(ground(np.random.default_rng(3), -1.0, 2.0), 0)])
+    r = runner.invoke(app, ["split", str(rows), "--out", str(tmp_path / "split"), "--workers", "2"])
+    assert r.exit_code == 1 and "row r2 refused, nothing written" in r.output and "no trunk found" in r.output
+    assert "Traceback" not in r.output and not (tmp_path / "split").exists()
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]  # no staging folder left
+    r = runner.invoke(app, ["split", str(rows), str(rows / "r0" / "after.laz"), "--out", str(tmp_path / "split")])
+    assert r.exit_code == 1 and "give no AFTER" in r.output
+    r = runner.invoke(app, ["split", str(rows / "r0" / "before.laz"), "--out", str(tmp_path / "split"), "--workers", "2"])
+    assert r.exit_code == 1 and "the rows of a block" in r.output
