@@ -12,6 +12,10 @@ real-geometry trees are reported apart, keys of the second ending in ``_real_geo
   (the after points moved by the split's row registration), so that the difference is the
   split's alone.
 
+With ``--peer-python PY`` (a Python with dendromatics, 3DFin's engine; see ``peer_3dfin.py``),
+each before row is also split by 3DFin, which gives each point to the nearest stem axis, and
+scored the same way: ``split_accuracy_3dfin``, with the stems it found.
+
 With ``--block``, a whole simulated block (a ``synth --rows`` folder of several rows, e.g. 10
 rows of the 11 real-geometry trees: 113M + 112M points) goes through what a campaign does,
 in this process: ``prune-data split ROWS --executor ray`` (every row streamed, ``--workers``
@@ -27,7 +31,8 @@ Usage::
 
     prune-data synth --rows --out rows_proc/
     prune-data synth --rows --models ../shared/data/qsm_models --out rows_real/
-    python benchmarks/row_bench.py --rows rows_proc/ --rows rows_real/
+    python benchmarks/row_bench.py --rows rows_proc/ --rows rows_real/ --peer-python peer/bin/python \
+        --picture docs/img/split_row.png
     prune-data synth --rows --models ../shared/data/qsm_models --variants 10 --out block/
     python benchmarks/row_bench.py --block block/
 """
@@ -37,6 +42,7 @@ from __future__ import annotations
 import argparse
 import json
 import statistics
+import subprocess
 import sys
 import tempfile
 import time
@@ -78,7 +84,41 @@ def _label(before: Path, after: Path, out: Path) -> np.ndarray | None:
     return result.labels
 
 
-def row_scores(row_dir: Path, work: Path, console: Console) -> dict:
+def peer_scores(row_dir: Path, work: Path, peer_python: Path, tree_of: np.ndarray, true_trees: list[dict]) -> dict:
+    """3DFin's individualization of the before row (``peer_3dfin.py`` under ``peer_python``), scored as ours."""
+    out = work / "peer.npz"
+    proc = subprocess.run([str(peer_python), str(Path(__file__).with_name("peer_3dfin.py")), str(row_dir / "before.laz"),
+                           str(out)], capture_output=True, text=True, check=False)
+    if proc.returncode != 0:
+        raise SystemExit(f"{peer_python}: peer_3dfin.py failed on {row_dir}: {proc.stderr.strip().splitlines()[-1:]}")
+    got = np.load(out)
+    stems = [{"tree_id": int(i), "position_world": xy} for i, xy in zip(got["ids"], got["stems_xy"])]
+    match = _match(stems, true_trees)
+    lookup = np.zeros(int(max(got["ids"].max(initial=0), got["tree"].max(initial=0))) + 1, np.int64)
+    for i, k in match.items():
+        lookup[i] = k
+    assigned = lookup[got["tree"]]
+    wood = tree_of > 0
+    return {"split_accuracy_3dfin": float((assigned[wood] == tree_of[wood]).mean()),
+            "found_3dfin": sum(v > 0 for v in match.values()), "stems_3dfin": len(stems),
+            "seconds_3dfin": float(got["seconds"]), "peer_settings": json.loads(str(got["settings"]))}, assigned
+
+
+def _draw(row_dir: Path, picture: Path, pts: np.ndarray, tree_of: np.ndarray, splits: dict[str, np.ndarray]) -> None:
+    """The row's wood (and whatever a split gave to a tree), side view, one panel per split."""
+    from prune_data.plot import render_split
+
+    show = (tree_of > 0) | np.any([a > 0 for a in splits.values()], axis=0)
+    panels = []
+    for name, assigned in splits.items():
+        wrong = (tree_of > 0) & (assigned != tree_of)
+        share = wrong[tree_of > 0].mean()
+        panels.append((f"{name}: {share:.1%} of the wood in the wrong tree or none", pts[show], assigned[show], wrong[show]))
+    render_split(panels, picture, title=f"row {row_dir.parent.parent.name}/{row_dir.name}, coloured by the tree each point was given")
+
+
+def row_scores(row_dir: Path, work: Path, console: Console, peer_python: Path | None = None,
+               picture: Path | None = None) -> dict:
     true_trees = json.loads((row_dir / "trees.json").read_text())["trees"]
     t0 = time.perf_counter()
     summary = split_rows(row_dir / "before.laz", row_dir / "after.laz", work / "split", SplitConfig())
@@ -130,8 +170,15 @@ def row_scores(row_dir: Path, work: Path, console: Console) -> dict:
     row["f1_median_row"] = statistics.median(f1_split.values()) if f1_split else float("nan")
     row["f1_min_true_split"] = min(f1_true.values()) if f1_true else float("nan")
     row["labelled"] = f"{len(f1_split)}/{len(true_trees)}"
+    splits = {"prune-data split": assigned}
+    if peer_python is not None:
+        peer, splits["3DFin (dendromatics), orchard stripe"] = peer_scores(row_dir, work, peer_python, tree_of, true_trees)
+        row.update(peer)
+        console.log(f"{row_dir.name}: 3DFin split {row['split_accuracy_3dfin']:.3f}, {row['seconds_3dfin']:.1f} s")
     console.log(f"{row_dir.name}: split {row['split_accuracy']:.3f}, F1 min {row['f1_min_row']:.3f} "
                 f"(true split {row['f1_min_true_split']:.3f}), {seconds:.1f} s")
+    if picture is not None:
+        _draw(row_dir, picture, b_pts - b_pts.min(axis=0), tree_of, splits)
     return row
 
 
@@ -198,6 +245,8 @@ def main() -> None:
     parser.add_argument("--rows", type=Path, action="append", default=[], help="A prune-data synth --rows folder (repeatable).")
     parser.add_argument("--block", type=Path, help="A prune-data synth --rows folder of several rows, timed as one block.")
     parser.add_argument("--workers", type=int, default=2, help="Ray workers of the block's build [default: 2].")
+    parser.add_argument("--peer-python", type=Path, help="A Python with dendromatics (3DFin): its split of each --rows row beside ours.")
+    parser.add_argument("--picture", type=Path, help="Draw the first row of the last --rows folder, split (and 3DFin's), as this PNG.")
     args = parser.parse_args()
     if not args.rows and not args.block:
         parser.error("give --rows, --block or both")
@@ -211,12 +260,13 @@ def main() -> None:
     for folder in args.rows:
         manifest = json.loads((folder / "manifest.json").read_text())
         geometry = "real_geometry" if manifest["config"].get("models") else "procedural"
-        for row_dir in sorted((folder / ROWS_DIR).iterdir()):
+        for k, row_dir in enumerate(sorted((folder / ROWS_DIR).iterdir())):
+            picture = args.picture if folder == args.rows[-1] and k == 0 else None
             with tempfile.TemporaryDirectory(prefix="row_bench_") as tmp:
-                results.append({"geometry": geometry, **row_scores(row_dir, Path(tmp), console)})
+                results.append({"geometry": geometry, **row_scores(row_dir, Path(tmp), console, args.peer_python, picture)})
     table = Table(title="row scans split and labelled end to end (label F1 of removed wood)")
     cols = ["geometry", "row", "trees", "found", "posts", "points", "split_accuracy", "f1_min_row", "f1_min_true_split",
-            "labelled", "split_s"]
+            "labelled", "split_s"] + (["split_accuracy_3dfin", "found_3dfin", "stems_3dfin", "seconds_3dfin"] if args.peer_python else [])
     for c in cols:
         table.add_column(c, justify="right")
     for r in results:
@@ -238,6 +288,18 @@ def main() -> None:
             f"f1_min_true_split{sfx}": min(r["f1_min_true_split"] for r in mine),
             f"split_s_per_million_points{sfx}": statistics.median(r["split_s"] / (r["points"] / 1e6) for r in mine),
         })
+        if args.peer_python:
+            peer = [r["split_accuracy_3dfin"] for r in mine]
+            headline.update({
+                f"split_accuracy_3dfin{sfx}": min(peer), f"split_accuracy_3dfin_median{sfx}": statistics.median(peer),
+                f"trees_found_3dfin{sfx}": f"{sum(r['found_3dfin'] for r in mine)}/{sum(r['trees'] for r in mine)}",
+                f"stems_3dfin{sfx}": sum(r["stems_3dfin"] for r in mine),
+                # 3DFin's processing of the before row in memory (reading excluded); ours streams both rows from file
+                f"seconds_per_million_points_3dfin_before_only{sfx}": statistics.median(
+                    r["seconds_3dfin"] / (r["points"] / 1e6) for r in mine),
+            })
+    if args.peer_python:
+        headline["peer_settings"] = results[0]["peer_settings"]
     if args.block:
         headline.update(block)
     print(json.dumps({**headline, "peak_gb": peak_rss_gb(), "machine": machine()}))

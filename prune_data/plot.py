@@ -1,11 +1,14 @@
-"""Pictures of labelled clouds: what a person would rather see than read.
+"""Pictures of labelled clouds and split rows: what a person would rather see than read.
 
-Takes points with labels (1 removed, 0 kept, 255 not tree) and gives PNG figures
-(matplotlib, no display needed): a front view (x-z) and a side view (y-z) per cloud.
+Takes points with labels (1 removed, 0 kept, 255 not tree), a skeleton, or a row's points with
+the tree each was given, and gives PNG figures (matplotlib, no display needed): front (x-z) and
+side (y-z) views per cloud, and a side view along a row coloured by tree with the wrong wood
+marked.
 
 Usage::
 
     render_clouds([("before", points, labels)], "tree.png")
+    render_split([("prune-data split", points, tree, wrong)], "row.png")
 """
 
 from __future__ import annotations
@@ -93,6 +96,49 @@ def render_reconstruction(points: np.ndarray, skeleton, path: str | Path, *, fou
     if title:
         fig.suptitle(title)
     fig.tight_layout()
+    with atomic_path(Path(path), overwrite=True) as tmp:
+        fig.savefig(tmp, format="png", dpi=110)
+    plt.close(fig)
+
+
+def render_split(panels: list[tuple[str, np.ndarray, np.ndarray, np.ndarray]], path: str | Path, *,
+                 max_points: int = 150000, seed: int = 0, title: str | None = None) -> None:
+    """A row split into trees, one panel per (title, (N, 3) points in metres, (N,) tree number (0 for
+    none), (N,) True where the point's tree is wrong): a side view along the row (x-z) coloured by
+    tree, points in no tree in grey, wrong ones in black on top."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from prune_data.io import atomic_path
+
+    rng = np.random.default_rng(seed)
+    palette = plt.get_cmap("tab10").colors
+    fig, axes = plt.subplots(len(panels), 1, figsize=(13, 2.9 * len(panels)), squeeze=False)
+    for ax, (name, pts, tree, wrong) in zip(axes[:, 0], panels, strict=True):
+        check_shape(pts, (None, 3), f"{name} points")
+        check_shape(tree, (len(pts),), f"{name} trees")
+        check_shape(wrong, (len(pts),), f"{name} wrong")
+        keep = rng.permutation(len(pts))[:max_points]
+        pts, tree, wrong = pts[keep], tree[keep], wrong[keep]
+        x0, z0 = pts[:, 0].min(), pts[:, 2].min()
+        none = tree == 0
+        ax.scatter(pts[none, 0] - x0, pts[none, 2] - z0, s=0.2, c="#c8c8c8", linewidths=0, rasterized=True)
+        right = ~none & ~wrong
+        ax.scatter(pts[right, 0] - x0, pts[right, 2] - z0, s=0.3, linewidths=0, rasterized=True,
+                   c=[palette[int(t) % len(palette)] for t in tree[right]])
+        ax.scatter(pts[wrong, 0] - x0, pts[wrong, 2] - z0, s=0.8, c="black", linewidths=0, rasterized=True)
+        ax.set_aspect("equal")
+        ax.set_xlabel("along the row (m)")
+        ax.set_ylabel("z (m)")
+        ax.set_title(name, fontsize=9)
+    handles = [plt.Line2D([], [], marker="o", ls="", color="black", label="wood given to the wrong tree (or none)"),
+               plt.Line2D([], [], marker="o", ls="", color="#c8c8c8", label="in no tree (ground, wires, posts)")]
+    fig.legend(handles=handles, loc="lower center", ncol=2, frameon=False)
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout(rect=(0, 0.04, 1, 0.96 if title else 1))
     with atomic_path(Path(path), overwrite=True) as tmp:
         fig.savefig(tmp, format="png", dpi=110)
     plt.close(fig)

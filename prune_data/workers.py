@@ -83,6 +83,9 @@ class WorkerDiedError(RuntimeError):
     """A worker process ended without answering (killed, or out of memory)."""
 
 
+_END = object()
+
+
 def ordered_map(fn: Callable, args: Sequence[tuple], *, workers: int = 1, executor: Executor | str = Executor.LOCAL,
                 ray_address: str | None = None, in_flight: int | None = None) -> Iterator:
     """``fn(*a)`` for each ``a`` of ``args``, yielded in that order.
@@ -96,10 +99,29 @@ def ordered_map(fn: Callable, args: Sequence[tuple], *, workers: int = 1, execut
     in_flight : calls submitted and not yet yielded, at most [default: 3 per worker]; bounds the
         results held while an earlier, slower one is awaited.
 
+    The workers (or the Ray instance) are started, and the first calls submitted, in the thread
+    that calls this function, which then waits for the first result: worker processes die with
+    the thread that started them (``die_with_parent``, Ray's fate sharing), and the results may
+    be pulled by another thread that ends sooner (Lance pulls a build's rows in its own threads).
     An exception raised by ``fn`` is raised here (the first in input order); a worker that dies
     raises :class:`WorkerDiedError`.
     """
-    executor = Executor(executor)
+    gen = _ordered_map(fn, args, Executor(executor), workers, ray_address, in_flight)
+    return _resume(next(gen, _END), gen)
+
+
+def _resume(first, gen: Iterator) -> Iterator:
+    try:
+        if first is _END:
+            return
+        yield first
+        yield from gen
+    finally:
+        gen.close()
+
+
+def _ordered_map(fn: Callable, args: Sequence[tuple], executor: Executor, workers: int, ray_address: str | None,
+                 in_flight: int | None) -> Iterator:
     if workers < 1:
         raise ValueError(f"workers must be at least 1, got {workers}")
     if executor is Executor.LOCAL and workers == 1:
@@ -117,9 +139,8 @@ def ordered_map(fn: Callable, args: Sequence[tuple], *, workers: int = 1, execut
     with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"), initializer=_init_worker,
                              initargs=(thread_env(workers),)) as pool:
         pending: collections.deque = collections.deque()
-        todo = iter(args)
         try:
-            for a in todo:
+            for a in args:
                 pending.append(pool.submit(fn, *a))
                 if len(pending) >= in_flight:
                     yield pending.popleft().result()
@@ -171,5 +192,5 @@ def _ray_get(ray, ref):
         return ray.get(ref)
     except ray.exceptions.RayTaskError as exc:
         raise (exc.cause or exc) from None
-    except (ray.exceptions.WorkerCrashedError, ray.exceptions.OutOfMemoryError) as exc:
-        raise WorkerDiedError(f"a Ray worker died ({type(exc).__name__})") from exc
+    except ray.exceptions.RayError as exc:  # a worker, the node or the object store gone
+        raise WorkerDiedError(f"a Ray worker or node died ({type(exc).__name__})") from exc

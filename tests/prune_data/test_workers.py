@@ -51,3 +51,19 @@ def test_thread_env_shares_the_cores():
     assert thread_env(1)["OMP_NUM_THREADS"] == str(os.cpu_count() or 1)
     with pytest.raises(ValueError, match="at least 1"):
         list(ordered_map(fail_at, [(0, 1)], workers=0))
+
+
+@pytest.mark.parametrize("executor", ["local", "ray"])
+def test_workers_outlive_the_thread_that_pulls_the_first_result(executor):
+    """Worker processes die with the thread that started them: a build whose rows Lance pulls in
+    a short-lived thread lost its Ray node mid-way. They are started by the caller's thread."""
+    import threading
+
+    results = ordered_map(slow_square, [(k, 0.3) for k in range(6)], workers=2, executor=executor, in_flight=2)
+    got = []
+    puller = threading.Thread(target=lambda: got.append(next(results)))
+    puller.start()
+    puller.join()
+    time.sleep(1.0)  # the puller is gone: children it had started would be killed by now
+    got.extend(results)
+    assert [g[0] for g in got] == list(range(6))
