@@ -83,7 +83,75 @@ class WorkerDiedError(RuntimeError):
     """A worker process ended without answering (killed, or out of memory)."""
 
 
-_END = object()
+def _noop() -> None:
+    return None
+
+
+class _Workers:
+    """Worker processes, or a local Ray instance, started by a thread of their own that lives until
+    :meth:`close`.
+
+    Both die with the thread that started them, not only with the process: ``die_with_parent``
+    and Ray's fate sharing (its GCS and raylet) use ``PR_SET_PDEATHSIG``, which fires when the
+    parent *thread* ends. The map's results may be pulled by a thread that ends sooner (Lance
+    pulls a build's rows in its own threads: a block build lost its Ray node mid-way), so no
+    caller's thread may be theirs.
+    """
+
+    def __init__(self, executor: Executor, workers: int, ray_address: str | None) -> None:
+        self.executor, self.workers, self.ray_address = executor, workers, ray_address
+        self.pool = None
+        self._ready, self._stop = threading.Event(), threading.Event()
+        self._error: BaseException | None = None
+        self._thread = threading.Thread(target=self._run, name="prune-workers", daemon=True)
+        self._thread.start()
+        self._ready.wait()
+        if self._error is not None:
+            raise self._error
+
+    def _run(self) -> None:
+        started_ray = False
+        try:
+            if self.executor is Executor.RAY:
+                import logging
+
+                import ray
+
+                if not ray.is_initialized():
+                    started_ray = True
+                    if self.ray_address:
+                        ray.init(address=self.ray_address, log_to_driver=False, logging_level=logging.ERROR)
+                    else:
+                        # Ray runs its workers at niceness 15: beside any other work on the machine they
+                        # would get its leftovers, and a local instance's workers are this command's own work
+                        ray.init(num_cpus=self.workers, include_dashboard=False, log_to_driver=False,
+                                 logging_level=logging.ERROR, runtime_env={"env_vars": thread_env(self.workers)},
+                                 _system_config={"worker_niceness": 0})
+            else:
+                import multiprocessing as mp
+                from concurrent.futures import ProcessPoolExecutor, wait
+
+                self.pool = ProcessPoolExecutor(max_workers=self.workers, mp_context=mp.get_context("spawn"),
+                                                initializer=_init_worker, initargs=(thread_env(self.workers),))
+                # a pool spawns its processes in the submitting thread, one per submit while it has
+                # fewer than max_workers: spawn them all here
+                wait([self.pool.submit(_noop) for _ in range(self.workers)])
+        except BaseException as exc:  # noqa: BLE001 - raised in the caller's thread
+            self._error = exc
+            self._ready.set()
+            return
+        self._ready.set()
+        self._stop.wait()
+        if self.pool is not None:
+            self.pool.shutdown(wait=True, cancel_futures=True)
+        if started_ray:
+            import ray
+
+            ray.shutdown()
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join()
 
 
 def ordered_map(fn: Callable, args: Sequence[tuple], *, workers: int = 1, executor: Executor | str = Executor.LOCAL,
@@ -99,29 +167,11 @@ def ordered_map(fn: Callable, args: Sequence[tuple], *, workers: int = 1, execut
     in_flight : calls submitted and not yet yielded, at most [default: 3 per worker]; bounds the
         results held while an earlier, slower one is awaited.
 
-    The workers (or the Ray instance) are started, and the first calls submitted, in the thread
-    that calls this function, which then waits for the first result: worker processes die with
-    the thread that started them (``die_with_parent``, Ray's fate sharing), and the results may
-    be pulled by another thread that ends sooner (Lance pulls a build's rows in its own threads).
-    An exception raised by ``fn`` is raised here (the first in input order); a worker that dies
-    raises :class:`WorkerDiedError`.
+    Any thread may pull the results, and another may go on (see :class:`_Workers`). An exception
+    raised by ``fn`` is raised here (the first in input order); a worker that dies raises
+    :class:`WorkerDiedError`.
     """
-    gen = _ordered_map(fn, args, Executor(executor), workers, ray_address, in_flight)
-    return _resume(next(gen, _END), gen)
-
-
-def _resume(first, gen: Iterator) -> Iterator:
-    try:
-        if first is _END:
-            return
-        yield first
-        yield from gen
-    finally:
-        gen.close()
-
-
-def _ordered_map(fn: Callable, args: Sequence[tuple], executor: Executor, workers: int, ray_address: str | None,
-                 in_flight: int | None) -> Iterator:
+    executor = Executor(executor)
     if workers < 1:
         raise ValueError(f"workers must be at least 1, got {workers}")
     if executor is Executor.LOCAL and workers == 1:
@@ -129,48 +179,41 @@ def _ordered_map(fn: Callable, args: Sequence[tuple], executor: Executor, worker
             yield fn(*a)
         return
     in_flight = in_flight or 3 * workers
-    if executor is Executor.RAY:
-        yield from _ray_map(fn, args, workers, ray_address, in_flight)
-        return
-    import multiprocessing as mp
-    from concurrent.futures import ProcessPoolExecutor
+    pool = _Workers(executor, workers, ray_address)
+    try:
+        if executor is Executor.RAY:
+            yield from _ray_map(fn, args, in_flight)
+        else:
+            yield from _pool_map(pool.pool, fn, args, in_flight)
+    finally:
+        pool.close()
+
+
+def _pool_map(pool, fn: Callable, args: Sequence[tuple], in_flight: int) -> Iterator:
     from concurrent.futures.process import BrokenProcessPool
 
-    with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"), initializer=_init_worker,
-                             initargs=(thread_env(workers),)) as pool:
-        pending: collections.deque = collections.deque()
-        try:
-            for a in args:
-                pending.append(pool.submit(fn, *a))
-                if len(pending) >= in_flight:
-                    yield pending.popleft().result()
-            while pending:
+    pending: collections.deque = collections.deque()
+    try:
+        for a in args:
+            pending.append(pool.submit(fn, *a))
+            if len(pending) >= in_flight:
                 yield pending.popleft().result()
-        except BrokenProcessPool as exc:
-            raise WorkerDiedError("a worker process died (killed, or out of memory)") from exc
-        finally:
-            for f in pending:
-                f.cancel()
+        while pending:
+            yield pending.popleft().result()
+    except BrokenProcessPool as exc:
+        raise WorkerDiedError("a worker process died (killed, or out of memory)") from exc
+    finally:
+        for f in pending:
+            f.cancel()
 
 
 def _ray_call(fn: Callable, *a):
     return fn(*a)
 
 
-def _ray_map(fn: Callable, args: Sequence[tuple], workers: int, ray_address: str | None, in_flight: int) -> Iterator:
-    import logging
-
+def _ray_map(fn: Callable, args: Sequence[tuple], in_flight: int) -> Iterator:
     import ray
 
-    started = not ray.is_initialized()
-    if started:
-        if ray_address:
-            ray.init(address=ray_address, log_to_driver=False, logging_level=logging.ERROR)
-        else:
-            # Ray runs its workers at niceness 15: beside any other work on the machine they would
-            # get its leftovers, and a local instance's workers are this command's own work
-            ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False, logging_level=logging.ERROR,
-                     runtime_env={"env_vars": thread_env(workers)}, _system_config={"worker_niceness": 0})
     remote = ray.remote(num_cpus=1, max_retries=0)(_ray_call)
     pending: collections.deque = collections.deque()
     try:
@@ -183,8 +226,6 @@ def _ray_map(fn: Callable, args: Sequence[tuple], workers: int, ray_address: str
     finally:
         for ref in pending:
             ray.cancel(ref, force=True)
-        if started:
-            ray.shutdown()
 
 
 def _ray_get(ray, ref):

@@ -54,16 +54,22 @@ def test_thread_env_shares_the_cores():
 
 
 @pytest.mark.parametrize("executor", ["local", "ray"])
-def test_workers_outlive_the_thread_that_pulls_the_first_result(executor):
-    """Worker processes die with the thread that started them: a build whose rows Lance pulls in
-    a short-lived thread lost its Ray node mid-way. They are started by the caller's thread."""
+def test_workers_outlive_the_thread_that_starts_the_map(executor):
+    """Worker processes die with the thread that started them: a block build, whose rows Lance
+    pulls in its own short-lived threads, lost its Ray node mid-way. Here a thread makes the map,
+    pulls the first result and ends; this thread pulls the rest."""
     import threading
 
-    results = ordered_map(slow_square, [(k, 0.3) for k in range(6)], workers=2, executor=executor, in_flight=2)
-    got = []
-    puller = threading.Thread(target=lambda: got.append(next(results)))
+    box = {}
+
+    def start() -> None:
+        box["results"] = ordered_map(slow_square, [(k, 0.3) for k in range(6)], workers=2, executor=executor,
+                                     in_flight=2)
+        box["first"] = next(box["results"])
+
+    puller = threading.Thread(target=start)
     puller.start()
     puller.join()
     time.sleep(1.0)  # the puller is gone: children it had started would be killed by now
-    got.extend(results)
+    got = [box["first"], *box["results"]]
     assert [g[0] for g in got] == list(range(6))
