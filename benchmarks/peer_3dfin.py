@@ -10,14 +10,16 @@ The steps and parameters are those of 3DFin's standalone processing (``3DFinconf
 defaults) for a cloud that is not height-normalised and not noisy: a cloth-simulation DTM
 (cloth resolution 0.45 m), cleaned, heights above it; vertical stems found in a horizontal
 stripe by verticality clustering (2 iterations); each point to the stem axis nearest in 3D
-within ``maximum_d`` (15 m). One change, written in the output: the stripe. 3DFin's default
+within ``maximum_d`` (15 m). Two changes, written in the output. The stripe: 3DFin's default
 (0.7-3.5 m, and stems spanning 0.7 m of it) is made for forest trees and lies above where
 apple trunks branch; the orchard stripe is the trunk slice ``prune-data split`` looks in
-(0.15-0.6 m) with stems spanning 0.3 m of it. Like 3DFin, it reads the whole file into memory.
+(0.15-0.6 m) with stems spanning 0.3 m of it. The fewest points of a stem in the stripe: 100,
+not 1000, as 3DFin's own error advises when an orchard trunk's stripe holds fewer. Like 3DFin,
+it reads the whole file into memory.
 
-Writes ``OUT.npz``: ``tree`` (per point, the stem's id, 0 for none), ``stems_xy`` (each stem id's
-centroid in the file's coordinates, row k for id ``ids[k]``), ``ids``, ``seconds`` and
-``settings``; prints one JSON line.
+Writes ``OUT.npz``: ``tree`` (per point, its stem's id, 3DFin's plus one; 0 for none), ``ids``,
+``stems_xy`` (the centroid of stem ``ids[k]`` in the file's coordinates, row k), ``seconds`` and
+``settings``; prints one JSON line last (CSF prints its own progress before it).
 """
 
 from __future__ import annotations
@@ -42,10 +44,11 @@ def main() -> None:
     parser.add_argument("--stripe", type=float, nargs=2, default=(0.15, 0.6), metavar=("LOW_M", "HIGH_M"),
                         help="Stripe above the ground that stems are found in [default: 0.15 0.6].")
     parser.add_argument("--height-range", type=float, default=0.3, help="Vertical span of a stem in the stripe, m [default: 0.3].")
+    parser.add_argument("--stem-points", type=int, default=100, help="Fewest stripe points of a stem [default: 100].")
     args = parser.parse_args()
     settings = {"peer": f"dendromatics {importlib.metadata.version('dendromatics')}",
                 "cloth_resolution_m": 0.45, "stripe_m": list(args.stripe), "height_range_m": args.height_range,
-                "verticality_scale_m": 0.1, "verticality_threshold": 0.7, "stem_points": 1000, "iterations": 2,
+                "verticality_scale_m": 0.1, "verticality_threshold": 0.7, "stem_points": args.stem_points, "iterations": 2,
                 "stripe_voxel_m": 0.02, "voxel_m": 0.035, "maximum_d_m": 15.0, "minimum_points": 20}
     las = laspy.read(args.row)
     xyz = np.column_stack([las.x, las.y, las.z])
@@ -58,14 +61,15 @@ def main() -> None:
         cloud = np.column_stack([coords, z0])
         low, high = args.stripe
         stripe = cloud[(z0 > low) & (z0 < high)]
-        clust = dm.verticality_clustering(stripe, 0.1, 0.7, 1000, 2, 0.02, 0.02, 5)
+        clust = dm.verticality_clustering(stripe, 0.1, 0.7, args.stem_points, 2, 0.02, 0.02, 5)
         assigned, trees, _ = dm.individualize_trees(
             cloud, clust, 0.035, 0.035, low, high, args.height_range, 15.0, 20, 1.5, 25, 0.3, 5, 0, 1, 2, 3,
             tree_id_field=-1)
     seconds = time.perf_counter() - t0
-    ids = trees[:, 0].astype(np.int64)
-    tree = np.nan_to_num(assigned[:, 4], nan=0.0).astype(np.int64)
-    tree[~np.isin(tree, ids)] = 0  # beyond maximum_d of every axis (3DFin's NO_ID)
+    stem = trees[:, 0].astype(np.int64)  # 3DFin's stem ids start at 0
+    ids = stem + 1
+    got = np.nan_to_num(assigned[:, 4], nan=-1.0).astype(np.int64)
+    tree = np.where(np.isin(got, stem), got + 1, 0)  # 0: beyond maximum_d of every axis (3DFin's NO_ID)
     stems_xy = trees[:, 4:6] + offset[:2]
     np.savez(args.out, tree=tree, ids=ids, stems_xy=stems_xy, seconds=seconds, settings=json.dumps(settings))
     print(json.dumps({"row": args.row, "points": len(tree), "stems": len(ids), "seconds": seconds}))

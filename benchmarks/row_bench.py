@@ -5,12 +5,18 @@ real-geometry trees are reported apart, keys of the second ending in ``_real_geo
 
 - ``prune-data split`` of the before and after row (timed, in this process);
 - ``split_accuracy``: the share of the before row's wood points that went to the split tree
-  standing on their true tree's trunk (a point in no tree, or in a neighbour's, is a miss);
+  standing on their true tree's trunk (a point in no tree, or in a neighbour's, is a miss).
+  Split trees are matched to true trees one to one, nearest trunks first, within 0.25 m;
+  ``trees_found`` counts the true trees matched, ``trees_extra`` the split trees left over (a
+  second stem of a forked tree, a low branch taken for a stem), whose wood counts as a miss;
 - ``f1_min_row``: each true tree's label F1 (removed wood), labelled from its split files, over
   the row's points of that tree and of its split files; beside it ``f1_min_true_split``, the
   same labelling of the true per-tree files cut from the same row scans by the true tree ids
   (the after points moved by the split's row registration), so that the difference is the
   split's alone.
+
+With ``--split-only``, the split alone is scored (before rows only, no labelling), e.g. on the
+rows of a block.
 
 With ``--peer-python PY`` (a Python with dendromatics, 3DFin's engine; see ``peer_3dfin.py``),
 each before row is also split by 3DFin, which gives each point to the nearest stem axis, and
@@ -64,14 +70,22 @@ from prune_data.split import SOURCE_INDEX, SplitConfig, split_block, split_rows 
 from prune_data.synth.orchard import ROWS_DIR, TRUE_LABEL, TRUE_TREE  # noqa: E402
 
 
-def _match(split_trees: list[dict], true_trees: list[dict], within_m: float = 0.25) -> dict[str, int]:
-    """Split tree id -> true tree number, by the trunk position (0: none within ``within_m``)."""
+def _match(split_trees: list[dict], true_trees: list[dict], within_m: float = 0.25) -> dict:
+    """Split tree id -> true tree number, one to one by trunk position, nearest pairs first
+    (0: no true tree within ``within_m``, or one already matched: an extra tree, e.g. one stem of
+    a forked tree split from the other, whose wood then counts as given to no tree)."""
     tx = np.array([t["position_world"][:2] for t in true_trees])
-    out = {}
-    for t in split_trees:
-        d = np.linalg.norm(tx - np.asarray(t["position_world"][:2]), axis=1)
-        k = int(np.argmin(d))
-        out[t["tree_id"]] = true_trees[k]["true_tree"] if d[k] < within_m else 0
+    sx = np.array([t["position_world"][:2] for t in split_trees]).reshape(-1, 2)
+    d = np.linalg.norm(sx[:, None, :] - tx[None, :, :], axis=2)
+    out = {t["tree_id"]: 0 for t in split_trees}
+    taken: set[int] = set()
+    for i, k in zip(*np.unravel_index(np.argsort(d, axis=None), d.shape)):
+        if d[i, k] >= within_m:
+            break
+        tid = split_trees[i]["tree_id"]
+        if out[tid] == 0 and k not in taken:
+            out[tid] = true_trees[k]["true_tree"]
+            taken.add(k)
     return out
 
 
@@ -100,7 +114,7 @@ def peer_scores(row_dir: Path, work: Path, peer_python: Path, tree_of: np.ndarra
     assigned = lookup[got["tree"]]
     wood = tree_of > 0
     return {"split_accuracy_3dfin": float((assigned[wood] == tree_of[wood]).mean()),
-            "found_3dfin": sum(v > 0 for v in match.values()), "stems_3dfin": len(stems),
+            "found_3dfin": sum(v > 0 for v in match.values()), "extra_3dfin": sum(v == 0 for v in match.values()),
             "seconds_3dfin": float(got["seconds"]), "peer_settings": json.loads(str(got["settings"]))}, assigned
 
 
@@ -117,26 +131,9 @@ def _draw(row_dir: Path, picture: Path, pts: np.ndarray, tree_of: np.ndarray, sp
     render_split(panels, picture, title=f"row {row_dir.parent.parent.name}/{row_dir.name}, coloured by the tree each point was given")
 
 
-def row_scores(row_dir: Path, work: Path, console: Console, peer_python: Path | None = None,
-               picture: Path | None = None) -> dict:
-    true_trees = json.loads((row_dir / "trees.json").read_text())["trees"]
-    t0 = time.perf_counter()
-    summary = split_rows(row_dir / "before.laz", row_dir / "after.laz", work / "split", SplitConfig())
-    seconds = time.perf_counter() - t0
-    before = laspy.read(row_dir / "before.laz")
-    tree_of, label_of = np.asarray(before[TRUE_TREE]).astype(np.int64), np.asarray(before[TRUE_LABEL])
-    match = _match(summary.trees, true_trees)
-    assigned = np.zeros(len(tree_of), np.int64)
-    files = {}
-    for t in summary.trees:
-        idx = np.asarray(laspy.read(work / "split" / t["tree_id"] / "before.laz")[SOURCE_INDEX]).astype(np.int64)
-        assigned[idx] = match[t["tree_id"]]
-        files[t["tree_id"]] = idx
-    wood = tree_of > 0
-    row = {"row": row_dir.name, "trees": len(true_trees), "found": sum(v > 0 for v in match.values()),
-           "posts": len(summary.posts), "points": len(tree_of), "split_s": seconds,
-           "split_accuracy": float((assigned[wood] == tree_of[wood]).mean())}
-    # labels from the split files, scored on the row
+def _f1_scores(row_dir: Path, work: Path, summary, match: dict, files: dict, b_pts: np.ndarray,
+               tree_of: np.ndarray, label_of: np.ndarray, true_trees: list[dict]) -> dict:
+    """Label F1 of each true tree from its split files, and from its true per-tree files."""
     f1_split, f1_true = {}, {}
     for tid, k in match.items():
         if k == 0 or not (work / "split" / tid / "after.laz").exists():
@@ -156,7 +153,6 @@ def row_scores(row_dir: Path, work: Path, console: Console, peer_python: Path | 
     a_pts = np.column_stack([after.x, after.y, after.z])
     T = np.asarray(summary.T_before_after)
     a_pts = a_pts @ T[:3, :3].T + T[:3, 3]
-    b_pts = np.column_stack([before.x, before.y, before.z])
     for t in true_trees:
         k = t["true_tree"]
         folder = work / "true" / f"k{k}"
@@ -166,17 +162,43 @@ def row_scores(row_dir: Path, work: Path, console: Console, peer_python: Path | 
         labels = _label(folder / "before.laz", folder / "after.laz", folder / "before.labels.laz")
         if labels is not None:
             f1_true[k] = scores(labels, label_of[tree_of == k])["f1"]
-    row["f1_min_row"] = min(f1_split.values()) if f1_split else float("nan")
-    row["f1_median_row"] = statistics.median(f1_split.values()) if f1_split else float("nan")
-    row["f1_min_true_split"] = min(f1_true.values()) if f1_true else float("nan")
-    row["labelled"] = f"{len(f1_split)}/{len(true_trees)}"
+    return {"f1_min_row": min(f1_split.values()) if f1_split else float("nan"),
+            "f1_median_row": statistics.median(f1_split.values()) if f1_split else float("nan"),
+            "f1_min_true_split": min(f1_true.values()) if f1_true else float("nan"),
+            "labelled": f"{len(f1_split)}/{len(true_trees)}"}
+
+
+def row_scores(row_dir: Path, work: Path, console: Console, peer_python: Path | None = None,
+               picture: Path | None = None, split_only: bool = False) -> dict:
+    true_trees = json.loads((row_dir / "trees.json").read_text())["trees"]
+    t0 = time.perf_counter()
+    # the before row's ownership does not depend on the after row: --split-only leaves it out
+    summary = split_rows(row_dir / "before.laz", None if split_only else row_dir / "after.laz", work / "split", SplitConfig())
+    seconds = time.perf_counter() - t0
+    before = laspy.read(row_dir / "before.laz")
+    tree_of, label_of = np.asarray(before[TRUE_TREE]).astype(np.int64), np.asarray(before[TRUE_LABEL])
+    match = _match(summary.trees, true_trees)
+    assigned = np.zeros(len(tree_of), np.int64)
+    files = {}
+    for t in summary.trees:
+        idx = np.asarray(laspy.read(work / "split" / t["tree_id"] / "before.laz")[SOURCE_INDEX]).astype(np.int64)
+        assigned[idx] = match[t["tree_id"]]
+        files[t["tree_id"]] = idx
+    wood = tree_of > 0
+    row = {"row": row_dir.name, "trees": len(true_trees), "found": sum(v > 0 for v in match.values()),
+           "extra": sum(v == 0 for v in match.values()),
+           "posts": len(summary.posts), "points": len(tree_of), "split_s": seconds,
+           "split_accuracy": float((assigned[wood] == tree_of[wood]).mean())}
+    b_pts = np.column_stack([before.x, before.y, before.z])
+    if not split_only:
+        row.update(_f1_scores(row_dir, work, summary, match, files, b_pts, tree_of, label_of, true_trees))
     splits = {"prune-data split": assigned}
     if peer_python is not None:
         peer, splits["3DFin (dendromatics), orchard stripe"] = peer_scores(row_dir, work, peer_python, tree_of, true_trees)
         row.update(peer)
         console.log(f"{row_dir.name}: 3DFin split {row['split_accuracy_3dfin']:.3f}, {row['seconds_3dfin']:.1f} s")
-    console.log(f"{row_dir.name}: split {row['split_accuracy']:.3f}, F1 min {row['f1_min_row']:.3f} "
-                f"(true split {row['f1_min_true_split']:.3f}), {seconds:.1f} s")
+    f1 = "" if split_only else f", F1 min {row['f1_min_row']:.3f} (true split {row['f1_min_true_split']:.3f})"
+    console.log(f"{row_dir.name}: split {row['split_accuracy']:.3f}{f1}, {seconds:.1f} s")
     if picture is not None:
         _draw(row_dir, picture, b_pts - b_pts.min(axis=0), tree_of, splits)
     return row
@@ -246,6 +268,7 @@ def main() -> None:
     parser.add_argument("--block", type=Path, help="A prune-data synth --rows folder of several rows, timed as one block.")
     parser.add_argument("--workers", type=int, default=2, help="Ray workers of the block's build [default: 2].")
     parser.add_argument("--peer-python", type=Path, help="A Python with dendromatics (3DFin): its split of each --rows row beside ours.")
+    parser.add_argument("--split-only", action="store_true", help="Score the split alone (no labelling, no f1 keys).")
     parser.add_argument("--picture", type=Path, help="Draw the first row of the last --rows folder, split (and 3DFin's), as this PNG.")
     args = parser.parse_args()
     if not args.rows and not args.block:
@@ -263,10 +286,14 @@ def main() -> None:
         for k, row_dir in enumerate(sorted((folder / ROWS_DIR).iterdir())):
             picture = args.picture if folder == args.rows[-1] and k == 0 else None
             with tempfile.TemporaryDirectory(prefix="row_bench_") as tmp:
-                results.append({"geometry": geometry, **row_scores(row_dir, Path(tmp), console, args.peer_python, picture)})
+                results.append({"geometry": geometry, **row_scores(row_dir, Path(tmp), console, args.peer_python, picture, args.split_only)})
     table = Table(title="row scans split and labelled end to end (label F1 of removed wood)")
-    cols = ["geometry", "row", "trees", "found", "posts", "points", "split_accuracy", "f1_min_row", "f1_min_true_split",
-            "labelled", "split_s"] + (["split_accuracy_3dfin", "found_3dfin", "stems_3dfin", "seconds_3dfin"] if args.peer_python else [])
+    cols = ["geometry", "row", "trees", "found", "extra", "posts", "points", "split_accuracy", "f1_min_row",
+            "f1_min_true_split", "labelled", "split_s"]
+    if args.split_only:
+        cols = [c for c in cols if c not in ("f1_min_row", "f1_min_true_split", "labelled")]
+    if args.peer_python:
+        cols += ["split_accuracy_3dfin", "found_3dfin", "extra_3dfin", "seconds_3dfin"]
     for c in cols:
         table.add_column(c, justify="right")
     for r in results:
@@ -284,16 +311,18 @@ def main() -> None:
             f"rows{sfx}": len(mine),
             f"split_accuracy{sfx}": min(accuracy), f"split_accuracy_median{sfx}": statistics.median(accuracy),
             f"trees_found{sfx}": f"{sum(r['found'] for r in mine)}/{sum(r['trees'] for r in mine)}",
-            f"f1_min_row{sfx}": min(r["f1_min_row"] for r in mine),
-            f"f1_min_true_split{sfx}": min(r["f1_min_true_split"] for r in mine),
+            f"trees_extra{sfx}": sum(r["extra"] for r in mine),
             f"split_s_per_million_points{sfx}": statistics.median(r["split_s"] / (r["points"] / 1e6) for r in mine),
         })
+        if not args.split_only:
+            headline.update({f"f1_min_row{sfx}": min(r["f1_min_row"] for r in mine),
+                             f"f1_min_true_split{sfx}": min(r["f1_min_true_split"] for r in mine)})
         if args.peer_python:
             peer = [r["split_accuracy_3dfin"] for r in mine]
             headline.update({
                 f"split_accuracy_3dfin{sfx}": min(peer), f"split_accuracy_3dfin_median{sfx}": statistics.median(peer),
                 f"trees_found_3dfin{sfx}": f"{sum(r['found_3dfin'] for r in mine)}/{sum(r['trees'] for r in mine)}",
-                f"stems_3dfin{sfx}": sum(r["stems_3dfin"] for r in mine),
+                f"trees_extra_3dfin{sfx}": sum(r["extra_3dfin"] for r in mine),
                 # 3DFin's processing of the before row in memory (reading excluded); ours streams both rows from file
                 f"seconds_per_million_points_3dfin_before_only{sfx}": statistics.median(
                     r["seconds_3dfin"] / (r["points"] / 1e6) for r in mine),
