@@ -41,7 +41,7 @@ in ``split.json`` and on the command line) and never invents a boundary between 
 
 A block (a folder of rows, ``<row>/before.*`` and ``<row>/after.*``, the ``synth --rows``
 layout) is split row by row in parallel (:func:`split_block`): ``OUT/<row>/`` as above, tree
-ids ``<row>_<prefix>NNN``, so that ``prune-data dataset build OUT/*`` takes the whole block.
+ids ``<row>_<prefix>NNN``, so that ``prune-data dataset build OUT`` takes the whole block.
 
 Usage::
 
@@ -779,7 +779,7 @@ def split_block(rows_dir: Path, out_dir: Path, config: SplitConfig, *, overwrite
         jobs = [(b, a, stage / name, dataclasses.replace(config, prefix=f"{name}_{config.prefix}"), seed)
                 for name, b, a in rows]
         try:
-            for (name, before, _), result in zip(rows, ordered_map(_split_one, jobs, workers=workers, executor=executor,
+            for (name, _, _), result in zip(rows, ordered_map(_split_one, jobs, workers=workers, executor=executor,
                                                                    ray_address=ray_address)):
                 if isinstance(result, str):
                     raise SplitError(out_dir, f"row {name} refused, nothing written: {result}")
