@@ -501,7 +501,7 @@ def propose_cuts_cmd(
 @app.command(epilog="**Examples**\n\nprune-data split row_before.laz row_after.laz --out trees/\n\n"
                      "prune-data split block.copc.laz --out trees/ --prefix r3_\n\n"
                      "prune-data split rows/r0/before.laz rows/r0/after.laz --out r0_trees/ --overwrite\n\n"
-                     "prune-data split rows/ --out split/ --workers 2   # then: prune-data dataset build split/* --out block.lance")
+                     "prune-data split rows/ --out split/ --workers 2   # then: prune-data dataset build split/ --out block.lance")
 def split(
     before: Path = typer.Argument(..., help="Row scan before pruning (LAS/LAZ, COPC included; any size, it is streamed), or a folder of rows (<row>/before.* and <row>/after.*, the synth --rows layout): a block."),
     after: Optional[Path] = typer.Argument(None, help="The same row after pruning: registered onto BEFORE once, then split with the same trunks."),
