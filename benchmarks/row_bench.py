@@ -266,7 +266,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--rows", type=Path, action="append", default=[], help="A prune-data synth --rows folder (repeatable).")
     parser.add_argument("--block", type=Path, help="A prune-data synth --rows folder of several rows, timed as one block.")
-    parser.add_argument("--workers", type=int, default=2, help="Ray workers of the block's build [default: 2].")
+    parser.add_argument("--workers", type=int, default=2, help="Ray workers of the block's split and build [default: 2].")
     parser.add_argument("--peer-python", type=Path, help="A Python with dendromatics (3DFin): its split of each --rows row beside ours.")
     parser.add_argument("--split-only", action="store_true", help="Score the split alone (no labelling, no f1 keys).")
     parser.add_argument("--picture", type=Path, help="Draw the first row of the last --rows folder, split (and 3DFin's), as this PNG.")
@@ -323,7 +323,7 @@ def main() -> None:
                 f"split_accuracy_3dfin{sfx}": min(peer), f"split_accuracy_3dfin_median{sfx}": statistics.median(peer),
                 f"trees_found_3dfin{sfx}": f"{sum(r['found_3dfin'] for r in mine)}/{sum(r['trees'] for r in mine)}",
                 f"trees_extra_3dfin{sfx}": sum(r["extra_3dfin"] for r in mine),
-                # 3DFin's processing of the before row in memory (reading excluded); ours streams both rows from file
+                # 3DFin processes the before row in memory (reading left out); the split streams its rows from file
                 f"seconds_per_million_points_3dfin_before_only{sfx}": statistics.median(
                     r["seconds_3dfin"] / (r["points"] / 1e6) for r in mine),
             })
