@@ -528,10 +528,7 @@ def split(
     from prune_data.split import SplitConfig, split_block, split_rows
 
     try:
-        config = SplitConfig(prefix=prefix, reach_m=reach, chunk_points=chunk_points)
-        from prune_data.dataset import check_tree_id
-
-        check_tree_id(f"{prefix}000")
+        config = SplitConfig(prefix=prefix, reach_m=reach, chunk_points=chunk_points)  # checks the tree ids too
         if ray_address is not None and executor is not Executor.RAY:
             raise ConfigError("--ray-address needs --executor ray")
         if before.is_dir():

@@ -105,6 +105,8 @@ class SplitConfig:
     wire_window_m, wire_cover
         Wire finding: a straight level run covering ``wire_cover`` of a ``wire_window_m``
         stretch of the row.
+    prefix
+        Tree ids are ``prefix000``, ``prefix001``, ... along the row; checked to make valid ids.
     """
 
     chunk_points: int = 2_000_000
@@ -138,6 +140,9 @@ class SplitConfig:
             raise ConfigError(f"link_m ({self.link_m}) must exceed voxel_m ({self.voxel_m}) for voxels to link")
         if not (0 < self.trunk_fill <= 1 and 0 <= self.post_far_share < 1 and 0 < self.wire_cover <= 1):
             raise ConfigError("trunk_fill and wire_cover must lie in (0, 1], post_far_share in [0, 1)")
+        from prune_data.dataset import check_tree_id
+
+        check_tree_id(f"{self.prefix}000")  # the ids the split will write
 
 
 @dataclass
@@ -770,14 +775,13 @@ def split_block(rows_dir: Path, out_dir: Path, config: SplitConfig, *, overwrite
     """
     rows_dir, out_dir = Path(rows_dir), Path(out_dir)
     rows = find_rows(rows_dir)
-    for name, _, _ in rows:
-        _check_prefix(f"{name}_{config.prefix}")
+    # each row's config, checked (its tree ids) before any work
+    configs = [dataclasses.replace(config, prefix=f"{name}_{config.prefix}") for name, _, _ in rows]
     inputs = [rows_dir] + [p for _, b, a in rows for p in (b, a) if p is not None]
     summaries: dict[str, SplitSummary] = {}
     with staged_dir(out_dir, Kind.SPLIT_BLOCK, overwrite=overwrite, inputs=inputs,
                     extra={"rows": [name for name, _, _ in rows]}) as stage:
-        jobs = [(b, a, stage / name, dataclasses.replace(config, prefix=f"{name}_{config.prefix}"), seed)
-                for name, b, a in rows]
+        jobs = [(b, a, stage / name, c, seed) for (name, b, a), c in zip(rows, configs)]
         try:
             for (name, _, _), result in zip(rows, ordered_map(_split_one, jobs, workers=workers, executor=executor,
                                                                    ray_address=ray_address)):
@@ -790,8 +794,3 @@ def split_block(rows_dir: Path, out_dir: Path, config: SplitConfig, *, overwrite
             raise SplitError(out_dir, f"{exc}; nothing written (fewer --workers hold less memory)") from exc
     return summaries
 
-
-def _check_prefix(prefix: str) -> None:
-    from prune_data.dataset import check_tree_id
-
-    check_tree_id(f"{prefix}000")

@@ -227,3 +227,12 @@ def test_a_block_with_a_row_that_cannot_split_writes_nothing(tmp_path):
     assert r.exit_code == 1 and "give no AFTER" in r.output
     r = runner.invoke(app, ["split", str(rows / "r0" / "before.laz"), "--out", str(tmp_path / "split"), "--workers", "2"])
     assert r.exit_code == 1 and "the rows of a block" in r.output
+
+
+def test_a_prefix_that_makes_invalid_tree_ids_is_refused_before_any_work(tmp_path):
+    from prune_data.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="invalid"):
+        SplitConfig(prefix="r0/")
+    r = runner.invoke(app, ["split", str(tmp_path / "missing.laz"), "--out", str(tmp_path / "trees"), "--prefix", "a b"])
+    assert r.exit_code == 1 and "invalid" in r.output and "Traceback" not in r.output
