@@ -59,6 +59,7 @@ from scipy.spatial import cKDTree
 
 from prune_data.config import enum_value
 from prune_data.errors import ConfigError
+from prune_data.extras import require
 from prune_data.geometry import check_shape, kdtree, median_spacing, radius_components, voxel_downsample
 
 DISTANCE_CAP_M = 1.0
@@ -250,10 +251,8 @@ def detect_changes(
 def m3c2_removed(before: np.ndarray, after: np.ndarray, config: ChangeConfig) -> np.ndarray:
     """The ``m3c2`` rule (module docstring): (N,) bool, removed where py4dgeo's M3C2 distance is
     undefined within ``radius_m`` or larger than it."""
-    try:
-        import py4dgeo
-    except ImportError as exc:
-        raise ConfigError("--method m3c2 needs py4dgeo: pip install 'prune-toolchain[m3c2]'") from exc
+    require("m3c2", "--method m3c2")
+    import py4dgeo
     import logging
 
     # py4dgeo logs INFO to stdout and everything to a py4dgeo.log in the working folder, which

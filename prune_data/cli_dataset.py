@@ -1,4 +1,4 @@
-"""``prune-data dataset ...``: build, inspect, version, tag, compare, export and verify tree datasets.
+"""``prune-data dataset ...``: build, inspect, version, tag, compare, export, verify and optimize tree datasets.
 
 Takes dataset paths (``PATH``, ``PATH@VERSION``, ``PATH@TAG``) and source folders or files,
 and gives new versions, tables and exported files; errors are one red line and exit 1.
@@ -22,7 +22,7 @@ from prune_data.cli_console import err, fail, out
 from prune_data.errors import ConfigError, PruneDataError
 from prune_data.workers import Executor
 
-dataset_app = typer.Typer(help="Versioned tree datasets (Lance): build, log, tag, show, diff, export, verify.",
+dataset_app = typer.Typer(help="Versioned tree datasets (Lance): build, log, tag, show, diff, export, verify, optimize.",
                           no_args_is_help=True, rich_markup_mode="markdown")
 
 
@@ -111,6 +111,33 @@ def tag_cmd(
     except PruneDataError as exc:
         fail(exc)
     out.print(f"{path}: tagged version {v} as {name}")
+
+
+@dataset_app.command(epilog="**Examples**\n\nprune-data dataset optimize trees.lance --dry-run\n\n"
+                     "prune-data dataset optimize trees.lance\n\nprune-data dataset optimize trees.lance --older-than 0")
+def optimize(
+    path: Path = typer.Argument(..., help="The dataset."),
+    older_than: float = typer.Option(14.0, "--older-than", min=0.0, help="Remove untagged versions older than this many "
+                                     "days (0: every untagged version but the latest)."),
+    dry_run: bool = typer.Option(False, "--dry-run", help="Say which versions would be removed; change nothing."),
+) -> None:
+    """Compact the latest version's fragments and remove old untagged versions (every tagged version stays).
+
+    A run pins the dataset version it ran on: tag that version (`dataset tag`) before removing it."""
+    from prune_data.dataset import optimize as optimize_dataset
+
+    try:
+        r = optimize_dataset(path, older_than_days=older_than, dry_run=dry_run)
+    except PruneDataError as exc:
+        fail(exc)
+    kept = ", ".join(f"{n} (version {v})" for n, v in sorted(r.kept_tags.items(), key=lambda t: t[1])) or "none"
+    removed = ", ".join(map(str, r.versions_removed)) or "none"
+    if dry_run:
+        out.print(f"{path}: would remove versions {removed}; {r.fragments_before} fragments at version {r.version}; "
+                  f"tags kept: {kept}")
+        return
+    out.print(f"{path}: version {r.version}, fragments {r.fragments_before} -> {r.fragments_after}; removed versions "
+              f"{removed} ({r.bytes_removed / 1e6:.1f} MB); tags kept: {kept}")
 
 
 @dataset_app.command(epilog="**Examples**\n\nprune-data dataset show trees.lance\n\nprune-data dataset show trees.lance@v1.0")

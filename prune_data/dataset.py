@@ -385,8 +385,6 @@ def _create(path: Path, reader, records, *, message, properties) -> int:
     import os
     import shutil
 
-    import lance
-
     from prune_data.outputs import MARKER, save_marker, stage_path, sweep_stale_stages
 
     if not path.parent.is_dir():
@@ -465,7 +463,8 @@ def log(path: str | Path) -> list[dict[str, Any]]:
         props = dict(tx.transaction_properties or {}) if tx is not None else {}
         out.append({
             "version": v["version"], "time": v["timestamp"], "rows": int(v["metadata"].get("total_rows", 0)),
-            "message": props.get("message") or props.get("__lance_commit_message") or "",
+            "message": props.get("message") or props.get("__lance_commit_message")
+            or ("compaction (dataset optimize)" if tx is not None and type(tx.operation).__name__ == "Rewrite" else ""),
             "tool": props.get("tool", ""), "tags": tags.get(v["version"], []), "properties": props,
             "missing": missing_files(ds.checkout_version(v["version"]), root),
         })
@@ -487,6 +486,76 @@ def tag(path: str | Path, name: str, version: int | None) -> int:
         raise DatasetError(f"{path}: no version {version} (known: {known[0]}-{known[-1]})")
     ds.tags.create(name, version)
     return version
+
+
+@dataclass(frozen=True)
+class OptimizeResult:
+    """What :func:`optimize` did.
+
+    ``version`` is the latest version afterwards (the compaction's own when it compacted);
+    ``fragments_before`` and ``fragments_after`` count the latest version's fragments; the
+    versions removed are listed in ``versions_removed`` and their files took ``bytes_removed``.
+    """
+
+    version: int
+    fragments_before: int
+    fragments_after: int
+    versions_removed: list[int]
+    bytes_removed: int
+    kept_tags: dict[str, int]
+
+
+def optimize(path: str | Path, *, older_than_days: float = 14.0, dry_run: bool = False) -> OptimizeResult:
+    """Compact the latest version's fragments and remove untagged old versions.
+
+    Compaction (Lance's ``compact_files``) merges the small fragments that upserts leave (one per
+    ``label --dataset``) into one new version holding the same rows. Cleanup then removes every
+    version older than ``older_than_days`` that is neither the latest nor tagged, with the files
+    only they use: a tagged version still reads back and verifies. A run pins its dataset version,
+    so tag a version a run must resume on. ``dry_run`` changes nothing and says what would go.
+    """
+    import datetime
+
+    import lance
+
+    if older_than_days < 0:
+        raise ConfigError(f"--older-than must be at least 0 days, got {older_than_days}")
+    path = check_write_target(path)  # the folder, not PATH@VERSION: optimizing makes a version
+    ds = open_dataset(path)  # refuses a missing path, a newer schema or a dataset that is not ours
+    with reading(path, "reading its tags"):
+        tags = {name: int(info["version"]) for name, info in ds.tags.list().items()}
+    cutoff = datetime.datetime.now(datetime.timezone.utc) - datetime.timedelta(days=older_than_days)
+    before = len(ds.get_fragments())
+    with reading(path, "listing its versions"):
+        versions = ds.versions()
+    latest = versions[-1]["version"]
+
+    def removable(v: dict[str, Any], newest: int) -> bool:
+        stamp = v["timestamp"]
+        stamp = stamp if stamp.tzinfo else stamp.replace(tzinfo=datetime.timezone.utc)
+        return v["version"] != newest and v["version"] not in tags.values() and stamp < cutoff
+
+    if dry_run:
+        return OptimizeResult(latest, before, before, [v["version"] for v in versions if removable(v, latest)], 0, tags)
+    try:
+        ds.optimize.compact_files()
+    except (OSError, RuntimeError, ValueError) as exc:
+        raise lance_error(path, exc, doing="compacting its fragments") from exc
+    ds = open_dataset(path)
+    with reading(path, "listing its versions"):
+        versions = ds.versions()
+    gone = [v["version"] for v in versions if removable(v, ds.version)]
+    try:
+        # Lance keeps the latest version and every tagged one (error_if_tagged...=False: tagged
+        # old versions are kept, not a reason to refuse)
+        stats = ds.cleanup_old_versions(older_than=datetime.timedelta(days=older_than_days),
+                                        error_if_tagged_old_versions=False)
+    except (OSError, RuntimeError, ValueError) as exc:
+        raise lance_error(path, exc, doing="removing old versions") from exc
+    ds = open_dataset(path)
+    left = {v["version"] for v in ds.versions()}
+    return OptimizeResult(ds.version, before, len(ds.get_fragments()), [v for v in gone if v not in left],
+                          int(stats.bytes_removed), tags)
 
 
 SUMMARY_COLUMNS = ["tree_id", "structure", "variety", "source", "n_before", "n_after", "n_cuts", "registration_fitness", "content_sha256", "column_sha256"]

@@ -48,6 +48,10 @@ class ConfigError(PruneDataError):
     """A configuration value or command-line option is invalid."""
 
 
+class MissingExtraError(ConfigError):
+    """A command needs an optional part of the toolchain (an extra) that is not installed."""
+
+
 class ShapeError(PruneDataError):
     """An array handed to a stage has the wrong shape (checked where data enters, never by ``assert``)."""
 

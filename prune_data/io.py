@@ -320,7 +320,7 @@ def _read_e57(path: Path) -> PointCloud:
     try:
         import pye57
     except ImportError as exc:
-        raise InputError(path, "reading E57 needs the optional package pye57 (pip install pye57)") from exc
+        raise InputError(path, "reading E57 needs the 'e57' extra: pip install 'prune-toolchain[e57]'") from exc
     try:
         e57 = pye57.E57(str(path))
         scans = [e57.read_scan(i, ignore_missing_fields=True, transform=True) for i in range(e57.scan_count)]

@@ -364,7 +364,6 @@ def _trunks(scan: _Scan, config: SplitConfig) -> list[Trunk]:
     in_slice = (h >= lo_s) & (h < hi_s)
     v = config.voxel_m
     cell = np.floor(c[in_slice] / v).astype(np.int64)
-    layer = np.floor((h[in_slice] - lo_s) / v).astype(np.int64)
     col_keys, col_of = np.unique(cell[:, 0] * (1 << 31) + cell[:, 1], return_inverse=True)
     col_of = col_of.reshape(-1)
     layers = np.zeros(len(col_keys), np.int64)

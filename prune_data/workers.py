@@ -29,6 +29,8 @@ import threading
 import time
 from collections.abc import Callable, Iterator, Sequence
 
+from prune_data.extras import require
+
 PR_SET_PDEATHSIG = 1
 POLL_S = 0.5
 
@@ -178,6 +180,8 @@ def ordered_map(fn: Callable, args: Sequence[tuple], *, workers: int = 1, execut
         for a in args:
             yield fn(*a)
         return
+    if executor is Executor.RAY:
+        require("ray", "--executor ray")
     in_flight = in_flight or 3 * workers
     pool = _Workers(executor, workers, ray_address)
     try:

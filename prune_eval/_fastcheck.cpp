@@ -6,6 +6,10 @@
 // across eight SIMD lanes, one configuration each, as VAMP does. A motion's states are checked
 // eight at a time in bisection order, so a collision in the middle is found in the first batch.
 // Called through ctypes (no Python API): the caller keeps every array of a Ctx alive.
+//
+// setup.py builds this file once per SIMD level (x86-64-v4 = AVX-512, v3 = AVX2 + FMA, the
+// x86-64 baseline) and prune_eval.collision loads the best one the CPU runs (pe_cpu_level, asked
+// of the baseline build), so one wheel runs on every node of a cluster.
 
 #include <cmath>
 #include <cstdint>
@@ -25,6 +29,7 @@ constexpr int MAX_DOF = 8;
 typedef double vd __attribute__((vector_size(8 * NL)));
 typedef int64_t vm __attribute__((vector_size(8 * NL)));
 typedef int64_t vi __attribute__((vector_size(8 * NL)));
+typedef int32_t vi32 __attribute__((vector_size(4 * NL)));
 
 }  // namespace
 
@@ -53,6 +58,26 @@ struct Ctx {
 };
 
 int64_t pe_ctx_size() { return sizeof(Ctx); }
+
+// The SIMD level this build was compiled for, and the highest the running CPU has:
+// 4 = x86-64-v4 (AVX-512), 3 = x86-64-v3 (AVX2, FMA), 1 = the baseline (or not x86-64).
+int64_t pe_simd_level() {
+#if defined(__AVX512F__) && defined(__AVX512DQ__) && defined(__AVX512VL__) && defined(__AVX512BW__)
+    return 4;
+#elif defined(__AVX2__) && defined(__FMA__)
+    return 3;
+#else
+    return 1;
+#endif
+}
+int64_t pe_cpu_level() {
+#if defined(__x86_64__)
+    __builtin_cpu_init();
+    if (__builtin_cpu_supports("x86-64-v4")) return 4;
+    if (__builtin_cpu_supports("x86-64-v3")) return 3;
+#endif
+    return 1;
+}
 int64_t pe_limits(int64_t which) {
     return which == 0 ? MAX_FRAMES : which == 1 ? MAX_CLUSTERS : which == 2 ? MAX_SPHERES : MAX_DOF;
 }
@@ -72,6 +97,10 @@ inline bool any(vm m) {
 #endif
 }
 inline vd vmax(vd a, vd b) { return a > b ? a : b; }
+// Truncation toward zero of values within +-2^31, through 32-bit integers: double <-> int64 lane
+// conversions exist only in AVX-512, and an AVX2 or baseline build would do them lane by lane.
+inline vi trunc_int(vd x) { return __builtin_convertvector(__builtin_convertvector(x, vi32), vi); }
+inline vd trunc_double(vd x) { return __builtin_convertvector(__builtin_convertvector(x, vi32), vd); }
 inline vd vsqrt(vd x) {
     vd r;
     for (int l = 0; l < NL; l++) r[l] = std::sqrt(x[l]);
@@ -92,7 +121,7 @@ inline void vsincos(vd x, vd *s_out, vd *c_out) {
     vd c = 1.0 - 0.5 * z + z * z * (4.16666666666666019037e-02 + z * (-1.38888888888741095749e-03
             + z * (2.48015872894767294178e-05 + z * (-2.75573143513906633035e-07 + z * (2.08757232129817482790e-09
             + z * -1.13596475577881948265e-11)))));
-    vi n = __builtin_convertvector(kf, vi);
+    vi n = trunc_int(kf);
     vm swap = (n & 1) != 0;
     vd sv = swap ? c : s, cv = swap ? s : c;
     *s_out = (n & 2) != 0 ? -sv : sv;
@@ -160,14 +189,15 @@ inline vm may_touch_tree(const Ctx *c, const vd p[3], double r, vm need, vi *cel
     if (!any(need)) return need;
     vd dc2 = splat(0.0), flat = splat(0.0);
     for (int a = 0; a < 3; a++) {
-        vd i = __builtin_convertvector(__builtin_convertvector((p[a] - c->grid_lo[a]) * c->inv_cell, vi), vd);
-        i = i < 0.0 ? 0.0 : i;
-        i = i > c->dims_m1[a] ? c->dims_m1[a] : i;
+        // clamped first (a NaN goes to 0), so the truncation stays within 32 bits
+        vd x = (p[a] - c->grid_lo[a]) * c->inv_cell;
+        x = x > 0.0 ? x : 0.0;
+        vd i = trunc_double(x < c->dims_m1[a] ? x : c->dims_m1[a]);
         vd d = p[a] - (c->grid_lo[a] + (i + 0.5) * c->cell_m);
         dc2 += d * d;
         flat = a == 0 ? i : flat * (c->dims_m1[a] + 1.0) + i;
     }
-    vi idx = __builtin_convertvector(flat, vi);
+    vi idx = trunc_int(flat);  // below 2^31: collision.py refuses larger grids
     vd g;
     for (int l = 0; l < NL; l++) g[l] = c->cell_dist_q[idx[l]];
     *cell = idx;

@@ -21,9 +21,12 @@ import json
 from pathlib import Path
 
 import typer
+from rich.markup import escape
 from rich.table import Table
 
 from prune_data.cli_console import OneLineErrors, err, fail, out
+from prune_data import extras
+from prune_data.extras import require
 from prune_eval import __version__
 
 app = typer.Typer(
@@ -39,6 +42,8 @@ STACK = {
     "pybullet": "pybullet",
     "ompl": "ompl",
     "torch": "torch",
+    "pytracik": "pytracik",
+    "numba": "numba",
     "rerun-sdk": "rerun",
     "pylance": "lance",
     "ray": "ray",
@@ -54,9 +59,13 @@ def _version(value: bool) -> None:
 
 @app.callback()
 def main(
+    ctx: typer.Context,
     version: bool = typer.Option(False, "--version", callback=_version, is_eager=True, help="Print the version and exit."),
 ) -> None:
     """Plan and execute pruning cuts with a Franka Panda, and compare methods."""
+    # every command but `info` (which shows what is missing) runs the evaluation stack
+    if ctx.invoked_subcommand != "info":
+        require("eval", f"prune-eval {ctx.invoked_subcommand}")
 
 
 def stack_status() -> dict[str, str | None]:
@@ -84,8 +93,7 @@ def info(
     table.add_column("version", overflow="fold")  # paths whole, never cut with an ellipsis
     for name, ver in status.items():
         table.add_row(name, ver or "[red]missing[/]")
-    from prune_eval.ik.flow import WEIGHTS_PATH
-    from prune_eval.robot import URDF_PATH
+    from prune_eval.shipped import URDF_PATH, WEIGHTS_PATH
 
     shipped = {"panda_pruner.urdf": URDF_PATH, "IK flow weights": WEIGHTS_PATH}
     for name, path in shipped.items():
@@ -93,6 +101,9 @@ def info(
     out.print(table)
     missing = [n for n, v in status.items() if v is None]
     missing += [n for n, path in shipped.items() if not path.exists()]
+    for extra in ("eval", "ray"):
+        if extras.missing(extra):
+            err.print(escape(f"the '{extra}' extra is not installed: pip install '{extras.DISTRIBUTION}[{extra}]'"))
     if strict and missing:
         err.print(f"[bold red]error:[/] missing: {', '.join(missing)}")
         raise typer.Exit(1)

@@ -7,7 +7,9 @@ between configurations, checked at a fixed resolution in a raked (bisection) ord
 collision in the middle of a motion is found after few states.
 
 The checks run in compiled C++ (``_fastcheck.cpp``, built at install), eight configurations at a
-time in SIMD lanes as VAMP does; the planners call it through ``LIB`` with ``checker.ctx``. This
+time in SIMD lanes as VAMP does; the planners call it through ``LIB`` with ``checker.ctx``. ``LIB``
+is the best of its builds (AVX-512, AVX2, the x86-64 baseline) that the CPU runs, or the one
+``$PRUNE_EVAL_SIMD`` names; every build gives the same answers. This
 module builds what it reads (``checker.kernel``): the robot's spheres in three levels (a
 bounding sphere per link, clusters of a few spheres, the spheres) and a grid over the tree that
 stores, per cell, a lower bound of the distance from the cell centre to the nearest capsule and
@@ -27,6 +29,7 @@ from __future__ import annotations
 import ctypes
 import hashlib
 import importlib.machinery
+import os
 from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
@@ -262,29 +265,65 @@ class _Ctx(ctypes.Structure):
                 + [("stand", ctypes.c_void_p), ("dims_m1", ctypes.c_double * 3)])
 
 
-def _load_library() -> ctypes.CDLL:
-    here = Path(__file__).resolve().parent
-    found = [here / f"_fastcheck{suffix}" for suffix in importlib.machinery.EXTENSION_SUFFIXES
-             if (here / f"_fastcheck{suffix}").exists()]
-    if not found:
-        raise PruneEvalError(f"{here}: the compiled collision checker (_fastcheck) is missing; reinstall with "
-                             "`pip install -e .`, which needs a C++ compiler (g++)")
-    lib = ctypes.CDLL(str(found[0]))
+SIMD_LEVELS = {"avx512": 4, "avx2": 3, "baseline": 1}
+"""The compiled checker's builds (``setup.py``), by name, with ``pe_simd_level``'s number."""
+SIMD_ENV = "PRUNE_EVAL_SIMD"
+"""Environment variable that picks a build by name instead of the best one the CPU runs."""
+
+
+_HERE = Path(__file__).resolve().parent
+
+
+def _library_path(level: str) -> Path | None:
+    found = [_HERE / f"_fastcheck_{level}{suffix}" for suffix in importlib.machinery.EXTENSION_SUFFIXES
+             if (_HERE / f"_fastcheck_{level}{suffix}").exists()]
+    return found[0] if found else None
+
+
+def load_build(level: str) -> ctypes.CDLL:
+    """One build of the compiled checker (a key of :data:`SIMD_LEVELS`), its functions typed."""
+    path = _library_path(level)
+    if path is None:
+        raise PruneEvalError(f"{_HERE}: the compiled collision checker's {level} build (_fastcheck_{level}) is "
+                             "missing; reinstall with `pip install -e .`, which needs a C++ compiler (g++)")
+    lib = ctypes.CDLL(str(path))
     P, I, D = ctypes.c_void_p, ctypes.c_int64, ctypes.c_double
     signatures = {"pe_ctx_size": ([], I), "pe_configs_valid": ([P, P, I, P], None),
                   "pe_motions_valid": ([P, P, P, I, D, P], None), "pe_check_ends": ([P, P, P, I, D, I, P], I),
                   "pe_seed": ([ctypes.c_uint64, P], None), "pe_rrtc_chunk": ([P, P, P, P, P, I, P, P, I, D, D, P], I),
-                  "pe_limits": ([I], I), "pe_tools_free": ([P, P, I, I, I, P], None)}
+                  "pe_limits": ([I], I), "pe_simd_level": ([], I), "pe_cpu_level": ([], I),
+                  "pe_tools_free": ([P, P, I, I, I, P], None)}
     for name, (args, res) in signatures.items():
         fn = getattr(lib, name)
         fn.argtypes, fn.restype = args, res
-    if lib.pe_ctx_size() != ctypes.sizeof(_Ctx):
-        raise PruneEvalError(f"{found[0]}: built from another version of _fastcheck.cpp; reinstall with `pip install -e .`")
+    if lib.pe_ctx_size() != ctypes.sizeof(_Ctx) or lib.pe_simd_level() != SIMD_LEVELS[level]:
+        raise PruneEvalError(f"{path}: built from another version of _fastcheck.cpp; reinstall with `pip install -e .`")
     return lib
 
 
-LIB = _load_library()
-"""The compiled checker and planner loop (``_fastcheck.cpp``), called through ctypes."""
+def cpu_builds() -> list[str]:
+    """The installed builds this CPU runs, best first (the baseline build, which runs on every CPU,
+    is the one asked what this CPU runs)."""
+    cpu = load_build("baseline").pe_cpu_level()
+    return [name for name, level in SIMD_LEVELS.items() if level <= cpu and _library_path(name) is not None]
+
+
+def _load_library() -> tuple[ctypes.CDLL, str]:
+    """The best build of the checker that this CPU runs (or the one ``$PRUNE_EVAL_SIMD`` names), and its name."""
+    runs = cpu_builds()
+    forced = os.environ.get(SIMD_ENV)
+    if forced and forced not in SIMD_LEVELS:
+        raise PruneEvalError(f"${SIMD_ENV}={forced!r} is not a build of the checker; valid: {', '.join(SIMD_LEVELS)}")
+    if forced and forced not in runs:
+        raise PruneEvalError(f"${SIMD_ENV}={forced}: this CPU cannot run that build, or it is not installed "
+                             f"(this CPU runs: {', '.join(runs)})")
+    level = forced or runs[0]
+    return load_build(level), level
+
+
+LIB, SIMD_LEVEL = _load_library()
+"""The compiled checker and planner loop (``_fastcheck.cpp``), called through ctypes, and the name of
+its build (a key of :data:`SIMD_LEVELS`)."""
 
 
 class CollisionChecker:
@@ -336,6 +375,9 @@ class CollisionChecker:
             pad = float(sph_r.max()) + cell_m
             grid_lo = lo - pad
             dims = np.ceil((hi + pad - grid_lo) / cell_m).astype(np.int64)
+            if dims.prod() >= 2**31:  # the compiled checker indexes cells in 32 bits
+                raise PruneEvalError(f"the world's grid would have {dims.prod():,} cells of {cell_m} m (at most "
+                                     f"2^31); the world spans {hi - lo} m")
             cell_dist, cell_start, cell_items = build_grid(caps, grid_lo, cell_m, dims, reach, dist_cap)
             tree_box = np.concatenate([lo, hi])
         else:

@@ -25,9 +25,8 @@ import numpy as np
 from numba import njit
 
 from prune_eval.errors import PruneEvalError
+from prune_eval.shipped import URDF_PATH
 
-ASSETS = Path(__file__).parent / "assets" / "panda"
-URDF_PATH = ASSETS / "panda_pruner.urdf"
 FRAME_NAMES = tuple(f"panda_link{k}" for k in range(9)) + ("pruner", "pruner_tcp")
 TCP = len(FRAME_NAMES) - 1
 SHOULDER_HEIGHT_M = 0.333

@@ -33,6 +33,7 @@ from typing import Callable
 
 import numpy as np
 
+from prune_data.extras import require
 from prune_eval.errors import PruneEvalError, RunStateError
 from prune_eval.ik.flow import Precision
 from prune_eval.methods import METHODS, Failure, MethodConfig, TrialResult, TrialTrace, method_config, method_from_dict
@@ -329,6 +330,7 @@ def _execute(config: RunConfig, ref: str, todo: list[tuple[str, int, int]], meth
     seeds = {k: trial_seed(config.seed, *k) for k in todo}
     args = {k: (ref, *k, method, seeds[k], config.record, config.ik_weights) for k in todo}
     if config.executor == "ray":
+        require("ray", "--executor ray")
         import ray
 
         if not ray.is_initialized():

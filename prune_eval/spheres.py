@@ -31,7 +31,8 @@ import numpy as np
 from scipy.spatial import ConvexHull
 
 from prune_eval.errors import PruneEvalError
-from prune_eval.robot import ASSETS, FRAME_NAMES, Q_READY_RAD, URDF_PATH, load_robot, origin_matrix
+from prune_eval.robot import FRAME_NAMES, Q_READY_RAD, URDF_PATH, load_robot, origin_matrix
+from prune_eval.shipped import ASSETS
 
 SPHERES_PATH = ASSETS / "spheres.json"
 MAX_MARGIN_M = 0.02

@@ -29,8 +29,8 @@ import numpy as np
 
 from prune_eval.errors import PruneEvalError
 from prune_eval.robot import Robot, load_robot
+from prune_eval.shipped import WEIGHTS_PATH
 
-WEIGHTS_PATH = Path(__file__).parent.parent / "assets" / "ikflow" / "panda_pruner_flow.pt"
 
 
 @dataclass(frozen=True)

@@ -392,3 +392,51 @@ def test_the_schema_is_declared_once_and_the_docs_list_it():
     doc = (ROOT / "docs" / "dataset.md").read_text()
     for f in FEATURES:
         assert f.name.split("_xyz")[0] in doc, f.name
+
+
+def test_an_executor_whose_extra_is_missing_is_one_line(pairs_dir, tmp_path, monkeypatch):
+    from prune_data import extras
+
+    # a module that no environment has stands for an install without the ray extra
+    monkeypatch.setitem(extras.EXTRAS, "ray", ("prune_toolchain_absent_module",))
+    r = runner.invoke(app, ["dataset", "build", str(pairs_dir), "--out", str(tmp_path / "ds.lance"), "--workers", "2",
+                            "--executor", "ray"])
+    assert r.exit_code == 1, r.output
+    assert "--executor ray needs the 'ray' extra: pip install 'prune-toolchain[ray]'" in " ".join(r.output.split())
+    assert "Traceback" not in r.output and not (tmp_path / "ds.lance").exists()
+
+
+def test_optimize_compacts_and_keeps_every_tagged_version(pairs_dir, tmp_path):
+    ds = tmp_path / "trees.lance"
+    build_dataset(pairs_dir, ds, LabelConfig())
+    tag(ds, "v1.0", None)
+    for k in (8, 9):  # each label into the dataset is an upsert: a fragment of its own
+        extra = tmp_path / "new" / f"tree{k}"
+        write_pair(make_pair(k, density_per_m2=12000.0), extra)
+        r = runner.invoke(app, ["label", str(extra / "before.laz"), str(extra / "after.laz"), "--dataset", str(ds)])
+        assert r.exit_code == 0, r.output
+    rows_v1 = summary(f"{ds}@v1.0").to_pylist()
+    rows_latest = summary(ds).to_pylist()
+    fragments = len(open_dataset(ds).get_fragments())
+    assert fragments >= 3
+    r = runner.invoke(app, ["dataset", "optimize", str(ds), "--older-than", "0", "--dry-run"])
+    assert r.exit_code == 0 and "would remove versions 2" in r.output, r.output
+    assert [e["version"] for e in log(ds)] == [1, 2, 3]
+    r = runner.invoke(app, ["dataset", "optimize", str(ds), "--older-than", "0"])
+    assert r.exit_code == 0, r.output
+    latest = open_dataset(ds).version  # compaction's own commits come after version 3
+    assert f"version {latest}, fragments {fragments} -> 1" in r.output
+    assert "removed versions 2, 3 " in r.output
+    entries = log(ds)
+    assert [e["version"] for e in entries] == [1, latest] and entries[0]["tags"] == ["v1.0"]
+    assert entries[1]["message"] == "compaction (dataset optimize)"
+    # the tagged version and the latest read back whole and verify; the removed ones are gone
+    assert summary(f"{ds}@v1.0").to_pylist() == rows_v1 and summary(ds).to_pylist() == rows_latest
+    assert verify(f"{ds}@v1.0")[1] == [] and verify(ds)[1] == []
+    r = runner.invoke(app, ["dataset", "show", f"{ds}@2"])
+    assert r.exit_code == 1 and "Traceback" not in r.output
+    # versions younger than --older-than stay
+    r = runner.invoke(app, ["dataset", "optimize", str(ds)])
+    assert r.exit_code == 0 and "removed versions none" in r.output, r.output
+    r = runner.invoke(app, ["dataset", "optimize", f"{ds}@v1.0"])
+    assert r.exit_code == 1 and "'@' names a version to read" in r.output

@@ -17,7 +17,7 @@ import typer
 
 from prune_data.cli import app
 from prune_data.cli_console import OneLineErrors
-from prune_data.dataset import open_dataset, summary, verify, write_records
+from prune_data.dataset import open_dataset, summary, verify
 from prune_data.dataset_io import build_dataset
 from prune_data.io import write_points
 from prune_data.label import LabelConfig

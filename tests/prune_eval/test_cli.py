@@ -21,3 +21,19 @@ def test_info_lists_the_installed_stack_and_the_shipped_assets():
         WEIGHTS_PATH.parents[2])
     flat = r.output.replace("\n", "").replace("│", "").replace(" ", "")
     assert str(URDF_PATH).replace(" ", "") in flat and str(WEIGHTS_PATH).replace(" ", "") in flat
+
+
+def test_commands_without_the_eval_extra_name_it(monkeypatch, tmp_path):
+    """Without the eval extra every command but `info` is one line naming the pip command; `info`
+    still runs and says which extra is missing."""
+    from prune_data import extras
+
+    # a module that no environment has stands for an install without the eval extra
+    monkeypatch.setitem(extras.EXTRAS, "eval", ("prune_toolchain_absent_module",))
+    r = runner.invoke(app, ["report", str(tmp_path), "-o", str(tmp_path / "rep")])
+    assert r.exit_code == 1, r.output
+    assert ("prune-eval report needs the 'eval' extra: pip install 'prune-toolchain[eval]' (not installed: "
+            "prune_toolchain_absent_module)") in " ".join(r.output.split())
+    assert "Traceback" not in r.output and not (tmp_path / "rep").exists()
+    r = runner.invoke(app, ["info"])
+    assert r.exit_code == 0 and "the 'eval' extra is not installed: pip install 'prune-toolchain[eval]'" in r.output

@@ -1,3 +1,5 @@
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -208,3 +210,71 @@ def test_a_lateral_starts_at_its_own_radius_not_its_parents():
     np.testing.assert_allclose(lateral[6:], [0.008, 0.008])  # not 0.045 at the junction
     leader = caps[np.isclose(caps[:, 2], 1.6)][0]
     np.testing.assert_allclose(leader[6:], [0.03, 0.045])  # the leader still tapers from its parent
+
+
+_SIMD_PROBE = """
+import json, sys
+import numpy as np
+from prune_eval.collision import SIMD_LEVEL, CollisionChecker, World
+from prune_eval.plan.rrtc import RRTCConfig, plan_rrtc
+from prune_eval.poses import base_poses
+from prune_eval.robot import Q_READY_RAD, load_robot
+from tests.prune_eval.conftest import small_tree_capsules
+
+world = World(small_tree_capsules())
+lo, hi = world.aabb_m
+checker = CollisionChecker(world, base_poses(lo, hi)[1])
+robot = load_robot()
+q = robot.sample(3000, np.random.default_rng(11))
+ok = checker.valid(q)
+to = robot.sample(3000, np.random.default_rng(12))
+moves = checker.valid_motions(q[ok], to[ok])
+blocked = [g for g in q[ok] if not checker.valid_motion(Q_READY_RAD, g)][:3]
+plans = [plan_rrtc(checker, Q_READY_RAD, g[None], config=RRTCConfig(seed=k, timeout_s=20.0))
+         for k, g in enumerate(blocked)]
+json.dump({"level": SIMD_LEVEL, "valid": ok.tolist(), "motions": moves.tolist(),
+           "plans": [[p.status.value, p.iterations, p.raw_path_rad.tolist()] for p in plans]}, sys.stdout)
+"""
+
+
+def _probe(level: str | None) -> dict:
+    import json
+    import os
+    import subprocess
+    import sys
+
+    env = {k: v for k, v in os.environ.items() if k != "PRUNE_EVAL_SIMD"}
+    if level:
+        env["PRUNE_EVAL_SIMD"] = level
+    root = Path(__file__).resolve().parents[2]
+    r = subprocess.run([sys.executable, "-c", _SIMD_PROBE], cwd=root, env=env, capture_output=True, text=True,
+                       timeout=300)
+    assert r.returncode == 0, r.stderr
+    return json.loads(r.stdout)
+
+
+def test_every_simd_build_gives_the_same_answers():
+    """The baseline build (and AVX2 where the CPU runs it) checks and plans exactly as the build
+    the CPU gets by default: the same validity of every configuration and motion, the same plans."""
+    from prune_eval.collision import SIMD_LEVEL, cpu_builds
+
+    best = _probe(None)
+    assert best["level"] == SIMD_LEVEL == cpu_builds()[0]
+    assert sum(best["valid"]) > 100 and 0 < sum(best["motions"]) < len(best["motions"])
+    assert any(status == "solved" for status, _, _ in best["plans"])
+    others = cpu_builds()[1:]
+    assert "baseline" in others or SIMD_LEVEL == "baseline"
+    for name in others:
+        got = _probe(name)
+        assert got["level"] == name
+        assert got["valid"] == best["valid"] and got["motions"] == best["motions"], name
+        assert got["plans"] == best["plans"], name
+
+
+def test_an_unknown_simd_build_is_refused():
+    import subprocess
+    import sys
+
+    r = subprocess.run([sys.executable, "-c", "import prune_eval.collision"], capture_output=True, text=True,
+                       env={**__import__("os").environ, "PRUNE_EVAL_SIMD": "sse9"}, timeout=120)
+    assert r.returncode != 0 and "valid: avx512, avx2, baseline" in r.stderr
