@@ -578,6 +578,55 @@ def split(
               f"{sum(s.seconds['total'] for s in summaries.values()):.1f} s of splitting")
 
 
+@app.command(epilog="**Examples**\n\nprune-data view before.labels.laz\n\nprune-data view before.labels.laz --save tree.rrd\n\n"
+             "prune-data view trees.lance@v1.0 --tree r0_t03 --save r0_t03.rrd")
+def view(
+    source: str = typer.Argument(..., help="A labelled LAZ (prune-data label's output) or a dataset PATH, PATH@VERSION "
+                                 "or PATH@TAG."),
+    tree: Optional[str] = typer.Option(None, "--tree", help="The tree of the dataset to show (its tree id)."),
+    save: Optional[Path] = typer.Option(None, "--save", help="Write the recording to this .rrd file instead of opening "
+                                        "a viewer (needs no display)."),
+    overwrite: bool = typer.Option(False, "--overwrite", help="Replace a recording this command wrote earlier."),
+) -> None:
+    """Look at what labelling decided: removed, kept and not-tree points, the change distance, the
+    aligned after scan, the skeleton with its radii and the cuts with their normals (rerun; the
+    `view` extra). A labelled LAZ's skeleton and cuts are made here from its labels."""
+    import os
+    import sys
+
+    from prune_data.extras import require
+    from prune_data.outputs import Kind, atomic_path, check_file_output
+    from prune_data.view import scene_from_dataset, scene_from_labelled, spawn_view, write_view_recording
+
+    try:
+        require("view", "prune-data view")
+        from_dataset = Path(source.split("@")[0]).is_dir()
+        if from_dataset and tree is None:
+            raise ConfigError(f"{source}: a dataset needs --tree ID (prune-data dataset show {source} lists them)")
+        if not from_dataset and tree is not None:
+            raise ConfigError(f"--tree {tree}: {source} is a labelled cloud, not a dataset; drop --tree")
+        if save is not None:
+            check_file_output(save, Kind.VIEW_RECORDING, overwrite=overwrite, inputs=[source.split("@")[0]])
+        elif not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+            rerun = Path(sys.executable).parent / "rerun"
+            raise ConfigError("no display to open a viewer on: write the recording with --save TREE.rrd, then open it "
+                              f"with `{rerun} TREE.rrd`, or in a browser with `{rerun} --serve-web --bind 127.0.0.1 "
+                              "TREE.rrd` and http://127.0.0.1:9090")
+        with err.status("reading"), _naming(Path(source.split("@")[0])):
+            scene = scene_from_dataset(source, tree) if from_dataset else scene_from_labelled(Path(source))
+        if save is None:
+            spawn_view(scene)
+            return
+        with atomic_path(save, overwrite=overwrite) as tmp:
+            write_view_recording(scene, tmp)
+    except PruneDataError as exc:
+        fail(exc)
+    for note in scene.notes:
+        err.print(f"[yellow]note:[/] {note}")
+    out.print(f"{save}: {int((scene.labels == 1).sum()):,} removed, {int((scene.labels == 0).sum()):,} kept, "
+              f"{len(scene.cut_radius_m)} cuts; open it with `{Path(sys.executable).parent / 'rerun'} {save}`")
+
+
 from prune_data.cli_dataset import dataset_app  # noqa: E402  (registers the sub-commands on import)
 
 app.add_typer(dataset_app, name="dataset")

@@ -13,6 +13,8 @@ and stores datasets. Each extra adds what some commands need on top of it:
     ``prune-data label --method m3c2`` (py4dgeo).
 ``e57``
     reading E57 scans (pye57).
+``icp``
+    the registration's ``icp: small_gicp`` (small_gicp).
 
 Usage::
 
@@ -34,6 +36,7 @@ EXTRAS: dict[str, tuple[str, ...]] = {
     "view": ("rerun",),
     "m3c2": ("py4dgeo",),
     "e57": ("pye57",),
+    "icp": ("small_gicp",),
 }
 
 

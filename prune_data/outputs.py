@@ -65,6 +65,7 @@ class Kind(str, enum.Enum):
     SPLIT_BLOCK = "split block"
     EXPORT = "dataset export"
     REPORT = "report"
+    VIEW_RECORDING = "view recording"
 
 
 SUFFIXES: dict[Kind, tuple[str, ...]] = {
@@ -75,6 +76,7 @@ SUFFIXES: dict[Kind, tuple[str, ...]] = {
     Kind.MESH: (".ply", ".obj"),
     Kind.CUTS: (".parquet",),
     Kind.IK_WEIGHTS: (".pt",),
+    Kind.VIEW_RECORDING: (".rrd",),
 }
 
 
@@ -315,6 +317,10 @@ def made_by_toolchain(path: str | Path, kind: Kind) -> bool:
         if path.suffix.lower() == ".obj":
             with open(path, "rb") as fh:
                 return fh.readline().strip() == obj_mark(kind).encode()
+        if kind is Kind.VIEW_RECORDING:
+            from prune_data.view import is_view_recording
+
+            return is_view_recording(path)
         if kind is Kind.IK_WEIGHTS:
             import torch
 

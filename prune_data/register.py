@@ -21,13 +21,28 @@ Usage::
 
 from __future__ import annotations
 
+import enum
 from dataclasses import dataclass
 
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from prune_data.config import enum_value
 from prune_data.errors import ConfigError, RegistrationError
+from prune_data.extras import require
 from prune_data.geometry import check_shape, median_spacing
+
+
+class IcpEngine(str, enum.Enum):
+    """The ICP that refines each candidate and the chosen pose.
+
+    ``open3d``: Open3D's point-to-plane ICP with a Tukey kernel. ``small_gicp``: small_gicp's
+    point-to-plane ICP (no robust kernel: pairs farther than the correspondence distance are
+    dropped), its own voxel grid, normals and kd-tree; extra ``icp``.
+    """
+
+    OPEN3D = "open3d"
+    SMALL_GICP = "small_gicp"
 
 
 @dataclass(frozen=True)
@@ -47,6 +62,8 @@ class RegisterConfig:
         Before and after bounding boxes, grown by this, must intersect.
     use_features
         Add an FPFH + RANSAC candidate to the yaw sweep.
+    icp
+        The ICP of both stages (:class:`IcpEngine`).
     min_fitness, max_rmse_m, eval_distance_m
         Quality gate: share of after points within ``eval_distance_m`` of a before
         point after alignment, and the RMSE of those inliers. For sparse scans both
@@ -64,8 +81,10 @@ class RegisterConfig:
     min_fitness: float = 0.8
     max_rmse_m: float = 0.012
     eval_distance_m: float = 0.02
+    icp: IcpEngine = IcpEngine.OPEN3D
 
     def __post_init__(self) -> None:
+        object.__setattr__(self, "icp", enum_value(IcpEngine, self.icp, "icp"))
         for name in ("coarse_voxel_m", "fine_voxel_m", "yaw_step_deg", "eval_distance_m", "max_rmse_m"):
             if not getattr(self, name) > 0:
                 raise ConfigError(f"{name} must be positive, got {getattr(self, name)}")
@@ -122,6 +141,30 @@ def _icp(source, target, T_init: np.ndarray, max_dist_m: float, kernel_m: float,
         source, target, max_dist_m, T_init, estimation, reg.ICPConvergenceCriteria(max_iteration=iterations)
     )
     return np.asarray(result.transformation).copy()
+
+
+class _Clouds:
+    """One scan pair at one voxel size, prepared for the configured ICP engine."""
+
+    def __init__(self, after: np.ndarray, before: np.ndarray, voxel_m: float, engine: IcpEngine) -> None:
+        self.engine = engine
+        self.src, self.tgt = _pcd(after, voxel_m), _pcd(before, voxel_m)  # Open3D's: candidates are scored on them
+        if engine is IcpEngine.SMALL_GICP:
+            require("icp", "icp: small_gicp")
+            import small_gicp
+
+            self._src, _ = small_gicp.preprocess_points(after, downsampling_resolution=voxel_m, num_neighbors=20)
+            self._tgt, self._tree = small_gicp.preprocess_points(before, downsampling_resolution=voxel_m,
+                                                                  num_neighbors=20)
+
+    def icp(self, T_init: np.ndarray, max_dist_m: float, kernel_m: float, iterations: int) -> np.ndarray:
+        if self.engine is IcpEngine.OPEN3D:
+            return _icp(self.src, self.tgt, T_init, max_dist_m, kernel_m, iterations)
+        import small_gicp
+
+        result = small_gicp.align(self._tgt, self._src, self._tree, T_init, registration_type="PLANE_ICP",
+                                  max_correspondence_distance=max_dist_m, max_iterations=iterations, num_threads=1)
+        return np.asarray(result.T_target_source).copy()
 
 
 def _yaw_candidates(before: np.ndarray, after: np.ndarray, config: RegisterConfig) -> list[tuple[str, np.ndarray]]:
@@ -242,7 +285,8 @@ def register(
     check_overlap(before, after, config.max_offset_m)
     reg = o3d.pipelines.registration
     v = config.coarse_voxel_m
-    src_c, tgt_c = _pcd(after, v), _pcd(before, v)
+    coarse = _Clouds(after, before, v, config.icp)
+    src_c, tgt_c = coarse.src, coarse.tgt
     if len(src_c.points) < 10 or len(tgt_c.points) < 10:
         raise RegistrationError("too few points to register before and after (fewer than 10 voxels)")
 
@@ -254,17 +298,18 @@ def register(
 
     scored = []
     for name, T0 in candidates:
-        T = _icp(src_c, tgt_c, T0, max_dist_m=5.0 * v, kernel_m=2.0 * v, iterations=20)
-        T = _icp(src_c, tgt_c, T, max_dist_m=2.0 * v, kernel_m=v, iterations=20)
+        T = coarse.icp(T0, max_dist_m=5.0 * v, kernel_m=2.0 * v, iterations=20)
+        T = coarse.icp(T, max_dist_m=2.0 * v, kernel_m=v, iterations=20)
         ev = reg.evaluate_registration(src_c, tgt_c, v, T)
         scored.append((ev.fitness, -ev.inlier_rmse, name, T))
     scored.sort(key=lambda s: (s[0], s[1]), reverse=True)
     _, _, chosen, T = scored[0]
 
     fv = config.fine_voxel_m
-    src_f, tgt_f = _pcd(after, fv), _pcd(before, fv)
-    T = _icp(src_f, tgt_f, T, max_dist_m=4.0 * fv, kernel_m=2.0 * fv, iterations=30)
-    T = _icp(src_f, tgt_f, T, max_dist_m=1.5 * fv, kernel_m=fv, iterations=30)
+    fine = _Clouds(after, before, fv, config.icp)
+    src_f, tgt_f = fine.src, fine.tgt
+    T = fine.icp(T, max_dist_m=4.0 * fv, kernel_m=2.0 * fv, iterations=30)
+    T = fine.icp(T, max_dist_m=1.5 * fv, kernel_m=fv, iterations=30)
     spacing_m = median_spacing(before, seed=seed)
     eval_m = max(config.eval_distance_m, 2.0 * spacing_m)
     gate_target = tgt_f if before_all is None else _pcd(before_all, fv, normals=False)

@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from prune_data.errors import RegistrationError
+from prune_data.errors import ConfigError, RegistrationError
 from prune_data.register import RegisterConfig, register
 from prune_data.segment import SegmentConfig, segment_tree
 
@@ -22,11 +22,11 @@ def _errors(T, T_true, at):
     return rot, trans
 
 
-@pytest.mark.parametrize("seed", [0, 3])
-def test_recovers_rescan_misalignment(make_small_pair, seed):
+@pytest.mark.parametrize("seed,engine", [(0, "open3d"), (3, "open3d"), (0, "small_gicp"), (3, "small_gicp")])
+def test_recovers_rescan_misalignment(make_small_pair, seed, engine):
     pair = make_small_pair(seed)
     (before, after), origin = _tree_points(pair)
-    result = register(before, after, RegisterConfig(), seed=0)
+    result = register(before, after, RegisterConfig(icp=engine), seed=0)
     T_true = pair.T_before_after.copy()
     T_true[:3, 3] += T_true[:3, :3] @ origin - origin  # into the local frame
     rot, trans = _errors(result.T_before_after, T_true, before.mean(axis=0))
@@ -73,3 +73,8 @@ def test_different_trees_fail_the_quality_gate(make_small_pair):
     (_, other), _ = _tree_points(make_small_pair(5))
     result = register(before, other, RegisterConfig(), seed=0)
     assert result.problems(RegisterConfig())
+
+
+def test_an_unknown_icp_engine_lists_the_valid_ones():
+    with pytest.raises(ConfigError, match="open3d, small_gicp"):
+        RegisterConfig(icp="gicp")
