@@ -516,8 +516,6 @@ def optimize(path: str | Path, *, older_than_days: float = 14.0, dry_run: bool =
     """
     import datetime
 
-    import lance
-
     if older_than_days < 0:
         raise ConfigError(f"--older-than must be at least 0 days, got {older_than_days}")
     path = check_write_target(path)  # the folder, not PATH@VERSION: optimizing makes a version

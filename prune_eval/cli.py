@@ -243,32 +243,44 @@ def run_cmd(
               + (f"; {errors} trials raised an error (failure 'error', see results.parquet)" if errors else ""))
 
 
-@app.command("view", epilog="**Examples**\n\nprune-eval view runs/latest\n\nprune-eval view runs/latest --trial 12")
+@app.command("view", epilog="**Examples**\n\nprune-eval view runs/latest\n\nprune-eval view runs/latest --trial 12\n\n"
+             "prune-eval view runs/latest --trial 12 --print")
 def view_cmd(
     run_dir: Path = typer.Argument(..., help="A run folder."),
-    trial: int = typer.Option(None, "--trial", help="Open at this trial index."),
-    print_only: bool = typer.Option(False, "--print", help="Print the viewer command instead of starting it."),
+    trial: int = typer.Option(None, "--trial", min=0, help="Open at this trial index [default: the first failed trial]."),
+    print_only: bool = typer.Option(False, "--print", help="Print the viewer commands instead of starting the viewer."),
 ) -> None:
-    """Open the run's recording in the rerun viewer (or, without a display, print the command)."""
+    """Open the run's recording in the rerun viewer at a trial (or, without a display, print the
+    commands that open it, in a window or in a browser)."""
     import os
-    import shutil
+    import shlex
     import subprocess
+    import sys
 
     rrd = run_dir / "recording.rrd"
     if not rrd.exists():
         fail(f"{run_dir}: no recording.rrd (was the run made with --record none?)")
-    cmd = ["rerun", str(rrd)]
+    rerun = Path(sys.executable).parent / "rerun"
+    cmd = [str(rerun), str(rrd)]
     if trial is not None:
-        from prune_eval.record import text_logs
+        from prune_data.cli_console import state_dir
+        from prune_eval.record import blueprint, text_logs
 
         logs = text_logs(rrd)
         match = [t for t in logs if t.startswith(f"trial {trial}:")]
         if not match:
             fail(f"{rrd}: no trial {trial} in the recording (it holds {len(logs)} trials)")
         typer.echo(match[0])
+        # a blueprint beside the recording opens the viewer at the trial (kept in the tool's own folder)
+        rbl = state_dir() / "view" / f"{run_dir.resolve().name}_trial{trial}.rbl"
+        rbl.parent.mkdir(parents=True, exist_ok=True)
+        blueprint(trial).save("prune-eval", rbl)
+        cmd.append(str(rbl))
     headless = not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
-    if print_only or headless or shutil.which("rerun") is None:
-        typer.echo(" ".join(cmd) + ("   # then scrub the 'trial' timeline to " + str(trial) if trial is not None else ""))
+    if print_only or headless or not rerun.exists():
+        typer.echo(f"in a window:  {shlex.join(cmd)}")
+        typer.echo(f"in a browser: {shlex.join([cmd[0], '--serve-web', '--bind', '127.0.0.1', *cmd[1:]])}"
+                   "   # then open http://127.0.0.1:9090")
         return
     subprocess.run(cmd, check=False)
 

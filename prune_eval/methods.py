@@ -49,6 +49,8 @@ BODY_REACH_M = 1.3
 # candidates (the cheapest of each angle first) whose approach stage holistic-plus dry-runs before giving up
 PRECHECK_POOL = 64
 PRECHECK_STEPS = 12
+REJECTED_SHOWN = 3
+"""Colliding IK solutions a trace keeps, for the recording to draw."""
 EXACT_PRECHECK_STEPS = 24  # 5 mm of TCP travel a step over the 11 cm approach: twigs are 4 mm and up
 
 
@@ -241,9 +243,22 @@ class TrialResult:
 
 @dataclass
 class TrialTrace:
-    """What the recording shows of a trial: candidates, the choice, the path and the execution."""
+    """What the recording shows of a trial: candidates, the choice, the path and the execution.
+
+    ``cut_position_m`` and ``cut_normal`` (3,) are the trial's cut, ``q_start_rad`` (7,) the start
+    of planning; ``rejected_q_rad`` (R, 7) a few IK solutions rejected as colliding; where execution
+    stopped on a contact, ``contact_world_m`` (3,) is its point (NaN otherwise), ``contact_text``
+    names both bodies and ``contact_depth_m`` is the penetration.
+    """
 
     T_world_base: np.ndarray
+    cut_position_m: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))
+    cut_normal: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))
+    q_start_rad: np.ndarray = field(default_factory=lambda: np.full(7, np.nan))
+    rejected_q_rad: np.ndarray = field(default_factory=lambda: np.zeros((0, 7)))
+    contact_world_m: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))
+    contact_depth_m: float = float("nan")
+    contact_text: str = ""
     approach_poses: np.ndarray = field(default_factory=lambda: np.zeros((0, 4, 4)))
     approach_valid: np.ndarray = field(default_factory=lambda: np.zeros(0, bool))
     cut_poses: np.ndarray = field(default_factory=lambda: np.zeros((0, 4, 4)))
@@ -405,6 +420,7 @@ def _show(trace: TrialTrace, cands: _Candidates, checker: CollisionChecker, cut_
     trace.approach_poses, trace.cut_poses = cands.T_app, cands.T_cut
     trace.approach_valid = checker.tool_free(cands.T_app)
     trace.cut_valid = cut_checker.tool_free(cands.T_cut)
+    trace.rejected_q_rad = cands.q_rad[~np.isfinite(cands.cost)][:REJECTED_SHOWN]
 
 
 def _dry_run(cands: _Candidates, first: int, free, T_base_world: np.ndarray, robot, steps: int,
@@ -494,7 +510,8 @@ def run_trial(tree: TreeModel, base_index: int, cut_index: int, config: MethodCo
     T_world_base = tree.bases()[base_index]
     cut = tree.cuts[cut_index]
     result = TrialResult(tree.tree_id, base_index, cut_index, config.name, seed)
-    trace = TrialTrace(T_world_base)
+    trace = TrialTrace(T_world_base, cut_position_m=np.asarray(cut.position_m, np.float64),
+                       cut_normal=np.asarray(cut.normal, np.float64), q_start_rad=Q_READY_RAD.copy())
     shoulder = T_world_base[:3, 3] + [0, 0, SHOULDER_HEIGHT_M]
     if np.linalg.norm(cut.position_m - shoulder) > REACH_M:
         result.reachable = False
@@ -640,6 +657,9 @@ def run_trial(tree: TreeModel, base_index: int, cut_index: int, config: MethodCo
     trace.exec_t_s, trace.exec_q_rad = ex.t_s, ex.q_rad
     contact = ""
     if ex.contact is not None:
+        trace.contact_world_m = np.asarray(ex.contact.position_world, np.float64)
+        trace.contact_depth_m = -float(ex.contact.distance_m)
+        trace.contact_text = f"{ex.contact.frame} touched {ex.contact.obstacle.value} {ex.contact.index}"
         contact = f" ({ex.contact.frame} touched {ex.contact.obstacle.value} {ex.contact.index}"
         if ex.contact.obstacle is Obstacle.TREE:
             # whether the plan could have known: the planning model's surface at the contact point

@@ -5,11 +5,17 @@ DESIGN.md: ``world`` (right-handed, z up); on the ``trial`` timeline, ``world/tr
 ``world/tree/cylinders`` and ``world/cuts/<id>`` (logged when the trial's tree changes, so every
 trial shows its own tree), ``world/candidates/approach`` and ``world/candidates/cut`` (TCP
 positions and approach axes, green free and red colliding, as the paper's Figure 1c),
-``world/robot/spheres`` (the chosen configuration as the checker's spheres), ``world/path`` (the
-TCP along the planned path) and ``log/trial`` (a ``TextLog`` with the outcome and failure type);
-execution samples on the ``sim_time`` timeline under ``world/execution/tcp``. A blueprint opens
-a 3-D view of ``world`` beside the trial log. ``read_recording`` is the one helper that reads a
-recording back (rerun's reading API moves between releases).
+``world/candidates/rejected/<k>`` (a few colliding IK solutions), ``world/robot/spheres`` (the
+chosen configuration as the checker's spheres), ``world/path`` (the TCP along the planned path),
+``world/base`` (the base pose's axes), ``world/cut_current`` (the trial's cut, yellow),
+``world/failure/robot`` (the robot where it failed: at the contact, beyond a joint limit, or the
+colliding start) and ``world/failure/contact`` (the contact point, both bodies and the depth), and
+``log/trial`` (a ``TextLog`` with the outcome, the failure type and its cause); execution samples
+under ``world/execution/tcp`` on the ``execution`` timeline, where each trial has its own span;
+``meta`` (the run's method, dataset version, seed, git and versions). The blueprint opens a 3-D
+view of ``world`` beside the trial log, on the first failed trial (:func:`blueprint`).
+``read_recording`` is the one helper that reads a recording back (rerun's reading API moves
+between releases).
 
 Usage::
 
@@ -63,23 +69,80 @@ def _poses(rec, rr, entity: str, T: np.ndarray, valid: np.ndarray) -> None:
     rec.log(entity, rr.Arrows3D(origins=T[:, :3, 3], vectors=0.04 * T[:, :3, 2], colors=colors))
 
 
-def write_recording(path: Path, trees: dict, rows: list[dict], traces: dict, *, application_id: str = "prune-eval",
-                    recording_id: str | None = None) -> Path:
-    """Write the run's recording (atomically); ``traces`` maps trial index to ``TrialTrace``."""
-    import rerun as rr
+YELLOW = (255, 210, 0)
+EXEC_GAP_S = 1.0
+"""Seconds of the ``execution`` timeline between one trial's execution and the next."""
+
+
+def blueprint(trial: int):
+    """The layout: a 3-D view of ``world``, the trial log and the run's metadata, opened on the
+    ``trial`` timeline at ``trial`` (the time panel loops over that one trial, so the view holds it)."""
     import rerun.blueprint as rrb
+
+    return rrb.Blueprint(
+        rrb.Horizontal(rrb.Spatial3DView(origin="world", name="trial"),
+                       rrb.Vertical(rrb.TextLogView(origin="log", name="outcome"),
+                                    rrb.TextDocumentView(origin="meta", name="run")),
+                       column_shares=[3, 1]),
+        rrb.TimePanel(timeline="trial", play_state="playing", loop_mode="selection",
+                      time_selection=rrb.components.AbsoluteTimeRange(trial, trial)),
+        collapse_panels=True)
+
+
+def first_failed(rows: list[dict]) -> int:
+    """The index of the first trial that failed (0 when none did): where a recording opens."""
+    return next((i for i, r in enumerate(rows) if not r["overall_success"]), 0)
+
+
+def _meta_markdown(meta: dict) -> str:
+    lines = [f"# {meta.get('run', {}).get('method', '')} on {meta.get('dataset_ref', '')}", ""]
+    for key in ("dataset_ref", "seed", "git_sha", "started", "finished", "ik_flow_precision"):
+        if key in meta:
+            lines.append(f"- {key}: `{meta[key]}`")
+    versions = meta.get("versions") or {}
+    if versions:
+        lines.append("- versions: " + ", ".join(f"{k} {v}" for k, v in versions.items() if v))
+    run = meta.get("run") or {}
+    if run:
+        lines.append("- run: " + ", ".join(f"{k}={run[k]}" for k in ("bases", "timeout_s", "record", "max_cuts")
+                                           if k in run))
+    return "\n".join(lines)
+
+
+def _robot(rec, rr, entity: str, robot, spheres, q: np.ndarray, T_world_base: np.ndarray, rgb, label: str = "") -> None:
+    frames = robot.fk(q, T_world_base)[0]
+    rec.log(entity, rr.Points3D(spheres.world(frames), radii=spheres.radius_m, colors=rgb,
+                                labels=[label] if label else None, show_labels=bool(label)))
+
+
+def _limit_text(robot, q: np.ndarray) -> str:
+    """The joints of ``q`` beyond their limits, named, with the limit."""
+    out = []
+    for j, name in enumerate(robot.joint_names):
+        lo, hi = robot.q_lower_rad[j], robot.q_upper_rad[j]
+        if q[j] < lo or q[j] > hi:
+            out.append(f"{name} at {q[j]:.3f} rad, limit {lo if q[j] < lo else hi:.3f}")
+    return "; ".join(out)
+
+
+def write_recording(path: Path, trees: dict, rows: list[dict], traces: dict, *, application_id: str = "prune-eval",
+                    recording_id: str | None = None, meta: dict | None = None) -> Path:
+    """Write the run's recording (atomically); ``traces`` maps trial index to ``TrialTrace``;
+    ``meta`` is the run's ``config.json`` (method, dataset version, seed, git, versions)."""
+    import rerun as rr
 
     robot, spheres = load_robot(), load_spheres()
     path = Path(path)
     tmp = path.with_name(path.name + ".tmp")
     rec = rr.RecordingStream(application_id, recording_id=recording_id)
     rec.save(str(tmp))
-    rec.send_blueprint(rrb.Blueprint(
-        rrb.Horizontal(rrb.Spatial3DView(origin="world", name="trial"), rrb.TextLogView(origin="log", name="outcome"),
-                       column_shares=[3, 1]),
-        collapse_panels=True))
+    rec.send_blueprint(blueprint(first_failed(rows)))
     rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
+    if meta:
+        rec.send_recording_name(f"{meta.get('run', {}).get('method', '')} on {meta.get('dataset_ref', '')}")
+        rec.log("meta", rr.TextDocument(_meta_markdown(meta), media_type=rr.MediaType.MARKDOWN), static=True)
     current_tree = None
+    exec_offset_s = 0.0
     for i, row in enumerate(rows):
         rec.set_time("trial", sequence=i)
         if row["tree_id"] != current_tree and row["tree_id"] in trees:
@@ -92,32 +155,54 @@ def write_recording(path: Path, trees: dict, rows: list[dict], traces: dict, *, 
                 f"{'success' if ok else 'failure ' + row['failure']}")
         if trace is not None and trace.message and trace.message not in ("success", row["failure"]):
             text += f" - {trace.message}"
-        rec.log("log/trial", rr.TextLog(text, level=level))
-        rec.log("world/candidates", rr.Clear(recursive=True))
-        rec.log("world/robot", rr.Clear(recursive=True))
-        rec.log("world/path", rr.Clear(recursive=True))
-        rec.log("world/execution", rr.Clear(recursive=True))
+        for entity in ("world/candidates", "world/robot", "world/path", "world/execution", "world/failure",
+                       "world/cut_current", "world/base"):
+            rec.log(entity, rr.Clear(recursive=True))
         if trace is None:
+            rec.log("log/trial", rr.TextLog(text, level=level))
             continue
-        rec.log("world/base", rr.Transform3D(translation=trace.T_world_base[:3, 3], mat3x3=trace.T_world_base[:3, :3]))
+        T_base = trace.T_world_base
+        rec.log("world/base", rr.Transform3D(translation=T_base[:3, 3], mat3x3=T_base[:3, :3]))
+        rec.log("world/base/axes", rr.Arrows3D(origins=np.zeros((3, 3)), vectors=0.25 * np.eye(3),
+                                               colors=[(230, 40, 40), (40, 200, 40), (40, 80, 230)],
+                                               labels=[f"base {row['base_pose']}", "", ""]))
+        if np.isfinite(trace.cut_position_m).all():
+            rec.log("world/cut_current", rr.Arrows3D(origins=[trace.cut_position_m], vectors=[0.12 * trace.cut_normal],
+                                                     colors=YELLOW, radii=0.006, labels=[f"cut {row['cut_id']}"]))
         _poses(rec, rr, "world/candidates/approach", trace.approach_poses, trace.approach_valid)
         _poses(rec, rr, "world/candidates/cut", trace.cut_poses, trace.cut_valid)
+        for k, q in enumerate(trace.rejected_q_rad):
+            _robot(rec, rr, f"world/candidates/rejected/{k}", robot, spheres, q, T_base, (230, 120, 120))
         if trace.q_chosen is not None:
-            frames = robot.fk(trace.q_chosen, trace.T_world_base)[0]
-            rec.log("world/robot/spheres", rr.Points3D(spheres.world(frames), radii=spheres.radius_m,
-                                                       colors=(90, 140, 230)))
+            _robot(rec, rr, "world/robot/spheres", robot, spheres, trace.q_chosen, T_base, (90, 140, 230))
         if len(trace.path_rad):
-            rec.log("world/path", rr.LineStrips3D([_tcp_path(robot, trace.path_rad, trace.T_world_base)],
-                                                  colors=(30, 120, 255)))
+            rec.log("world/path", rr.LineStrips3D([_tcp_path(robot, trace.path_rad, T_base)], colors=(30, 120, 255)))
+        if row["failure"] == "invalid_start" and np.isfinite(trace.q_start_rad).all():
+            _robot(rec, rr, "world/failure/robot", robot, spheres, trace.q_start_rad, T_base, RED,
+                   "the start configuration collides")
         if len(trace.exec_q_rad):
-            tcp = robot.tcp_pose(trace.exec_q_rad, trace.T_world_base)[:, :3, 3]
+            q_last = trace.exec_q_rad[-1]
+            if not ok:
+                limits = _limit_text(robot, q_last)
+                label = trace.contact_text or limits or row["failure"]
+                _robot(rec, rr, "world/failure/robot", robot, spheres, q_last, T_base, RED, label)
+                if limits:
+                    text += f" - beyond its limit: {limits}"
+            if np.isfinite(trace.contact_world_m).all():
+                rec.log("world/failure/contact", rr.Points3D([trace.contact_world_m], radii=0.015, colors=YELLOW,
+                                                             labels=[f"{trace.contact_text}, "
+                                                                     f"{trace.contact_depth_m * 1000:.1f} mm deep"]))
+            tcp = robot.tcp_pose(trace.exec_q_rad, T_base)[:, :3, 3]
             step = max(1, len(tcp) // 200)
+            # one timeline for every trial's execution, each in a span of its own, so none restarts it
             for k in range(0, len(tcp), step):
-                rec.set_time("sim_time", duration=float(trace.exec_t_s[k]))
+                rec.set_time("execution", duration=exec_offset_s + float(trace.exec_t_s[k]))
                 rec.log("world/execution/tcp", rr.Points3D(tcp[k:k + 1], radii=0.008, colors=(255, 160, 0)))
+            exec_offset_s += float(trace.exec_t_s[-1]) + EXEC_GAP_S
             rec.reset_time()
             rec.set_time("trial", sequence=i)
             rec.log("world/execution/trace", rr.LineStrips3D([tcp], colors=(255, 160, 0)))
+        rec.log("log/trial", rr.TextLog(text, level=level))
     rec.flush()
     del rec
     with open(tmp, "rb+") as fh:

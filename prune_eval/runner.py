@@ -16,6 +16,7 @@ Usage::
 
 from __future__ import annotations
 
+import dataclasses
 import fcntl
 import json
 import math
@@ -201,22 +202,29 @@ def trial_keys(config: RunConfig, ref: str | None = None) -> list[tuple[str, int
     return keys
 
 
+_TRACE_TEXT = ("message", "contact_text")
+
+
 def _save_trace(path: Path, trace: TrialTrace) -> None:
     from prune_data.outputs import atomic_path
 
-    arrays = {k: np.asarray(v) for k, v in trace.__dict__.items() if k not in ("q_chosen", "message")}
+    arrays = {k: np.asarray(v) for k, v in trace.__dict__.items() if k != "q_chosen" and v is not None}
     if trace.q_chosen is not None:
         arrays["q_chosen"] = np.asarray(trace.q_chosen)
     with atomic_path(path, overwrite=True) as tmp, open(tmp, "wb") as fh:
-        np.savez(fh, message=np.array(trace.message), **arrays)
+        np.savez(fh, **arrays)
 
 
 def _load_trace(path: Path) -> TrialTrace:
     with np.load(path) as z:
         data = {k: z[k] for k in z.files}
-    message = str(data.pop("message"))
-    q = data.pop("q_chosen", None)
-    return TrialTrace(q_chosen=q, message=message, **data)
+    for k in _TRACE_TEXT:
+        if k in data:
+            data[k] = str(data[k])
+    if "contact_depth_m" in data:
+        data["contact_depth_m"] = float(data["contact_depth_m"])
+    known = {f.name for f in dataclasses.fields(TrialTrace)}
+    return TrialTrace(**{k: v for k, v in data.items() if k in known})
 
 
 @dataclass
@@ -516,7 +524,7 @@ def finish(run_dir: Path, *, seconds: float | None = None) -> None:
         traces = {i: _load_trace(run_dir / "traces" / r["trace"]) for i, r in enumerate(rows) if r.get("trace")}
         wanted = {rows[i]["tree_id"] for i in traces}
         trees = {t: _tree(_stored_ref(config), t, config["method"].get("leftovers", False)) for t in wanted}
-        write_recording(run_dir / "recording.rrd", trees, rows, traces, recording_id=run_dir.name)
+        write_recording(run_dir / "recording.rrd", trees, rows, traces, recording_id=run_dir.name, meta=config)
     latest = run_dir.parent / "latest"
     if latest.exists() and not latest.is_symlink():
         return  # a file or folder of the user's: not ours to replace

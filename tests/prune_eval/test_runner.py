@@ -1,4 +1,5 @@
 import json
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -128,8 +129,17 @@ def test_cli_run_report_and_view(tiny_dataset, tmp_path):
     assert "vamp-rrtc" in (tmp_path / "rep" / "report.md").read_text()
     r = runner.invoke(app, ["report", str(latest), "-o", str(tmp_path / "rep")])
     assert r.exit_code == 1 and "--overwrite" in r.output
-    r = runner.invoke(app, ["view", str(latest), "--trial", "0", "--print"])
+    r = runner.invoke(app, ["view", str(latest), "--trial", "0", "--print"], env={"PRUNE_CACHE": str(tmp_path / "cache")})
     assert r.exit_code == 0 and "recording.rrd" in r.output
+    # commands that run as printed: the venv's rerun, a blueprint that opens at the trial, a local web viewer
+    import shlex
+    import sys
+
+    window, browser = (line.split(":", 1)[1].split("#")[0] for line in r.output.splitlines()[-2:])
+    argv = shlex.split(window)
+    assert argv[0] == str(Path(sys.executable).parent / "rerun") and Path(argv[0]).exists()
+    assert Path(argv[2]).suffix == ".rbl" and Path(argv[2]).is_relative_to(tmp_path / "cache")
+    assert "--serve-web --bind 127.0.0.1" in browser
     r = runner.invoke(app, ["view", str(latest), "--trial", "99", "--print"])
     assert r.exit_code == 1
     r = runner.invoke(app, ["run", "--method", "nope", "--dataset", tiny_dataset])
