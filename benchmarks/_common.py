@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import os
-import platform
 import resource
 import subprocess
 import sys
@@ -12,18 +11,7 @@ import threading
 import time
 from pathlib import Path
 
-
-def machine() -> str:
-    """CPU model, core count and Python, e.g. 'Intel Xeon ... x2, Linux, Python 3.11.7'."""
-    model = platform.processor() or "unknown CPU"
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                model = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return f"{model} x{os.cpu_count()}, {platform.system()}, Python {platform.python_version()}"
+from prune_data.workers import machine  # noqa: F401 (the benchmarks' machine line)
 
 
 def peak_rss_gb() -> float:

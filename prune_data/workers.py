@@ -66,6 +66,23 @@ class Executor(str, enum.Enum):
 THREAD_VARIABLES = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS")
 
 
+def machine() -> str:
+    """CPU model, core count and Python, e.g. 'Intel Xeon ... x2, Linux, Python 3.11.7': what runs and
+    benchmarks record of the machine they ran on."""
+    import platform
+    from pathlib import Path
+
+    model = platform.processor() or "unknown CPU"
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                model = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return f"{model} x{os.cpu_count()}, {platform.system()}, Python {platform.python_version()}"
+
+
 def thread_env(workers: int) -> dict[str, str]:
     """Thread limits for one of ``workers`` workers sharing this machine's cores.
 

@@ -3,8 +3,11 @@
 Takes one or more run folders; gives in the output folder ``comparison.png`` (planning success
 ratio, overall success ratio and planning time of successful trials; per method the mean, the
 standard deviation over trees and every tree's value as a dot), ``failures.png`` (the paper's
-Figure 9: the share of reachable trials per failure type), ``report.md`` and ``report.html`` with
-the tables, each run's dataset version and config.
+Figure 9: the share of reachable trials per failure type), ``failed_trials.csv`` (every failed
+reachable trial with the ``prune-eval view`` command that opens it), and ``report.md`` and a styled
+``report.html`` with the provenance (date, dataset versions, seeds, IK precision and weights, git,
+versions, machine), the per-method table with denominators, the failure shares, per-tree and
+per-base-pose tables, the failed trials, and each run's config.
 
 Ratios are over reachable trials only (DESIGN.md section 5). Methods appear in the paper's order,
 then ours. Runs are pooled only where they share the method, the dataset version and the method
@@ -30,6 +33,12 @@ import pandas as pd
 from prune_eval.errors import PruneEvalError
 from prune_eval.methods import METHODS
 
+FAILED_SHOWN = 50
+"""Failed trials the report's pages list per method (``failed_trials.csv`` has them all)."""
+POOLED_NOTE = ("'pooled' shares count the reachable trials of a row (numerator/denominator beside them); 'mean over "
+               "trees' is the mean of the per-tree shares ± their SD, as the figure's bars and whiskers. A row pools "
+               "runs of one method on one dataset version with one method config; a method whose runs differ in either "
+               "has a row per (dataset@version, config).")
 FAILURE_ORDER = ["no_ik", "no_valid_config", "invalid_start", "invalid_goal", "plan_timeout", "joint_limit",
                  "velocity_limit", "collision", "not_converged", "missed_cut", "error"]
 
@@ -69,8 +78,10 @@ def load_runs(run_dirs: list[Path]) -> tuple[pd.DataFrame, list[dict]]:
             configs.append(json.loads((d / "config.json").read_text()))
         except (OSError, ValueError) as exc:
             raise PruneEvalError(f"{d / 'config.json'}: unreadable ({type(exc).__name__}: {exc})") from exc
-    for frame, label in zip(frames, _labels(configs), strict=True):
+    for d, frame, label in zip(run_dirs, frames, _labels(configs), strict=True):
         frame["method"] = label
+        frame["run_dir"] = str(d)
+        frame["trial"] = np.arange(len(frame))  # the recording's trial index: both follow results.parquet's order
     return pd.concat(frames, ignore_index=True), configs
 
 
@@ -185,8 +196,96 @@ def _md_table(df: pd.DataFrame) -> str:
     lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
     for _, row in df.iterrows():
         cells = [f"{v:.3f}" if isinstance(v, float) else str(v) for v in row]
-        lines.append("| " + " | ".join(cells) + " |")
+        lines.append("| " + " | ".join(cells).replace("\n", " ") + " |")
     return "\n".join(lines)
+
+
+def _share(ok: pd.Series) -> str:
+    """``0.73 (41/56)``: a pooled share with its numerator and denominator."""
+    return f"{ok.mean():.2f} ({int(ok.sum())}/{len(ok)})" if len(ok) else "-"
+
+
+def method_table(results: pd.DataFrame, summary: pd.DataFrame) -> pd.DataFrame:
+    """Per method, with denominators: trials, reachable ones, the pooled shares and the means over trees."""
+    rows = []
+    for _, s in summary.iterrows():
+        rm = results[results["method"] == s["method"]]
+        reach = rm[rm["reachable"]]
+        rows.append({
+            "method": s["method"], "trials": len(rm), "reachable": f"{len(reach)}/{len(rm)}",
+            "planning success, pooled": _share(reach["planning_success"]),
+            "overall success, pooled": _share(reach["overall_success"]),
+            "planning success, mean over trees": f"{s['planning_success_mean_trees']:.2f} ± {s['planning_success_sd_trees']:.2f}",
+            "overall success, mean over trees": f"{s['overall_success_mean_trees']:.2f} ± {s['overall_success_sd_trees']:.2f}",
+            "trees": int(s["trees"]), "median planning s": s["planning_time_median_s"],
+        })
+    return pd.DataFrame(rows)
+
+
+def breakdown(results: pd.DataFrame, by: str) -> pd.DataFrame:
+    """Per method and ``by`` (``tree_id`` or ``base_pose``): reachable out of all trials, the pooled
+    shares of the reachable ones and their most common failure."""
+    rows = []
+    for (m, key), g in results.groupby(["method", by], sort=False):
+        reach = g[g["reachable"]]
+        failed = reach[~reach["overall_success"]]["failure"]
+        top = failed.value_counts()
+        rows.append({"method": m, by: key, "reachable": f"{len(reach)}/{len(g)}",
+                     "planning success": _share(reach["planning_success"]),
+                     "overall success": _share(reach["overall_success"]),
+                     "most common failure": f"{top.index[0]} ({int(top.iloc[0])})" if len(top) else "-"})
+    out = pd.DataFrame(rows)
+    order = {m: i for i, m in enumerate(_order(results["method"].unique()))}
+    return out.sort_values(["method", by], key=lambda c: c.map(order) if c.name == "method" else c).reset_index(drop=True)
+
+
+def failed_trials(results: pd.DataFrame, configs: list[dict]) -> pd.DataFrame:
+    """Every reachable trial that failed: where, why, and the command that opens it in the viewer
+    (where the run recorded it)."""
+    recorded = {run: c["run"]["record"] for run, c in zip(results["run_dir"].unique(), configs, strict=True)}
+    f = results[results["reachable"] & ~results["overall_success"]]
+    rows = []
+    for _, r in f.iterrows():
+        view = (f"prune-eval view {r['run_dir']} --trial {int(r['trial'])}" if recorded.get(r["run_dir"], "none") != "none"
+                else "(run not recorded)")
+        rows.append({"method": r["method"], "tree": r["tree_id"], "base": int(r["base_pose"]), "cut": int(r["cut_id"]),
+                     "failure": r["failure"], "open in the viewer": view})
+    return pd.DataFrame(rows, columns=["method", "tree", "base", "cut", "failure", "open in the viewer"])
+
+
+def provenance(configs: list[dict]) -> pd.DataFrame:
+    """What the report was made from: per run its date, dataset version, seed, IK precision and
+    weights, git commit, versions and machine."""
+    from datetime import datetime
+
+    rows = []
+    for c in configs:
+        v = c.get("versions") or {}
+        rows.append({"run": c["run"]["method"], "started": c.get("started", ""), "dataset": c.get("dataset_ref", ""),
+                     "seed": c.get("seed", ""), "IK precision": c.get("ik_flow_precision", ""),
+                     "IK weights": (c.get("ik_weights_sha256") or "")[:12] or "(not recorded)",
+                     "git": (c.get("git_sha") or "")[:10], "machine": c.get("machine", "(not recorded)"),
+                     "versions": ", ".join(f"{k} {val}" for k, val in v.items() if val)})
+    table = pd.DataFrame(rows)
+    table.attrs["generated"] = datetime.now().isoformat(timespec="seconds")
+    # the versions once when every run shares them (the usual case), else per run
+    if table["versions"].nunique() == 1:
+        table.attrs["versions"] = table["versions"].iloc[0]
+        table = table.drop(columns="versions")
+    return table
+
+
+CSS = """body{font-family:system-ui,-apple-system,"Segoe UI",sans-serif;margin:0 auto;padding:1rem 1.5rem;max-width:1400px;
+color:#1d2433;line-height:1.45}h1{font-size:1.6rem}h2{font-size:1.25rem;margin-top:2rem;border-bottom:1px solid #d9dee8}
+p.note{color:#4a5468;font-size:.92rem}img{max-width:100%;height:auto}div.scroll{overflow-x:auto;margin:.5rem 0 1rem}
+table{border-collapse:collapse;font-size:.86rem;white-space:nowrap}th,td{border:1px solid #d9dee8;padding:.25rem .55rem;
+text-align:right}th{background:#eef1f6;position:sticky;top:0}td:first-child,th:first-child{text-align:left}
+tr:nth-child(even) td{background:#f7f8fb}code,pre{font-size:.82rem}pre{background:#f4f6fa;padding:.6rem;overflow-x:auto}
+@media (max-width:900px){body{padding:.6rem}table{font-size:.78rem}}"""
+
+
+def _html_table(df: pd.DataFrame) -> str:
+    return f"<div class='scroll'>{df.to_html(index=False, float_format='%.3f', border=0, escape=True)}</div>"
 
 
 def write_report(run_dirs: list[Path], out_dir: Path, *, overwrite: bool = False) -> dict:
@@ -216,22 +315,41 @@ def _write_report_into(out_dir: Path, run_dirs: list[Path], results: pd.DataFram
         "version": c["dataset_version"], "method config": run_identity(c)[2], "bases": ",".join(map(str, c["run"]["bases"])),
         "timeout_s": c["run"]["timeout_s"], "seconds": c.get("seconds", ""), "git": (c.get("git_sha") or "")[:10],
     } for d, c, label in zip(run_dirs, configs, _labels(configs), strict=True)])
-    pooled = ("Reachable trials, pooled per row; `*_mean_trees` are means over trees, as the figure's bars. A row "
-              "pools runs of one method on one dataset version with one method config; a method whose runs differ "
-              "in either has a row per (dataset@version, config).")
-    md = ["# Pruning evaluation report", "", "![comparison](comparison.png)", "", "## Per method", "", pooled, "",
-          _md_table(summary), "", "## Failures (share of reachable trials)", "", "![failures](failures.png)", "",
-          _md_table(fail.reset_index()), "", "## Runs", "", _md_table(runs_table), "", "## Method configs", ""]
+    methods = method_table(results, summary)
+    trees, bases = breakdown(results, "tree_id"), breakdown(results, "base_pose")
+    failed = failed_trials(results, configs)
+    failed.to_csv(out_dir / "failed_trials.csv", index=False)
+    prov = provenance(configs)
+    fail_table = fail.reset_index().rename(columns={"method": "method"})
+    counts = results[results["reachable"]].groupby("method").size()
+    fail_table.insert(1, "reachable trials", fail_table["method"].map(counts).fillna(0).astype(int))
+    shown = failed.groupby("method").head(FAILED_SHOWN)
+    sections = [
+        ("Provenance", f"Report made {prov.attrs['generated']} from {len(configs)} runs"
+         + (f"; versions: {prov.attrs['versions']}." if "versions" in prov.attrs else "."), prov, None),
+        ("Per method", POOLED_NOTE, methods, "comparison.png"),
+        ("Failures", "Share of each method's reachable trials that failed in each way (the denominator is the "
+         "second column).", fail_table, "failures.png"),
+        ("Per tree", "Reachable out of all trials, and the shares of the reachable ones, pooled per tree.", trees, None),
+        ("Per base pose", "As per tree, per base pose: a base pose where the start collides shows here.", bases, None),
+        ("Failed trials", f"Each failed reachable trial, with the command that opens it in the viewer; at most "
+         f"{FAILED_SHOWN} per method here, all {len(failed)} in failed_trials.csv.", shown, None),
+        ("Runs", "", runs_table, None),
+    ]
+    md = ["# Pruning evaluation report", ""]
+    body = ["<h1>Pruning evaluation report</h1>"]
+    for title, note, table, image in sections:
+        md += [f"## {title}", "", note, ""] + ([f"![{title}]({image})", ""] if image else []) + [_md_table(table), ""]
+        body += [f"<h2>{html.escape(title)}</h2>", f"<p class='note'>{html.escape(note)}</p>" if note else "",
+                 f"<img src='{image}' alt='{html.escape(title)}'>" if image else "", _html_table(table)]
+    md += ["## Method configs", ""]
+    body.append("<h2>Method configs</h2>")
     for c in configs:
         md += [f"### {c['run']['method']}", "", "```json", json.dumps(c["method"], indent=1), "```", ""]
-    text = "\n".join(md)
-    (out_dir / "report.md").write_text(text)
-    body = (f"<h1>Pruning evaluation report</h1><img src='comparison.png' width='100%'>"
-            f"<h2>Per method</h2><p>{html.escape(pooled)}</p>{summary.to_html(index=False, float_format='%.3f')}"
-            f"<h2>Failures</h2><img src='failures.png' width='80%'>{fail.to_html(float_format='%.3f')}"
-            f"<h2>Runs</h2>{runs_table.to_html(index=False)}"
-            + "".join(f"<h3>{html.escape(c['run']['method'])}</h3><pre>{html.escape(json.dumps(c['method'], indent=1))}</pre>"
-                      for c in configs))
+        body.append(f"<h3>{html.escape(c['run']['method'])}</h3><pre>{html.escape(json.dumps(c['method'], indent=1))}</pre>")
+    (out_dir / "report.md").write_text("\n".join(md))
     (out_dir / "report.html").write_text(
-        f"<!doctype html><html><head><meta charset='utf-8'><title>prune-eval report</title></head><body>{body}</body></html>")
+        "<!doctype html><html lang='en'><head><meta charset='utf-8'><meta name='viewport' "
+        "content='width=device-width, initial-scale=1'><title>prune-eval report</title>"
+        f"<style>{CSS}</style></head><body>{''.join(body)}</body></html>")
     return {row["method"]: row for row in summary.to_dict("records")}

@@ -35,6 +35,7 @@ from typing import Callable
 import numpy as np
 
 from prune_data.extras import require
+from prune_data.workers import machine
 from prune_eval.errors import PruneEvalError, RunStateError
 from prune_eval.ik.flow import Precision
 from prune_eval.methods import METHODS, Failure, MethodConfig, TrialResult, TrialTrace, method_config, method_from_dict
@@ -156,6 +157,15 @@ def _git_sha() -> str | None:
                               cwd=Path(__file__).parent).stdout.strip()
     except (OSError, subprocess.CalledProcessError):
         return None
+
+
+@lru_cache(maxsize=4)
+def _weights_sha(weights: str | None) -> str:
+    """SHA-256 of the IK flow's weights a run uses (the shipped ones unless ``weights``)."""
+    from prune_data.config import file_sha256
+    from prune_eval.shipped import WEIGHTS_PATH
+
+    return file_sha256(Path(weights) if weights else WEIGHTS_PATH)
 
 
 @lru_cache(maxsize=1)
@@ -447,6 +457,7 @@ def run(config: RunConfig, *, progress=None) -> Path:
             "versions": _versions(), "git_sha": _git_sha(), "started": datetime.now().isoformat(timespec="seconds"),
             # the flow's draws for a seed depend on it (Precision.AUTO, docs/ik.md)
             "ik_flow_precision": Precision.AUTO.resolved().value,
+            "ik_weights_sha256": _weights_sha(config.ik_weights), "machine": machine(),
         })
         return _continue(run_dir, config, method, ref, progress)
 

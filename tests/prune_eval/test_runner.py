@@ -126,7 +126,23 @@ def test_cli_run_report_and_view(tiny_dataset, tmp_path):
     assert r.exit_code == 0, r.output
     for name in ("comparison.png", "failures.png", "report.md", "report.html"):
         assert (tmp_path / "rep" / name).exists()
-    assert "vamp-rrtc" in (tmp_path / "rep" / "report.md").read_text()
+    md = (tmp_path / "rep" / "report.md").read_text()
+    assert "vamp-rrtc" in md
+    for section in ("## Provenance", "## Per method", "## Failures", "## Per tree", "## Per base pose",
+                    "## Failed trials", "## Runs"):
+        assert section in md, section
+    df = pd.read_parquet(latest / "results.parquet")
+    assert f"| vamp-rrtc | {len(df)} | {int(df['reachable'].sum())}/{len(df)} |" in md  # denominators
+    assert "mean over trees" in md and "pooled" in md
+    failed = pd.read_csv(tmp_path / "rep" / "failed_trials.csv")
+    assert len(failed) == int((df["reachable"] & ~df["overall_success"]).sum()) > 0
+    # each listed command opens its trial, and that trial is the failure the table names
+    for _, f in failed.iterrows():
+        argv = f["open in the viewer"].split()
+        r = runner.invoke(app, [*argv[1:], "--print"], env={"PRUNE_CACHE": str(tmp_path / "cache")})
+        assert r.exit_code == 0 and f"failure {f['failure']}" in r.output.splitlines()[0], r.output
+    html_text = (tmp_path / "rep" / "report.html").read_text()
+    assert "<style>" in html_text and "overflow-x:auto" in html_text and "name='viewport'" in html_text
     r = runner.invoke(app, ["report", str(latest), "-o", str(tmp_path / "rep")])
     assert r.exit_code == 1 and "--overwrite" in r.output
     r = runner.invoke(app, ["view", str(latest), "--trial", "0", "--print"], env={"PRUNE_CACHE": str(tmp_path / "cache")})
