@@ -58,7 +58,6 @@ def main() -> None:
     args = ap.parse_args()
 
     from prune_data.dataset_io import read_cylinders
-    from prune_eval import collision
     from prune_eval.collision import SIMD_LEVEL, CollisionChecker, World, cpu_builds, load_build
     from prune_eval.poses import base_poses
     from prune_eval.robot import fk_batch, load_robot
@@ -78,7 +77,7 @@ def main() -> None:
     rng = np.random.default_rng(args.seed)
     rows, us_cfg, us_edge, us_fk, ratios, ratios_confirmed, states_all, us_state_free = [], [], [], [], [], [], [], []
     # every build of the checker this CPU runs, timed on the same configurations and motions in
-    # this process (the checker calls collision.LIB, swapped for each build)
+    # this process (the checker's compiled view rebuilt with each)
     builds = {name: load_build(name) for name in cpu_builds()}
     by_build: dict[str, dict[str, list[float]]] = {name: {"cfg": [], "edge": []} for name in builds}
     missed = ours_hits = pb_hits = conservative = 0
@@ -104,11 +103,11 @@ def main() -> None:
             q_to = q_from + q_dir / np.linalg.norm(q_dir, axis=1, keepdims=True)
             q_to = np.clip(q_to, robot.q_lower_rad, robot.q_upper_rad)
             t_edge = _median_us(lambda: checker.valid_motions(q_from, q_to), len(q_from), repeats)
-            for name, lib in builds.items():
-                collision.LIB = lib
+            for name, build in builds.items():
+                checker.use_build(build)
                 by_build[name]["cfg"].append(_median_us(lambda: checker.valid(q), n_cfg, repeats))
                 by_build[name]["edge"].append(_median_us(lambda: checker.valid_motions(q_from, q_to), len(q_from), repeats))
-            collision.LIB = builds[SIMD_LEVEL]
+            checker.use_build(builds[SIMD_LEVEL])
             edge_ok = checker.valid_motions(q_from, q_to)
             states = np.ceil(np.linalg.norm(q_to - q_from, axis=1) * checker.states_per_rad)
             free_from, free_to = q_from[edge_ok], q_to[edge_ok]

@@ -611,7 +611,7 @@ def view(
             rerun = Path(sys.executable).parent / "rerun"
             raise ConfigError("no display to open a viewer on: write the recording with --save TREE.rrd, then open it "
                               f"with `{rerun} TREE.rrd`, or in a browser with `{rerun} --serve-web --bind 127.0.0.1 "
-                              "TREE.rrd` and http://127.0.0.1:9090")
+                              "TREE.rrd` and http://127.0.0.1:9090/?url=rerun%2Bhttp%3A%2F%2F127.0.0.1%3A9876%2Fproxy")
         with err.status("reading"), _naming(Path(source.split("@")[0])):
             scene = scene_from_dataset(source, tree) if from_dataset else scene_from_labelled(Path(source))
         if save is None:

@@ -5,15 +5,23 @@
 // spheres, clusters, spheres; a distance grid, then round-cone distances), but every step runs
 // across eight SIMD lanes, one configuration each, as VAMP does. A motion's states are checked
 // eight at a time in bisection order, so a collision in the middle is found in the first batch.
-// Called through ctypes (no Python API): the caller keeps every array of a Ctx alive.
+// Bound with pybind11 (the end of this file): a Kernel is built from named arrays, checked for
+// shape where they enter, and keeps them alive; its methods release the GIL while they run.
 //
 // setup.py builds this file once per SIMD level (x86-64-v4 = AVX-512, v3 = AVX2 + FMA, the
-// x86-64 baseline) and prune_eval.collision loads the best one the CPU runs (pe_cpu_level, asked
-// of the baseline build), so one wheel runs on every node of a cluster.
+// x86-64 baseline) as the modules _fastcheck_<level>, and prune_eval.collision imports the best
+// one the CPU runs (cpu_level, asked of the baseline build), so one wheel runs on every node.
 
 #include <cmath>
 #include <cstdint>
 #include <initializer_list>
+#include <stdexcept>
+#include <string>
+#include <utility>
+#include <vector>
+
+#include <pybind11/numpy.h>
+#include <pybind11/pybind11.h>
 #ifdef __AVX512F__
 #include <immintrin.h>
 #endif
@@ -33,9 +41,9 @@ typedef int32_t vi32 __attribute__((vector_size(4 * NL)));
 
 }  // namespace
 
-extern "C" {
+namespace {
 
-// Field order and types mirror prune_eval.collision._Ctx (ctypes); pe_ctx_size guards the match.
+// The arrays and numbers the checks read; filled by Kernel from arrays it keeps alive.
 struct Ctx {
     int64_t dof, n_steps, n_frames, n_pairs;
     int64_t first_vs_ground, first_vs_stand;  // the first frames tested against them (collision.py's)
@@ -57,11 +65,9 @@ struct Ctx {
     double dims_m1[3];  // the grid's cells per axis, less one
 };
 
-int64_t pe_ctx_size() { return sizeof(Ctx); }
-
 // The SIMD level this build was compiled for, and the highest the running CPU has:
 // 4 = x86-64-v4 (AVX-512), 3 = x86-64-v3 (AVX2, FMA), 1 = the baseline (or not x86-64).
-int64_t pe_simd_level() {
+int64_t simd_level() {
 #if defined(__AVX512F__) && defined(__AVX512DQ__) && defined(__AVX512VL__) && defined(__AVX512BW__)
     return 4;
 #elif defined(__AVX2__) && defined(__FMA__)
@@ -70,7 +76,7 @@ int64_t pe_simd_level() {
     return 1;
 #endif
 }
-int64_t pe_cpu_level() {
+int64_t cpu_level() {
 #if defined(__x86_64__)
     __builtin_cpu_init();
     if (__builtin_cpu_supports("x86-64-v4")) return 4;
@@ -78,11 +84,8 @@ int64_t pe_cpu_level() {
 #endif
     return 1;
 }
-int64_t pe_limits(int64_t which) {
-    return which == 0 ? MAX_FRAMES : which == 1 ? MAX_CLUSTERS : which == 2 ? MAX_SPHERES : MAX_DOF;
-}
 
-}  // extern "C"
+}  // namespace
 
 namespace {
 
@@ -432,16 +435,11 @@ bool steer(const double *from, const double *to, double range, double *out, int6
 
 }  // namespace
 
-extern "C" {
-
-void pe_configs_valid(const Ctx *c, const double *qs, int64_t n, uint8_t *out) {
-    Scratch S;
-    configs_valid(c, qs, n, out, S);
-}
+namespace {
 
 // Whether the spheres s0:s1 (the pruner's frame) touch neither the ground nor the tree with
 // that frame at each of n poses (rows of (n, 3, 4) T_world_frame), eight poses at a time.
-void pe_tools_free(const Ctx *c, const double *T_world_frame, int64_t n, int64_t s0, int64_t s1, uint8_t *out) {
+void tools_free(const Ctx *c, const double *T_world_frame, int64_t n, int64_t s0, int64_t s1, uint8_t *out) {
     for (int64_t b0 = 0; b0 < n; b0 += NL) {
         const int m = n - b0 < NL ? (int)(n - b0) : NL;
         Frame F;
@@ -461,7 +459,7 @@ void pe_tools_free(const Ctx *c, const double *T_world_frame, int64_t n, int64_t
     }
 }
 
-void pe_motions_valid(const Ctx *c, const double *q0s, const double *q1s, int64_t n, double states_per_rad,
+void motions_valid(const Ctx *c, const double *q0s, const double *q1s, int64_t n, double states_per_rad,
                       uint8_t *out) {
     Scratch S;
     for (int64_t k = 0; k < n; k++) out[k] = motion_valid(c, q0s + k * c->dof, q1s + k * c->dof, states_per_rad, S);
@@ -469,7 +467,7 @@ void pe_motions_valid(const Ctx *c, const double *q0s, const double *q1s, int64_
 
 // The ends of a query in one call: each goal's validity into goal_ok; returns -3 (invalid start),
 // -2 (no valid goal), the first valid goal the straight motion reaches (with try_direct), or -1.
-int64_t pe_check_ends(const Ctx *c, const double *start, const double *goals, int64_t n_goals,
+int64_t check_ends(const Ctx *c, const double *start, const double *goals, int64_t n_goals,
                       double states_per_rad, int64_t try_direct, uint8_t *goal_ok) {
     Scratch S;
     uint8_t start_ok;
@@ -485,7 +483,7 @@ int64_t pe_check_ends(const Ctx *c, const double *start, const double *goals, in
     return -1;
 }
 
-void pe_seed(uint64_t seed, uint64_t *rng) {
+void seed_rng(uint64_t seed, uint64_t *rng) {
     for (int k = 0; k < 4; k++) {
         uint64_t z = (seed += 0x9e3779b97f4a7c15ULL);
         z = (z ^ (z >> 30)) * 0xbf58476d1ce4e5b9ULL;
@@ -498,7 +496,7 @@ void pe_seed(uint64_t seed, uint64_t *rng) {
 // prune_eval.plan.rrtc documents: counts = [n_s, n_g, iterations so far]; state = [which tree
 // extends next (0: start), connection node in the start tree, in the goal tree]. Returns 0
 // (running), 1 (solved) or 2 (a tree's storage of `cap` nodes is full).
-int64_t pe_rrtc_chunk(const Ctx *c, double *nodes_s, int64_t *parent_s, double *nodes_g, int64_t *parent_g,
+int64_t rrtc_chunk(const Ctx *c, double *nodes_s, int64_t *parent_s, double *nodes_g, int64_t *parent_g,
                       int64_t cap, int64_t *counts, int64_t *state, int64_t iterations, double range_rad,
                       double states_per_rad, uint64_t *rng) {
     Scratch S;
@@ -540,4 +538,220 @@ int64_t pe_rrtc_chunk(const Ctx *c, double *nodes_s, int64_t *parent_s, double *
     return 0;
 }
 
-}  // extern "C"
+
+namespace py = pybind11;
+template <class T>
+using arr = py::array_t<T, py::array::c_style | py::array::forcecast>;
+
+// ``a``'s data after checking its shape (-1: any size); the error names the field.
+template <class T>
+const T *field(const arr<T> &a, const char *name, std::initializer_list<py::ssize_t> shape) {
+    bool ok = a.ndim() == (py::ssize_t)shape.size();
+    int k = 0;
+    for (py::ssize_t n : shape) {
+        ok = ok && (n < 0 || a.shape(k) == n);
+        k++;
+    }
+    if (!ok) {
+        std::string want, got;
+        for (py::ssize_t n : shape) want += (want.empty() ? "" : ", ") + (n < 0 ? std::string("N") : std::to_string(n));
+        for (py::ssize_t i = 0; i < a.ndim(); i++) got += (got.empty() ? "" : ", ") + std::to_string(a.shape(i));
+        throw std::invalid_argument(std::string(name) + " must have shape (" + want + "), got (" + got + ")");
+    }
+    return a.data();
+}
+
+// The data of an array the call writes into: the caller's own, of type T, contiguous and writeable
+// (never a converted copy, which would swallow the writes).
+template <class T>
+T *in_place(py::array &a, const char *name) {
+    if (!py::isinstance<py::array_t<T>>(a) || !(a.flags() & py::array::c_style) || !a.writeable())
+        throw std::invalid_argument(std::string(name) + " must be a writeable C-contiguous array of " +
+                                    py::str(py::dtype::of<T>()).cast<std::string>());
+    return static_cast<T *>(a.mutable_data());
+}
+
+py::array_t<bool> as_bool(const std::vector<uint8_t> &v) {
+    py::array_t<bool> out((py::ssize_t)v.size());
+    auto *o = out.mutable_data();
+    for (size_t i = 0; i < v.size(); i++) o[i] = v[i] != 0;
+    return out;
+}
+
+// The checker's view of a robot at a base pose in a world: prune_eval.collision packs the arrays.
+class Kernel {
+  public:
+    Kernel(arr<double> q_lo, arr<double> q_hi, arr<double> base34, arr<double> step_origin, arr<int64_t> step_joint,
+           arr<double> sph_c, arr<double> sph_r, arr<int64_t> frame_start, arr<double> bs_c, arr<double> bs_r,
+           arr<int64_t> self_pairs, arr<double> cl_c, arr<double> cl_r, arr<int64_t> cl_start,
+           arr<int64_t> frame_cl_start, arr<double> caps, arr<double> tree_box, arr<double> grid_lo, arr<int64_t> dims,
+           arr<uint8_t> cell_dist_q, arr<int32_t> cell_start, arr<int32_t> cell_items, arr<double> stand,
+           double cell_m, double dist_quantum, double ground_z, int64_t first_vs_ground, int64_t first_vs_stand) {
+        Ctx &c = ctx_;
+        c.dof = q_lo.size();
+        c.n_steps = step_origin.ndim() == 3 ? step_origin.shape(0) : 0;
+        c.n_frames = frame_start.size() - 1;
+        c.n_pairs = self_pairs.ndim() == 2 ? self_pairs.shape(0) : 0;
+        c.n_caps = caps.ndim() == 2 ? caps.shape(0) : 0;
+        const py::ssize_t dof = c.dof, steps = c.n_steps, frames = c.n_frames;
+        const py::ssize_t spheres = sph_r.size(), clusters = cl_r.size();
+        if (dof > MAX_DOF || frames > MAX_FRAMES || frames < 1 || spheres > MAX_SPHERES || clusters > MAX_CLUSTERS)
+            throw std::invalid_argument("the robot model is larger than the compiled checker holds (" +
+                                        std::to_string(frames) + " frames, " + std::to_string(clusters) +
+                                        " clusters, " + std::to_string(spheres) + " spheres, " + std::to_string(dof) +
+                                        " joints)");
+        c.q_lo = field(q_lo, "q_lo", {dof});
+        c.q_hi = field(q_hi, "q_hi", {dof});
+        c.base34 = field(base34, "base34", {3, 4});
+        c.step_origin = field(step_origin, "step_origin", {steps, 3, 4});
+        c.step_joint = field(step_joint, "step_joint", {steps});
+        c.sph_c = field(sph_c, "sph_c", {spheres, 3});
+        c.sph_r = field(sph_r, "sph_r", {spheres});
+        c.frame_start = field(frame_start, "frame_start", {frames + 1});
+        c.bs_c = field(bs_c, "bs_c", {frames, 3});
+        c.bs_r = field(bs_r, "bs_r", {frames});
+        c.self_pairs = field(self_pairs, "self_pairs", {c.n_pairs, 2});
+        c.cl_c = field(cl_c, "cl_c", {clusters, 3});
+        c.cl_r = field(cl_r, "cl_r", {clusters});
+        c.cl_start = field(cl_start, "cl_start", {clusters + 1});
+        c.frame_cl_start = field(frame_cl_start, "frame_cl_start", {frames + 1});
+        c.caps = field(caps, "caps", {c.n_caps, 8});
+        c.tree_box = field(tree_box, "tree_box", {6});
+        c.grid_lo = field(grid_lo, "grid_lo", {3});
+        const int64_t *d = field(dims, "dims", {3});
+        const py::ssize_t cells = d[0] * d[1] * d[2];
+        c.cell_dist_q = field(cell_dist_q, "cell_dist_q", {cells});
+        c.cell_start = field(cell_start, "cell_start", {cells + 1});
+        c.cell_items = field(cell_items, "cell_items", {-1});
+        c.stand = field(stand, "stand", {6});
+        for (int a = 0; a < 3; a++) c.dims_m1[a] = (double)(d[a] - 1);
+        c.inv_cell = 1.0 / cell_m;
+        c.cell_m = cell_m;
+        c.dist_quantum = dist_quantum;
+        c.ground_z = ground_z;
+        c.first_vs_ground = first_vs_ground;
+        c.first_vs_stand = first_vs_stand;
+        keep_ = {q_lo, q_hi, base34, step_origin, step_joint, sph_c, sph_r, frame_start, bs_c, bs_r, self_pairs,
+                 cl_c, cl_r, cl_start, frame_cl_start, caps, tree_box, grid_lo, dims, cell_dist_q, cell_start,
+                 cell_items, stand};
+    }
+
+    int64_t dof() const { return ctx_.dof; }
+
+    py::array_t<bool> configs_valid(const arr<double> &q) const {
+        const double *p = field(q, "q", {-1, ctx_.dof});
+        std::vector<uint8_t> out(q.shape(0));
+        {
+            py::gil_scoped_release free;
+            Scratch S;
+            ::configs_valid(&ctx_, p, q.shape(0), out.data(), S);
+        }
+        return as_bool(out);
+    }
+
+    // One configuration into a one-element buffer, without allocating: the OMPL callback's path.
+    bool config_valid(const arr<double> &q) const {
+        const double *p = field(q, "q", {ctx_.dof});
+        uint8_t ok;
+        Scratch S;
+        ::configs_valid(&ctx_, p, 1, &ok, S);
+        return ok != 0;
+    }
+
+    py::array_t<bool> motions_valid(const arr<double> &q0, const arr<double> &q1, double states_per_rad) const {
+        const double *a = field(q0, "q0", {-1, ctx_.dof});
+        const double *b = field(q1, "q1", {q0.shape(0), ctx_.dof});
+        std::vector<uint8_t> out(q0.shape(0));
+        {
+            py::gil_scoped_release free;
+            ::motions_valid(&ctx_, a, b, q0.shape(0), states_per_rad, out.data());
+        }
+        return as_bool(out);
+    }
+
+    py::array_t<bool> tools_free(const arr<double> &T_world_frame, int64_t s0, int64_t s1) const {
+        const double *T = field(T_world_frame, "T_world_frame", {-1, 3, 4});
+        if (s0 < 0 || s1 > (int64_t)keep_[6].size() || s0 > s1) throw std::invalid_argument("sphere range out of bounds");
+        std::vector<uint8_t> out(T_world_frame.shape(0));
+        {
+            py::gil_scoped_release free;
+            ::tools_free(&ctx_, T, T_world_frame.shape(0), s0, s1, out.data());
+        }
+        return as_bool(out);
+    }
+
+    std::pair<int64_t, py::array_t<bool>> check_ends(const arr<double> &start, const arr<double> &goals,
+                                                     double states_per_rad, bool try_direct) const {
+        const double *s = field(start, "start", {ctx_.dof});
+        const double *g = field(goals, "goals", {-1, ctx_.dof});
+        std::vector<uint8_t> ok(goals.shape(0));
+        int64_t code;
+        {
+            py::gil_scoped_release free;
+            code = ::check_ends(&ctx_, s, g, goals.shape(0), states_per_rad, try_direct, ok.data());
+        }
+        return {code, as_bool(ok)};
+    }
+
+    int64_t rrtc_chunk(py::array nodes_s, py::array parent_s, py::array nodes_g, py::array parent_g, py::array counts,
+                       py::array state, int64_t iterations, double range_rad, double states_per_rad,
+                       py::array rng) const {
+        const py::ssize_t cap = nodes_s.ndim() == 2 ? nodes_s.shape(0) : 0;
+        auto check = [](bool ok, const char *name) {
+            if (!ok) throw std::invalid_argument(std::string(name) + " has the wrong shape");
+        };
+        check(nodes_s.ndim() == 2 && nodes_s.shape(1) == ctx_.dof, "nodes_s");
+        check(nodes_g.ndim() == 2 && nodes_g.shape(0) == cap && nodes_g.shape(1) == ctx_.dof, "nodes_g");
+        check(parent_s.size() == cap && parent_g.size() == cap, "parent_s/parent_g");
+        check(counts.size() == 3 && state.size() == 3 && rng.size() == 4, "counts/state/rng");
+        double *ns = in_place<double>(nodes_s, "nodes_s"), *ng = in_place<double>(nodes_g, "nodes_g");
+        int64_t *ps = in_place<int64_t>(parent_s, "parent_s"), *pg = in_place<int64_t>(parent_g, "parent_g");
+        int64_t *cn = in_place<int64_t>(counts, "counts"), *st = in_place<int64_t>(state, "state");
+        uint64_t *r = in_place<uint64_t>(rng, "rng");
+        py::gil_scoped_release free;
+        return ::rrtc_chunk(&ctx_, ns, ps, ng, pg, cap, cn, st, iterations, range_rad, states_per_rad, r);
+    }
+
+  private:
+    Ctx ctx_{};
+    std::vector<py::array> keep_;
+};
+
+}  // namespace
+
+#ifndef FASTCHECK_MODULE
+#error "setup.py names the module of each build (FASTCHECK_MODULE)"
+#endif
+
+PYBIND11_MODULE(FASTCHECK_MODULE, m) {
+    m.doc() = "The compiled collision checker and RRT-Connect loop of prune_eval (one SIMD build).";
+    m.def("simd_level", &simd_level, "The SIMD level this build was compiled for (4, 3 or 1).");
+    m.def("cpu_level", &cpu_level, "The highest SIMD level the running CPU has (4, 3 or 1).");
+    m.def("seed", [](uint64_t seed) {
+        py::array_t<uint64_t> rng(4);
+        seed_rng(seed, rng.mutable_data());
+        return rng;
+    }, py::arg("seed"), "The planner's xoshiro256+ state (4,) uint64 for a seed.");
+    py::class_<Kernel>(m, "Kernel")
+        .def(py::init<arr<double>, arr<double>, arr<double>, arr<double>, arr<int64_t>, arr<double>, arr<double>,
+                      arr<int64_t>, arr<double>, arr<double>, arr<int64_t>, arr<double>, arr<double>, arr<int64_t>,
+                      arr<int64_t>, arr<double>, arr<double>, arr<double>, arr<int64_t>, arr<uint8_t>, arr<int32_t>,
+                      arr<int32_t>, arr<double>, double, double, double, int64_t, int64_t>(),
+             py::kw_only(), py::arg("q_lo"), py::arg("q_hi"), py::arg("base34"), py::arg("step_origin"),
+             py::arg("step_joint"), py::arg("sph_c"), py::arg("sph_r"), py::arg("frame_start"), py::arg("bs_c"),
+             py::arg("bs_r"), py::arg("self_pairs"), py::arg("cl_c"), py::arg("cl_r"), py::arg("cl_start"),
+             py::arg("frame_cl_start"), py::arg("caps"), py::arg("tree_box"), py::arg("grid_lo"), py::arg("dims"),
+             py::arg("cell_dist_q"), py::arg("cell_start"), py::arg("cell_items"), py::arg("stand"),
+             py::arg("cell_m"), py::arg("dist_quantum"), py::arg("ground_z"), py::arg("first_vs_ground"),
+             py::arg("first_vs_stand"))
+        .def_property_readonly("dof", &Kernel::dof)
+        .def("configs_valid", &Kernel::configs_valid, py::arg("q"))
+        .def("config_valid", &Kernel::config_valid, py::arg("q"))
+        .def("motions_valid", &Kernel::motions_valid, py::arg("q0"), py::arg("q1"), py::arg("states_per_rad"))
+        .def("tools_free", &Kernel::tools_free, py::arg("T_world_frame"), py::arg("s0"), py::arg("s1"))
+        .def("check_ends", &Kernel::check_ends, py::arg("start"), py::arg("goals"), py::arg("states_per_rad"),
+             py::arg("try_direct"))
+        .def("rrtc_chunk", &Kernel::rrtc_chunk, py::arg("nodes_s"), py::arg("parent_s"), py::arg("nodes_g"),
+             py::arg("parent_g"), py::arg("counts"), py::arg("state"), py::arg("iterations"), py::arg("range_rad"),
+             py::arg("states_per_rad"), py::arg("rng"));
+}

@@ -264,23 +264,24 @@ def view_cmd(
     cmd = [str(rerun), str(rrd)]
     if trial is not None:
         from prune_data.cli_console import state_dir
-        from prune_eval.record import blueprint, text_logs
+        from prune_eval.record import text_logs
+        from prune_eval.runner import write_run_recording
 
         logs = text_logs(rrd)
         match = [t for t in logs if t.startswith(f"trial {trial}:")]
         if not match:
             fail(f"{rrd}: no trial {trial} in the recording (it holds {len(logs)} trials)")
         typer.echo(match[0])
-        # a blueprint beside the recording opens the viewer at the trial (kept in the tool's own folder)
-        rbl = state_dir() / "view" / f"{run_dir.resolve().name}_trial{trial}.rbl"
-        rbl.parent.mkdir(parents=True, exist_ok=True)
-        blueprint(trial).save("prune-eval", rbl)
-        cmd.append(str(rbl))
+        # the run's recording again, made to open at the trial, in the tool's own folder (never the run's)
+        at = state_dir() / "view" / f"{run_dir.resolve().name}_trial{trial}.rrd"
+        at.parent.mkdir(parents=True, exist_ok=True)
+        write_run_recording(run_dir.resolve(), at, open_at=trial)
+        cmd = [str(rerun), str(at)]
     headless = not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
     if print_only or headless or not rerun.exists():
         typer.echo(f"in a window:  {shlex.join(cmd)}")
         typer.echo(f"in a browser: {shlex.join([cmd[0], '--serve-web', '--bind', '127.0.0.1', *cmd[1:]])}"
-                   "   # then open http://127.0.0.1:9090")
+                   "   # then open http://127.0.0.1:9090/?url=rerun%2Bhttp%3A%2F%2F127.0.0.1%3A9876%2Fproxy")
         return
     subprocess.run(cmd, check=False)
 

@@ -7,7 +7,7 @@ between configurations, checked at a fixed resolution in a raked (bisection) ord
 collision in the middle of a motion is found after few states.
 
 The checks run in compiled C++ (``_fastcheck.cpp``, built at install), eight configurations at a
-time in SIMD lanes as VAMP does; the planners call it through ``LIB`` with ``checker.ctx``. ``LIB``
+time in SIMD lanes as VAMP does; the planners call it through ``checker.core``, a ``LIB.Kernel``. ``LIB``
 is the best of its builds (AVX-512, AVX2, the x86-64 baseline) that the CPU runs, or the one
 ``$PRUNE_EVAL_SIMD`` names; every build gives the same answers. This
 module builds what it reads (``checker.kernel``): the robot's spheres in three levels (a
@@ -26,9 +26,8 @@ Usage::
 
 from __future__ import annotations
 
-import ctypes
 import hashlib
-import importlib.machinery
+import importlib.util
 import os
 from dataclasses import dataclass
 from functools import cached_property
@@ -42,7 +41,6 @@ from prune_eval.robot import FRAME_NAMES, Robot, load_robot
 from prune_eval.spheres import SphereModel, load_spheres
 
 STATES_PER_RAD = 32.0
-CAPS_SLOT = 15  # position of the capsules in the kernel tuple
 ENDS_INVALID_START, ENDS_INVALID_GOAL, ENDS_NO_STRAIGHT_MOTION = -3, -2, -1
 """``CollisionChecker.check_ends``'s answers other than the index of the goal a straight motion reaches."""
 GRID_CELL_M = 0.04
@@ -249,66 +247,35 @@ def build_grid(caps, lo, cell_m, dims, reach_m, dist_cap_m):
     return dist, counts, items
 
 
-class _Ctx(ctypes.Structure):
-    """The kernel's arrays for the compiled checker (``_fastcheck.cpp``'s ``Ctx``, field by field)."""
-
-    _fields_ = ([(n, ctypes.c_int64) for n in ("dof", "n_steps", "n_frames", "n_pairs", "first_vs_ground",
-                                               "first_vs_stand")]
-                + [(n, ctypes.c_void_p) for n in ("q_lo", "q_hi", "base34", "step_origin", "step_joint", "sph_c",
-                                                  "sph_r", "frame_start", "bs_c", "bs_r", "self_pairs", "cl_c", "cl_r",
-                                                  "cl_start", "frame_cl_start")]
-                + [("n_caps", ctypes.c_int64)]
-                + [(n, ctypes.c_void_p) for n in ("caps", "tree_box", "grid_lo")]
-                + [("inv_cell", ctypes.c_double)]
-                + [(n, ctypes.c_void_p) for n in ("cell_dist_q", "cell_start", "cell_items")]
-                + [(n, ctypes.c_double) for n in ("cell_m", "dist_quantum", "ground_z")]
-                + [("stand", ctypes.c_void_p), ("dims_m1", ctypes.c_double * 3)])
-
-
 SIMD_LEVELS = {"avx512": 4, "avx2": 3, "baseline": 1}
-"""The compiled checker's builds (``setup.py``), by name, with ``pe_simd_level``'s number."""
+"""The compiled checker's builds (``setup.py``), by name, with their ``simd_level()``."""
 SIMD_ENV = "PRUNE_EVAL_SIMD"
 """Environment variable that picks a build by name instead of the best one the CPU runs."""
 
 
-_HERE = Path(__file__).resolve().parent
+def load_build(level: str):
+    """One build of the compiled checker (a key of :data:`SIMD_LEVELS`): the module ``_fastcheck_<level>``."""
+    import importlib
 
-
-def _library_path(level: str) -> Path | None:
-    found = [_HERE / f"_fastcheck_{level}{suffix}" for suffix in importlib.machinery.EXTENSION_SUFFIXES
-             if (_HERE / f"_fastcheck_{level}{suffix}").exists()]
-    return found[0] if found else None
-
-
-def load_build(level: str) -> ctypes.CDLL:
-    """One build of the compiled checker (a key of :data:`SIMD_LEVELS`), its functions typed."""
-    path = _library_path(level)
-    if path is None:
-        raise PruneEvalError(f"{_HERE}: the compiled collision checker's {level} build (_fastcheck_{level}) is "
+    name = f"prune_eval._fastcheck_{level}"
+    if importlib.util.find_spec(name) is None:
+        raise PruneEvalError(f"{Path(__file__).parent}: the compiled collision checker's {level} build ({name}) is "
                              "missing; reinstall with `pip install -e .`, which needs a C++ compiler (g++)")
-    lib = ctypes.CDLL(str(path))
-    P, I, D = ctypes.c_void_p, ctypes.c_int64, ctypes.c_double
-    signatures = {"pe_ctx_size": ([], I), "pe_configs_valid": ([P, P, I, P], None),
-                  "pe_motions_valid": ([P, P, P, I, D, P], None), "pe_check_ends": ([P, P, P, I, D, I, P], I),
-                  "pe_seed": ([ctypes.c_uint64, P], None), "pe_rrtc_chunk": ([P, P, P, P, P, I, P, P, I, D, D, P], I),
-                  "pe_limits": ([I], I), "pe_simd_level": ([], I), "pe_cpu_level": ([], I),
-                  "pe_tools_free": ([P, P, I, I, I, P], None)}
-    for name, (args, res) in signatures.items():
-        fn = getattr(lib, name)
-        fn.argtypes, fn.restype = args, res
-    if lib.pe_ctx_size() != ctypes.sizeof(_Ctx) or lib.pe_simd_level() != SIMD_LEVELS[level]:
-        raise PruneEvalError(f"{path}: built from another version of _fastcheck.cpp; reinstall with `pip install -e .`")
-    return lib
+    module = importlib.import_module(name)
+    if module.simd_level() != SIMD_LEVELS[level]:
+        raise PruneEvalError(f"{module.__file__}: built for another SIMD level; reinstall with `pip install -e .`")
+    return module
 
 
 def cpu_builds() -> list[str]:
     """The installed builds this CPU runs, best first (the baseline build, which runs on every CPU,
     is the one asked what this CPU runs)."""
-    cpu = load_build("baseline").pe_cpu_level()
-    return [name for name, level in SIMD_LEVELS.items() if level <= cpu and _library_path(name) is not None]
+    cpu = load_build("baseline").cpu_level()
+    return [name for name, level in SIMD_LEVELS.items()
+            if level <= cpu and importlib.util.find_spec(f"prune_eval._fastcheck_{name}") is not None]
 
 
-def _load_library() -> tuple[ctypes.CDLL, str]:
+def _load_library() -> tuple[object, str]:
     """The best build of the checker that this CPU runs (or the one ``$PRUNE_EVAL_SIMD`` names), and its name."""
     runs = cpu_builds()
     forced = os.environ.get(SIMD_ENV)
@@ -322,8 +289,8 @@ def _load_library() -> tuple[ctypes.CDLL, str]:
 
 
 LIB, SIMD_LEVEL = _load_library()
-"""The compiled checker and planner loop (``_fastcheck.cpp``), called through ctypes, and the name of
-its build (a key of :data:`SIMD_LEVELS`)."""
+"""The compiled checker and planner loop (``_fastcheck.cpp``, a pybind11 module: ``LIB.Kernel`` and
+``LIB.seed``), and the name of its build (a key of :data:`SIMD_LEVELS`)."""
 
 
 class CollisionChecker:
@@ -340,7 +307,8 @@ class CollisionChecker:
     states_per_rad : float
         Resolution of motion checks (VAMP's default of 32 states per radian).
 
-    ``ctx`` is the address of the compiled checker's view of ``kernel``, for ``LIB``'s functions.
+    ``kernel`` holds the compiled checker's arrays by name; ``core`` is the compiled checker built
+    from them (``LIB.Kernel``), which the planners call.
     """
 
     def __init__(self, world: World, T_world_base: np.ndarray, *, robot: Robot | None = None,
@@ -386,39 +354,31 @@ class CollisionChecker:
             tree_box = np.array([np.inf, np.inf, np.inf, -np.inf, -np.inf, -np.inf])
         # one byte per cell keeps the distance grid in cache; rounding down keeps it a lower bound
         cell_dist_q = np.floor(np.clip(cell_dist, 0.0, 255 * DIST_QUANTUM_M) / DIST_QUANTUM_M).astype(np.uint8)
-        return (self.robot.q_lower_rad, self.robot.q_upper_rad, np.ascontiguousarray(self.T_world_base[:3]),
-                self.robot.step_origin, self.robot.step_joint, np.ascontiguousarray(sph_c), sph_r, frame_start,
-                bs_c, bs_r, np.ascontiguousarray(sp.self_pairs, dtype=np.int64), cl_c, cl_r, cl_start, frame_cl_start,
-                caps, tree_box, grid_lo, 1.0 / cell_m, dims, cell_dist_q, cell_start.astype(np.int32),
-                cell_items.astype(np.int32), float(self.world.ground_z_m), self.stand_box_m)
+        return {
+            "q_lo": self.robot.q_lower_rad, "q_hi": self.robot.q_upper_rad, "base34": self.T_world_base[:3],
+            "step_origin": self.robot.step_origin, "step_joint": self.robot.step_joint, "sph_c": sph_c, "sph_r": sph_r,
+            "frame_start": frame_start, "bs_c": bs_c, "bs_r": bs_r,
+            "self_pairs": np.asarray(sp.self_pairs, np.int64).reshape(-1, 2), "cl_c": cl_c, "cl_r": cl_r,
+            "cl_start": cl_start, "frame_cl_start": frame_cl_start, "caps": np.asarray(caps).reshape(-1, 8),
+            "tree_box": tree_box, "grid_lo": grid_lo, "dims": dims, "cell_dist_q": cell_dist_q.reshape(-1),
+            "cell_start": cell_start.astype(np.int32), "cell_items": cell_items.astype(np.int32),
+            "stand": self.stand_box_m, "cell_m": cell_m, "dist_quantum": DIST_QUANTUM_M,
+            "ground_z": float(self.world.ground_z_m), "first_vs_ground": FIRST_FRAME_VS_GROUND,
+            "first_vs_stand": FIRST_FRAME_VS_STAND,
+        }
 
-    def _set_kernel(self, kernel: tuple) -> None:
-        """Keep ``kernel`` (contiguous, in the compiled checker's types) and point a ``_Ctx`` at it."""
-        types = (np.float64, np.float64, np.float64, np.float64, np.int64, np.float64, np.float64, np.int64,
-                 np.float64, np.float64, np.int64, np.float64, np.float64, np.int64, np.int64, np.float64, np.float64,
-                 np.float64, None, np.int64, np.uint8, np.int32, np.int32, None, np.float64)
-        k = tuple(v if t is None else np.ascontiguousarray(v, dtype=t) for v, t in zip(kernel, types))
-        (q_lo, _, _, step_origin, _, sph_c, _, frame_start, _, _, self_pairs, cl_c, *_rest) = k
-        n_frames = len(frame_start) - 1
-        if (n_frames > LIB.pe_limits(0) or len(cl_c) > LIB.pe_limits(1) or len(sph_c) > LIB.pe_limits(2)
-                or len(q_lo) > LIB.pe_limits(3)):
-            raise PruneEvalError(f"the robot model is larger than the compiled checker holds ({n_frames} frames, "
-                                 f"{len(cl_c)} clusters, {len(sph_c)} spheres, {len(q_lo)} joints)")
-        ptr = [v.ctypes.data if isinstance(v, np.ndarray) else v for v in k]
-        self.kernel = k
-        self._grow_ends(16)
-        self._ctx = _Ctx(len(q_lo), len(step_origin), n_frames, len(self_pairs), FIRST_FRAME_VS_GROUND,
-                         FIRST_FRAME_VS_STAND, *ptr[:15], len(k[CAPS_SLOT]),
-                         *ptr[15:18], ptr[18], *ptr[20:23], self.cell_m, DIST_QUANTUM_M, ptr[23], ptr[24],
-                         (ctypes.c_double * 3)(*(k[19] - 1.0)))
-        self.ctx = ctypes.addressof(self._ctx)
+    def use_build(self, build) -> None:
+        """Check with another build of the compiled checker (a module :func:`load_build` gives), on
+        the same arrays: how a benchmark times every build on the same problems."""
+        self._set_kernel(self.kernel, build)
 
-    def _grow_ends(self, n_goals: int) -> None:
-        # a query's start and goals go through buffers whose addresses are known: taking an
-        # array's address costs a microsecond or two, a plan the straight motion solves a few tens
-        self._ends_q = np.zeros((n_goals + 1, self.robot.dof))
-        self._ends_ok = np.zeros(n_goals, np.uint8)
-        self._ends_q_ptr, self._ends_ok_ptr = self._ends_q.ctypes.data, self._ends_ok.ctypes.data
+    def _set_kernel(self, kernel: dict, build=None) -> None:
+        """Keep ``kernel`` (the compiled checker's arrays by name) and build the compiled view of it."""
+        try:
+            self.core = (build or LIB).Kernel(**kernel)
+        except ValueError as exc:  # a shape the compiled checker refuses, or a robot larger than it holds
+            raise PruneEvalError(str(exc)) from exc
+        self.kernel = kernel
 
     def check_ends(self, start: np.ndarray, goals: np.ndarray, *, try_direct: bool) -> tuple[int, np.ndarray]:
         """A query's first step in one compiled call: the start (dof,), the goals (G, dof) and,
@@ -428,19 +388,13 @@ class CollisionChecker:
         when none does (or without ``try_direct``), ``ENDS_INVALID_START`` or ``ENDS_INVALID_GOAL``;
         and (G,) bool, each goal's validity.
         """
-        n = len(goals)
-        if n + 1 > len(self._ends_q):
-            self._grow_ends(2 * n)
-        self._ends_q[0] = start
-        self._ends_q[1:n + 1] = goals
-        code = LIB.pe_check_ends(self.ctx, self._ends_q_ptr, self._ends_q_ptr + 8 * self.robot.dof, n,
-                                 self.states_per_rad, try_direct, self._ends_ok_ptr)
-        return code, self._ends_ok[:n].astype(np.bool_)
+        code, ok = self.core.check_ends(start, np.reshape(goals, (-1, self.robot.dof)), self.states_per_rad,
+                                        bool(try_direct))
+        return int(code), ok
 
     def __getstate__(self) -> dict:
         state = self.__dict__.copy()
-        for name in ("_ctx", "ctx", "_ends_q", "_ends_ok", "_ends_q_ptr", "_ends_ok_ptr"):
-            del state[name]
+        del state["core"]  # the compiled view is rebuilt from the arrays
         return state
 
     def __setstate__(self, state: dict) -> None:
@@ -452,9 +406,7 @@ class CollisionChecker:
         q = np.ascontiguousarray(np.atleast_2d(np.asarray(q_rad, dtype=np.float64)))
         if q.ndim != 2 or q.shape[1] != self.robot.dof:
             raise PruneEvalError(f"configurations must be (N, {self.robot.dof}), got {np.shape(q_rad)}")
-        out = np.zeros(len(q), np.uint8)
-        LIB.pe_configs_valid(self.ctx, q.ctypes.data, len(q), out.ctypes.data)
-        return out.view(np.bool_)
+        return self.core.configs_valid(q)
 
     def ignoring(self, drop: np.ndarray) -> CollisionChecker:
         """The same checker, blind to the capsules where ``drop`` is True (no grid rebuild).
@@ -467,9 +419,7 @@ class CollisionChecker:
         other = copy.copy(self)
         caps = self.world.capsules.copy()
         caps[np.asarray(drop, bool), 6:] = -1e3
-        k = list(self.kernel)
-        k[CAPS_SLOT] = caps
-        other._set_kernel(tuple(k))
+        other._set_kernel({**self.kernel, "caps": caps})
         return other
 
     def tool_free(self, T_world_tcp: np.ndarray) -> np.ndarray:
@@ -482,11 +432,8 @@ class CollisionChecker:
         T_pruner_tcp[:3] = self.robot.step_origin[-1]
         T_world_pruner = T @ np.linalg.inv(T_pruner_tcp)
         f = FRAME_NAMES.index("pruner")
-        s0, s1 = self.kernel[7][f], self.kernel[7][f + 1]
-        T34 = np.ascontiguousarray(T_world_pruner[:, :3])
-        out = np.zeros(len(T34), np.uint8)
-        LIB.pe_tools_free(self.ctx, T34.ctypes.data, len(T34), int(s0), int(s1), out.ctypes.data)
-        return out.view(np.bool_)
+        s0, s1 = self.kernel["frame_start"][f], self.kernel["frame_start"][f + 1]
+        return self.core.tools_free(T_world_pruner[:, :3], int(s0), int(s1))
 
     def valid_motion(self, q_from: np.ndarray, q_to: np.ndarray) -> bool:
         """Whether the straight joint-space motion is free at ``states_per_rad`` (q_from assumed valid)."""
@@ -498,9 +445,7 @@ class CollisionChecker:
         b = np.ascontiguousarray(np.atleast_2d(q_to), dtype=np.float64)
         if a.shape != b.shape or a.shape[1] != self.robot.dof:
             raise PruneEvalError(f"motion ends must be alike, (N, {self.robot.dof}): got {a.shape} and {b.shape}")
-        out = np.zeros(len(a), np.uint8)
-        LIB.pe_motions_valid(self.ctx, a.ctypes.data, b.ctypes.data, len(a), self.states_per_rad, out.ctypes.data)
-        return out.view(np.bool_)
+        return self.core.motions_valid(a, b, self.states_per_rad)
 
 
 def sphere_clusters(center: np.ndarray, frame: np.ndarray, n_frames: int, *, size: int = CLUSTER_SIZE):

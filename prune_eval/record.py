@@ -13,7 +13,7 @@ colliding start) and ``world/failure/contact`` (the contact point, both bodies a
 ``log/trial`` (a ``TextLog`` with the outcome, the failure type and its cause); execution samples
 under ``world/execution/tcp`` on the ``execution`` timeline, where each trial has its own span;
 ``meta`` (the run's method, dataset version, seed, git and versions). The blueprint opens a 3-D
-view of ``world`` beside the trial log, on the first failed trial (:func:`blueprint`).
+view of ``world`` beside the trial log, paused on the first failed trial (the ``failed`` timeline).
 ``read_recording`` is the one helper that reads a recording back (rerun's reading API moves
 between releases).
 
@@ -74,9 +74,20 @@ EXEC_GAP_S = 1.0
 """Seconds of the ``execution`` timeline between one trial's execution and the next."""
 
 
-def blueprint(trial: int):
-    """The layout: a 3-D view of ``world``, the trial log and the run's metadata, opened on the
-    ``trial`` timeline at ``trial`` (the time panel loops over that one trial, so the view holds it)."""
+FOCUS_TIMELINE = "failed"
+"""The timeline a recording opens on: the failed trials, in order, one step each."""
+
+
+def focus_timeline(trial: int | None) -> str:
+    """The name of the timeline a recording opens on: ``failed``, or ``from_trial_<N>`` for a
+    recording made to open at trial N (:func:`write_recording`'s ``open_at``)."""
+    return FOCUS_TIMELINE if trial is None else f"from_trial_{trial}"
+
+
+def blueprint(timeline: str = FOCUS_TIMELINE):
+    """The layout: a 3-D view of ``world``, the trial log and the run's metadata, opened paused on
+    ``timeline`` (the viewer opens a paused timeline at its start; rerun's blueprint has no field for
+    the time cursor, and the viewer takes no time selection from it)."""
     import rerun.blueprint as rrb
 
     return rrb.Blueprint(
@@ -84,14 +95,16 @@ def blueprint(trial: int):
                        rrb.Vertical(rrb.TextLogView(origin="log", name="outcome"),
                                     rrb.TextDocumentView(origin="meta", name="run")),
                        column_shares=[3, 1]),
-        rrb.TimePanel(timeline="trial", play_state="playing", loop_mode="selection",
-                      time_selection=rrb.components.AbsoluteTimeRange(trial, trial)),
+        rrb.TimePanel(timeline=timeline, play_state="paused"),
         collapse_panels=True)
 
 
-def first_failed(rows: list[dict]) -> int:
-    """The index of the first trial that failed (0 when none did): where a recording opens."""
-    return next((i for i, r in enumerate(rows) if not r["overall_success"]), 0)
+def focused(rows: list[dict], open_at: int | None) -> list[int]:
+    """The trials on the timeline a recording opens on, in order: the failed ones, or trial
+    ``open_at`` and every trial after it."""
+    if open_at is None:
+        return [i for i, r in enumerate(rows) if not r["overall_success"]]
+    return list(range(open_at, len(rows)))
 
 
 def _meta_markdown(meta: dict) -> str:
@@ -126,9 +139,14 @@ def _limit_text(robot, q: np.ndarray) -> str:
 
 
 def write_recording(path: Path, trees: dict, rows: list[dict], traces: dict, *, application_id: str = "prune-eval",
-                    recording_id: str | None = None, meta: dict | None = None) -> Path:
+                    recording_id: str | None = None, meta: dict | None = None, open_at: int | None = None) -> Path:
     """Write the run's recording (atomically); ``traces`` maps trial index to ``TrialTrace``;
-    ``meta`` is the run's ``config.json`` (method, dataset version, seed, git, versions)."""
+    ``meta`` is the run's ``config.json`` (method, dataset version, seed, git, versions).
+
+    Besides the ``trial`` timeline, every trial of :func:`focused` is on the timeline the recording
+    opens on (:func:`focus_timeline`), one step each: it opens paused on the first failed trial, or
+    on trial ``open_at``.
+    """
     import rerun as rr
 
     robot, spheres = load_robot(), load_spheres()
@@ -136,17 +154,28 @@ def write_recording(path: Path, trees: dict, rows: list[dict], traces: dict, *, 
     tmp = path.with_name(path.name + ".tmp")
     rec = rr.RecordingStream(application_id, recording_id=recording_id)
     rec.save(str(tmp))
-    rec.send_blueprint(blueprint(first_failed(rows)))
+    focus = {i: k for k, i in enumerate(focused(rows, open_at))}
+    timeline = focus_timeline(open_at)
+    rec.send_blueprint(blueprint(timeline))
     rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
     if meta:
         rec.send_recording_name(f"{meta.get('run', {}).get('method', '')} on {meta.get('dataset_ref', '')}")
         rec.log("meta", rr.TextDocument(_meta_markdown(meta), media_type=rr.MediaType.MARKDOWN), static=True)
-    current_tree = None
+    current_tree = focus_tree = None
     exec_offset_s = 0.0
-    for i, row in enumerate(rows):
+
+    def at_trial(i: int) -> None:
+        rec.reset_time()
         rec.set_time("trial", sequence=i)
-        if row["tree_id"] != current_tree and row["tree_id"] in trees:
+        if i in focus:
+            rec.set_time(timeline, sequence=focus[i])
+
+    for i, row in enumerate(rows):
+        at_trial(i)
+        # the tree again where the trial's own timelines last showed another one
+        if row["tree_id"] in trees and (row["tree_id"] != current_tree or (i in focus and row["tree_id"] != focus_tree)):
             current_tree = row["tree_id"]
+            focus_tree = current_tree if i in focus else focus_tree
             _log_tree(rec, rr, trees[current_tree])
         trace = traces.get(i)
         ok = bool(row["overall_success"])
@@ -196,15 +225,15 @@ def write_recording(path: Path, trees: dict, rows: list[dict], traces: dict, *, 
             step = max(1, len(tcp) // 200)
             # one timeline for every trial's execution, each in a span of its own, so none restarts it
             for k in range(0, len(tcp), step):
+                rec.reset_time()
                 rec.set_time("execution", duration=exec_offset_s + float(trace.exec_t_s[k]))
                 rec.log("world/execution/tcp", rr.Points3D(tcp[k:k + 1], radii=0.008, colors=(255, 160, 0)))
             exec_offset_s += float(trace.exec_t_s[-1]) + EXEC_GAP_S
-            rec.reset_time()
-            rec.set_time("trial", sequence=i)
+            at_trial(i)
             rec.log("world/execution/trace", rr.LineStrips3D([tcp], colors=(255, 160, 0)))
         rec.log("log/trial", rr.TextLog(text, level=level))
     rec.flush()
-    del rec
+    rec.disconnect()  # closes the file sink
     with open(tmp, "rb+") as fh:
         os.fsync(fh.fileno())
     tmp.replace(path)
@@ -222,12 +251,14 @@ def read_recording(path: Path) -> dict[str, list]:
 
 
 def text_logs(path: Path) -> list[str]:
-    """Every ``log/trial`` text of a recording, in order."""
+    """Every ``log/trial`` text of a recording, in trial order (the file's chunks may come in any)."""
     texts = []
     for batch in read_recording(path).get("/log/trial", []):
-        for name in batch.schema.names:
+        names = batch.schema.names
+        trials = batch.column("trial").to_pylist() if "trial" in names else [None] * batch.num_rows
+        for name in names:
             if name.endswith("TextLog:text"):
-                for v in batch.column(name).to_pylist():
-                    if v:
-                        texts.extend(v if isinstance(v, list) else [v])
-    return texts
+                for t, v in zip(trials, batch.column(name).to_pylist()):
+                    for text in (v if isinstance(v, list) else [v]) if v else []:
+                        texts.append((-1 if t is None else int(t), text))
+    return [text for _, text in sorted(texts, key=lambda p: p[0])]

@@ -320,12 +320,13 @@ def _write_report_into(out_dir: Path, run_dirs: list[Path], results: pd.DataFram
     failed = failed_trials(results, configs)
     failed.to_csv(out_dir / "failed_trials.csv", index=False)
     prov = provenance(configs)
-    fail_table = fail.reset_index().rename(columns={"method": "method"})
+    fail_table = fail.reset_index()
+    fail_table.columns.name = None  # crosstab's axis name would head the method column
     counts = results[results["reachable"]].groupby("method").size()
     fail_table.insert(1, "reachable trials", fail_table["method"].map(counts).fillna(0).astype(int))
     shown = failed.groupby("method").head(FAILED_SHOWN)
     sections = [
-        ("Provenance", f"Report made {prov.attrs['generated']} from {len(configs)} runs"
+        ("Provenance", f"Report made {prov.attrs['generated']} from {len(configs)} run{'s' if len(configs) > 1 else ''}"
          + (f"; versions: {prov.attrs['versions']}." if "versions" in prov.attrs else "."), prov, None),
         ("Per method", POOLED_NOTE, methods, "comparison.png"),
         ("Failures", "Share of each method's reachable trials that failed in each way (the denominator is the "

@@ -512,12 +512,26 @@ def _stored_ref(config: dict) -> str:
     return f"{parse_ref(config['dataset'])[0]}@{config['dataset_version']}"
 
 
+def write_run_recording(run_dir: Path, path: Path, *, open_at: int | None = None, rows: list[dict] | None = None,
+                        config: dict | None = None) -> Path:
+    """The recording of a run from its journal, traces and dataset (:func:`prune_eval.record.write_recording`),
+    at ``path``; ``open_at`` makes it open at that trial instead of the first failed one."""
+    from prune_eval.record import write_recording
+
+    rows = rows if rows is not None else sorted(read_journal(run_dir).rows,
+                                                key=lambda r: (r["tree_id"], r["base_pose"], r["cut_id"]))
+    config = config if config is not None else json.loads((run_dir / "config.json").read_text())
+    traces = {i: _load_trace(run_dir / "traces" / r["trace"]) for i, r in enumerate(rows) if r.get("trace")}
+    wanted = {rows[i]["tree_id"] for i in traces}
+    trees = {t: _tree(_stored_ref(config), t, config["method"].get("leftovers", False)) for t in wanted}
+    rid = run_dir.name if open_at is None else f"{run_dir.name}-trial{open_at}"
+    return write_recording(path, trees, rows, traces, recording_id=rid, meta=config, open_at=open_at)
+
+
 def finish(run_dir: Path, *, seconds: float | None = None) -> None:
     """Write ``results.parquet`` and ``recording.rrd`` from the journal (one row per trial), and point
     ``latest`` beside the run folder at it (only where ``latest`` is missing or a link)."""
     import pandas as pd
-
-    from prune_eval.record import write_recording
 
     rows = sorted(read_journal(run_dir).rows, key=lambda r: (r["tree_id"], r["base_pose"], r["cut_id"]))
     frame = pd.DataFrame(rows, columns=RESULT_COLUMNS)
@@ -532,10 +546,7 @@ def finish(run_dir: Path, *, seconds: float | None = None) -> None:
         config["finished"] = datetime.now().isoformat(timespec="seconds")
         _write_json(run_dir / "config.json", config)
     if config["run"]["record"] != "none":
-        traces = {i: _load_trace(run_dir / "traces" / r["trace"]) for i, r in enumerate(rows) if r.get("trace")}
-        wanted = {rows[i]["tree_id"] for i in traces}
-        trees = {t: _tree(_stored_ref(config), t, config["method"].get("leftovers", False)) for t in wanted}
-        write_recording(run_dir / "recording.rrd", trees, rows, traces, recording_id=run_dir.name, meta=config)
+        write_run_recording(run_dir, run_dir / "recording.rrd", rows=rows, config=config)
     latest = run_dir.parent / "latest"
     if latest.exists() and not latest.is_symlink():
         return  # a file or folder of the user's: not ours to replace

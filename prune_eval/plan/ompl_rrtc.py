@@ -20,7 +20,7 @@ import time
 
 import numpy as np
 
-from prune_eval.collision import LIB, CollisionChecker
+from prune_eval.collision import CollisionChecker
 from prune_eval.plan.result import PlanResult, PlanStatus
 from prune_eval.plan.rrtc import RRTCConfig, validated_ends
 from prune_eval.plan.smooth import shortcut
@@ -53,14 +53,13 @@ def plan_ompl_rrtc(checker: CollisionChecker, q_start: np.ndarray, q_goals: np.n
         bounds.setHigh(j, float(checker.robot.q_upper_rad[j]))
     space.setBounds(bounds)
     setup = og.SimpleSetup(space)
-    buf, ok = np.empty(dof), np.zeros(1, np.uint8)
-    ctx, q_ptr, ok_ptr, check = checker.ctx, buf.ctypes.data, ok.ctypes.data, LIB.pe_configs_valid
+    buf = np.empty(dof)
+    check = checker.core.config_valid
 
     def valid(state) -> bool:
         for j in range(dof):
             buf[j] = state[j]
-        check(ctx, q_ptr, 1, ok_ptr)
-        return bool(ok[0])
+        return check(buf)
 
     setup.setStateValidityChecker(valid)
     si = setup.getSpaceInformation()

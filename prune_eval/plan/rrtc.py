@@ -4,7 +4,7 @@ Takes a start configuration, one or several goal configurations (the holistic me
 its best few) and a ``CollisionChecker``; gives a ``PlanResult``. Sampling, nearest neighbour
 (a linear scan, which for trees of a few thousand nodes beats any index), extend and connect, and
 the raked motion checks at the checker's resolution (eight states per SIMD batch) all run in the
-checker's compiled C++ (``pe_rrtc_chunk`` in ``prune_eval/_fastcheck.cpp``, with its own seeded
+checker's compiled C++ (``Kernel.rrtc_chunk`` in ``prune_eval/_fastcheck.cpp``, with its own seeded
 xoshiro256+ generator); Python only enforces the time limit between chunks of iterations and
 grows the trees' storage.
 
@@ -26,7 +26,7 @@ from prune_eval.plan.result import PlanResult, PlanStatus
 from prune_eval.plan.smooth import shortcut
 
 RUNNING, SOLVED, FULL = 0, 1, 2
-"""``pe_rrtc_chunk``'s answers: the iterations ran out, the trees met, a tree's storage is full."""
+"""``Kernel.rrtc_chunk``'s answers: the iterations ran out, the trees met, a tree's storage is full."""
 
 
 @dataclass(frozen=True)
@@ -101,16 +101,14 @@ def plan_rrtc(checker: CollisionChecker, q_start: np.ndarray, q_goals: np.ndarra
     nodes_g[: len(goals)] = goals
     counts = np.array([1, len(goals), 0], np.int64)
     state = np.zeros(3, np.int64)
-    rng = np.zeros(4, np.uint64)
-    LIB.pe_seed(config.seed, rng.ctypes.data)
+    rng = LIB.seed(config.seed)
     status = RUNNING
     while True:
         budget = min(config.chunk_iterations, config.max_iterations - counts[2])
         if budget <= 0 or time.perf_counter() - t0 > config.timeout_s:
             break
-        status = LIB.pe_rrtc_chunk(checker.ctx, nodes_s.ctypes.data, parent_s.ctypes.data, nodes_g.ctypes.data,
-                                   parent_g.ctypes.data, len(nodes_s), counts.ctypes.data, state.ctypes.data,
-                                   int(budget), config.range_rad, checker.states_per_rad, rng.ctypes.data)
+        status = checker.core.rrtc_chunk(nodes_s, parent_s, nodes_g, parent_g, counts, state, int(budget),
+                                         config.range_rad, checker.states_per_rad, rng)
         if status == SOLVED:
             break
         if status == FULL:

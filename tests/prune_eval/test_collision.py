@@ -278,3 +278,22 @@ def test_an_unknown_simd_build_is_refused():
     r = subprocess.run([sys.executable, "-c", "import prune_eval.collision"], capture_output=True, text=True,
                        env={**__import__("os").environ, "PRUNE_EVAL_SIMD": "sse9"}, timeout=120)
     assert r.returncode != 0 and "valid: avx512, avx2, baseline" in r.stderr
+
+
+def test_the_compiled_kernel_checks_its_fields_by_name(world_and_base):
+    """The binding takes named arrays and checks each one's shape where it enters; arrays it writes
+    into must be the caller's own, never a converted copy."""
+    from prune_eval.collision import LIB
+
+    world, T_world_base = world_and_base
+    checker = CollisionChecker(world, T_world_base)
+    with pytest.raises(ValueError, match=r"base34 must have shape \(3, 4\), got \(4, 4\)"):
+        LIB.Kernel(**{**checker.kernel, "base34": np.eye(4)})
+    with pytest.raises(TypeError):
+        LIB.Kernel(**{k: v for k, v in checker.kernel.items() if k != "caps"})
+    with pytest.raises(ValueError, match="q must have shape"):
+        checker.core.configs_valid(np.zeros((3, 6)))
+    nodes = np.zeros((8, 7), np.float32)
+    with pytest.raises(ValueError, match="nodes_s must be a writeable C-contiguous array of float64"):
+        checker.core.rrtc_chunk(nodes, np.zeros(8, np.int64), np.zeros((8, 7)), np.zeros(8, np.int64),
+                                np.zeros(3, np.int64), np.zeros(3, np.int64), 1, 1.0, 32.0, LIB.seed(0))

@@ -1,7 +1,7 @@
 import numpy as np
 
 from prune_eval.methods import TrialTrace
-from prune_eval.record import first_failed, read_recording, text_logs, write_recording
+from prune_eval.record import read_recording, text_logs, write_recording
 from prune_eval.robot import Q_READY_RAD, load_robot
 from prune_eval.runner import _load_trace, _save_trace
 
@@ -67,4 +67,17 @@ def test_a_failed_trial_shows_its_cause(tmp_path):
     ns = sorted(int(getattr(v, "value", v)) if not hasattr(v, "total_seconds") else int(v.total_seconds() * 1e9)
                 for v in times)
     assert len(ns) == 33 and len(set(ns)) == 33 and ns[-1] >= 2.9e9
-    assert first_failed(rows) == 1
+    # it opens on the failed trials' own timeline: trials 1, 2, 3 at steps 0, 1, 2
+    def steps(rrd_path, timeline):
+        out = {}
+        for b in read_recording(rrd_path)["/log/trial"]:
+            if timeline in b.schema.names:
+                for t, text in zip(b.column(timeline).to_pylist(), b.column("TextLog:text").to_pylist()):
+                    if t is not None:
+                        out[int(t)] = text[0]
+        return out
+    failed = steps(rrd, "failed")
+    assert sorted(failed) == [0, 1, 2] and failed[0].startswith("trial 1:") and failed[2].startswith("trial 3:")
+    again = write_recording(tmp_path / "at2.rrd", {}, rows, traces, meta=meta, open_at=2)
+    shown = steps(again, "from_trial_2")
+    assert shown[0].startswith("trial 2:") and shown[1].startswith("trial 3:") and len(shown) == 2

@@ -136,8 +136,9 @@ def test_cli_run_report_and_view(tiny_dataset, tmp_path):
     assert "mean over trees" in md and "pooled" in md
     failed = pd.read_csv(tmp_path / "rep" / "failed_trials.csv")
     assert len(failed) == int((df["reachable"] & ~df["overall_success"]).sum()) > 0
-    # each listed command opens its trial, and that trial is the failure the table names
-    for _, f in failed.iterrows():
+    # each listed command opens its trial, and that trial is the failure the table names (the first few:
+    # each one writes a recording)
+    for _, f in failed.head(3).iterrows():
         argv = f["open in the viewer"].split()
         r = runner.invoke(app, [*argv[1:], "--print"], env={"PRUNE_CACHE": str(tmp_path / "cache")})
         assert r.exit_code == 0 and f"failure {f['failure']}" in r.output.splitlines()[0], r.output
@@ -146,7 +147,7 @@ def test_cli_run_report_and_view(tiny_dataset, tmp_path):
     r = runner.invoke(app, ["report", str(latest), "-o", str(tmp_path / "rep")])
     assert r.exit_code == 1 and "--overwrite" in r.output
     r = runner.invoke(app, ["view", str(latest), "--trial", "0", "--print"], env={"PRUNE_CACHE": str(tmp_path / "cache")})
-    assert r.exit_code == 0 and "recording.rrd" in r.output
+    assert r.exit_code == 0 and "_trial0.rrd" in r.output
     # commands that run as printed: the venv's rerun, a blueprint that opens at the trial, a local web viewer
     import shlex
     import sys
@@ -154,7 +155,10 @@ def test_cli_run_report_and_view(tiny_dataset, tmp_path):
     window, browser = (line.split(":", 1)[1].split("#")[0] for line in r.output.splitlines()[-2:])
     argv = shlex.split(window)
     assert argv[0] == str(Path(sys.executable).parent / "rerun") and Path(argv[0]).exists()
-    assert Path(argv[2]).suffix == ".rbl" and Path(argv[2]).is_relative_to(tmp_path / "cache")
+    # a recording of the run made to open at the trial, in the tool's folder, not the run's
+    assert Path(argv[1]).name.endswith("_trial0.rrd") and Path(argv[1]).is_relative_to(tmp_path / "cache")
+    assert "/from_trial_0" not in read_recording(Path(argv[1]))  # a timeline, not an entity
+    assert len(text_logs(Path(argv[1]))) == len(text_logs(latest / "recording.rrd"))
     assert "--serve-web --bind 127.0.0.1" in browser
     r = runner.invoke(app, ["view", str(latest), "--trial", "99", "--print"])
     assert r.exit_code == 1
@@ -193,7 +197,7 @@ def test_report_pools_only_runs_of_one_dataset_version_and_config(tiny_dataset, 
     (v1,) = [k for k in summary if "@1," in k]
     assert summary[v1]["trials"] == 2 * summary[next(k for k in summary if k != v1)]["trials"]
     text = (tmp_path / "rep" / "report.md").read_text()
-    assert "pooled per row" in text and "means over trees" in text
+    assert "'pooled' shares count the reachable trials of a row" in text and "mean over trees" in text
     one = write_report([a, b], tmp_path / "rep2")
     assert list(one) == ["vamp-rrtc"]
     assert one["vamp-rrtc"]["overall_success_mean_trees"] == pytest.approx(one["vamp-rrtc"]["overall_success"])
