@@ -22,6 +22,7 @@
 
 #include <pybind11/numpy.h>
 #include <pybind11/pybind11.h>
+#include <pybind11/stl.h>
 #ifdef __AVX512F__
 #include <immintrin.h>
 #endif
@@ -539,6 +540,189 @@ int64_t rrtc_chunk(const Ctx *c, double *nodes_s, int64_t *parent_s, double *nod
 }
 
 
+// ---- Scalar kernels: the one implementation of each, used by the SIMD checks above (capsule
+// distance) and called from Python (kinematics, IK refinement, the grid), so no second copy lives
+// in numba. Plain IEEE arithmetic in a fixed order: every build gives the same answers.
+
+// The (F, 3, 4) frames of one configuration; frame 0 is the base (base34).
+void frames_into(const double *q, const double *base34, const double *step_origin, const int64_t *step_joint,
+                 int64_t n_steps, double *out) {
+    for (int k = 0; k < 12; k++) out[k] = base34[k];
+    for (int64_t k = 0; k < n_steps; k++) {
+        const double *prev = out + 12 * k, *o = step_origin + 12 * k;
+        double *next = out + 12 * (k + 1);
+        for (int i = 0; i < 3; i++) {
+            const double a0 = prev[4 * i], a1 = prev[4 * i + 1], a2 = prev[4 * i + 2];
+            for (int j = 0; j < 4; j++) {
+                double v = a0 * o[j] + a1 * o[4 + j] + a2 * o[8 + j];
+                if (j == 3) v += prev[4 * i + 3];
+                next[4 * i + j] = v;
+            }
+        }
+        const int64_t jn = step_joint[k];
+        if (jn >= 0) {
+            const double c = std::cos(q[jn]), sn = std::sin(q[jn]);
+            for (int i = 0; i < 3; i++) {
+                const double x = next[4 * i], y = next[4 * i + 1];
+                next[4 * i] = c * x + sn * y;
+                next[4 * i + 1] = -sn * x + c * y;
+            }
+        }
+    }
+}
+
+// 6-D error of the TCP frame (the last) towards T_target (4, 4): translation, then the rotation
+// R_target R^T as angle-axis; returns the angle.
+double pose_error(const double *frames, int64_t n_frames, const double *T, double *err) {
+    const double *tcp = frames + 12 * (n_frames - 1);
+    for (int i = 0; i < 3; i++) err[i] = T[4 * i + 3] - tcp[4 * i + 3];
+    auto re = [&](int i, int j) {
+        return T[4 * i] * tcp[4 * j] + T[4 * i + 1] * tcp[4 * j + 1] + T[4 * i + 2] * tcp[4 * j + 2];
+    };
+    double c = (re(0, 0) + re(1, 1) + re(2, 2) - 1.0) / 2.0;
+    c = c < -1.0 ? -1.0 : (c > 1.0 ? 1.0 : c);
+    const double angle = std::acos(c);
+    const double vx = re(2, 1) - re(1, 2), vy = re(0, 2) - re(2, 0), vz = re(1, 0) - re(0, 1);
+    const double sn = std::sin(angle);
+    const double f = sn < 1e-9 ? 0.5 : angle / (2.0 * sn);
+    err[3] = vx * f;
+    err[4] = vy * f;
+    err[5] = vz * f;
+    return angle;
+}
+
+// y = A^-1 b for a symmetric positive definite 6x6 A (row-major, factored in place) by Cholesky.
+void solve_spd6(double *A, const double *b, double *y) {
+    for (int j = 0; j < 6; j++) {
+        double s = A[6 * j + j];
+        for (int k = 0; k < j; k++) s -= A[6 * j + k] * A[6 * j + k];
+        const double d = std::sqrt(s > 1e-300 ? s : 1e-300);
+        A[6 * j + j] = d;
+        for (int i = j + 1; i < 6; i++) {
+            double t = A[6 * i + j];
+            for (int k = 0; k < j; k++) t -= A[6 * i + k] * A[6 * j + k];
+            A[6 * i + j] = t / d;
+        }
+    }
+    for (int i = 0; i < 6; i++) {
+        double t = b[i];
+        for (int k = 0; k < i; k++) t -= A[6 * i + k] * y[k];
+        y[i] = t / A[6 * i + i];
+    }
+    for (int i = 5; i >= 0; i--) {
+        double t = y[i];
+        for (int k = i + 1; k < 6; k++) t -= A[6 * k + i] * y[k];
+        y[i] = t / A[6 * i + i];
+    }
+}
+
+// Damped least squares on each row of q (n, dof) towards its pose (n, 4, 4), in place, each step
+// projected onto [q_lo, q_hi] (prune_eval.ik.solvers.refine_dls documents the arguments).
+void refine_dls(double *q, const double *T_target, int64_t n, int64_t dof, int64_t steps, double damping,
+                const double *q_lo, const double *q_hi, const double *step_origin, const int64_t *step_joint,
+                int64_t n_steps, int64_t frozen, double done_m, double done_rad, int64_t give_up_step,
+                double give_up_m, double *pos_err, double *ang_err) {
+    const int64_t n_frames = n_steps + 1;
+    std::vector<double> frames(12 * n_frames);
+    const double base[12] = {1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1, 0};
+    double err[6], A[36], y[6];
+    std::vector<double> J(6 * dof);
+    const double *tcp;
+    for (int64_t m = 0; m < n; m++) {
+        double *qm = q + m * dof;
+        for (int64_t it = 0; it <= steps; it++) {
+            frames_into(qm, base, step_origin, step_joint, n_steps, frames.data());
+            const double angle = pose_error(frames.data(), n_frames, T_target + 16 * m, err);
+            const double pos = std::sqrt(err[0] * err[0] + err[1] * err[1] + err[2] * err[2]);
+            if (it == steps || (pos < done_m && angle < done_rad) || (it == give_up_step && pos > give_up_m)) {
+                pos_err[m] = pos;
+                ang_err[m] = angle;
+                break;
+            }
+            tcp = frames.data() + 12 * (n_frames - 1);
+            int64_t col = 0;
+            for (int64_t k = 0; k < n_steps; k++) {
+                if (step_joint[k] < 0) continue;
+                const double *f = frames.data() + 12 * (k + 1);
+                const double zx = f[2], zy = f[6], zz = f[10];
+                const double dx = tcp[3] - f[3], dy = tcp[7] - f[7], dz = tcp[11] - f[11];
+                double *c = J.data();
+                c[0 * dof + col] = zy * dz - zz * dy;
+                c[1 * dof + col] = zz * dx - zx * dz;
+                c[2 * dof + col] = zx * dy - zy * dx;
+                c[3 * dof + col] = zx;
+                c[4 * dof + col] = zy;
+                c[5 * dof + col] = zz;
+                if (col == frozen)
+                    for (int i = 0; i < 6; i++) c[i * dof + col] = 0.0;
+                col++;
+            }
+            for (int i = 0; i < 6; i++)
+                for (int j = 0; j < 6; j++) {
+                    double t = 0.0;
+                    for (int64_t k = 0; k < dof; k++) t += J[i * dof + k] * J[j * dof + k];
+                    A[6 * i + j] = t + (i == j ? damping * damping : 0.0);
+                }
+            solve_spd6(A, err, y);
+            for (int64_t k = 0; k < dof; k++) {
+                double t = 0.0;
+                for (int i = 0; i < 6; i++) t += J[i * dof + k] * y[i];
+                const double v = qm[k] + t;
+                qm[k] = v < q_lo[k] ? q_lo[k] : (v > q_hi[k] ? q_hi[k] : v);
+            }
+        }
+    }
+}
+
+// Per cell of the grid: the distance from its centre to the capsules (capped at dist_cap_m), and
+// the capsules within reach_m, as CSR (counts (cells + 1,) offsets, items); see collision.py.
+void build_grid(const double *caps, int64_t n_caps, const double *lo, double cell_m, const int64_t *dims,
+                double reach_m, double dist_cap_m, std::vector<double> &dist, std::vector<int64_t> &counts,
+                std::vector<int32_t> &items) {
+    const int64_t nx = dims[0], ny = dims[1], nz = dims[2], ncell = nx * ny * nz;
+    dist.assign(ncell, dist_cap_m);
+    counts.assign(ncell + 1, 0);
+    std::vector<int64_t> fill;
+    for (int pass = 0; pass < 2; pass++) {
+        if (pass == 1) {
+            for (int64_t c = 0; c < ncell; c++) counts[c + 1] += counts[c];
+            items.assign(counts[ncell], 0);
+            fill.assign(counts.begin(), counts.end() - 1);
+        }
+        for (int64_t k = 0; k < n_caps; k++) {
+            const double *cap = caps + 8 * k;
+            const double rk = (cap[6] > cap[7] ? cap[6] : cap[7]) + (pass == 1 ? reach_m : dist_cap_m);
+            int64_t i0[3], i1[3];
+            for (int a = 0; a < 3; a++) {
+                const double mn = (cap[a] < cap[3 + a] ? cap[a] : cap[3 + a]) - rk;
+                const double mx = (cap[a] > cap[3 + a] ? cap[a] : cap[3 + a]) + rk;
+                const int64_t f0 = (int64_t)std::floor((mn - lo[a]) / cell_m);
+                const int64_t f1 = (int64_t)std::floor((mx - lo[a]) / cell_m);
+                i0[a] = f0 > 0 ? f0 : 0;
+                i1[a] = f1 < dims[a] - 1 ? f1 : dims[a] - 1;
+            }
+            for (int64_t ix = i0[0]; ix <= i1[0]; ix++) {
+                const double cx = lo[0] + (ix + 0.5) * cell_m;
+                for (int64_t iy = i0[1]; iy <= i1[1]; iy++) {
+                    const double cy = lo[1] + (iy + 0.5) * cell_m;
+                    for (int64_t iz = i0[2]; iz <= i1[2]; iz++) {
+                        const double cz = lo[2] + (iz + 0.5) * cell_m;
+                        const double d = capsule_distance(cx, cy, cz, cap);
+                        const int64_t cell = (ix * ny + iy) * nz + iz;
+                        if (pass == 0 && d < dist[cell]) dist[cell] = d;
+                        if (d <= reach_m) {
+                            if (pass == 0)
+                                counts[cell + 1] += 1;
+                            else
+                                items[fill[cell]++] = (int32_t)k;
+                        }
+                    }
+                }
+            }
+        }
+    }
+}
+
 namespace py = pybind11;
 template <class T>
 using arr = py::array_t<T, py::array::c_style | py::array::forcecast>;
@@ -732,6 +916,84 @@ PYBIND11_MODULE(FASTCHECK_MODULE, m) {
         seed_rng(seed, rng.mutable_data());
         return rng;
     }, py::arg("seed"), "The planner's xoshiro256+ state (4,) uint64 for a seed.");
+    m.def("fk", [](const arr<double> &q, const arr<double> &base34, const arr<double> &step_origin,
+                   const arr<int64_t> &step_joint) {
+        const py::ssize_t steps = step_origin.ndim() == 3 ? step_origin.shape(0) : 0;
+        const int64_t *sj = field(step_joint, "step_joint", {steps});
+        const double *so = field(step_origin, "step_origin", {steps, 3, 4});
+        const double *b = field(base34, "base34", {3, 4});
+        const double *qs = field(q, "q", {-1, -1});
+        const py::ssize_t n = q.shape(0), dof = q.shape(1);
+        for (py::ssize_t k = 0; k < steps; k++)
+            if (sj[k] >= dof) throw std::invalid_argument("step_joint names a joint beyond q's columns");
+        py::array_t<double> out({n, steps + 1, (py::ssize_t)3, (py::ssize_t)4});
+        double *o = out.mutable_data();
+        {
+            py::gil_scoped_release free;
+            for (py::ssize_t i = 0; i < n; i++) frames_into(qs + i * dof, b, so, sj, steps, o + i * 12 * (steps + 1));
+        }
+        return out;
+    }, py::arg("q"), py::arg("base34"), py::arg("step_origin"), py::arg("step_joint"),
+       "(N, F, 3, 4) frames of (N, dof) configurations; frame 0 is the base.");
+    m.def("refine_dls", [](py::array q, const arr<double> &T_target, int64_t steps, double damping,
+                           const arr<double> &q_lo, const arr<double> &q_hi, const arr<double> &step_origin,
+                           const arr<int64_t> &step_joint, int64_t frozen, double done_m, double done_rad,
+                           int64_t give_up_step, double give_up_m) {
+        double *qs = in_place<double>(q, "q");
+        if (q.ndim() != 2) throw std::invalid_argument("q must have shape (N, dof)");
+        const py::ssize_t n = q.shape(0), dof = q.shape(1);
+        const py::ssize_t n_steps = step_origin.ndim() == 3 ? step_origin.shape(0) : 0;
+        const double *T = field(T_target, "T_target", {n, 4, 4});
+        const double *lo = field(q_lo, "q_lo", {dof}), *hi = field(q_hi, "q_hi", {dof});
+        const double *so = field(step_origin, "step_origin", {n_steps, 3, 4});
+        const int64_t *sj = field(step_joint, "step_joint", {n_steps});
+        int64_t joints = 0;
+        for (py::ssize_t k = 0; k < n_steps; k++) joints += sj[k] >= 0;
+        if (joints != dof) throw std::invalid_argument("q's columns must be the model's joints");
+        py::array_t<double> pos(n), ang(n);
+        double *p = pos.mutable_data(), *a = ang.mutable_data();
+        {
+            py::gil_scoped_release free;
+            refine_dls(qs, T, n, dof, steps, damping, lo, hi, so, sj, n_steps, frozen, done_m, done_rad, give_up_step,
+                       give_up_m, p, a);
+        }
+        return std::make_pair(pos, ang);
+    }, py::arg("q"), py::arg("T_target"), py::arg("steps"), py::arg("damping"), py::arg("q_lo"), py::arg("q_hi"),
+       py::arg("step_origin"), py::arg("step_joint"), py::arg("frozen") = -1, py::arg("done_m") = 0.0,
+       py::arg("done_rad") = 0.0, py::arg("give_up_step") = -1, py::arg("give_up_m") = INFINITY,
+       "Damped least squares on each row of q towards its pose, in place; (position, angle) errors.");
+    m.def("capsule_distances", [](const arr<double> &points, const arr<double> &caps) {
+        const double *p = field(points, "points", {-1, 3});
+        const py::ssize_t nc = caps.ndim() == 2 ? caps.shape(0) : 0;
+        const double *c = field(caps, "caps", {nc, 8});
+        py::array_t<double> out({points.shape(0), nc});
+        double *o = out.mutable_data();
+        {
+            py::gil_scoped_release free;
+            for (py::ssize_t i = 0; i < points.shape(0); i++)
+                for (py::ssize_t k = 0; k < nc; k++)
+                    o[i * nc + k] = capsule_distance(p[3 * i], p[3 * i + 1], p[3 * i + 2], c + 8 * k);
+        }
+        return out;
+    }, py::arg("points"), py::arg("caps"), "(P, C) signed distances from points to round cones (negative inside).");
+    m.def("build_grid", [](const arr<double> &caps, const arr<double> &lo, double cell_m, const arr<int64_t> &dims,
+                           double reach_m, double dist_cap_m) {
+        const py::ssize_t nc = caps.ndim() == 2 ? caps.shape(0) : 0;
+        const double *c = field(caps, "caps", {nc, 8});
+        const double *l = field(lo, "lo", {3});
+        const int64_t *d = field(dims, "dims", {3});
+        std::vector<double> dist;
+        std::vector<int64_t> counts;
+        std::vector<int32_t> items;
+        {
+            py::gil_scoped_release free;
+            build_grid(c, nc, l, cell_m, d, reach_m, dist_cap_m, dist, counts, items);
+        }
+        return py::make_tuple(py::array_t<double>(dist.size(), dist.data()),
+                              py::array_t<int64_t>(counts.size(), counts.data()),
+                              py::array_t<int32_t>(items.size(), items.data()));
+    }, py::arg("caps"), py::arg("lo"), py::arg("cell_m"), py::arg("dims"), py::arg("reach_m"), py::arg("dist_cap_m"),
+       "Per cell: the distance to the capsules (capped) and, as CSR, the capsules within reach_m.");
     py::class_<Kernel>(m, "Kernel")
         .def(py::init<arr<double>, arr<double>, arr<double>, arr<double>, arr<int64_t>, arr<double>, arr<double>,
                       arr<int64_t>, arr<double>, arr<double>, arr<int64_t>, arr<double>, arr<double>, arr<int64_t>,

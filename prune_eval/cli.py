@@ -43,7 +43,6 @@ STACK = {
     "ompl": "ompl",
     "torch": "torch",
     "pytracik": "pytracik",
-    "numba": "numba",
     "rerun-sdk": "rerun",
     "pylance": "lance",
     "ray": "ray",

@@ -27,16 +27,13 @@ Usage::
 from __future__ import annotations
 
 import hashlib
-import importlib.util
-import os
 from dataclasses import dataclass
 from functools import cached_property
-from pathlib import Path
 
 import numpy as np
-from numba import njit
 
 from prune_eval.errors import PruneEvalError
+from prune_eval.native import LIB, SIMD_LEVEL, SIMD_LEVELS, cpu_builds, load_build  # noqa: F401 (re-exported)
 from prune_eval.robot import FRAME_NAMES, Robot, load_robot
 from prune_eval.spheres import SphereModel, load_spheres
 
@@ -129,7 +126,8 @@ class World:
     def distances_m(self, points_m: np.ndarray) -> np.ndarray:
         """(P,) signed distance from each point to the nearest capsule surface (inf with no capsules)."""
         p = np.ascontiguousarray(np.asarray(points_m, dtype=np.float64).reshape(-1, 3))
-        return _distances(p, self.capsules)
+        caps = self.capsules
+        return LIB.capsule_distances(p, caps).min(axis=1) if len(caps) else np.full(len(p), np.inf)
 
     def distance_m(self, point_m: np.ndarray) -> float:
         """Signed distance from one point to the nearest capsule surface (inf with no capsules)."""
@@ -138,7 +136,7 @@ class World:
     def near(self, point_m: np.ndarray, within_m: float) -> np.ndarray:
         """(M,) bool: capsules whose surface comes within ``within_m`` of a point."""
         p = np.asarray(point_m, dtype=np.float64)
-        return _near(p[0], p[1], p[2], self.capsules, float(within_m))
+        return LIB.capsule_distances(p[None], self.capsules)[0] < float(within_m)
 
     @property
     def aabb_m(self) -> tuple[np.ndarray, np.ndarray]:
@@ -157,140 +155,21 @@ def _with_points(caps: np.ndarray, points: np.ndarray | None, radius_m: float) -
     return np.vstack([caps, np.column_stack([p, p, np.full(len(p), radius_m), np.full(len(p), radius_m)])])
 
 
-@njit(cache=True, fastmath=True, _nrt=False)
-def capsule_distance(px, py, pz, caps, k):
-    """Signed distance from a point to the surface of round cone k (negative inside)."""
-    ax, ay, az = caps[k, 0], caps[k, 1], caps[k, 2]
-    ex, ey, ez = caps[k, 3] - ax, caps[k, 4] - ay, caps[k, 5] - az
-    r0, r1 = caps[k, 6], caps[k, 7]
-    wx, wy, wz = px - ax, py - ay, pz - az
-    L2 = ex * ex + ey * ey + ez * ez
-    dr = r1 - r0
-    if L2 < 1e-18 or L2 <= dr * dr:
-        d0 = np.sqrt(wx * wx + wy * wy + wz * wz) - r0
-        vx, vy, vz = px - caps[k, 3], py - caps[k, 4], pz - caps[k, 5]
-        d1 = np.sqrt(vx * vx + vy * vy + vz * vz) - r1
-        return min(d0, d1)
-    t0 = (wx * ex + wy * ey + wz * ez) / L2
-    hx, hy, hz = wx - t0 * ex, wy - t0 * ey, wz - t0 * ez
-    h = np.sqrt(hx * hx + hy * hy + hz * hz)
-    L = np.sqrt(L2)
-    # the distance to the axis point at t minus the radius there is convex in t: its minimum is
-    # where the slope of the distance equals the slope of the radius, clamped to the segment
-    t = t0 + dr * h / (L * np.sqrt(L2 - dr * dr))
-    t = min(max(t, 0.0), 1.0)
-    s = t - t0
-    return np.sqrt(L2 * s * s + h * h) - (r0 + dr * t)
+def capsule_distance(px: float, py: float, pz: float, caps: np.ndarray, k: int) -> float:
+    """Signed distance from a point to the surface of round cone k of ``caps`` (C, 8) (negative inside)."""
+    return float(LIB.capsule_distances(np.array([[px, py, pz]], np.float64), np.asarray(caps)[k:k + 1])[0, 0])
 
 
-@njit(cache=True)
-def _distances(points, caps):
-    out = np.full(points.shape[0], np.inf)
-    for n in range(points.shape[0]):
-        for k in range(caps.shape[0]):
-            out[n] = min(out[n], capsule_distance(points[n, 0], points[n, 1], points[n, 2], caps, k))
-    return out
-
-
-@njit(cache=True)
-def _near(x, y, z, caps, within_m):
-    out = np.empty(caps.shape[0], np.bool_)
-    for k in range(caps.shape[0]):
-        out[k] = capsule_distance(x, y, z, caps, k) < within_m
-    return out
-
-
-@njit(cache=True)
-def build_grid(caps, lo, cell_m, dims, reach_m, dist_cap_m):
+def build_grid(caps: np.ndarray, lo: np.ndarray, cell_m: float, dims: np.ndarray, reach_m: float,
+               dist_cap_m: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Per cell: the distance from its centre to the capsules (capped at ``dist_cap_m``), and the
-    capsules within ``reach_m``.
+    capsules within ``reach_m`` as CSR offsets (cells + 1,) and items (compiled: ``LIB.build_grid``).
 
     ``reach_m`` = half the cell diagonal + the largest robot sphere radius: any capsule that a
     sphere centred in the cell can touch is listed. ``dist_cap_m`` >= ``reach_m`` lets the largest
     link bounding sphere be cleared by one look-up.
     """
-    nx, ny, nz = dims[0], dims[1], dims[2]
-    ncell = nx * ny * nz
-    dist = np.full(ncell, dist_cap_m)
-    counts = np.zeros(ncell + 1, np.int64)
-    for pass_ in range(2):
-        if pass_ == 1:
-            for c in range(ncell):
-                counts[c + 1] += counts[c]
-            items = np.empty(counts[ncell], np.int32)
-            fill = counts[:ncell].copy()
-        for k in range(caps.shape[0]):
-            rk = max(caps[k, 6], caps[k, 7]) + (reach_m if pass_ == 1 else dist_cap_m)
-            i0 = np.empty(3, np.int64)
-            i1 = np.empty(3, np.int64)
-            for a in range(3):
-                mn = min(caps[k, a], caps[k, 3 + a]) - rk
-                mx = max(caps[k, a], caps[k, 3 + a]) + rk
-                i0[a] = max(int(np.floor((mn - lo[a]) / cell_m)), 0)
-                i1[a] = min(int(np.floor((mx - lo[a]) / cell_m)), dims[a] - 1)
-            for ix in range(i0[0], i1[0] + 1):
-                cx = lo[0] + (ix + 0.5) * cell_m
-                for iy in range(i0[1], i1[1] + 1):
-                    cy = lo[1] + (iy + 0.5) * cell_m
-                    for iz in range(i0[2], i1[2] + 1):
-                        cz = lo[2] + (iz + 0.5) * cell_m
-                        d = capsule_distance(cx, cy, cz, caps, k)
-                        cell = (ix * ny + iy) * nz + iz
-                        if pass_ == 0 and d < dist[cell]:
-                            dist[cell] = d
-                        if d <= reach_m:
-                            if pass_ == 0:
-                                counts[cell + 1] += 1
-                            else:
-                                items[fill[cell]] = k
-                                fill[cell] += 1
-    return dist, counts, items
-
-
-SIMD_LEVELS = {"avx512": 4, "avx2": 3, "baseline": 1}
-"""The compiled checker's builds (``setup.py``), by name, with their ``simd_level()``."""
-SIMD_ENV = "PRUNE_EVAL_SIMD"
-"""Environment variable that picks a build by name instead of the best one the CPU runs."""
-
-
-def load_build(level: str):
-    """One build of the compiled checker (a key of :data:`SIMD_LEVELS`): the module ``_fastcheck_<level>``."""
-    import importlib
-
-    name = f"prune_eval._fastcheck_{level}"
-    if importlib.util.find_spec(name) is None:
-        raise PruneEvalError(f"{Path(__file__).parent}: the compiled collision checker's {level} build ({name}) is "
-                             "missing; reinstall with `pip install -e .`, which needs a C++ compiler (g++)")
-    module = importlib.import_module(name)
-    if module.simd_level() != SIMD_LEVELS[level]:
-        raise PruneEvalError(f"{module.__file__}: built for another SIMD level; reinstall with `pip install -e .`")
-    return module
-
-
-def cpu_builds() -> list[str]:
-    """The installed builds this CPU runs, best first (the baseline build, which runs on every CPU,
-    is the one asked what this CPU runs)."""
-    cpu = load_build("baseline").cpu_level()
-    return [name for name, level in SIMD_LEVELS.items()
-            if level <= cpu and importlib.util.find_spec(f"prune_eval._fastcheck_{name}") is not None]
-
-
-def _load_library() -> tuple[object, str]:
-    """The best build of the checker that this CPU runs (or the one ``$PRUNE_EVAL_SIMD`` names), and its name."""
-    runs = cpu_builds()
-    forced = os.environ.get(SIMD_ENV)
-    if forced and forced not in SIMD_LEVELS:
-        raise PruneEvalError(f"${SIMD_ENV}={forced!r} is not a build of the checker; valid: {', '.join(SIMD_LEVELS)}")
-    if forced and forced not in runs:
-        raise PruneEvalError(f"${SIMD_ENV}={forced}: this CPU cannot run that build, or it is not installed "
-                             f"(this CPU runs: {', '.join(runs)})")
-    level = forced or runs[0]
-    return load_build(level), level
-
-
-LIB, SIMD_LEVEL = _load_library()
-"""The compiled checker and planner loop (``_fastcheck.cpp``, a pybind11 module: ``LIB.Kernel`` and
-``LIB.seed``), and the name of its build (a key of :data:`SIMD_LEVELS`)."""
+    return LIB.build_grid(caps, lo, float(cell_m), np.asarray(dims, np.int64), float(reach_m), float(dist_cap_m))
 
 
 class CollisionChecker:

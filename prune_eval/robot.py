@@ -22,7 +22,6 @@ from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
-from numba import njit
 
 from prune_eval.errors import PruneEvalError
 from prune_eval.shipped import URDF_PATH
@@ -163,40 +162,11 @@ def _as_batch(q_rad: np.ndarray, dof: int) -> np.ndarray:
     return q
 
 
-@njit(cache=True, inline="always")
-def frames_into(q, base34, step_origin, step_joint, out):
-    """Write the (F, 3, 4) frames of one configuration into ``out``; frame 0 is the base."""
-    for i in range(3):
-        for j in range(4):
-            out[0, i, j] = base34[i, j]
-    for k in range(step_origin.shape[0]):
-        for i in range(3):
-            a0 = out[k, i, 0]
-            a1 = out[k, i, 1]
-            a2 = out[k, i, 2]
-            for j in range(4):
-                v = a0 * step_origin[k, 0, j] + a1 * step_origin[k, 1, j] + a2 * step_origin[k, 2, j]
-                if j == 3:
-                    v += out[k, i, 3]
-                out[k + 1, i, j] = v
-        jn = step_joint[k]
-        if jn >= 0:
-            c = np.cos(q[jn])
-            s = np.sin(q[jn])
-            for i in range(3):
-                x = out[k + 1, i, 0]
-                y = out[k + 1, i, 1]
-                out[k + 1, i, 0] = c * x + s * y
-                out[k + 1, i, 1] = -s * x + c * y
+def fk_batch(q: np.ndarray, base34: np.ndarray, step_origin: np.ndarray, step_joint: np.ndarray) -> np.ndarray:
+    """(N, F, 3, 4) frames of a batch of configurations (compiled: ``LIB.fk``); frame 0 is the base."""
+    from prune_eval.native import LIB
 
-
-@njit(cache=True)
-def fk_batch(q, base34, step_origin, step_joint):
-    """(N, F, 3, 4) frames of a batch of configurations."""
-    out = np.empty((q.shape[0], step_origin.shape[0] + 1, 3, 4))
-    for n in range(q.shape[0]):
-        frames_into(q[n], base34, step_origin, step_joint, out[n])
-    return out
+    return LIB.fk(q, base34, step_origin, step_joint)
 
 
 def _parse(urdf_path: Path) -> Robot:

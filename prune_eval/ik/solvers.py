@@ -21,12 +21,11 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit
 
 from prune_data.geometry import check_shape
 from prune_eval.errors import PruneEvalError
 from prune_eval.ik.flow import Precision
-from prune_eval.robot import URDF_PATH, Robot, frames_into, load_robot
+from prune_eval.robot import URDF_PATH, Robot, load_robot
 
 POSITION_TOLERANCE_M = 1e-3
 ANGLE_TOLERANCE_RAD = np.deg2rad(0.5)
@@ -49,115 +48,26 @@ class IKResult:
         return len(self.q_rad)
 
 
-@njit(cache=True, fastmath=True)
-def _pose_error(frames, T_target, err):
-    """6-D error (translation; rotation as angle-axis of R_target R^T) of the TCP frame; returns angle."""
-    tcp = frames.shape[0] - 1
-    for i in range(3):
-        err[i] = T_target[i, 3] - frames[tcp, i, 3]
-    # R_err = R_t R^T, entry (i, j) = row i of R_t . row j of R
-    def re(i, j):
-        return T_target[i, 0] * frames[tcp, j, 0] + T_target[i, 1] * frames[tcp, j, 1] + T_target[i, 2] * frames[tcp, j, 2]
-    c = min(max((re(0, 0) + re(1, 1) + re(2, 2) - 1.0) / 2.0, -1.0), 1.0)
-    angle = np.arccos(c)
-    vx, vy, vz = re(2, 1) - re(1, 2), re(0, 2) - re(2, 0), re(1, 0) - re(0, 1)
-    s = np.sin(angle)
-    f = 0.5 if s < 1e-9 else angle / (2.0 * s)
-    err[3], err[4], err[5] = vx * f, vy * f, vz * f
-    return angle
-
-
-@njit(cache=True, fastmath=True, inline="always")
-def _solve_spd6(A, b, y):
-    """y = A^-1 b for a symmetric positive definite 6x6 A by Cholesky, without allocating."""
-    L = A  # factor in place: A is scratch
-    for j in range(6):
-        s = L[j, j]
-        for k in range(j):
-            s -= L[j, k] * L[j, k]
-        d = np.sqrt(max(s, 1e-300))
-        L[j, j] = d
-        for i in range(j + 1, 6):
-            s = L[i, j]
-            for k in range(j):
-                s -= L[i, k] * L[j, k]
-            L[i, j] = s / d
-    for i in range(6):
-        s = b[i]
-        for k in range(i):
-            s -= L[i, k] * y[k]
-        y[i] = s / L[i, i]
-    for i in range(5, -1, -1):
-        s = y[i]
-        for k in range(i + 1, 6):
-            s -= L[k, i] * y[k]
-        y[i] = s / L[i, i]
-
-
-@njit(cache=True, fastmath=True)
-def refine_dls(q, T_target, steps, damping, q_lo, q_hi, step_origin, step_joint, frozen=-1,
-               done_m=0.0, done_rad=0.0, give_up_step=-1, give_up_m=np.inf):
+def refine_dls(q: np.ndarray, T_target: np.ndarray, steps: int, damping: float, q_lo: np.ndarray, q_hi: np.ndarray,
+               step_origin: np.ndarray, step_joint: np.ndarray, frozen: int = -1, done_m: float = 0.0,
+               done_rad: float = 0.0, give_up_step: int = -1, give_up_m: float = np.inf) -> tuple[np.ndarray, np.ndarray]:
     """Damped least squares on each row of q (N, 7) towards its pose T_target (N, 4, 4), in place,
-    each step projected onto the joint limits [q_lo, q_hi].
+    each step projected onto the joint limits [q_lo, q_hi] (compiled: ``LIB.refine_dls``).
 
     Joint ``frozen`` (if >= 0) keeps its value: the reference set sweeps it. A row stops early once
     its error is below ``done_m`` and ``done_rad``, or when after ``give_up_step`` steps its
-    position error is still above ``give_up_m`` (it would not converge in the steps left).
+    position error is still above ``give_up_m`` (it would not converge in the steps left). ``q``
+    must be a C-contiguous float64 array: it is written in place.
 
     Returns (N,) position errors (m) and (N,) angle errors (rad) after the last step.
     """
-    n, dof = q.shape
-    frames = np.zeros((step_origin.shape[0] + 1, 3, 4))
-    base = np.zeros((3, 4))
-    base[0, 0] = base[1, 1] = base[2, 2] = 1.0
-    err = np.empty(6)
-    J = np.empty((6, dof))
-    A = np.empty((6, 6))
-    y = np.empty(6)
-    pos_err = np.empty(n)
-    ang_err = np.empty(n)
-    for m in range(n):
-        for it in range(steps + 1):
-            frames_into(q[m], base, step_origin, step_joint, frames)
-            angle = _pose_error(frames, T_target[m], err)
-            pos = np.sqrt(err[0] ** 2 + err[1] ** 2 + err[2] ** 2)
-            if it == steps or (pos < done_m and angle < done_rad) or (it == give_up_step and pos > give_up_m):
-                pos_err[m] = pos
-                ang_err[m] = angle
-                break
-            tcp = frames.shape[0] - 1
-            col = 0
-            for k in range(step_joint.shape[0]):
-                if step_joint[k] < 0:
-                    continue
-                f = k + 1
-                zx, zy, zz = frames[f, 0, 2], frames[f, 1, 2], frames[f, 2, 2]
-                dx = frames[tcp, 0, 3] - frames[f, 0, 3]
-                dy = frames[tcp, 1, 3] - frames[f, 1, 3]
-                dz = frames[tcp, 2, 3] - frames[f, 2, 3]
-                J[0, col] = zy * dz - zz * dy
-                J[1, col] = zz * dx - zx * dz
-                J[2, col] = zx * dy - zy * dx
-                J[3, col], J[4, col], J[5, col] = zx, zy, zz
-                if col == frozen:
-                    for i in range(6):
-                        J[i, col] = 0.0
-                col += 1
-            for i in range(6):
-                for j in range(6):
-                    s = 0.0
-                    for k in range(dof):
-                        s += J[i, k] * J[j, k]
-                    A[i, j] = s + (damping * damping if i == j else 0.0)
-            _solve_spd6(A, err, y)
-            # Projected onto the joint limits after each step: a draw a little outside a limit
-            # converges to the solution on the boundary instead of being thrown away at the end.
-            for k in range(dof):
-                s = 0.0
-                for i in range(6):
-                    s += J[i, k] * y[i]
-                q[m, k] = min(max(q[m, k] + s, q_lo[k]), q_hi[k])
-    return pos_err, ang_err
+    from prune_eval.native import LIB
+
+    try:
+        return LIB.refine_dls(q, T_target, int(steps), float(damping), q_lo, q_hi, step_origin, step_joint, int(frozen),
+                              float(done_m), float(done_rad), int(give_up_step), float(give_up_m))
+    except ValueError as exc:
+        raise PruneEvalError(str(exc)) from exc
 
 
 def _check_pose(T_base_tcp: np.ndarray) -> np.ndarray:
