@@ -660,7 +660,7 @@ def run_trial(tree: TreeModel, base_index: int, cut_index: int, config: MethodCo
         trace.contact_world_m = np.asarray(ex.contact.position_world, np.float64)
         trace.contact_depth_m = -float(ex.contact.distance_m)
         trace.contact_text = f"{ex.contact.frame} touched {ex.contact.obstacle.value} {ex.contact.index}"
-        contact = f" ({ex.contact.frame} touched {ex.contact.obstacle.value} {ex.contact.index}"
+        contact = f" ({trace.contact_text}"
         if ex.contact.obstacle is Obstacle.TREE:
             # whether the plan could have known: the planning model's surface at the contact point
             gap_mm = world.distance_m(np.asarray(ex.contact.position_world)) * 1e3
