@@ -5,9 +5,13 @@ reachable). Reported: the raw flow's mean position and angle error (IKFlow repor
 and 1.6 degrees on the Panda with its own, larger network), the share of poses that get at least
 100 refined solutions when 1,000 are asked for, the time for 1,000 refined solutions on one core
 (and, timed on the same poses in turn, the same solver with the flow in float32),
-TRAC-IK's solve rate and time per call (its README: 99.7 % and 0.38 ms on the Panda), and on a
-subset of poses the coverage of the reference set (the q7 sweep of ``prune_eval.ik.reference``)
-by IKFlow's solutions and by TRAC-IK calls from random seeds given the same wall time.
+TRAC-IK's solve rate and time per call (its README: 99.7 % and 0.38 ms on the Panda), the
+analytic solver (frankik's closed form over a q7 sweep, ``prune_eval.ik.analytic``) asked for
+1,000 solutions of the same poses (``ms_per_1000_solutions_analytic``), and on a subset of poses
+the coverage of two reference sets: the numerical q7 sweep of ``prune_eval.ik.reference``
+(``coverage``) and the exact one, the analytic sweep at 0.25 degrees of q7 (``coverage_*_of_exact``),
+by IKFlow's solutions, the analytic solver's, and TRAC-IK calls from random seeds given the
+flow's wall time.
 
 Usage::
 
@@ -51,6 +55,7 @@ def main() -> None:
 
     import torch
 
+    from prune_eval.ik.analytic import AnalyticSolver
     from prune_eval.ik.flow import WEIGHTS_PATH, load_flow, native_bfloat16
     from prune_eval.ik.reference import coverage, reference_set
     from prune_eval.ik.solvers import FlowSolver, TracIKSolver
@@ -64,6 +69,7 @@ def main() -> None:
                                  ("precision", args.precision and Precision(args.precision))) if v is not None}
     solver = FlowSolver(flow, **tuning)
     tracik = TracIKSolver()
+    analytic = AnalyticSolver(robot)
     rng = np.random.default_rng(args.seed)
     n_poses = 100 if args.quick else 1000
     n_cover = 10 if args.quick else 50
@@ -92,6 +98,16 @@ def main() -> None:
                 m.append(dt * 1e3 * 1000 / len(res))
     console.print(f"flow: {np.mean(np.array(counts) >= 100):.3f} of poses get 100 solutions")
 
+    an_counts, an_ms = [], []
+    analytic.solve(poses[0], 1000)
+    for k in range(n_poses):
+        t0 = time.perf_counter()
+        res = analytic.solve(poses[k], 1000, seed=k)
+        dt = time.perf_counter() - t0
+        an_counts.append(len(res))
+        if len(res):
+            an_ms.append(dt * 1e3 * 1000 / len(res))
+
     tr_ok, tr_ms = 0, []
     for k in range(n_poses):
         seed_q = robot.sample(1, rng)[0]
@@ -101,10 +117,12 @@ def main() -> None:
         tr_ok += sol is not None
 
     cov_flow, cov_tr, ref_sizes, flow_ms_cover = [], [], [], []
+    exact_flow, exact_analytic = [], []
     for k in range(n_cover):
         ref = reference_set(poses[k], seed=k)
         if len(ref) == 0:
             continue
+        exact = analytic.reference_set(poses[k])
         t0 = time.perf_counter()
         res = solver.solve(poses[k], 1000, seed=k)
         budget = time.perf_counter() - t0
@@ -117,6 +135,10 @@ def main() -> None:
         ref_sizes.append(len(ref))
         cov_flow.append(coverage(ref, res.q_rad, within_rad=COVER_WITHIN_RAD))
         cov_tr.append(coverage(ref, np.array(found).reshape(-1, 7), within_rad=COVER_WITHIN_RAD))
+        if len(exact):
+            exact_flow.append(coverage(exact, res.q_rad, within_rad=COVER_WITHIN_RAD))
+            exact_analytic.append(coverage(exact, analytic.solve(poses[k], 1000, seed=k).q_rad,
+                                           within_rad=COVER_WITHIN_RAD))
         console.print(f"pose {k}: reference {len(ref)}, flow {len(res)} cover {cov_flow[-1]:.2f}, "
                       f"TRAC-IK {len(found)} cover {cov_tr[-1]:.2f}")
 
@@ -133,6 +155,10 @@ def main() -> None:
         "coverage": round(float(np.mean(cov_flow)), 3),
         "coverage_tracik_equal_time": round(float(np.mean(cov_tr)), 3),
         "coverage_within_rad": COVER_WITHIN_RAD,
+        "ms_per_1000_solutions_analytic": round(statistics.median(an_ms), 1) if an_ms else None,
+        "median_solutions_of_1000_analytic": int(np.median(an_counts)),
+        "coverage_flow_of_exact": round(float(np.mean(exact_flow)), 3),
+        "coverage_analytic_of_exact": round(float(np.mean(exact_analytic)), 3),
         "tracik_solve_rate": round(tr_ok / n_poses, 3),
         "tracik_ms": round(statistics.median(tr_ms), 3),
         "poses": n_poses,
@@ -143,7 +169,7 @@ def main() -> None:
         "machine": machine(),
         "quick": args.quick,
     }
-    table = Table(title="IK: our IKFlow (refined) and TRAC-IK, one core")
+    table = Table(title="IK: our IKFlow (refined), the analytic solver and TRAC-IK, one core")
     table.add_column("measure")
     table.add_column("value", justify="right")
     for key, value in result.items():

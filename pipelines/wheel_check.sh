@@ -19,7 +19,7 @@ echo "wheel: $(basename "$wheel") ($(du -h "$wheel" | cut -f1))"
 "$work/venv/bin/pip" install -q --upgrade pip
 "$work/venv/bin/pip" install -q "$wheel"
 echo "core install: $(du -sh "$work/venv" | cut -f1) (the venv with pip and the core's dependencies)"
-for module in torch pybullet ompl rerun ray; do
+for module in torch pybullet ompl frankik rerun ray; do
     if "$work/venv/bin/python" -c "import $module" 2>/dev/null; then echo "the core pulled in $module" >&2; exit 1; fi
 done
 cd "$work"  # the commands run outside the checkout, on the installed package

@@ -4,7 +4,7 @@ The core (``pip install prune-toolchain``) reads, labels, reconstructs, defines 
 and stores datasets. Each extra adds what some commands need on top of it:
 
 ``eval``
-    the evaluator, ``prune-eval`` (PyBullet, torch, OMPL, TRAC-IK, rerun).
+    the evaluator, ``prune-eval`` (PyBullet, torch, OMPL, TRAC-IK, frankik, rerun).
 ``ray``
     ``--executor ray`` of ``dataset build``, ``split`` and ``prune-eval run``.
 ``view``
@@ -31,7 +31,7 @@ DISTRIBUTION = "prune-toolchain"
 
 #: import name of each module an extra adds, by extra
 EXTRAS: dict[str, tuple[str, ...]] = {
-    "eval": ("pybullet", "torch", "ompl", "pytracik", "rerun"),
+    "eval": ("pybullet", "torch", "ompl", "pytracik", "frankik", "rerun"),
     "ray": ("ray",),
     "view": ("rerun",),
     "m3c2": ("py4dgeo",),

@@ -43,6 +43,7 @@ STACK = {
     "ompl": "ompl",
     "torch": "torch",
     "pytracik": "pytracik",
+    "frankik": "frankik",
     "rerun-sdk": "rerun",
     "pylance": "lance",
     "ray": "ray",

@@ -78,6 +78,7 @@ class PoseMode(enum.Enum):
 class IKMode(enum.Enum):
     FLOW = "ikflow"
     TRACIK = "tracik"
+    ANALYTIC = "analytic"  # frankik's closed form over a q7 sweep (prune_eval.ik.analytic); no paper method uses it
 
 
 class PlannerName(enum.Enum):
@@ -90,7 +91,8 @@ class MethodConfig:
     """Parameters of one method. The paper's choices where it gives them (timeout 30 s); ours elsewhere.
 
     r_approach_m, r_cut_m: circle radii of approach and cut poses (r_a >= r_c).
-    n_theta: angles on the circle. ik_set: IKFlow solutions per approach pose.
+    n_theta: angles on the circle. ik_set: IK solutions per approach pose (the flow's, or the
+    analytic solver's with ``ik: analytic``).
     tracik_seeds: TRAC-IK calls (random seeds) per pose until one solution is found.
     approach: PBS to the cut pose (two-stage) or plan straight to the cut configuration.
     fallback: candidates tried in cost order when planning or the approach pre-check fails.
@@ -278,6 +280,7 @@ class Solvers:
 
         self.weights = weights
         self._flow = None
+        self._analytic = None
         self.tracik = TracIKSolver(timeout_s=0.005)
 
     @property
@@ -289,6 +292,15 @@ class Solvers:
 
             self._flow = FlowSolver(load_flow(Path(self.weights) if self.weights else WEIGHTS_PATH))
         return self._flow
+
+    @property
+    def analytic(self):
+        """The analytic solver, made on first use."""
+        if self._analytic is None:
+            from prune_eval.ik.analytic import AnalyticSolver
+
+            self._analytic = AnalyticSolver()
+        return self._analytic
 
     @classmethod
     @lru_cache(maxsize=2)
@@ -396,6 +408,8 @@ def _candidates(cut: Cut, thetas: np.ndarray, r_approach_m: float, config: Metho
     T_b = T_base_world @ (T_app if config.approach else T_cut)
     if config.ik is IKMode.FLOW:
         sets = solvers.flow.solve_poses(T_b, config.ik_set, seed=seed)
+    elif config.ik is IKMode.ANALYTIC:
+        sets = [solvers.analytic.solve(T_b[k], config.ik_set, seed=sub_seed(seed, k, 0)) for k in range(len(T_b))]
     else:
         sets = []
         for k in range(len(T_b)):

@@ -173,7 +173,7 @@ def _versions() -> dict:
     from importlib.metadata import PackageNotFoundError, version
 
     out = {}
-    for dist in ("prune-toolchain", "numpy", "torch", "pybullet", "ompl", "pytracik", "rerun-sdk", "pylance", "ray"):
+    for dist in ("prune-toolchain", "numpy", "torch", "pybullet", "ompl", "pytracik", "frankik", "rerun-sdk", "pylance", "ray"):
         try:
             out[dist] = version(dist)
         except PackageNotFoundError:

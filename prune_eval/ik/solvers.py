@@ -70,7 +70,7 @@ def refine_dls(q: np.ndarray, T_target: np.ndarray, steps: int, damping: float, 
         raise PruneEvalError(str(exc)) from exc
 
 
-def _check_pose(T_base_tcp: np.ndarray) -> np.ndarray:
+def check_pose(T_base_tcp: np.ndarray) -> np.ndarray:
     T = np.asarray(T_base_tcp, dtype=np.float64)
     if T.shape != (4, 4) or not np.isfinite(T).all():
         raise PruneEvalError(f"an IK target must be a finite 4x4 pose, got shape {T.shape}")
@@ -174,7 +174,7 @@ class FlowSolver:
             raise PruneEvalError(f"IK targets must be (P, 4, 4) poses (a 4x4 each), got shape {T.shape}")
         if len(T) == 0:
             return []
-        T = np.stack([_check_pose(t) for t in T])
+        T = np.stack([check_pose(t) for t in T])
         m = max(int(np.ceil(n * self.oversample)), 1)
         per_call = max(DRAWS_PER_CALL // m, 1)
         draws = np.concatenate([self.flow.sample(T[c:c + per_call], m, seed=seed + c // per_call,
@@ -186,7 +186,7 @@ class FlowSolver:
 
     def raw(self, T_base_tcp: np.ndarray, n: int, *, seed: int = 0) -> IKResult:
         """Unrefined draws with their errors (to measure the flow itself)."""
-        T = _check_pose(T_base_tcp)
+        T = check_pose(T_base_tcp)
         q = self.flow.sample(T, n, seed=seed, latent_std=self.latent_std, precision=self.precision)
         targets = np.ascontiguousarray(np.broadcast_to(T, (n, 4, 4)))
         pos, ang = refine_dls(q.copy(), targets, 0, 0.0, self.robot.q_lower_rad, self.robot.q_upper_rad,
@@ -215,7 +215,7 @@ class DLSSolver:
 
     def solve(self, T_base_tcp: np.ndarray, n: int, *, seed: int = 0) -> IKResult:
         """Up to n distinct solutions, in the order of their random starts."""
-        T = _check_pose(T_base_tcp)
+        T = check_pose(T_base_tcp)
         starts = self.robot.sample(n, np.random.default_rng(seed))
         return refine_and_filter(starts, T, self.robot, steps=self.steps, damping=self.damping)
 
@@ -278,7 +278,7 @@ class TracIKSolver:
         return np.asarray(r[1:]) if r[0] >= 0 else None
 
     def solve(self, T_base_tcp: np.ndarray, n: int, *, seed: int = 0) -> IKResult:
-        T = _check_pose(T_base_tcp)
+        T = check_pose(T_base_tcp)
         rng = np.random.default_rng(seed)
         found = [q for q in (self.solve_one(T, s) for s in self.robot.sample(n, rng)) if q is not None]
         q = np.array(found).reshape(-1, self.robot.dof)

@@ -218,3 +218,41 @@ def test_train_ik_command(tmp_path):
     assert any(not torch.equal(before[k], after[k]) for k in before)
     r = runner.invoke(app, ["train-ik", "--init", str(tmp_path / "none.pt"), "-o", str(tmp_path / "h.pt")])
     assert r.exit_code == 1 and "none.pt" in r.output
+
+
+def test_analytic_solutions_are_exact_diverse_and_cover_the_numerical_sweep(robot, pose):
+    """frankik's closed form through our frames: every solution reaches the pruner's TCP pose to
+    far below the tolerances and stays in our limits; the solutions spread over the self-motion
+    (they cover the numerical q7 sweep, and their own dense sweep); two seeds give other sets."""
+    from prune_eval.ik.analytic import AnalyticSolver
+
+    q_true, T = pose
+    solver = AnalyticSolver(robot)
+    res = solver.solve(T, 400, seed=0)
+    assert len(res) > 50
+    T_got = robot.tcp_pose(res.q_rad)
+    assert np.abs(T_got - T).max() < 1e-9
+    assert robot.within_limits(res.q_rad).all() and res.position_error_m.max() < 1e-9
+    assert len(drop_duplicates(res.q_rad)) == len(res)
+    exact = solver.reference_set(T)
+    assert len(exact) >= len(res)
+    assert coverage(exact, res.q_rad, within_rad=0.1) >= 0.95
+    # the numerical sweep reaches the margin between the real Panda's limits and the URDF's, which
+    # frankik keeps out of: most of it, not all
+    assert coverage(reference_set(T, seed=0), res.q_rad, within_rad=0.1) > 0.6
+    other = solver.solve(T, 400, seed=1)
+    assert not np.array_equal(other.q_rad, res.q_rad)
+    assert len(solver.solve(T, 0)) == 0
+
+
+def test_a_method_can_take_the_analytic_ik(tiny_dataset):
+    """``ik: analytic`` plans with the analytic solver's candidates (no paper method uses it)."""
+    from prune_eval.methods import IKMode, Solvers, method_config, run_trial
+    from prune_eval.trees import load_tree
+
+    config = method_config("holistic", ik=IKMode.ANALYTIC, ik_set=32, timeout_s=5.0)
+    tree = load_tree(tiny_dataset, "t0")
+    tried = [run_trial(tree, b, 0, config, Solvers.load(), seed=b, execute_trial=False)[0] for b in range(8)]
+    reached = [r for r in tried if r.reachable]
+    assert reached and all(r.ik_solutions > 0 for r in reached)
+    assert any(r.planning_success for r in reached)
