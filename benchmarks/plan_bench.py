@@ -32,9 +32,17 @@ its base link against every obstacle). Its times are its own clock (``PlanningRe
 the C++ solve) and the wall time of the Python call; ``*_searched_vamp`` pairs it with ours on the
 searched problems both solved.
 
+VAMP's sphere cage (``--cage N``, with ``--vamp``): VAMP's own benchmark problem
+(``scripts/sphere_cage_example.py`` of its repository: 14 spheres of 0.2 m around the base, each
+jittered by up to 1 cm per trial, a fixed start and goal), N trials, with a ground at z = 0 (for
+VAMP 3 cm lower). Ours plans with the Panda and pruner, VAMP with its Panda and hand; a trial whose
+ends are invalid for either robot is counted apart. Each trial is planned ``--repeats`` times by
+each, interleaved; ``median_ms_cage_*`` are medians over the trials of each one's median, paired
+(``ratio_cage_vamp_over_ours``).
+
 Usage::
 
-    python benchmarks/plan_bench.py [--quick] --data ../shared/data [--orchard /tmp/orchard21] [--vamp]
+    python benchmarks/plan_bench.py [--quick] --data ../shared/data [--orchard /tmp/orchard21] [--vamp] [--cage 100]
 """
 
 from __future__ import annotations
@@ -102,6 +110,69 @@ def plan_vamp(env, start: np.ndarray, goal: np.ndarray) -> dict:
     return {"solved": bool(res.solved), "s": res.nanoseconds * 1e-9, "wall_s": wall}
 
 
+CAGE_START = np.array([0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785])
+CAGE_GOAL = np.array([2.35, 1.0, 0.0, -0.8, 0.0, 2.5, 0.785])
+CAGE_CENTRES = np.array([[0.55, 0, 0.25], [0.35, 0.35, 0.25], [0, 0.55, 0.25], [-0.55, 0, 0.25], [-0.35, -0.35, 0.25],
+                         [0, -0.55, 0.25], [0.35, -0.35, 0.25], [0.35, 0.35, 0.8], [0, 0.55, 0.8], [-0.35, 0.35, 0.8],
+                         [-0.55, 0, 0.8], [-0.35, -0.35, 0.8], [0, -0.55, 0.8], [0.35, -0.35, 0.8]])
+CAGE_RADIUS_M, CAGE_JITTER_M = 0.2, 0.01
+
+
+def cage_trials(n: int, seed: int = 0) -> list[np.ndarray]:
+    """``n`` jittered copies of VAMP's sphere cage: (14, 3) centres each (m, in the base frame)."""
+    rng = np.random.default_rng(seed)
+    return [CAGE_CENTRES + rng.uniform(-CAGE_JITTER_M, CAGE_JITTER_M, CAGE_CENTRES.shape) for _ in range(n)]
+
+
+def cage_bench(n: int, repeats: int, timeout_s: float, console) -> dict:
+    """Ours and VAMP on ``n`` sphere-cage trials (module docstring)."""
+    import vamp
+
+    from prune_eval.collision import CollisionChecker, World
+    from prune_eval.plan.rrtc import RRTCConfig, plan_rrtc
+
+    rows = []
+    for k, centres in enumerate(cage_trials(n)):
+        caps = np.column_stack([centres, centres, np.full(len(centres), CAGE_RADIUS_M), np.full(len(centres), CAGE_RADIUS_M)])
+        checker = CollisionChecker(World(caps, ground_z_m=0.0), np.eye(4))
+        env = vamp.Environment()
+        for c in centres:
+            env.add_sphere(vamp.Sphere(c.tolist(), CAGE_RADIUS_M))
+        env.add_cuboid(vamp.Cuboid([0.0, 0.0, -VAMP_GROUND_DROP_M - 0.05], [0.0, 0.0, 0.0], [5.0, 5.0, 0.05]))
+        ours_ok = bool(checker.valid(np.vstack([CAGE_START, CAGE_GOAL])).all())
+        vamp_ok = bool(vamp.panda.validate(CAGE_START.astype(np.float32), env)) and bool(
+            vamp.panda.validate(CAGE_GOAL.astype(np.float32), env))
+        row = {"ours_ok": ours_ok, "vamp_ok": vamp_ok, "ours_s": [], "vamp_s": [], "vamp_wall_s": [],
+               "ours_solved": False, "vamp_solved": False}
+        for _ in range(repeats):
+            if ours_ok:
+                res = plan_rrtc(checker, CAGE_START, CAGE_GOAL[None], config=RRTCConfig(timeout_s=timeout_s, seed=k))
+                row["ours_solved"] = res.solved
+                row["ours_s"].append(res.planning_time_s)
+            if vamp_ok:
+                vp = plan_vamp(env, CAGE_START, CAGE_GOAL)
+                row["vamp_solved"] = vp["solved"]
+                row["vamp_s"].append(vp["s"])
+                row["vamp_wall_s"].append(vp["wall_s"])
+        rows.append(row)
+    both = [r for r in rows if r["ours_solved"] and r["vamp_solved"]]
+    med = lambda key: [statistics.median(r[key]) for r in both]  # noqa: E731
+    ours, vam, wall = med("ours_s"), med("vamp_s"), med("vamp_wall_s")
+    console.print(f"sphere cage: {len(rows)} trials, {len(both)} solved by both")
+    return {
+        "problems_cage": len(rows),
+        "cage_ends_invalid_ours": sum(not r["ours_ok"] for r in rows),
+        "cage_ends_invalid_vamp": sum(not r["vamp_ok"] for r in rows),
+        "solve_rate_cage_ours": round(float(np.mean([r["ours_solved"] for r in rows if r["ours_ok"]])), 3),
+        "solve_rate_cage_vamp": round(float(np.mean([r["vamp_solved"] for r in rows if r["vamp_ok"]])), 3),
+        "problems_cage_paired": len(both),
+        "median_ms_cage_ours": round(statistics.median(ours) * 1e3, 3) if both else None,
+        "median_ms_cage_vamp": round(statistics.median(vam) * 1e3, 3) if both else None,
+        "median_ms_cage_vamp_python_call": round(statistics.median(wall) * 1e3, 3) if both else None,
+        "ratio_cage_vamp_over_ours": round(statistics.median(np.divide(vam, ours)), 3) if both else None,
+    }
+
+
 def qsm_trees(data: Path) -> list[tuple[str, np.ndarray, np.ndarray, np.ndarray]]:
     from prune_data.dataset_io import read_cylinders
     from prune_eval.collision import World
@@ -143,7 +214,10 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=5,
                     help="rounds per problem that every planner solved; times are each problem's median")
     ap.add_argument("--vamp", action="store_true", help="run VAMP beside ours (needs the vamp module; installs nothing)")
+    ap.add_argument("--cage", type=int, default=0, help="with --vamp: trials of VAMP's sphere cage [default: none]")
     args = ap.parse_args()
+    if args.cage and not args.vamp:
+        sys.exit("--cage needs --vamp: the sphere cage compares ours with VAMP")
     if args.vamp:
         try:
             import vamp  # noqa: F401
@@ -313,6 +387,7 @@ def main() -> None:
             "ratio_searched_paired_vamp_over_ours": round(statistics.median([a / v for v, a, _ in vamp_pairs]), 3)
             if vamp_pairs else None,
         } if args.vamp else {}),
+        **(cage_bench(args.cage, args.repeats, timeout, console) if args.cage else {}),
         "pbs_success_rate": round(breakdown["success"] / len(pbs), 3) if pbs else None,
         "pbs_failures": {k: v for k, v in breakdown.items() if k != "success"},
         "pbs_median_converge_s": round(statistics.median(conv), 2) if conv else None,

@@ -45,10 +45,26 @@ def _tcp_path(robot, path_rad: np.ndarray, T_world_base: np.ndarray, per_segment
     return robot.tcp_pose(dense, T_world_base)[:, :3, 3]
 
 
-def _log_tree(rec, rr, tree) -> None:
+class _Tracked:
+    """A recording stream that remembers the entities it logged, so that they can be cleared one by
+    one (rerun deprecates recursive clears)."""
+
+    def __init__(self, rec, rr) -> None:
+        self.rec, self.rr, self.entities = rec, rr, set()
+
+    def log(self, entity: str, data) -> None:
+        self.entities.add(entity)
+        self.rec.log(entity, data)
+
+    def clear(self) -> None:
+        for entity in sorted(self.entities):
+            self.rec.log(entity, self.rr.Clear(recursive=False))
+        self.entities.clear()
+
+
+def _log_tree(rec: _Tracked, rr, tree) -> None:
     caps = tree.planning.capsules
-    rec.log("world/tree", rr.Clear(recursive=True))
-    rec.log("world/cuts", rr.Clear(recursive=True))
+    rec.clear()
     rec.log("world/tree/skeleton", rr.LineStrips3D(caps[:, :6].reshape(-1, 2, 3), colors=(139, 90, 43)))
     mid = (caps[:, :3] + caps[:, 3:6]) / 2
     rec.log("world/tree/cylinders", rr.Points3D(mid, radii=np.maximum(caps[:, 6], caps[:, 7]), colors=(160, 110, 60)))
@@ -95,8 +111,18 @@ def blueprint(timeline: str = FOCUS_TIMELINE):
                        rrb.Vertical(rrb.TextLogView(origin="log", name="outcome"),
                                     rrb.TextDocumentView(origin="meta", name="run")),
                        column_shares=[3, 1]),
-        rrb.TimePanel(timeline=timeline, play_state="paused"),
+        rrb.TimePanel(timeline=timeline, **_paused()),
         collapse_panels=True)
+
+
+def _paused() -> dict:
+    """The time panel's ``play_state="paused"``, where this rerun's blueprint has the field (0.41
+    has it; 0.46 dropped it, and its viewer opens a recording paused)."""
+    import inspect
+
+    import rerun.blueprint as rrb
+
+    return {"play_state": "paused"} if "play_state" in inspect.signature(rrb.TimePanel.__init__).parameters else {}
 
 
 def focused(rows: list[dict], open_at: int | None) -> list[int]:
@@ -162,6 +188,7 @@ def write_recording(path: Path, trees: dict, rows: list[dict], traces: dict, *, 
         rec.send_recording_name(f"{meta.get('run', {}).get('method', '')} on {meta.get('dataset_ref', '')}")
         rec.log("meta", rr.TextDocument(_meta_markdown(meta), media_type=rr.MediaType.MARKDOWN), static=True)
     current_tree = focus_tree = None
+    shown, tree_shown = _Tracked(rec, rr), _Tracked(rec, rr)  # what a trial drew; what its tree drew
     exec_offset_s = 0.0
 
     def at_trial(i: int) -> None:
@@ -176,7 +203,7 @@ def write_recording(path: Path, trees: dict, rows: list[dict], traces: dict, *, 
         if row["tree_id"] in trees and (row["tree_id"] != current_tree or (i in focus and row["tree_id"] != focus_tree)):
             current_tree = row["tree_id"]
             focus_tree = current_tree if i in focus else focus_tree
-            _log_tree(rec, rr, trees[current_tree])
+            _log_tree(tree_shown, rr, trees[current_tree])
         trace = traces.get(i)
         ok = bool(row["overall_success"])
         level = "INFO" if ok else "WARN"
@@ -184,41 +211,39 @@ def write_recording(path: Path, trees: dict, rows: list[dict], traces: dict, *, 
                 f"{'success' if ok else 'failure ' + row['failure']}")
         if trace is not None and trace.message and trace.message not in ("success", row["failure"]):
             text += f" - {trace.message}"
-        for entity in ("world/candidates", "world/robot", "world/path", "world/execution", "world/failure",
-                       "world/cut_current", "world/base"):
-            rec.log(entity, rr.Clear(recursive=True))
+        shown.clear()
         if trace is None:
             rec.log("log/trial", rr.TextLog(text, level=level))
             continue
         T_base = trace.T_world_base
-        rec.log("world/base", rr.Transform3D(translation=T_base[:3, 3], mat3x3=T_base[:3, :3]))
-        rec.log("world/base/axes", rr.Arrows3D(origins=np.zeros((3, 3)), vectors=0.25 * np.eye(3),
+        shown.log("world/base", rr.Transform3D(translation=T_base[:3, 3], mat3x3=T_base[:3, :3]))
+        shown.log("world/base/axes", rr.Arrows3D(origins=np.zeros((3, 3)), vectors=0.25 * np.eye(3),
                                                colors=[(230, 40, 40), (40, 200, 40), (40, 80, 230)],
                                                labels=[f"base {row['base_pose']}", "", ""]))
         if np.isfinite(trace.cut_position_m).all():
-            rec.log("world/cut_current", rr.Arrows3D(origins=[trace.cut_position_m], vectors=[0.12 * trace.cut_normal],
+            shown.log("world/cut_current", rr.Arrows3D(origins=[trace.cut_position_m], vectors=[0.12 * trace.cut_normal],
                                                      colors=YELLOW, radii=0.006, labels=[f"cut {row['cut_id']}"]))
-        _poses(rec, rr, "world/candidates/approach", trace.approach_poses, trace.approach_valid)
-        _poses(rec, rr, "world/candidates/cut", trace.cut_poses, trace.cut_valid)
+        _poses(shown, rr, "world/candidates/approach", trace.approach_poses, trace.approach_valid)
+        _poses(shown, rr, "world/candidates/cut", trace.cut_poses, trace.cut_valid)
         for k, q in enumerate(trace.rejected_q_rad):
-            _robot(rec, rr, f"world/candidates/rejected/{k}", robot, spheres, q, T_base, (230, 120, 120))
+            _robot(shown, rr, f"world/candidates/rejected/{k}", robot, spheres, q, T_base, (230, 120, 120))
         if trace.q_chosen is not None:
-            _robot(rec, rr, "world/robot/spheres", robot, spheres, trace.q_chosen, T_base, (90, 140, 230))
+            _robot(shown, rr, "world/robot/spheres", robot, spheres, trace.q_chosen, T_base, (90, 140, 230))
         if len(trace.path_rad):
-            rec.log("world/path", rr.LineStrips3D([_tcp_path(robot, trace.path_rad, T_base)], colors=(30, 120, 255)))
+            shown.log("world/path", rr.LineStrips3D([_tcp_path(robot, trace.path_rad, T_base)], colors=(30, 120, 255)))
         if row["failure"] == "invalid_start" and np.isfinite(trace.q_start_rad).all():
-            _robot(rec, rr, "world/failure/robot", robot, spheres, trace.q_start_rad, T_base, RED,
+            _robot(shown, rr, "world/failure/robot", robot, spheres, trace.q_start_rad, T_base, RED,
                    "the start configuration collides")
         if len(trace.exec_q_rad):
             q_last = trace.exec_q_rad[-1]
             if not ok:
                 limits = _limit_text(robot, q_last)
                 label = trace.contact_text or limits or row["failure"]
-                _robot(rec, rr, "world/failure/robot", robot, spheres, q_last, T_base, RED, label)
+                _robot(shown, rr, "world/failure/robot", robot, spheres, q_last, T_base, RED, label)
                 if limits:
                     text += f" - beyond its limit: {limits}"
             if np.isfinite(trace.contact_world_m).all():
-                rec.log("world/failure/contact", rr.Points3D([trace.contact_world_m], radii=0.015, colors=YELLOW,
+                shown.log("world/failure/contact", rr.Points3D([trace.contact_world_m], radii=0.015, colors=YELLOW,
                                                              labels=[f"{trace.contact_text}, "
                                                                      f"{trace.contact_depth_m * 1000:.1f} mm deep"]))
             tcp = robot.tcp_pose(trace.exec_q_rad, T_base)[:, :3, 3]
@@ -230,7 +255,7 @@ def write_recording(path: Path, trees: dict, rows: list[dict], traces: dict, *, 
                 rec.log("world/execution/tcp", rr.Points3D(tcp[k:k + 1], radii=0.008, colors=(255, 160, 0)))
             exec_offset_s += float(trace.exec_t_s[-1]) + EXEC_GAP_S
             at_trial(i)
-            rec.log("world/execution/trace", rr.LineStrips3D([tcp], colors=(255, 160, 0)))
+            shown.log("world/execution/trace", rr.LineStrips3D([tcp], colors=(255, 160, 0)))
         rec.log("log/trial", rr.TextLog(text, level=level))
     rec.flush()
     rec.disconnect()  # closes the file sink
