@@ -13,7 +13,8 @@ colliding start) and ``world/failure/contact`` (the contact point, both bodies a
 ``log/trial`` (a ``TextLog`` with the outcome, the failure type and its cause); execution samples
 under ``world/execution/tcp`` on the ``execution`` timeline, where each trial has its own span;
 ``meta`` (the run's method, dataset version, seed, git and versions). The blueprint opens a 3-D
-view of ``world`` beside the trial log, paused on the first failed trial (the ``failed`` timeline).
+view of ``world`` beside the trial log, on the first failed trial (the one-step ``first_failed``
+timeline).
 ``read_recording`` is the one helper that reads a recording back (rerun's reading API moves
 between releases).
 
@@ -90,47 +91,43 @@ EXEC_GAP_S = 1.0
 """Seconds of the ``execution`` timeline between one trial's execution and the next."""
 
 
-FOCUS_TIMELINE = "failed"
-"""The timeline a recording opens on: the failed trials, in order, one step each."""
+FOCUS_TIMELINE = "first_failed"
+"""The timeline a recording opens on: one step, the first failed trial."""
 
 
 def focus_timeline(trial: int | None) -> str:
-    """The name of the timeline a recording opens on: ``failed``, or ``from_trial_<N>`` for a
+    """The name of the timeline a recording opens on: ``first_failed``, or ``at_trial_<N>`` for a
     recording made to open at trial N (:func:`write_recording`'s ``open_at``)."""
-    return FOCUS_TIMELINE if trial is None else f"from_trial_{trial}"
+    return FOCUS_TIMELINE if trial is None else f"at_trial_{trial}"
 
 
 def blueprint(timeline: str = FOCUS_TIMELINE):
-    """The layout: a 3-D view of ``world``, the trial log and the run's metadata, opened paused on
-    ``timeline`` (the viewer opens a paused timeline at its start; rerun's blueprint has no field for
-    the time cursor, and the viewer takes no time selection from it)."""
+    """The layout: a 3-D view of ``world``, the trial log and the run's metadata, on ``timeline``.
+
+    That timeline holds one step, the trial to open at, so the viewer shows it whether it opens a
+    recording paused at the start (rerun 0.41, told so here) or plays it to the end (0.46, whose
+    blueprint has no play state; a time selection did not hold it either). Rerun's blueprint has no
+    field for the time cursor."""
+    import inspect
+
     import rerun.blueprint as rrb
 
+    paused = {"play_state": "paused"} if "play_state" in inspect.signature(rrb.TimePanel.__init__).parameters else {}
     return rrb.Blueprint(
         rrb.Horizontal(rrb.Spatial3DView(origin="world", name="trial"),
                        rrb.Vertical(rrb.TextLogView(origin="log", name="outcome"),
                                     rrb.TextDocumentView(origin="meta", name="run")),
                        column_shares=[3, 1]),
-        rrb.TimePanel(timeline=timeline, **_paused()),
+        rrb.TimePanel(timeline=timeline, **paused),
         collapse_panels=True)
 
 
-def _paused() -> dict:
-    """The time panel's ``play_state="paused"``, where this rerun's blueprint has the field (0.41
-    has it; 0.46 dropped it, and its viewer opens a recording paused)."""
-    import inspect
-
-    import rerun.blueprint as rrb
-
-    return {"play_state": "paused"} if "play_state" in inspect.signature(rrb.TimePanel.__init__).parameters else {}
-
-
 def focused(rows: list[dict], open_at: int | None) -> list[int]:
-    """The trials on the timeline a recording opens on, in order: the failed ones, or trial
-    ``open_at`` and every trial after it."""
+    """The trial on the timeline a recording opens on: the first failed one (none when every
+    trial succeeded), or trial ``open_at``."""
     if open_at is None:
-        return [i for i, r in enumerate(rows) if not r["overall_success"]]
-    return list(range(open_at, len(rows)))
+        return [i for i, r in enumerate(rows) if not r["overall_success"]][:1]
+    return [open_at]
 
 
 def _meta_markdown(meta: dict) -> str:
@@ -169,9 +166,8 @@ def write_recording(path: Path, trees: dict, rows: list[dict], traces: dict, *, 
     """Write the run's recording (atomically); ``traces`` maps trial index to ``TrialTrace``;
     ``meta`` is the run's ``config.json`` (method, dataset version, seed, git, versions).
 
-    Besides the ``trial`` timeline, every trial of :func:`focused` is on the timeline the recording
-    opens on (:func:`focus_timeline`), one step each: it opens paused on the first failed trial, or
-    on trial ``open_at``.
+    Besides the ``trial`` timeline, the trial of :func:`focused` is on the timeline the recording
+    opens on (:func:`focus_timeline`): it opens on the first failed trial, or on trial ``open_at``.
     """
     import rerun as rr
 

@@ -67,7 +67,7 @@ def test_a_failed_trial_shows_its_cause(tmp_path):
     ns = sorted(int(getattr(v, "value", v)) if not hasattr(v, "total_seconds") else int(v.total_seconds() * 1e9)
                 for v in times)
     assert len(ns) == 33 and len(set(ns)) == 33 and ns[-1] >= 2.9e9
-    # it opens on the failed trials' own timeline: trials 1, 2, 3 at steps 0, 1, 2
+    # it opens on a timeline of one step, the first failed trial (or the trial asked for)
     def steps(rrd_path, timeline):
         out = {}
         for b in read_recording(rrd_path)["/log/trial"]:
@@ -76,8 +76,8 @@ def test_a_failed_trial_shows_its_cause(tmp_path):
                     if t is not None:
                         out[int(t)] = text[0]
         return out
-    failed = steps(rrd, "failed")
-    assert sorted(failed) == [0, 1, 2] and failed[0].startswith("trial 1:") and failed[2].startswith("trial 3:")
+    first = steps(rrd, "first_failed")
+    assert list(first) == [0] and first[0].startswith("trial 1:")
     again = write_recording(tmp_path / "at2.rrd", {}, rows, traces, meta=meta, open_at=2)
-    shown = steps(again, "from_trial_2")
-    assert shown[0].startswith("trial 2:") and shown[1].startswith("trial 3:") and len(shown) == 2
+    shown = steps(again, "at_trial_2")
+    assert list(shown) == [0] and shown[0].startswith("trial 2:")

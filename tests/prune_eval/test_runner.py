@@ -157,7 +157,7 @@ def test_cli_run_report_and_view(tiny_dataset, tmp_path):
     assert argv[0] == str(Path(sys.executable).parent / "rerun") and Path(argv[0]).exists()
     # a recording of the run made to open at the trial, in the tool's folder, not the run's
     assert Path(argv[1]).name.endswith("_trial0.rrd") and Path(argv[1]).is_relative_to(tmp_path / "cache")
-    assert "/from_trial_0" not in read_recording(Path(argv[1]))  # a timeline, not an entity
+    assert "/at_trial_0" not in read_recording(Path(argv[1]))  # a timeline, not an entity
     assert len(text_logs(Path(argv[1]))) == len(text_logs(latest / "recording.rrd"))
     assert "--serve-web --bind 127.0.0.1" in browser
     r = runner.invoke(app, ["view", str(latest), "--trial", "99", "--print"])
