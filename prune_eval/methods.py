@@ -177,7 +177,9 @@ class TreeModel:
     """One tree as the evaluator sees it (local frame of the dataset, metres).
 
     ``planning`` is the reconstructed model the planner collides against; ``truth`` (synthetic
-    trees) is what execution collides against; ``leftover_points_m`` are points no cylinder explains.
+    trees) is what execution collides against; ``leftover_points_m`` are points no cylinder explains;
+    ``cut_on_true_wood`` (C,) bool, where there is a truth, says which cuts lie on its wood (a cut
+    off it is still a trial, and fails as ``missed_cut`` however well it is executed).
     """
 
     tree_id: str
@@ -185,6 +187,7 @@ class TreeModel:
     cuts: list[Cut]
     truth: World | None = None
     leftover_points_m: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    cut_on_true_wood: np.ndarray | None = None
 
     @property
     def execution(self) -> World:
@@ -224,6 +227,7 @@ class TrialResult:
     method: str
     seed: int
     reachable: bool = True
+    cut_on_true_wood: bool | None = None
     planning_success: bool = False
     overall_success: bool = False
     failure: Failure = Failure.NONE
@@ -524,6 +528,8 @@ def run_trial(tree: TreeModel, base_index: int, cut_index: int, config: MethodCo
     T_world_base = tree.bases()[base_index]
     cut = tree.cuts[cut_index]
     result = TrialResult(tree.tree_id, base_index, cut_index, config.name, seed)
+    if tree.cut_on_true_wood is not None:
+        result.cut_on_true_wood = bool(tree.cut_on_true_wood[cut_index])
     trace = TrialTrace(T_world_base, cut_position_m=np.asarray(cut.position_m, np.float64),
                        cut_normal=np.asarray(cut.normal, np.float64), q_start_rad=Q_READY_RAD.copy())
     shoulder = T_world_base[:3, 3] + [0, 0, SHOULDER_HEIGHT_M]
@@ -667,6 +673,13 @@ def run_trial(tree: TreeModel, base_index: int, cut_index: int, config: MethodCo
     result.execution_time_s = float(ex.t_s[-1]) if len(ex.t_s) else 0.0
     result.failure = Failure.NONE if ok else (_exec_failure(ex.status) if ex.status is not ExecStatus.SUCCESS
                                               else Failure.MISSED_CUT)
+    off_wood = result.cut_on_true_wood is False
+    if ok and off_wood:
+        # executed as planned, but the cut the dataset defined is not on the tree's wood: the
+        # reconstruction or the cut defining put it where nothing is to cut
+        ok = False
+        result.failure = Failure.MISSED_CUT
+        trace.message = "; ".join(m for m in (trace.message, "the defined cut lies off the true wood") if m)
     result.overall_success = ok
     trace.exec_t_s, trace.exec_q_rad = ex.t_s, ex.q_rad
     contact = ""

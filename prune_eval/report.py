@@ -218,6 +218,9 @@ def method_table(results: pd.DataFrame, summary: pd.DataFrame) -> pd.DataFrame:
             "planning success, mean over trees": f"{s['planning_success_mean_trees']:.2f} ± {s['planning_success_sd_trees']:.2f}",
             "overall success, mean over trees": f"{s['overall_success_mean_trees']:.2f} ± {s['overall_success_sd_trees']:.2f}",
             "trees": int(s["trees"]), "median planning s": s["planning_time_median_s"],
+            # a cut the dataset defined off the true wood fails as missed_cut however it is executed
+            "trials on cuts off the true wood": int((reach.get("cut_on_true_wood") == False).sum())  # noqa: E712
+            if "cut_on_true_wood" in reach else "-",
         })
     return pd.DataFrame(rows)
 

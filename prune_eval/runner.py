@@ -42,7 +42,7 @@ from prune_eval.methods import METHODS, Failure, MethodConfig, TrialResult, Tria
 
 RECORD_CHOICES = ("failures", "all", "none")
 EXECUTOR_CHOICES = ("local", "ray")
-RESULT_COLUMNS = ["run_id", "method", "dataset", "dataset_version", "tree_id", "base_pose", "cut_id", "reachable",
+RESULT_COLUMNS = ["run_id", "method", "dataset", "dataset_version", "tree_id", "base_pose", "cut_id", "reachable", "cut_on_true_wood",
                   "planning_success", "overall_success", "failure", "planning_time_s", "ik_solutions",
                   "valid_configs", "theta_rad", "manipulability", "path_length_rad", "execution_time_s",
                   "final_position_error_m", "final_angle_error_rad", "seed", "error"]

@@ -131,12 +131,13 @@ def ground_z_m(row: dict) -> float:
 def tree_from_row(row: dict, *, with_leftovers: bool = False) -> TreeModel:
     """The evaluator's view of one dataset row.
 
-    Where the row has a true skeleton (simulated trees), it describes the tree being pruned and
-    not the neighbours' wood that the scan (and so the model) also holds. Then the trials are the
-    cuts on that tree (their point within ``ON_TRUTH_M`` of its true surface; a cut on a
-    neighbour's wood is a trial of the neighbour's own row), and execution collides against the
+    Every defined cut is a trial, as for a real dataset: the truth never chooses them. Where the
+    row has a true skeleton (simulated trees), it describes the tree being pruned and not the
+    neighbours' wood that the scan (and so the model) also holds; execution collides against the
     true tree plus the modelled capsules that lie away from it (``NEIGHBOUR_M``): the neighbours as
-    reconstructed, since nothing truer of them is at hand.
+    reconstructed, since nothing truer of them is at hand. Each cut is then marked on the true
+    wood or not (its point within ``ON_TRUTH_M`` of that execution world's surface,
+    ``TreeModel.cut_on_true_wood``); a cut off it can be executed, and fails as ``missed_cut``.
     """
     tree_id = row["tree_id"]
     cuts_raw = row.get("cuts") or []
@@ -148,15 +149,16 @@ def tree_from_row(row: dict, *, with_leftovers: bool = False) -> TreeModel:
     planning = _skeleton_world(row["skeleton_xyz"], row["skeleton_parent"], row["skeleton_radius"], ground)
     truth = _skeleton_world(row.get("truth_skeleton_xyz"), row.get("truth_skeleton_parent"),
                             row.get("truth_skeleton_radius"), ground)
+    on_true_wood = None
     if truth is not None:
-        if cuts:
-            on_truth = truth.distances_m(np.array([c.position_m for c in cuts])) < ON_TRUTH_M
-            cuts = [c for c, keep in zip(cuts, on_truth, strict=True) if keep]
         mid = (planning.capsules[:, :3] + planning.capsules[:, 3:6]) / 2
         away = truth.distances_m(mid) >= NEIGHBOUR_M
         truth = World(np.vstack([truth.capsules, planning.capsules[away]]), ground)
+        if cuts:
+            # signed: a cut point inside the wood (on a branch's axis) is on it
+            on_true_wood = truth.distances_m(np.array([c.position_m for c in cuts])) < ON_TRUTH_M
     left = leftover_points(row) if with_leftovers else np.zeros((0, 3))
-    return TreeModel(tree_id, planning, cuts, truth, left)
+    return TreeModel(tree_id, planning, cuts, truth, left, on_true_wood)
 
 
 def list_tree_ids(ref: str) -> list[str]:

@@ -74,7 +74,7 @@ def test_resume_through_latest_and_two_resumes_at_once(tiny_dataset, tmp_path):
         with pytest.raises(RunStateError, match="in use by prune-eval pid"):
             resume(run_dir)
         refused(invoke(app, ["run", "--resume", latest]), "in use")
-    assert len(pd.read_parquet(run_dir / "results.parquet")) == 4
+    assert len(pd.read_parquet(run_dir / "results.parquet")) == 6  # 3 defined cuts (the neighbour's too), 2 bases
 
 
 def test_a_journal_with_garbage_resumes_and_names_what_it_dropped(tiny_dataset, tmp_path):
@@ -88,7 +88,7 @@ def test_a_journal_with_garbage_resumes_and_names_what_it_dropped(tiny_dataset, 
     assert [n.split("line ")[1].split(":")[0] for n in notices] == ["2", "4", "5", "6"], notices
     assert "not a trial record" in notices[0] and "cut short" in notices[-1]
     again = pd.read_parquet(run_dir / "results.parquet")
-    assert len(again) == len(full) == 4 and not again.duplicated(["tree_id", "base_pose", "cut_id"]).any()
+    assert len(again) == len(full) == 6 and not again.duplicated(["tree_id", "base_pose", "cut_id"]).any()
     dropped = [json.loads(x) for x in (run_dir / "trials.dropped.jsonl").read_text().splitlines()]
     assert [d["line"] for d in dropped] == [2, 4, 5, 6] and dropped[0]["text"] == "garbage {"
     assert all(x.startswith("{") for x in (run_dir / "trials.jsonl").read_text().splitlines())

@@ -31,9 +31,11 @@ def test_method_table_follows_the_design():
 
 def test_tree_from_the_dataset(tiny_dataset):
     tree = load_tree(tiny_dataset, "t0", with_leftovers=True)
-    # the neighbour's cut is not a trial of this tree
-    assert len(tree.cuts) == 2 and tree.truth is not None
-    np.testing.assert_allclose([c.position_m for c in tree.cuts], [c["position"] for c in CUTS])
+    # every defined cut is a trial, the one on the neighbour's wood (a branch of this model) too;
+    # all three lie on wood the execution world holds
+    assert len(tree.cuts) == 3 and tree.truth is not None
+    np.testing.assert_allclose([c.position_m for c in tree.cuts], [c["position"] for c in [*CUTS, NEIGHBOUR_CUT]])
+    assert tree.cut_on_true_wood.tolist() == [True, True, True]
     # execution: the true tree (its twig included) and the neighbour's branch as modelled
     assert len(tree.planning.capsules) == 8 and len(tree.truth.capsules) == 7 + 2
     assert tree.truth.near(NEIGHBOUR_CUT["position"], 0.0).any()
@@ -51,7 +53,7 @@ def test_a_run_writes_results_recording_and_latest(tiny_dataset, tmp_path):
     run_dir = run(config)
     df = pd.read_parquet(run_dir / "results.parquet")
     assert list(df.columns) == RESULT_COLUMNS
-    assert len(df) == len(trial_keys(config)) == 2 * 3 * 2
+    assert len(df) == len(trial_keys(config)) == 2 * 3 * 3  # trees, bases, every defined cut
     assert set(df["failure"]) <= {f.value for f in Failure}
     assert df["overall_success"].any(), df[["failure", "reachable"]]
     assert (df.loc[df["overall_success"], "failure"] == "none").all()
@@ -217,3 +219,24 @@ def test_the_ground_is_the_scans_not_the_lowest_vertex():
     assert abs(ground_z_m(row)) < 0.01
     assert abs(tree_from_row(row).planning.ground_z_m) < 0.01
     assert ground_z_m({**row, "before_xyz": None}) == pytest.approx(0.06)  # a model: its lowest vertex
+
+
+def test_a_cut_off_the_true_wood_is_a_trial_that_fails_as_missed_cut(tiny_dataset):
+    """The truth never chooses the trials: a cut the dataset defined in mid-air (a reconstruction
+    or cut-defining error) is planned and executed like any other, and fails as missed_cut."""
+    from prune_data.dataset import read_tree
+    from prune_eval.methods import Solvers, run_trial
+    from prune_eval.trees import tree_from_row
+
+    row = read_tree(tiny_dataset, "t0")
+    air = {"position": [0.25, -0.3, 1.25], "normal": [0.0, 1.0, 0.0], "radius": 0.008, "vertex": 4, "source": "test"}
+    row["cuts"] = [*row["cuts"], air]
+    tree = tree_from_row(row)
+    assert tree.cut_on_true_wood.tolist() == [True, True, True, False]
+    k = len(tree.cuts) - 1
+    results = [run_trial(tree, b, k, METHODS["holistic"], Solvers.load(), seed=b)[0] for b in range(8)]
+    assert all(r.cut_on_true_wood is False for r in results)
+    executed = [r for r in results if r.planning_success]
+    assert executed, [r.failure for r in results]
+    assert all(not r.overall_success for r in results)
+    assert any(r.failure is Failure.MISSED_CUT for r in executed)
