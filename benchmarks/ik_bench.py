@@ -7,7 +7,7 @@ and 1.6 degrees on the Panda with its own, larger network), the share of poses t
 (and, timed on the same poses in turn, the same solver with the flow in float32),
 TRAC-IK's solve rate and time per call (its README: 99.7 % and 0.38 ms on the Panda), the
 analytic solver (frankik's closed form over a q7 sweep, ``prune_eval.ik.analytic``) asked for
-1,000 solutions of the same poses (``ms_per_1000_solutions_analytic``), and on a subset of poses
+1,000 solutions of the same poses, in turn with the two flows (``ms_per_1000_solutions_analytic``), and on a subset of poses
 the coverage of two reference sets: the numerical q7 sweep of ``prune_eval.ik.reference``
 (``coverage``) and the exact one, the analytic sweep at 0.25 degrees of q7 (``coverage_*_of_exact``),
 by IKFlow's solutions, the analytic solver's, and TRAC-IK calls from random seeds given the
@@ -87,9 +87,10 @@ def main() -> None:
     solver32 = FlowSolver(flow, **{**tuning, "precision": Precision.FLOAT32})
     solver.solve(poses[0], 1000, seed=0)
     solver32.solve(poses[0], 1000, seed=0)
-    counts, ms, counts32, ms32 = [], [], [], []
-    for k in range(n_poses):
-        for s, c, m in ((solver, counts, ms), (solver32, counts32, ms32)):
+    analytic.solve(poses[0], 1000)
+    counts, ms, counts32, ms32, an_counts, an_ms = [], [], [], [], [], []
+    for k in range(n_poses):  # the three solvers in turn on each pose: they share the machine's load
+        for s, c, m in ((solver, counts, ms), (solver32, counts32, ms32), (analytic, an_counts, an_ms)):
             t0 = time.perf_counter()
             res = s.solve(poses[k], 1000, seed=k)
             dt = time.perf_counter() - t0
@@ -97,16 +98,6 @@ def main() -> None:
             if len(res):
                 m.append(dt * 1e3 * 1000 / len(res))
     console.print(f"flow: {np.mean(np.array(counts) >= 100):.3f} of poses get 100 solutions")
-
-    an_counts, an_ms = [], []
-    analytic.solve(poses[0], 1000)
-    for k in range(n_poses):
-        t0 = time.perf_counter()
-        res = analytic.solve(poses[k], 1000, seed=k)
-        dt = time.perf_counter() - t0
-        an_counts.append(len(res))
-        if len(res):
-            an_ms.append(dt * 1e3 * 1000 / len(res))
 
     tr_ok, tr_ms = 0, []
     for k in range(n_poses):
