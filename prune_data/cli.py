@@ -600,19 +600,20 @@ def view(
 
     try:
         require("view", "prune-data view")
-        from_dataset = Path(source.split("@")[0]).is_dir()
+        source_path = Path(source.split("@")[0])  # a dataset reference's folder, or the cloud
+        from_dataset = source_path.is_dir()
         if from_dataset and tree is None:
             raise ConfigError(f"{source}: a dataset needs --tree ID (prune-data dataset show {source} lists them)")
         if not from_dataset and tree is not None:
             raise ConfigError(f"--tree {tree}: {source} is a labelled cloud, not a dataset; drop --tree")
         if save is not None:
-            check_file_output(save, Kind.VIEW_RECORDING, overwrite=overwrite, inputs=[source.split("@")[0]])
+            check_file_output(save, Kind.VIEW_RECORDING, overwrite=overwrite, inputs=[source_path])
         elif not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
             rerun = Path(sys.executable).parent / "rerun"
             raise ConfigError("no display to open a viewer on: write the recording with --save TREE.rrd, then open it "
                               f"with `{rerun} TREE.rrd`, or in a browser with `{rerun} --serve-web --bind 127.0.0.1 "
                               "TREE.rrd` and http://127.0.0.1:9090/?url=rerun%2Bhttp%3A%2F%2F127.0.0.1%3A9876%2Fproxy")
-        with err.status("reading"), _naming(Path(source.split("@")[0])):
+        with err.status("reading"), _naming(source_path):
             scene = scene_from_dataset(source, tree) if from_dataset else scene_from_labelled(Path(source))
         if save is None:
             spawn_view(scene)

@@ -855,7 +855,8 @@ class Kernel {
 
     py::array_t<bool> tools_free(const arr<double> &T_world_frame, int64_t s0, int64_t s1) const {
         const double *T = field(T_world_frame, "T_world_frame", {-1, 3, 4});
-        if (s0 < 0 || s1 > (int64_t)keep_[6].size() || s0 > s1) throw std::invalid_argument("sphere range out of bounds");
+        if (s0 < 0 || s1 > ctx_.frame_start[ctx_.n_frames] || s0 > s1)
+            throw std::invalid_argument("sphere range out of bounds");
         std::vector<uint8_t> out(T_world_frame.shape(0));
         {
             py::gil_scoped_release free;

@@ -38,6 +38,8 @@ from prune_eval.robot import FRAME_NAMES, Robot, load_robot
 from prune_eval.spheres import SphereModel, load_spheres
 
 STATES_PER_RAD = 32.0
+DISTANCE_BLOCK = 256
+"""Points per call of the compiled capsule distance in ``World.distances_m``."""
 ENDS_INVALID_START, ENDS_INVALID_GOAL, ENDS_NO_STRAIGHT_MOTION = -3, -2, -1
 """``CollisionChecker.check_ends``'s answers other than the index of the goal a straight motion reaches."""
 GRID_CELL_M = 0.04
@@ -126,8 +128,12 @@ class World:
     def distances_m(self, points_m: np.ndarray) -> np.ndarray:
         """(P,) signed distance from each point to the nearest capsule surface (inf with no capsules)."""
         p = np.ascontiguousarray(np.asarray(points_m, dtype=np.float64).reshape(-1, 3))
-        caps = self.capsules
-        return LIB.capsule_distances(p, caps).min(axis=1) if len(caps) else np.full(len(p), np.inf)
+        out = np.full(len(p), np.inf)
+        if len(self.capsules):
+            # in blocks: the (points, capsules) distance matrix of a whole tree against a tree is large
+            for i in range(0, len(p), DISTANCE_BLOCK):
+                out[i:i + DISTANCE_BLOCK] = LIB.capsule_distances(p[i:i + DISTANCE_BLOCK], self.capsules).min(axis=1)
+        return out
 
     def distance_m(self, point_m: np.ndarray) -> float:
         """Signed distance from one point to the nearest capsule surface (inf with no capsules)."""
@@ -153,11 +159,6 @@ def _with_points(caps: np.ndarray, points: np.ndarray | None, radius_m: float) -
         return caps
     p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     return np.vstack([caps, np.column_stack([p, p, np.full(len(p), radius_m), np.full(len(p), radius_m)])])
-
-
-def capsule_distance(px: float, py: float, pz: float, caps: np.ndarray, k: int) -> float:
-    """Signed distance from a point to the surface of round cone k of ``caps`` (C, 8) (negative inside)."""
-    return float(LIB.capsule_distances(np.array([[px, py, pz]], np.float64), np.asarray(caps)[k:k + 1])[0, 0])
 
 
 def build_grid(caps: np.ndarray, lo: np.ndarray, cell_m: float, dims: np.ndarray, reach_m: float,

@@ -62,7 +62,5 @@ def _load_library() -> tuple[object, str]:
 
 
 LIB, SIMD_LEVEL = _load_library()
-"""The compiled checker and planner loop (``_fastcheck.cpp``, a pybind11 module: ``LIB.Kernel`` and
-``LIB.seed``), and the name of its build (a key of :data:`SIMD_LEVELS`)."""
-
-
+"""The compiled core (a pybind11 module: the module docstring lists what it holds), and the name of
+its build (a key of :data:`SIMD_LEVELS`)."""

@@ -24,7 +24,8 @@ from __future__ import annotations
 import numpy as np
 
 from prune_eval.errors import PruneEvalError
-from prune_eval.ik.solvers import ANGLE_TOLERANCE_RAD, POSITION_TOLERANCE_M, IKResult, check_pose, drop_duplicates
+from prune_eval.ik.solvers import (ANGLE_TOLERANCE_RAD, POSITION_TOLERANCE_M, IKResult, check_pose, drop_duplicates,
+                                   refine_dls)
 from prune_eval.robot import FRAME_NAMES, Q_READY_RAD, Robot, load_robot
 
 SWEPT_JOINT = 6
@@ -52,19 +53,17 @@ class AnalyticSolver:
         # the TCP's offset from the flange is fixed (the pruner is rigid): read it at any configuration
         self.T_tcp_flange = np.linalg.inv(frames[-1]) @ frames[flange]
 
-    def _sweep(self, T_base_tcp: np.ndarray, q7: np.ndarray) -> np.ndarray:
-        T = check_pose(T_base_tcp)
+    def _exact(self, T: np.ndarray, q7: np.ndarray) -> IKResult:
+        """frankik's solutions of pose ``T`` (checked) at each q7, inside our limits and within the
+        tolerances by our forward kinematics (``refine_dls`` with no step: the toolchain's one pose error)."""
         target = T @ self.T_tcp_flange
         found = [self._ik_full(target, None, float(v)) for v in q7]
         q = np.vstack(found) if found else np.zeros((0, self.robot.dof))
-        q = q[np.isfinite(q).all(axis=1)]
-        return q[self.robot.within_limits(q)] if len(q) else q
-
-    def _checked(self, T_base_tcp: np.ndarray, q: np.ndarray) -> IKResult:
-        T_tcp = self.robot.fk(q)[:, -1] if len(q) else np.zeros((0, 4, 4))
-        pos = np.linalg.norm(T_tcp[:, :3, 3] - T_base_tcp[:3, 3], axis=1)
-        cos = (np.einsum("nij,ij->n", T_tcp[:, :3, :3], T_base_tcp[:3, :3]) - 1.0) / 2.0
-        ang = np.arccos(np.clip(cos, -1.0, 1.0))
+        q = np.ascontiguousarray(q[np.isfinite(q).all(axis=1)])
+        q = q[self.robot.within_limits(q)] if len(q) else q
+        r = self.robot
+        targets = np.ascontiguousarray(np.broadcast_to(T, (len(q), 4, 4)))
+        pos, ang = refine_dls(q.copy(), targets, 0, 0.0, r.q_lower_rad, r.q_upper_rad, r.step_origin, r.step_joint)
         ok = (pos < POSITION_TOLERANCE_M) & (ang < ANGLE_TOLERANCE_RAD)
         return IKResult(q[ok], pos[ok], ang[ok])
 
@@ -81,14 +80,13 @@ class AnalyticSolver:
         k = max(int(q7_samples or np.ceil(n / 2)), 1)
         step = (hi - lo) / k
         q7 = lo + (np.arange(k) + np.random.default_rng(seed).uniform()) * step
-        q = self._sweep(T_base_tcp, q7)
-        q = q[drop_duplicates(q)] if len(q) else q
-        if len(q) > n:  # evenly along the sweep, so the self-motion stays covered
-            q = q[np.linspace(0, len(q) - 1, n).round().astype(int)]
-        return self._checked(check_pose(T_base_tcp), q)
+        res = self._exact(check_pose(T_base_tcp), q7)
+        keep = drop_duplicates(res.q_rad) if len(res) else np.zeros(0, np.int64)
+        if len(keep) > n:  # evenly along the sweep, so the self-motion stays covered
+            keep = keep[np.linspace(0, len(keep) - 1, n).round().astype(int)]
+        return IKResult(res.q_rad[keep], res.position_error_m[keep], res.angle_error_rad[keep])
 
     def reference_set(self, T_base_tcp: np.ndarray, *, step_rad: float = REFERENCE_Q7_STEP_RAD) -> np.ndarray:
         """(R, 7) every solution on a q7 grid of ``step_rad``: the exact reference set of a pose."""
         lo, hi = self.robot.q_lower_rad[SWEPT_JOINT], self.robot.q_upper_rad[SWEPT_JOINT]
-        q = self._sweep(T_base_tcp, np.arange(lo, hi + 1e-12, step_rad))
-        return self._checked(check_pose(T_base_tcp), q).q_rad
+        return self._exact(check_pose(T_base_tcp), np.arange(lo, hi + 1e-12, step_rad)).q_rad

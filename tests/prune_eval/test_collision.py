@@ -3,7 +3,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from prune_eval.collision import CollisionChecker, World, capsule_distance, stand_box
+from prune_eval.collision import LIB, CollisionChecker, World, stand_box
 from prune_eval.errors import PruneEvalError
 from prune_eval.poses import base_poses
 from prune_eval.robot import Q_READY_RAD, load_robot
@@ -24,7 +24,7 @@ def test_round_cone_distance_matches_brute_force():
                      [0.1, 0.1, 0.1, 0.1, 0.1, 0.1, 0.02, 0.02], [0, 0, 0, 0, 0, 1.0, 0.01, 0.01]])
     for k, cap in enumerate(caps):
         for p in rng.uniform(-0.3, 0.8, size=(60, 3)):
-            assert capsule_distance(*p, caps, k) == pytest.approx(_brute_distance(p, cap), abs=2e-6)
+            assert LIB.capsule_distances(p[None], caps)[0, k] == pytest.approx(_brute_distance(p, cap), abs=2e-6)
 
 
 @pytest.fixture(scope="module")
