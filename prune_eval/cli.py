@@ -164,6 +164,7 @@ def train_ik(
 
 @app.command("run", epilog="**Examples**\n\nprune-eval run --method holistic\n\n"
              "prune-eval run --method ompl-rrtc --dataset trees.lance@v1.0 --bases 0-3 --workers 2\n\n"
+             "prune-eval run --method holistic --contact rigid\n\n"
              "prune-eval run --method holistic --executor ray --record all\n\n"
              "prune-eval run --resume runs/20261213-140000_holistic\n\n"
              "prune-eval run --resume runs/latest --workers 1")
@@ -184,6 +185,9 @@ def run_cmd(
     max_cuts: int = typer.Option(0, "--max-cuts", help="At most this many cuts per tree (0: all)."),
     seed: int = typer.Option(0, "--seed", help="Run seed; each trial's seed derives from it."),
     ik_weights: Path = typer.Option(None, "--ik-weights", help="IK flow weights (default: the shipped ones)."),
+    contact: str = typer.Option("wrench", "--contact", help="Contact rule of execution: wrench (the real robot's: "
+                                "pliable branches may be pushed until the external force passes 20 N) or rigid "
+                                "(every touch but the jaw on the cut branch is a collision)."),
     resume: Path = typer.Option(None, "--resume", help="Finish an interrupted run folder (or runs/latest) as its "
                                 "config.json says; only --workers, --executor and --ray-address may be given with it."),
     force: bool = typer.Option(False, "--force", help="With --resume: go on although the code or the method differs "
@@ -210,7 +214,7 @@ def run_cmd(
         config = RunConfig(method=method, dataset=dataset or "example", trees=tuple(t for t in trees.split(",") if t),
                            bases=parse_bases(bases), timeout_s=timeout, workers=workers, executor=executor,
                            ray_address=ray_address, record=record, out=str(out_dir), seed=seed,
-                           max_cuts=max_cuts, ik_weights=str(ik_weights) if ik_weights else None)
+                           max_cuts=max_cuts, ik_weights=str(ik_weights) if ik_weights else None, contact=contact)
         if ik_weights is not None and not ik_weights.is_file():
             fail(f"{ik_weights}: no such IK weights file")
     notices: list[str] = []

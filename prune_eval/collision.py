@@ -32,6 +32,8 @@ from functools import cached_property
 
 import numpy as np
 
+from prune_data.errors import ShapeError
+from prune_eval.bending import Bending
 from prune_eval.errors import PruneEvalError
 from prune_eval.native import LIB, SIMD_LEVEL, SIMD_LEVELS, cpu_builds, load_build  # noqa: F401 (re-exported)
 from prune_eval.robot import FRAME_NAMES, Robot, load_robot
@@ -63,10 +65,14 @@ class World:
         ``x0 y0 z0 x1 y1 z1 r0 r1``: a round cone from end 0 to end 1, radii at each end, metres.
     ground_z_m : float
         Height of the ground plane.
+    bending : Bending
+        Which branch each capsule belongs to and how stiff it is (``prune_eval.bending``); without
+        one (capsules without structure) every capsule counts as rigid.
     """
 
     capsules: np.ndarray
     ground_z_m: float = 0.0
+    bending: Bending | None = None
 
     def __post_init__(self) -> None:
         caps = np.asarray(self.capsules, dtype=np.float64).reshape(-1, 8)
@@ -75,12 +81,18 @@ class World:
         if (caps[:, 6:] < 0).any():
             raise PruneEvalError("the tree's capsules have negative radii")
         object.__setattr__(self, "capsules", np.ascontiguousarray(caps))
+        if self.bending is None:
+            object.__setattr__(self, "bending", Bending.none(len(caps)))
+        elif len(self.bending.branch) != len(caps):
+            raise ShapeError(f"{len(caps)} capsules but a bending table of {len(self.bending.branch)} rows")
 
     @cached_property
     def digest(self) -> str:
-        """SHA-1 of the capsules and the ground: two worlds with one digest are the same obstacles."""
+        """SHA-1 of the capsules, the ground and the bending table: two worlds with one digest are
+        the same obstacles."""
         h = hashlib.sha1(self.capsules.tobytes())
         h.update(np.float64(self.ground_z_m).tobytes())
+        h.update(self.bending.digest_bytes())
         return h.hexdigest()
 
     @classmethod
@@ -93,7 +105,8 @@ class World:
         par = skeleton.parent[child]
         r_start, r_end = skeleton.edge_radii()
         caps = np.column_stack([skeleton.xyz_m[child], skeleton.xyz_m[par], r_end[child], r_start[child]])
-        return cls(_with_points(caps, leftover_points_m, leftover_radius_m), ground_z_m)
+        world = cls(caps, ground_z_m, Bending.from_skeleton(skeleton))
+        return world.with_points(leftover_points_m, leftover_radius_m) if leftover_points_m is not None else world
 
     @classmethod
     def from_cylinders(cls, start_m: np.ndarray, axis_m: np.ndarray, radius_m: np.ndarray, *,
@@ -107,11 +120,17 @@ class World:
         c = self.capsules.copy()
         for k in (0, 3):
             c[:, k:k + 3] = c[:, k:k + 3] @ T_new_old[:3, :3].T + T_new_old[:3, 3]
-        return World(c, self.ground_z_m)
+        return World(c, self.ground_z_m, self.bending)
 
     def with_points(self, points_m: np.ndarray, radius_m: float = 0.01) -> World:
-        """The world plus small spheres at points (twigs the cylinder model missed)."""
-        return World(_with_points(self.capsules, points_m, radius_m), self.ground_z_m)
+        """The world plus small spheres at points (twigs the cylinder model missed; rigid, as
+        nothing tells their branch)."""
+        caps = _with_points(self.capsules, points_m, radius_m)
+        return World(caps, self.ground_z_m, self.bending.stacked(Bending.none(len(caps) - len(self.capsules))))
+
+    def joined(self, other: World) -> World:
+        """This world's capsules, then ``other``'s (its branches kept apart from these), on this ground."""
+        return World(np.vstack([self.capsules, other.capsules]), self.ground_z_m, self.bending.stacked(other.bending))
 
     def around(self, point_m: np.ndarray, radius_m: float) -> World:
         """Only the capsules that come within ``radius_m`` of a point (what an arm there can touch)."""
@@ -119,7 +138,8 @@ class World:
 
     def without(self, drop: np.ndarray) -> World:
         """The world less the capsules where ``drop`` is True (e.g. the target branch at a cut)."""
-        return World(self.capsules[~np.asarray(drop, bool)], self.ground_z_m)
+        keep = ~np.asarray(drop, bool)
+        return World(self.capsules[keep], self.ground_z_m, self.bending.subset(keep))
 
     def cut_branch(self, cut_point_m: np.ndarray) -> np.ndarray:
         """(M,) bool: the capsules of the branch being cut at ``cut_point_m`` (the jaw may touch them)."""

@@ -38,6 +38,7 @@ from prune_eval.plan.smooth import time_parameterize
 from prune_eval.poses import BasePoseConfig, base_poses, facing_theta, pose_generating
 from prune_eval.robot import Q_READY_RAD, QDD_MAX_RAD_S2, SHOULDER_HEIGHT_M, load_robot
 from prune_eval.scene import Obstacle
+from prune_eval.contact import ContactConfig, ContactRule, TouchedPart
 from prune_eval.servo import ExecStatus, ServoConfig, offending_contact
 
 # farthest the TCP gets from the shoulder (max over 200k random configurations: 0.993 m); a cut
@@ -105,6 +106,8 @@ class MethodConfig:
     precheck_servo: confirm each candidate that passes the dry run by running the approach stage's
     servoing itself on the planning model (the execution's controller, steps and rules). The dry
     run's steps stay inside the joint limits and slide along them; the servoing does not.
+    contact: the contact rule of execution and of the dry runs (``prune_eval.contact``): ``wrench``,
+    the real robot's, by default; ``rigid``, the paper's simulation.
     """
 
     name: str
@@ -127,6 +130,7 @@ class MethodConfig:
     speed_fraction: float = 0.5
     range_rad: float = 1.0
     servo: ServoConfig = field(default_factory=ServoConfig)
+    contact: ContactConfig = field(default_factory=ContactConfig)
 
 
 METHODS: dict[str, MethodConfig] = {
@@ -158,6 +162,9 @@ def method_from_dict(data: dict) -> MethodConfig:
     """A method config as ``config.json`` stores it (enums as their values), rebuilt and type-checked."""
     import pydantic
 
+    if "contact" not in data:
+        # a run from before the contact rule existed: every touch was a collision
+        data = {**data, "contact": {"rule": ContactRule.RIGID.value}}
     try:
         return pydantic.TypeAdapter(MethodConfig).validate_python(data)
     except pydantic.ValidationError as exc:
@@ -240,10 +247,13 @@ class TrialResult:
     execution_time_s: float = float("nan")
     final_position_error_m: float = float("nan")
     final_angle_error_rad: float = float("nan")
+    max_contact_force_n: float = float("nan")
+    touched_part: TouchedPart = TouchedPart.NONE
 
     def row(self) -> dict:
         d = dict(self.__dict__)
         d["failure"] = self.failure.value
+        d["touched_part"] = self.touched_part.value
         return d
 
 
@@ -254,7 +264,10 @@ class TrialTrace:
     ``cut_position_m`` and ``cut_normal`` (3,) are the trial's cut, ``q_start_rad`` (7,) the start
     of planning; ``rejected_q_rad`` (R, 7) a few IK solutions rejected as colliding; where execution
     stopped on a contact, ``contact_world_m`` (3,) is its point (NaN otherwise), ``contact_text``
-    names both bodies and ``contact_depth_m`` is the penetration.
+    names both bodies and ``contact_depth_m`` is the penetration, ``contact_force_n`` the external
+    force then (NaN where the contact rule models none: rigid wood, ground, stand, self);
+    ``touch_world_m`` (K, 3), ``touch_force_n`` (K,) and ``touch_text`` (K,) are every touch of the
+    execution at its largest force, ``exec_force_n`` the external force at each executed sample.
     """
 
     T_world_base: np.ndarray
@@ -265,6 +278,10 @@ class TrialTrace:
     contact_world_m: np.ndarray = field(default_factory=lambda: np.full(3, np.nan))
     contact_depth_m: float = float("nan")
     contact_text: str = ""
+    contact_force_n: float = float("nan")
+    touch_world_m: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    touch_force_n: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    touch_text: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype="<U1"))
     approach_poses: np.ndarray = field(default_factory=lambda: np.zeros((0, 4, 4)))
     approach_valid: np.ndarray = field(default_factory=lambda: np.zeros(0, bool))
     cut_poses: np.ndarray = field(default_factory=lambda: np.zeros((0, 4, 4)))
@@ -273,6 +290,7 @@ class TrialTrace:
     path_rad: np.ndarray = field(default_factory=lambda: np.zeros((0, 7)))
     exec_t_s: np.ndarray = field(default_factory=lambda: np.zeros(0))
     exec_q_rad: np.ndarray = field(default_factory=lambda: np.zeros((0, 7)))
+    exec_force_n: np.ndarray = field(default_factory=lambda: np.zeros(0))
     message: str = ""
 
 
@@ -350,25 +368,28 @@ def _approach_precheck(free, q: np.ndarray, T_base_cut: np.ndarray, robot, steps
     return True
 
 
-def exact_step_free(scene, target_capsules: set[int], cut_point_m: np.ndarray, servo: ServoConfig = ServoConfig()):
+def exact_step_free(scene, target_capsules: set[int], cut_point_m: np.ndarray, servo: ServoConfig = ServoConfig(),
+                    contact: ContactConfig = ContactConfig()):
     """``free(q_from, q_to)`` for the dry run on PyBullet's exact geometry: the arriving configuration
-    touches nothing but the branch being cut, near the cut (the execution's own rule)."""
+    is no collision under the execution's contact rule (each push taken as its penetration there)."""
 
     def free(q_from: np.ndarray, q_to: np.ndarray) -> bool:
         scene.set_q(q_to)
-        return offending_contact(scene.contacts(), target_capsules, cut_point_m, servo.allowed_radius_m) is None
+        return offending_contact(scene, scene.contacts(), target_capsules, cut_point_m, servo.allowed_radius_m,
+                                 contact) is None
 
     return free
 
 
-def servo_dry_run(scene, target_capsules: set[int], cut_point_m: np.ndarray, servo: ServoConfig = ServoConfig()):
+def servo_dry_run(scene, target_capsules: set[int], cut_point_m: np.ndarray, servo: ServoConfig = ServoConfig(),
+                  contact: ContactConfig = ContactConfig()):
     """``ok(q, T_world_cut)``: the approach stage's servoing from q, run on ``scene`` (the planning
-    model) with the execution's controller, steps and rules, puts the cut in the jaw."""
+    model) with the execution's controller, steps and contact rule, puts the cut in the jaw."""
     from prune_eval.servo import execute
 
     def ok(q: np.ndarray, T_world_cut: np.ndarray) -> bool:
         return execute(scene, None, T_world_cut, cut_point_m, target_capsules=target_capsules, q_start=q,
-                       config=servo).success
+                       config=servo, contact=contact).success
 
     return ok
 
@@ -590,11 +611,11 @@ def run_trial(tree: TreeModel, base_index: int, cut_index: int, config: MethodCo
         if dry_run_scene:
             model_target = set(np.flatnonzero(target).tolist())
         if config.precheck_exact:
-            free = exact_step_free(model_scene, model_target, cut.position_m, config.servo)
+            free = exact_step_free(model_scene, model_target, cut.position_m, config.servo, config.contact)
             steps = EXACT_PRECHECK_STEPS
         else:
             free, steps = cut_checker.valid_motion, PRECHECK_STEPS
-        confirm = (servo_dry_run(model_scene, model_target, cut.position_m, config.servo)
+        confirm = (servo_dry_run(model_scene, model_target, cut.position_m, config.servo, config.contact)
                    if config.precheck_servo else None)
         # a servoing dry run costs about 0.2 s, and planning nearly always succeeds on the first candidate
         wanted = 1 if confirm else max(config.fallback, 1)
@@ -656,7 +677,7 @@ def run_trial(tree: TreeModel, base_index: int, cut_index: int, config: MethodCo
     exec_target = set(np.flatnonzero(exec_world.cut_branch(cut.position_m)).tolist())
     scene = _scene(exec_world, T_world_base)
     ex = execute(scene, traj, T_cut[k] if config.approach else None, cut.position_m,
-                 target_capsules=exec_target, config=config.servo)
+                 target_capsules=exec_target, config=config.servo, contact=config.contact)
     if not config.approach and ex.status is ExecStatus.SUCCESS:
         # straight to the cut configuration: the end pose is the cut pose up to the IK tolerance
         final = robot.tcp_pose(ex.q_rad[-1], T_world_base)[0]
@@ -681,12 +702,24 @@ def run_trial(tree: TreeModel, base_index: int, cut_index: int, config: MethodCo
         result.failure = Failure.MISSED_CUT
         trace.message = "; ".join(m for m in (trace.message, "the defined cut lies off the true wood") if m)
     result.overall_success = ok
-    trace.exec_t_s, trace.exec_q_rad = ex.t_s, ex.q_rad
+    result.max_contact_force_n = ex.max_contact_force_n
+    strongest = max(ex.touches, key=lambda t: np.nan_to_num(t.force_n, nan=-1.0), default=None)
+    result.touched_part = ex.contact_part if ex.contact is not None else (strongest.part if strongest else TouchedPart.NONE)
+    trace.exec_t_s, trace.exec_q_rad, trace.exec_force_n = ex.t_s, ex.q_rad, ex.force_n
+    if ex.touches:
+        trace.touch_world_m = np.array([t.position_world_m for t in ex.touches])
+        trace.touch_force_n = np.array([t.force_n for t in ex.touches])
+        trace.touch_text = np.array([t.text for t in ex.touches])
     contact = ""
     if ex.contact is not None:
         trace.contact_world_m = np.asarray(ex.contact.position_world, np.float64)
         trace.contact_depth_m = -float(ex.contact.distance_m)
-        trace.contact_text = f"{ex.contact.frame} touched {ex.contact.obstacle.value} {ex.contact.index}"
+        trace.contact_force_n = ex.contact_force_n
+        what = (f"{ex.contact.obstacle.value} {ex.contact.index}" if ex.contact.obstacle is Obstacle.TREE
+                else ex.contact.obstacle.value)
+        force = (f", {ex.contact_force_n:.1f} N over {config.contact.force_threshold_n:.0f} N"
+                 if np.isfinite(ex.contact_force_n) else "")
+        trace.contact_text = f"{ex.contact.frame} touched {what} ({ex.contact_part.value}{force})"
         contact = f" ({trace.contact_text}"
         if ex.contact.obstacle is Obstacle.TREE:
             # whether the plan could have known: the planning model's surface at the contact point

@@ -17,6 +17,7 @@ Usage::
 from __future__ import annotations
 
 import dataclasses
+import enum
 import fcntl
 import json
 import math
@@ -38,6 +39,7 @@ from prune_data.extras import require
 from prune_data.workers import machine
 from prune_eval.errors import PruneEvalError, RunStateError
 from prune_eval.ik.flow import Precision
+from prune_eval.contact import CONTACT_CHOICES, ContactConfig, ContactRule
 from prune_eval.methods import METHODS, Failure, MethodConfig, TrialResult, TrialTrace, method_config, method_from_dict
 
 RECORD_CHOICES = ("failures", "all", "none")
@@ -45,7 +47,8 @@ EXECUTOR_CHOICES = ("local", "ray")
 RESULT_COLUMNS = ["run_id", "method", "dataset", "dataset_version", "tree_id", "base_pose", "cut_id", "reachable", "cut_on_true_wood",
                   "planning_success", "overall_success", "failure", "planning_time_s", "ik_solutions",
                   "valid_configs", "theta_rad", "manipulability", "path_length_rad", "execution_time_s",
-                  "final_position_error_m", "final_angle_error_rad", "seed", "error"]
+                  "final_position_error_m", "final_angle_error_rad", "max_contact_force_n", "touched_part", "seed",
+                  "error"]
 JOURNAL_KEYS = {"tree_id": str, "base_pose": int, "cut_id": int, "overall_success": bool, "reachable": bool}
 """A journal line is a trial record only if it holds these keys with these types."""
 ALLOWED_ON_RESUME = ("workers", "executor", "ray_address")
@@ -69,6 +72,7 @@ class RunConfig:
     seed: int = 0
     max_cuts: int = 0
     ik_weights: str | None = None
+    contact: str = ContactRule.WRENCH.value
     overrides: dict = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -76,6 +80,8 @@ class RunConfig:
             raise PruneEvalError(f"--method must be one of {', '.join(METHODS)}; got {self.method!r}")
         if self.record not in RECORD_CHOICES:
             raise PruneEvalError(f"--record must be one of {', '.join(RECORD_CHOICES)}; got {self.record!r}")
+        if self.contact not in CONTACT_CHOICES:
+            raise PruneEvalError(f"--contact must be one of {', '.join(CONTACT_CHOICES)}; got {self.contact!r}")
         if self.executor not in EXECUTOR_CHOICES:
             raise PruneEvalError(f"--executor must be one of {', '.join(EXECUTOR_CHOICES)}; got {self.executor!r}")
         bad = [b for b in self.bases if not 0 <= b < 8]
@@ -93,10 +99,12 @@ class RunConfig:
 
         for t in self.trees:
             check_tree_id(t)
-        method_config(self.method, timeout_s=self.timeout_s, **self.overrides)  # unknown overrides fail here
+        self.method_config()  # unknown overrides fail here
 
     def method_config(self) -> MethodConfig:
-        return method_config(self.method, timeout_s=self.timeout_s, **self.overrides)
+        """The method with the run's timeout and contact rule."""
+        return method_config(self.method, timeout_s=self.timeout_s, contact=ContactConfig(rule=ContactRule(self.contact)),
+                             **self.overrides)
 
 
 def trial_seed(run_seed: int, tree_id: str, base: int, cut: int) -> int:
@@ -499,8 +507,14 @@ def _continue(run_dir: Path, config: RunConfig, method: MethodConfig, ref: str, 
 
 
 def _method_dict(method: MethodConfig) -> dict:
-    d = asdict(method)
-    return {k: (v.value if hasattr(v, "value") else v) for k, v in d.items()}
+    """The method as ``config.json`` stores it: enums as their values, nested configs as objects."""
+
+    def plain(v):
+        if isinstance(v, dict):
+            return {k: plain(x) for k, x in v.items()}
+        return v.value if isinstance(v, enum.Enum) else v
+
+    return plain(asdict(method))
 
 
 def _stored_ref(config: dict) -> str:
@@ -577,6 +591,7 @@ def load_config(run_dir: Path) -> RunConfig:
 
 def _run_config(stored: dict, run_dir: Path) -> RunConfig:
     data = dict(stored["run"])
+    data.setdefault("contact", ContactRule.RIGID.value)  # a run from before the contact rule: every touch collided
     try:
         data["trees"] = tuple(data["trees"])
         data["bases"] = tuple(data["bases"])

@@ -35,13 +35,15 @@ class Obstacle(Enum):
 
 @dataclass(frozen=True)
 class Contact:
-    """One penetrating contact: robot frame, what it touched, and the depth (m, negative)."""
+    """One penetrating contact: robot frame, what it touched, the depth (m, negative), the point on
+    the robot and the contact normal (unit, from the obstacle towards the robot)."""
 
     frame: str
     obstacle: Obstacle
     index: int
     distance_m: float
     position_world: tuple[float, float, float]
+    normal_world: tuple[float, float, float] = (float("nan"), float("nan"), float("nan"))
 
 
 def _unit_sphere(subdivisions: int = 2) -> np.ndarray:
@@ -168,11 +170,13 @@ class Scene:
                 continue
             deepest = min(fresh, key=lambda p: p[8])
             frame = FRAME_NAMES[c[3] + 1]
+            # getClosestPoints(robot, other): position 5 lies on the robot, normal 7 points from the other to it
             if c[2] == self.robot:
-                out.append(Contact(frame, Obstacle.SELF, c[4] + 1, float(deepest[8]), tuple(deepest[5])))
+                out.append(Contact(frame, Obstacle.SELF, c[4] + 1, float(deepest[8]), tuple(deepest[5]),
+                                   tuple(deepest[7])))
             else:
                 kind, index = self.obstacle_of_body.get(c[2], (Obstacle.TREE, -1))
-                out.append(Contact(frame, kind, index, float(deepest[8]), tuple(deepest[5])))
+                out.append(Contact(frame, kind, index, float(deepest[8]), tuple(deepest[5]), tuple(deepest[7])))
         return out
 
     def in_collision(self, q_rad: np.ndarray) -> bool:

@@ -4,9 +4,11 @@ Takes a ``Scene`` (the world execution collides against: the true tree where one
 trajectory, the cut pose and cut point; gives an ``ExecutionResult`` that says whether the cut
 point ended inside the jaw or why not, as the paper classifies failures: a joint limit, a joint
 velocity limit (which also catches singularities, where J^+ blows up), a collision, or no
-convergence within the time limit. Contact between the pruner and the branch being cut (the
-``target_capsules``, normally ``World.cut_branch``) within ``allowed_radius_m`` of the cut is
-allowed; all other contact is a collision.
+convergence within the time limit. Which touches are collisions is the contact rule's
+(``prune_eval.contact``): under ``wrench`` a pliable branch may be pushed until the external
+force passes the threshold, under ``rigid`` every touch is one; under both the pruner may touch
+the branch being cut (the ``target_capsules``, normally ``World.cut_branch``) within
+``allowed_radius_m`` of the cut.
 
 Position-based servoing (Haviland and Corke): q_dot = J(q)^+ K e, K = diag(k_t, k_t, k_t, k_r,
 k_r, k_r), e the 6-D pose error (translation, and rotation as angle-axis), with the commanded TCP
@@ -21,13 +23,14 @@ Usage::
 from __future__ import annotations
 
 import enum
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
+from prune_eval.contact import ContactConfig, ContactTracker, Touch, TouchedPart
 from prune_eval.plan.smooth import Trajectory
 from prune_eval.robot import JAW_HALF_DEPTH_M, JAW_HALF_GAP_M, JAW_HALF_THICKNESS_M, load_robot
-from prune_eval.scene import Contact, Obstacle, Scene
+from prune_eval.scene import Contact, Scene
 
 
 class ExecStatus(enum.Enum):
@@ -80,7 +83,11 @@ class ExecutionResult:
     """What happened when the plan ran.
 
     ``t_s``, ``q_rad``, ``qd_rad_s``: the executed samples of both stages; ``approach_start``: index
-    where the approaching stage began (len(t_s) without one); ``contact``: the offending contact.
+    where the approaching stage began (len(t_s) without one); ``contact``: the offending contact,
+    ``contact_part`` what it touched and ``contact_force_n`` the external force then (NaN where the
+    rule models none); ``force_n``: the external force at each sample; ``max_contact_force_n`` the
+    largest over the execution (its checks between samples included); ``touches``: every touch,
+    at its largest force.
     """
 
     status: ExecStatus
@@ -93,6 +100,11 @@ class ExecutionResult:
     cut_in_jaw: bool
     contact: Contact | None = None
     converge_time_s: float = float("nan")
+    contact_part: TouchedPart = TouchedPart.NONE
+    contact_force_n: float = float("nan")
+    force_n: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    max_contact_force_n: float = 0.0
+    touches: tuple[Touch, ...] = ()
 
     @property
     def success(self) -> bool:
@@ -125,29 +137,31 @@ def cut_in_jaw(T_world_tcp: np.ndarray, cut_point_world: np.ndarray) -> bool:
     return bool(abs(p[0]) <= JAW_HALF_THICKNESS_M and abs(p[1]) <= JAW_HALF_GAP_M and abs(p[2]) <= JAW_HALF_DEPTH_M)
 
 
-def offending_contact(contacts: list[Contact], target: set[int], cut_point: np.ndarray | None,
-                      radius: float) -> Contact | None:
-    """The first contact that is not the pruner on a target capsule within ``radius`` of the cut."""
-    for c in contacts:
-        allowed = (c.frame == "pruner" and c.obstacle is Obstacle.TREE and c.index in target and cut_point is not None
-                   and np.linalg.norm(np.asarray(c.position_world) - cut_point) <= radius)
-        if not allowed:
-            return c
-    return None
+def offending_contact(scene: Scene, contacts: list[Contact], target: set[int], cut_point: np.ndarray | None,
+                      radius: float, contact: ContactConfig = ContactConfig()) -> Contact | None:
+    """The contact that makes a configuration on its own a collision under the contact rule (each
+    branch's push is its penetration there), or None."""
+    tracker = ContactTracker(scene.world, contact, frozenset(target), cut_point, radius)
+    stop = tracker.judge(contacts)
+    return None if stop is None else stop.contact
 
 
 def execute(scene: Scene, trajectory: Trajectory | None, T_world_cut: np.ndarray | None,
             cut_point_world: np.ndarray | None, *, target_capsules: set[int] | frozenset = frozenset(),
-            q_start: np.ndarray | None = None, config: ServoConfig = ServoConfig()) -> ExecutionResult:
-    """Run the moving stage (``trajectory``), then PBS to ``T_world_cut`` when it is given."""
+            q_start: np.ndarray | None = None, config: ServoConfig = ServoConfig(),
+            contact: ContactConfig = ContactConfig()) -> ExecutionResult:
+    """Run the moving stage (``trajectory``), then PBS to ``T_world_cut`` when it is given, under
+    the contact rule ``contact``."""
     robot = load_robot()
     T_world_base = scene.T_world_base
     cut_point = None if cut_point_world is None else np.asarray(cut_point_world, dtype=np.float64)
     ts: list[float] = []
     qs: list[np.ndarray] = []
     qds: list[np.ndarray] = []
+    forces: list[float] = []
+    tracker = ContactTracker(scene.world, contact, frozenset(target_capsules), cut_point, config.allowed_radius_m)
 
-    def finish(status, contact=None, converge=float("nan")):
+    def finish(status, stop=None, converge=float("nan")):
         q_last = qs[-1]
         T_tcp = robot.tcp_pose(q_last, T_world_base)[0]
         if T_world_cut is not None:
@@ -159,13 +173,22 @@ def execute(scene: Scene, trajectory: Trajectory | None, T_world_cut: np.ndarray
         if status is ExecStatus.SUCCESS and cut_point is not None and not in_jaw:
             status = ExecStatus.MISSED_CUT
         return ExecutionResult(status, np.array(ts), np.array(qs), np.array(qds), approach_start, pe, ae, in_jaw,
-                               contact, converge)
+                               stop.contact if stop else None, converge,
+                               stop.part if stop else TouchedPart.NONE, stop.force_n if stop else float("nan"),
+                               np.array(forces), tracker.max_force_n, tuple(tracker.touches.values()))
 
-    def collides(q) -> Contact | None:
+    def collides(q):
         scene.set_q(q)
-        return offending_contact(scene.contacts(), set(target_capsules), cut_point, config.allowed_radius_m)
+        found = scene.contacts()
+        return tracker.judge(found, robot.fk(q, T_world_base)[0] if found else None)
 
-    def check(q, qd, t) -> tuple[ExecStatus | None, Contact | None]:
+    def sample(t, q, qd) -> None:
+        ts.append(t)
+        qs.append(q.copy())
+        qds.append(qd.copy())
+        forces.append(tracker.force_n)
+
+    def check(q, qd, t):
         limit = None
         if not robot.within_limits(q)[0]:
             limit = ExecStatus.JOINT_LIMIT
@@ -180,35 +203,30 @@ def execute(scene: Scene, trajectory: Trajectory | None, T_world_cut: np.ndarray
                 q_k = q_prev + (k / n) * (q - q_prev)
                 bad = collides(q_k)
                 if bad is not None:  # the robot is recorded where it hit
-                    ts.append(t_prev + (k / n) * (t - t_prev))
-                    qs.append(q_k)
-                    qds.append(qd.copy())
+                    sample(t_prev + (k / n) * (t - t_prev), q_k, qd)
                     return ExecStatus.COLLISION, bad
-        ts.append(t)
-        qs.append(q.copy())
-        qds.append(qd.copy())
-        if limit is not None:
-            return limit, None
-        bad = collides(q)
-        if bad is not None:
-            return ExecStatus.COLLISION, bad
-        return None, None
+        if limit is None:
+            bad = collides(q)
+            sample(t, q, qd)
+            return (ExecStatus.COLLISION, bad) if bad is not None else (None, None)
+        sample(t, q, qd)
+        return limit, None
 
     approach_start = 0
     t = 0.0
     if trajectory is not None and len(trajectory.t_s):
         for tk, qk, qdk in zip(trajectory.t_s, trajectory.q_rad, trajectory.qd_rad_s):
-            status, contact = check(qk, qdk, float(tk))
+            status, stop = check(qk, qdk, float(tk))
             if status is not None:
                 approach_start = len(ts)
-                return finish(status, contact)
+                return finish(status, stop)
         t = float(trajectory.t_s[-1])
         q = trajectory.q_rad[-1].copy()
     else:
         q = np.asarray(q_start, dtype=np.float64).copy()
-        status, contact = check(q, np.zeros_like(q), t)
+        status, stop = check(q, np.zeros_like(q), t)
         if status is not None:
-            return finish(status, contact)
+            return finish(status, stop)
     approach_start = len(ts)
     if T_world_cut is None:
         return finish(ExecStatus.SUCCESS)
@@ -223,6 +241,6 @@ def execute(scene: Scene, trajectory: Trajectory | None, T_world_cut: np.ndarray
         qd = pbs_velocity(robot.jacobian(q, T_world_base)[0], e, config)
         q = q + qd * config.dt_s
         t += config.dt_s
-        status, contact = check(q, qd, t)
+        status, stop = check(q, qd, t)
         if status is not None:
-            return finish(status, contact)
+            return finish(status, stop)
