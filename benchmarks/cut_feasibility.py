@@ -2,12 +2,14 @@
 
 For every reachable trial (tree, base pose, cut) of a dataset, it asks whether some cut pose on the
 circle around the cut (``--angles`` angles at the methods' r_c, 0.01 m) has an IK
-solution (TRAC-IK from ``--ik-seeds`` random starts) that touches nothing but the branch being cut,
-within 5 cm of the cut: the execution's own contact rule, on PyBullet's exact geometry. It asks
-this of the true tree (what execution collides against) and of the reconstructed model (what
-planning sees). A trial without such a pose fails in execution whatever the method does before,
+solution (TRAC-IK from ``--ik-seeds`` random starts) that is no collision under the execution's
+contact rule, on PyBullet's exact geometry: under ``rigid``, it touches nothing but the branch
+being cut within 5 cm of the cut; under ``wrench``, it may also push pliable branches (each by its
+penetration there) while their summed force stays under 20 N. It asks this of the true tree (what
+execution collides against) and of the reconstructed model (what planning sees), under both rules. A trial without such a pose fails in execution whatever the method does before,
 so the share of trials with one bounds every method's overall success from above (up to the IK
-that a few seeds miss). With ``--runs``, each run's overall success is split by this verdict.
+that a few seeds miss). With ``--runs``, each run's overall success is split by the verdict of
+its own contact rule.
 
 Usage::
 
@@ -37,6 +39,7 @@ def feasible_angles(ref: str, tree_id: str, n_angles: int, ik_seeds: int) -> lis
     from prune_eval.poses import pose_generating
     from prune_eval.robot import SHOULDER_HEIGHT_M
     from prune_eval.scene import Scene
+    from prune_eval.contact import ContactConfig, ContactRule
     from prune_eval.servo import ServoConfig, offending_contact
     from prune_eval.trees import load_tree
 
@@ -57,16 +60,20 @@ def feasible_angles(ref: str, tree_id: str, n_angles: int, ik_seeds: int) -> lis
                     continue
                 T_world_cut = pose_generating(cut.position_m, cut.normal, MethodConfig.r_cut_m, thetas)
                 row = {"tree_id": tree_id, "base_pose": b, "cut_id": c}
+                solutions = [tracik.solve(T_base_world @ T_world_cut[k], ik_seeds, seed=k).q_rad for k in range(n_angles)]
                 for kind, scene in scenes.items():
                     target = set(np.flatnonzero(worlds[kind].cut_branch(cut.position_m)).tolist())
-                    free = 0
-                    for k in range(n_angles):
-                        for q in tracik.solve(T_base_world @ T_world_cut[k], ik_seeds, seed=k).q_rad:
-                            scene.set_q(q)
-                            if offending_contact(scene.contacts(), target, cut.position_m, allowed_m) is None:
-                                free += 1
-                                break
-                    row[f"angles_{kind}"] = free
+                    for rule in ContactRule:
+                        contact = ContactConfig(rule=rule)
+                        free = 0
+                        for qs in solutions:
+                            for q in qs:
+                                scene.set_q(q)
+                                if offending_contact(scene, scene.contacts(), target, cut.position_m, allowed_m,
+                                                     contact) is None:
+                                    free += 1
+                                    break
+                        row[f"angles_{kind}_{rule.value}"] = free
                 rows.append(row)
         finally:
             for scene in scenes.values():
@@ -104,32 +111,33 @@ def main() -> None:
             rows.extend(part)
             progress.advance(task)
     df = pd.DataFrame(rows)
-    truth, model = df.angles_truth > 0, df.angles_model > 0
-    result = {
-        "trials": len(df),
-        "feasible_share_truth": round(float(truth.mean()), 3),
-        "feasible_share_model": round(float(model.mean()), 3),
-        "feasible_share_both": round(float((truth & model).mean()), 3),
-        "median_free_angles_truth": float(statistics.median(df.angles_truth)),
-        "angles": args.angles,
-        "ik_seeds": args.ik_seeds,
-    }
+    result = {"trials": len(df)}
+    for rule in ("rigid", "wrench"):
+        truth, model = df[f"angles_truth_{rule}"] > 0, df[f"angles_model_{rule}"] > 0
+        result[f"feasible_share_truth_{rule}"] = round(float(truth.mean()), 3)
+        result[f"feasible_share_model_{rule}"] = round(float(model.mean()), 3)
+        result[f"feasible_share_both_{rule}"] = round(float((truth & model).mean()), 3)
+        result[f"median_free_angles_truth_{rule}"] = float(statistics.median(df[f"angles_truth_{rule}"]))
+    result.update(angles=args.angles, ik_seeds=args.ik_seeds)
     for run in args.runs:
         res = pd.read_parquet(run / "results.parquet")
+        stored = json.loads((run / "config.json").read_text())
+        rule = stored["run"].get("contact", "rigid")  # runs from before the contact rule were rigid
         res = res[res.reachable].merge(df, on=["tree_id", "base_pose", "cut_id"])
-        ok = res.angles_truth > 0
-        method = str(res.method.iloc[0]) if len(res) else run.name
-        result[f"overall_success_{method}"] = round(float(res.overall_success.mean()), 3)
-        result[f"overall_success_where_feasible_{method}"] = round(float(res[ok].overall_success.mean()), 3)
-        result[f"successes_where_infeasible_{method}"] = int(res[~ok].overall_success.sum())
+        ok = res[f"angles_truth_{rule}"] > 0
+        name = f"{str(res.method.iloc[0]) if len(res) else run.name}_{rule}"
+        result[f"overall_success_{name}"] = round(float(res.overall_success.mean()), 3)
+        result[f"overall_success_where_feasible_{name}"] = round(float(res[ok].overall_success.mean()), 3)
+        result[f"successes_where_infeasible_{name}"] = int(res[~ok].overall_success.sum())
     result["machine"] = machine()
-    per_tree = df.assign(truth=truth, model=model).groupby("tree_id")[["truth", "model"]].mean()
+    shares = {f"{kind}_{rule}": df[f"angles_{kind}_{rule}"] > 0 for kind in ("truth", "model") for rule in ("rigid", "wrench")}
+    per_tree = df.assign(**shares).groupby("tree_id")[list(shares)].mean()
     table = Table(title="Share of reachable trials with a free cut pose on the circle")
-    for col in ("tree", "trials", "truth", "model"):
+    for col in ("tree", "trials", *shares):
         table.add_column(col, justify="right")
     counts = df.groupby("tree_id").size()
     for tid, row in per_tree.iterrows():
-        table.add_row(tid, str(counts[tid]), f"{row.truth:.2f}", f"{row.model:.2f}")
+        table.add_row(tid, str(counts[tid]), *(f"{row[c]:.2f}" for c in shares))
     Console(width=120).print(table)
     if args.plot:
         import matplotlib
@@ -139,9 +147,11 @@ def main() -> None:
 
         fig, ax = plt.subplots(figsize=(10, 3.2))
         x = np.arange(len(per_tree))
-        ax.bar(x - 0.2, per_tree.truth, 0.4, label="a free cut pose in the true tree")
-        ax.bar(x + 0.2, per_tree.model, 0.4, label="in the reconstructed model")
-        ax.axhline(0.8, color="red", ls="--", lw=1, label="issue's target of overall success")
+        ax.bar(x - 0.3, per_tree.truth_rigid, 0.2, label="a free cut pose in the true tree, rigid rule")
+        ax.bar(x - 0.1, per_tree.truth_wrench, 0.2, label="in the true tree, wrench rule")
+        ax.bar(x + 0.1, per_tree.model_rigid, 0.2, label="in the reconstructed model, rigid rule")
+        ax.bar(x + 0.3, per_tree.model_wrench, 0.2, label="in the model, wrench rule")
+        ax.axhline(0.85, color="red", ls="--", lw=1, label="holistic-plus target, procedural orchard")
         ax.set_xticks(x, per_tree.index, rotation=60, fontsize=8)
         ax.set_ylim(0, 1)
         ax.set_ylabel("share of trials")

@@ -1,14 +1,16 @@
 """Evaluation benchmark: every method over a dataset version, with the runner, and the report.
 
-Runs ``prune-eval run`` for each method (the paper's seven and ours) on the same trials, then
-``prune-eval report`` over them. Reported per method: planning success, overall success and the
-median planning time of successful trials (reachable trials only), and the wall time of the
-holistic run in minutes (the issue's target: the 21-tree orchard in at most 20 minutes on 2 cores).
+Runs ``prune-eval run`` for each method (the paper's seven and ours) and each contact rule
+(``--contact``: wrench, the real robot's, and rigid, the paper's simulation) on the same trials,
+then ``prune-eval report`` over them. Reported per method and rule (keys end in ``_<method>_<rule>``):
+planning success, overall success, the median planning time of successful trials (reachable trials
+only) and the wall time in minutes; the share of the trials that are reachable and of the cuts
+reachable from at least one base pose; the minutes of all methods under each rule.
 
 Usage::
 
     python benchmarks/eval_bench.py --quick                               # the built-in example
-    python benchmarks/eval_bench.py --dataset /tmp/orchard21.lance [--bases 0-7] [--timeout 30]
+    python benchmarks/eval_bench.py --dataset /tmp/orchard21.lance [--bases 0-7] [--timeout 30] [--contact wrench,rigid]
 """
 
 from __future__ import annotations
@@ -32,6 +34,7 @@ def main() -> None:
     ap.add_argument("--max-cuts", type=int, default=0)
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--methods", default="ompl-rrtc,ompl-rrtc-pbs,vamp-rrtc,vamp-rrtc-pbs,ae1,ae2,holistic,holistic-plus")
+    ap.add_argument("--contact", default="wrench,rigid", help="contact rules, comma-separated")
     ap.add_argument("--out", type=Path, default=Path(".bench/eval"))
     ap.add_argument("--quick", action="store_true")
     args = ap.parse_args()
@@ -47,28 +50,38 @@ def main() -> None:
     timeout = 5.0 if args.quick else args.timeout
     max_cuts = 4 if args.quick and not args.max_cuts else args.max_cuts
     console = Console(stderr=True)
-    runs, minutes = [], {}
-    for method in args.methods.split(","):
-        t0 = time.perf_counter()
-        run_dir = run(RunConfig(method=method, dataset=ref, bases=bases, timeout_s=timeout, workers=args.workers,
-                                record="failures", out=str(args.out / "runs"), max_cuts=max_cuts))
-        minutes[method] = (time.perf_counter() - t0) / 60
-        console.print(f"{method}: {minutes[method]:.1f} min -> {run_dir}")
-        runs.append(run_dir)
+    rules = args.contact.split(",")
+    runs, minutes, keys = [], {}, []
+    for rule in rules:
+        for method in args.methods.split(","):
+            t0 = time.perf_counter()
+            run_dir = run(RunConfig(method=method, dataset=ref, bases=bases, timeout_s=timeout, workers=args.workers,
+                                    record="failures", out=str(args.out / "runs"), max_cuts=max_cuts, contact=rule))
+            minutes[method, rule] = (time.perf_counter() - t0) / 60
+            console.print(f"{method} ({rule}): {minutes[method, rule]:.1f} min -> {run_dir}")
+            runs.append(run_dir)
+            keys.append((method, rule))
     summary = write_report(runs, args.out / "report", overwrite=True)
     Console(width=200).print((args.out / "report" / "report.md").read_text())
     result = {}
-    for method, row in summary.items():
-        result[f"planning_success_{method}"] = round(float(row["planning_success"]), 3)
-        result[f"overall_success_{method}"] = round(float(row["overall_success"]), 3)
-        result[f"planning_time_median_s_{method}"] = round(float(row["planning_time_median_s"]), 3)
-        result[f"minutes_{method}"] = round(minutes[method], 2)
+    for method, rule in keys:
+        row = summary[f"{method} {rule}" if len(rules) > 1 else method]  # the report's row labels
+        name = f"{method}_{rule}"
+        result[f"planning_success_{name}"] = round(float(row["planning_success"]), 3)
+        result[f"overall_success_{name}"] = round(float(row["overall_success"]), 3)
+        result[f"planning_time_median_s_{name}"] = round(float(row["planning_time_median_s"]), 3)
+        result[f"minutes_{name}"] = round(minutes[method, rule], 2)
+    import pandas as pd
+
+    first = pd.read_parquet(runs[0] / "results.parquet")
+    result["reachable_share_trials"] = round(float(first["reachable"].mean()), 3)
+    result["reachable_share_cuts"] = round(float(first.groupby(["tree_id", "cut_id"])["reachable"].any().mean()), 3)
     n_trees = len(list_tree_ids(ref))
     result["trees"] = n_trees
     result["bases"] = list(bases)
     result["timeout_s"] = timeout
-    if "holistic" in minutes:
-        result[f"minutes_holistic_{n_trees}_trees"] = round(minutes["holistic"], 2)
+    for rule in rules:
+        result[f"minutes_all_methods_{rule}"] = round(sum(v for (m, r), v in minutes.items() if r == rule), 1)
     result["machine"] = machine()
     result["quick"] = args.quick
     print(json.dumps(result))

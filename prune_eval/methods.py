@@ -219,8 +219,22 @@ class TreeModel:
         lo[2] = min(lo[2], self.planning.ground_z_m)
         return lo, hi
 
-    def bases(self, config: BasePoseConfig = BasePoseConfig()) -> np.ndarray:
+    def crown_box(self, quantile: float = BasePoseConfig.crown_quantile) -> tuple[np.ndarray, np.ndarray]:
+        """The box the base poses stand around: on the horizontal axes, the ``quantile`` and
+        ``1 - quantile`` quantiles of the capsule ends in ``extent_aabb`` (so that one long branch
+        does not push the robot away from the crown); vertically, the whole of it."""
         lo, hi = self.extent_aabb()
+        ends = self.planning.capsules[:, :6].reshape(-1, 3)
+        inside = ends[((ends >= lo) & (ends <= hi)).all(axis=1)]
+        if quantile <= 0 or len(inside) < 2:
+            return lo, hi
+        qlo, qhi = np.quantile(inside[:, :2], [quantile, 1 - quantile], axis=0)
+        # a box too thin to face (every end on one line) keeps the full extent on that axis
+        thin = qhi - qlo < 1e-6
+        return np.append(np.where(thin, lo[:2], qlo), lo[2]), np.append(np.where(thin, hi[:2], qhi), hi[2])
+
+    def bases(self, config: BasePoseConfig = BasePoseConfig()) -> np.ndarray:
+        lo, hi = self.crown_box(config.crown_quantile)
         return base_poses(lo, hi, config, ground_z_m=self.planning.ground_z_m)
 
 

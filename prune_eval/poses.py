@@ -1,9 +1,9 @@
-"""Pose generating around a cut (paper, Section III-B-1) and the 8 base poses in front of a tree.
+"""Pose generating around a cut (paper, Section III-B-1) and the 8 base poses on both sides of a tree.
 
 Takes a cut (position ``t_c`` and normal ``v_c``, the branch direction through the cut), a radius
 and angles; gives TCP poses on the circle of that radius around the cut in the plane normal to
 ``v_c``, each with its approach axis z pointing at the cut and its x axis along ``v_c``. Takes a
-tree's bounding box; gives the base poses of DESIGN.md section 5.
+tree's crown box (``TreeModel.crown_box``); gives the base poses of DESIGN.md section 5.
 
 The paper writes the rotation as the columns (v_c, v_c x v_a, v_a); that matrix has determinant
 -1 (it is a reflection), so the y column here is v_a x v_c, which makes the frame right-handed and
@@ -86,42 +86,59 @@ def facing_theta(t_c: np.ndarray, v_c: np.ndarray, base_xyz: np.ndarray) -> floa
 
 @dataclass(frozen=True)
 class BasePoseConfig:
-    """Where the robot stands in front of a tree (DESIGN.md section 5).
+    """Where the robot stands around a tree (DESIGN.md section 5).
 
-    The row runs along the longer horizontal side of the tree's bounding box; the robot stands on
-    the negative side of the other horizontal axis, ``standoff_m`` in front of the box, facing it.
+    The row runs along the longer horizontal side of the tree's crown box; the robot works from
+    both aisles (``sides``: the negative, then the positive side of the other horizontal axis),
+    ``standoff_m`` outside the box, facing it. The crown is split in halves along the row and in
+    height; a pose stands at the middle of its half along the row (``along_fractions``) with its
+    base lifted so that the shoulder is at the middle of its half of the height
+    (``shoulder_fractions``, of the box from the ground up), as the paper's stand "can be lifted
+    freely in a constrained 2D space". The box is the wood's ``crown_quantile`` to
+    ``1 - crown_quantile`` quantiles on the horizontal axes (``TreeModel.crown_box``): one long
+    branch does not push the robot away from the rest.
     """
 
     standoff_m: float = 0.35
-    along_fractions: tuple[float, ...] = (1 / 3, 2 / 3)
-    shoulder_fractions: tuple[float, ...] = (1 / 8, 3 / 8, 5 / 8, 7 / 8)
+    along_fractions: tuple[float, ...] = (1 / 4, 3 / 4)
+    shoulder_fractions: tuple[float, ...] = (1 / 4, 3 / 4)
+    sides: tuple[int, ...] = (-1, 1)
     row_axis: str = "auto"
+    crown_quantile: float = 0.05
 
 
 def base_poses(aabb_min: np.ndarray, aabb_max: np.ndarray, config: BasePoseConfig = BasePoseConfig(),
                *, ground_z_m: float | None = None) -> np.ndarray:
-    """(len(along) * len(shoulder), 4, 4) base poses T_world_base, ordered along-major.
+    """(len(sides) * len(along) * len(shoulder), 4, 4) base poses T_world_base, side-major, then
+    along the row, then up.
 
     The base is lifted so that the shoulder (0.333 m above it) is at each fraction of the box
-    height; it never goes below the ground (``ground_z_m``, the box bottom by default).
+    height; it never goes below the ground (``ground_z_m``, the box bottom by default). Each base's
+    x axis points across the row at the tree.
     """
     lo, hi = np.asarray(aabb_min, dtype=np.float64), np.asarray(aabb_max, dtype=np.float64)
     if lo.shape != (3,) or hi.shape != (3,) or not (hi > lo).all():
         raise PruneEvalError(f"a tree bounding box needs min < max on every axis, got {lo} and {hi}")
     if config.row_axis not in ("auto", "x", "y"):
         raise PruneEvalError(f"row_axis must be one of auto, x, y; got {config.row_axis!r}")
+    if not config.sides or any(s not in (-1, 1) for s in config.sides):
+        raise PruneEvalError(f"base pose sides must be -1 and/or 1, got {config.sides}")
     size = hi - lo
     row = config.row_axis if config.row_axis != "auto" else ("x" if size[0] >= size[1] else "y")
+    along, across = (0, 1) if row == "x" else (1, 0)
     ground = lo[2] if ground_z_m is None else ground_z_m
     out = []
-    for fa in config.along_fractions:
-        for fs in config.shoulder_fractions:
-            z = max(lo[2] + fs * size[2] - SHOULDER_HEIGHT_M, ground)
-            T = np.eye(4)
-            if row == "x":
-                T[:3, 3] = [lo[0] + fa * size[0], lo[1] - config.standoff_m, z]
-                T[:3, :3] = [[0, -1, 0], [1, 0, 0], [0, 0, 1]]      # base x axis points at the tree (+y)
-            else:
-                T[:3, 3] = [lo[0] - config.standoff_m, lo[1] + fa * size[1], z]
-            out.append(T)
+    for side in config.sides:
+        # the base's x axis across the row, towards the tree; z up
+        x_axis = np.zeros(3)
+        x_axis[across] = -side
+        R = np.column_stack([x_axis, np.cross([0.0, 0.0, 1.0], x_axis), [0.0, 0.0, 1.0]])
+        for fa in config.along_fractions:
+            for fs in config.shoulder_fractions:
+                T = np.eye(4)
+                T[along, 3] = lo[along] + fa * size[along]
+                T[across, 3] = lo[across] - config.standoff_m if side < 0 else hi[across] + config.standoff_m
+                T[2, 3] = max(lo[2] + fs * size[2] - SHOULDER_HEIGHT_M, ground)
+                T[:3, :3] = R
+                out.append(T)
     return np.array(out)

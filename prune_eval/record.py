@@ -116,6 +116,7 @@ def blueprint(timeline: str = FOCUS_TIMELINE):
     return rrb.Blueprint(
         rrb.Horizontal(rrb.Spatial3DView(origin="world", name="trial"),
                        rrb.Vertical(rrb.TextLogView(origin="log", name="outcome"),
+                                    rrb.TimeSeriesView(origin="force", name="external force, N (execution timeline)"),
                                     rrb.TextDocumentView(origin="meta", name="run")),
                        column_shares=[3, 1]),
         rrb.TimePanel(timeline=timeline, **paused),
@@ -140,7 +141,7 @@ def _meta_markdown(meta: dict) -> str:
         lines.append("- versions: " + ", ".join(f"{k} {v}" for k, v in versions.items() if v))
     run = meta.get("run") or {}
     if run:
-        lines.append("- run: " + ", ".join(f"{k}={run[k]}" for k in ("bases", "timeout_s", "record", "max_cuts")
+        lines.append("- run: " + ", ".join(f"{k}={run[k]}" for k in ("bases", "timeout_s", "contact", "record", "max_cuts")
                                            if k in run))
     return "\n".join(lines)
 
@@ -242,6 +243,11 @@ def write_recording(path: Path, trees: dict, rows: list[dict], traces: dict, *, 
                 shown.log("world/failure/contact", rr.Points3D([trace.contact_world_m], radii=0.015, colors=YELLOW,
                                                              labels=[f"{trace.contact_text}, "
                                                                      f"{trace.contact_depth_m * 1000:.1f} mm deep"]))
+            if len(trace.touch_force_n):
+                # every touch at its largest force: the pliable branches pushed on the way
+                shown.log("world/execution/touches", rr.Points3D(trace.touch_world_m, radii=0.01, colors=(255, 120, 200),
+                                                               labels=[str(t) for t in trace.touch_text],
+                                                               show_labels=True))
             tcp = robot.tcp_pose(trace.exec_q_rad, T_base)[:, :3, 3]
             step = max(1, len(tcp) // 200)
             # one timeline for every trial's execution, each in a span of its own, so none restarts it
@@ -249,6 +255,8 @@ def write_recording(path: Path, trees: dict, rows: list[dict], traces: dict, *, 
                 rec.reset_time()
                 rec.set_time("execution", duration=exec_offset_s + float(trace.exec_t_s[k]))
                 rec.log("world/execution/tcp", rr.Points3D(tcp[k:k + 1], radii=0.008, colors=(255, 160, 0)))
+                if len(trace.exec_force_n) == len(tcp):
+                    rec.log("force/external_n", rr.Scalars(float(np.max(trace.exec_force_n[k:k + step]))))
             exec_offset_s += float(trace.exec_t_s[-1]) + EXEC_GAP_S
             at_trial(i)
             shown.log("world/execution/trace", rr.LineStrips3D([tcp], colors=(255, 160, 0)))

@@ -51,15 +51,23 @@ def run_identity(config: dict) -> tuple[str, str, str]:
     return config["run"]["method"], _stored_ref(config), digest
 
 
+def contact_rule(config: dict) -> str:
+    """The contact rule a run executed under (runs from before the rule existed: rigid)."""
+    return (config["method"].get("contact") or {}).get("rule", "rigid")
+
+
 def _labels(configs: list[dict]) -> list[str]:
-    """Each run's row label: its method, with its dataset version and config where runs of the method differ."""
+    """Each run's row label: its method, then its contact rule where the runs hold more than one,
+    then its dataset version and config where runs of that method and rule still differ."""
     ids = [run_identity(c) for c in configs]
+    rules = [contact_rule(c) for c in configs]
     out = []
-    for method, ref, digest in ids:
-        variants = {(r, d) for m, r, d in ids if m == method}
+    for (method, ref, digest), rule in zip(ids, rules):
+        base = f"{method} {rule}" if len(set(rules)) > 1 else method
+        variants = {(r, d) for (m, r, d), ru in zip(ids, rules) if m == method and ru == rule}
         # the dataset's folder name keeps the label short; the runs table names the whole path
         short = f"{Path(ref.rsplit('@', 1)[0]).name}@{ref.rsplit('@', 1)[1]}"
-        out.append(method if len(variants) == 1 else f"{method} ({short}, config {digest})")
+        out.append(base if len(variants) == 1 else f"{base} ({short}, config {digest})")
     return out
 
 
@@ -90,7 +98,7 @@ def _order(labels) -> list[str]:
     names = list(METHODS)
 
     def key(label: str):
-        method = label.split(" (")[0]
+        method = label.split(" ")[0]
         return (names.index(method) if method in names else len(names), label)
 
     return sorted(set(labels), key=key)
@@ -308,6 +316,30 @@ def write_report(run_dirs: list[Path], out_dir: Path, *, overwrite: bool = False
         return _write_report_into(stage, run_dirs, results, configs)
 
 
+CONTACT_PARTS = ["pliable_branch", "rigid_wood", "ground", "stand", "self"]
+
+
+def contacts_table(results: pd.DataFrame) -> pd.DataFrame:
+    """Per method: the executed trials, those that touched something, the collisions by what they
+    touched, and the largest external force of the trials that pushed a pliable branch (median and
+    maximum, N). Runs from before the contact rule have no contact columns and show blanks."""
+    rows = []
+    for m in _order(results["method"].unique()):
+        r = results[(results["method"] == m) & results["execution_time_s"].notna()]
+        part = r["touched_part"] if "touched_part" in r else pd.Series(np.nan, index=r.index)
+        force = r["max_contact_force_n"] if "max_contact_force_n" in r else pd.Series(np.nan, index=r.index)
+        collided = r["failure"] == "collision"
+        row = {"method": m, "executed": len(r), "touched": int((part.notna() & (part != "none")).sum())}
+        for p in CONTACT_PARTS:
+            row[f"collisions on {p}"] = int((collided & (part == p)).sum())
+        pushed = force[(part == "pliable_branch") | (force > 0)]
+        row["pushing trials"] = len(pushed)
+        row["median max force N"] = round(float(pushed.median()), 2) if len(pushed) else np.nan
+        row["max force N"] = round(float(pushed.max()), 2) if len(pushed) else np.nan
+        rows.append(row)
+    return pd.DataFrame(rows)
+
+
 def _write_report_into(out_dir: Path, run_dirs: list[Path], results: pd.DataFrame, configs: list[dict]) -> dict:
     summary, per_tree = summarize(results)
     fail = failures(results)
@@ -315,7 +347,8 @@ def _write_report_into(out_dir: Path, run_dirs: list[Path], results: pd.DataFram
     plot_failures(fail, out_dir / "failures.png")
     runs_table = pd.DataFrame([{
         "run": Path(d).resolve().name, "method": label, "dataset": c["dataset"],
-        "version": c["dataset_version"], "method config": run_identity(c)[2], "bases": ",".join(map(str, c["run"]["bases"])),
+        "version": c["dataset_version"], "method config": run_identity(c)[2], "contact": contact_rule(c),
+        "bases": ",".join(map(str, c["run"]["bases"])),
         "timeout_s": c["run"]["timeout_s"], "seconds": c.get("seconds", ""), "git": (c.get("git_sha") or "")[:10],
     } for d, c, label in zip(run_dirs, configs, _labels(configs), strict=True)])
     methods = method_table(results, summary)
@@ -334,6 +367,10 @@ def _write_report_into(out_dir: Path, run_dirs: list[Path], results: pd.DataFram
         ("Per method", POOLED_NOTE, methods, "comparison.png"),
         ("Failures", "Share of each method's reachable trials that failed in each way (the denominator is the "
          "second column).", fail_table, "failures.png"),
+        ("Contacts", "Executed trials (planning succeeded), those that touched anything but the branch being cut "
+         "near the cut, their collisions by what was touched, and the largest external force of the trials "
+         "that pushed a pliable branch (the wrench rule stops the robot above 20 N; docs/evaluation.md).",
+         contacts_table(results), None),
         ("Per tree", "Reachable out of all trials, and the shares of the reachable ones, pooled per tree.", trees, None),
         ("Per base pose", "As per tree, per base pose: a base pose where the start collides shows here.", bases, None),
         ("Failed trials", f"Each failed reachable trial, with the command that opens it in the viewer; at most "

@@ -239,8 +239,9 @@ def _load_trace(path: Path) -> TrialTrace:
     for k in _TRACE_TEXT:
         if k in data:
             data[k] = str(data[k])
-    if "contact_depth_m" in data:
-        data["contact_depth_m"] = float(data["contact_depth_m"])
+    for k in ("contact_depth_m", "contact_force_n"):
+        if k in data:
+            data[k] = float(data[k])
     known = {f.name for f in dataclasses.fields(TrialTrace)}
     return TrialTrace(**{k: v for k, v in data.items() if k in known})
 

@@ -153,7 +153,7 @@ def tree_from_row(row: dict, *, with_leftovers: bool = False) -> TreeModel:
     if truth is not None:
         mid = (planning.capsules[:, :3] + planning.capsules[:, 3:6]) / 2
         away = truth.distances_m(mid) >= NEIGHBOUR_M
-        truth = World(np.vstack([truth.capsules, planning.capsules[away]]), ground)
+        truth = truth.joined(planning.without(~away))
         if cuts:
             # signed: a cut point inside the wood (on a branch's axis) is on it
             on_true_wood = truth.distances_m(np.array([c.position_m for c in cuts])) < ON_TRUTH_M

@@ -52,24 +52,45 @@ def test_bad_cuts_are_refused():
         pose_generating(np.zeros(3), np.ones(3), 0.0, THETAS)
 
 
-def test_eight_base_poses_face_the_tree():
+def test_eight_base_poses_face_the_tree_from_both_aisles():
     lo, hi = np.array([-0.5, -0.3, 0.0]), np.array([1.5, 0.4, 3.0])
     T = base_poses(lo, hi)
     assert T.shape == (8, 4, 4)
-    np.testing.assert_allclose(T[:, 1, 3], lo[1] - 0.35)
-    np.testing.assert_allclose(sorted(set(np.round(T[:, 0, 3], 9))), [lo[0] + 2 / 3, lo[0] + 4 / 3])
-    shoulders = T[:4, 2, 3] + SHOULDER_HEIGHT_M
-    np.testing.assert_allclose(shoulders, [3 / 8, 9 / 8, 15 / 8, 21 / 8])
-    np.testing.assert_allclose(T[:, :3, 0], np.tile([0, 1, 0], (8, 1)), atol=1e-12)  # base x looks at the row
+    np.testing.assert_allclose(T[:4, 1, 3], lo[1] - 0.35)
+    np.testing.assert_allclose(T[4:, 1, 3], hi[1] + 0.35)
+    # the middle of each half of the crown, along the row and in height
+    np.testing.assert_allclose(T[:4, 0, 3], [0.0, 0.0, 1.0, 1.0])
+    np.testing.assert_allclose(T[:4, 2, 3] + SHOULDER_HEIGHT_M, [0.75, 2.25, 0.75, 2.25])
+    np.testing.assert_allclose(T[:4, :3, 0], np.tile([0, 1, 0], (4, 1)), atol=1e-12)  # base x looks at the row
+    np.testing.assert_allclose(T[4:, :3, 0], np.tile([0, -1, 0], (4, 1)), atol=1e-12)
+    assert np.allclose([np.linalg.det(t[:3, :3]) for t in T], 1.0)
 
 
 def test_base_never_goes_below_the_ground_and_can_face_x():
     lo, hi = np.array([0.0, 0.0, 0.0]), np.array([0.5, 1.0, 1.0])
-    T = base_poses(lo, hi, BasePoseConfig(standoff_m=0.5, shoulder_fractions=(0.1, 0.9)))
+    T = base_poses(lo, hi, BasePoseConfig(standoff_m=0.5, shoulder_fractions=(0.1, 0.9), sides=(-1,)))
     assert T.shape == (4, 4, 4)
     assert (T[:, 2, 3] >= 0).all() and T[0, 2, 3] == 0
     np.testing.assert_allclose(T[:, 0, 3], -0.5)
+    with pytest.raises(PruneEvalError, match="sides"):
+        base_poses(lo, hi, BasePoseConfig(sides=(0,)))
     with pytest.raises(PruneEvalError, match="row_axis"):
         base_poses(lo, hi, BasePoseConfig(row_axis="z"))
     with pytest.raises(PruneEvalError, match="min < max"):
         base_poses(hi, lo)
+
+
+def test_one_long_branch_does_not_push_the_bases_away():
+    from prune_eval.collision import World
+    from prune_eval.methods import Cut, TreeModel
+
+    rng = np.random.default_rng(0)
+    start = np.column_stack([rng.uniform(0, 1.0, 30), rng.uniform(0, 0.5, 30), rng.uniform(0.5, 2.0, 30)])
+    caps = np.column_stack([start, start + [0.05, 0.0, 0.1], np.full((30, 2), 0.01)])
+    long_branch = [[0.5, 0.25, 1.0, 0.5, -1.2, 1.2, 0.01, 0.01]]
+    cuts = [Cut(np.array([0.5, 0.25, 1.2]), np.array([0, 0, 1.0]), 0.01),
+            Cut(np.array([0.5, -1.0, 1.17]), np.array([0, -1.0, 0]), 0.01)]  # a cut on the long branch too
+    tree = TreeModel("t", World(np.vstack([caps, long_branch])), cuts)
+    lo, hi = tree.crown_box()
+    assert lo[1] > -0.1 and tree.extent_aabb()[0][1] < -1.1  # the box is the crown's; the extent has the branch
+    assert tree.bases()[0, 1, 3] == pytest.approx(lo[1] - BasePoseConfig().standoff_m)

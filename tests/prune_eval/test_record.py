@@ -32,8 +32,12 @@ def test_a_failed_trial_shows_its_cause(tmp_path):
     traces = {
         0: TrialTrace(T_BASE, **cut, exec_t_s=t, exec_q_rad=np.repeat(Q_READY_RAD[None], 11, axis=0), message="success"),
         1: TrialTrace(T_BASE, **cut, exec_t_s=t, exec_q_rad=np.repeat(Q_READY_RAD[None], 11, axis=0),
-                      contact_world_m=np.array([0.4, 0.1, 0.5]), contact_depth_m=0.003,
-                      contact_text="panda_link5 touched tree 12", message="collision"),
+                      contact_world_m=np.array([0.4, 0.1, 0.5]), contact_depth_m=0.003, contact_force_n=21.5,
+                      contact_text="panda_link5 touched tree 12 (pliable_branch, 21.5 N over 20 N)",
+                      touch_world_m=np.array([[0.4, 0.1, 0.5], [0.3, 0.0, 0.5]]), touch_force_n=np.array([21.5, 2.0]),
+                      touch_text=np.array(["panda_link5 touched tree 12 (pliable_branch, 21.5 N)",
+                                           "pruner touched tree 3 (pliable_branch, 2 N)"]),
+                      exec_force_n=np.linspace(0.0, 21.5, 11), message="collision"),
         2: TrialTrace(T_BASE, **cut, exec_t_s=t, exec_q_rad=np.vstack([np.repeat(Q_READY_RAD[None], 10, axis=0),
                                                                         q_beyond]), message="joint_limit"),
         3: TrialTrace(T_BASE, **cut, rejected_q_rad=np.repeat(Q_READY_RAD[None], 2, axis=0), message="invalid_start"),
@@ -44,15 +48,21 @@ def test_a_failed_trial_shows_its_cause(tmp_path):
     for i, tr in traces.items():
         _save_trace(tmp_path / f"{i}.npz", tr)
         traces[i] = _load_trace(tmp_path / f"{i}.npz")
-    assert traces[1].contact_text == "panda_link5 touched tree 12" and traces[1].contact_depth_m == 0.003
+    assert traces[1].contact_text.startswith("panda_link5 touched tree 12") and traces[1].contact_depth_m == 0.003
+    assert traces[1].contact_force_n == 21.5 and traces[1].touch_text[1] == "pruner touched tree 3 (pliable_branch, 2 N)"
     meta = {"run": {"method": "holistic", "bases": [0, 1], "timeout_s": 30.0}, "dataset_ref": "trees.lance@3",
             "seed": 7, "git_sha": "abc123"}
     rrd = write_recording(tmp_path / "recording.rrd", {}, rows, traces, meta=meta)
     e = read_recording(rrd)
     contact = _texts(e["/world/failure/contact"], "Points3D:labels")
-    assert contact == ["panda_link5 touched tree 12, 3.0 mm deep"]
+    assert contact == ["panda_link5 touched tree 12 (pliable_branch, 21.5 N over 20 N), 3.0 mm deep"]
+    assert _texts(e["/world/execution/touches"], "Points3D:labels")[1] == "pruner touched tree 3 (pliable_branch, 2 N)"
+    forces = [v for b in e["/force/external_n"] for n in b.schema.names if n.endswith("Scalars:scalars")
+              for v in b.column(n).to_pylist()]
+    assert max(max(v) for v in forces) == 21.5
     robot_labels = _texts(e["/world/failure/robot"], "Points3D:labels")
-    assert "panda_link5 touched tree 12" in robot_labels and "the start configuration collides" in robot_labels
+    assert any(label.startswith("panda_link5 touched tree 12") for label in robot_labels)
+    assert "the start configuration collides" in robot_labels
     assert any("panda_joint4 at" in label for label in robot_labels)
     logs = text_logs(rrd)
     assert "beyond its limit: panda_joint4" in logs[2]

@@ -112,6 +112,8 @@ def test_config_errors_list_the_choices(tiny_dataset):
         RunConfig(method="holistic", dataset=tiny_dataset, executor="slurm")
     with pytest.raises(PruneEvalError, match="0-7"):
         RunConfig(method="holistic", dataset=tiny_dataset, bases=(9,))
+    with pytest.raises(PruneEvalError, match="wrench, rigid"):
+        RunConfig(method="holistic", dataset=tiny_dataset, contact="soft")
     assert parse_bases("0-2,5") == (0, 1, 2, 5)
     with pytest.raises(PruneEvalError, match="--bases"):
         parse_bases("a-b")
@@ -203,6 +205,22 @@ def test_report_pools_only_runs_of_one_dataset_version_and_config(tiny_dataset, 
     one = write_report([a, b], tmp_path / "rep2")
     assert list(one) == ["vamp-rrtc"]
     assert one["vamp-rrtc"]["overall_success_mean_trees"] == pytest.approx(one["vamp-rrtc"]["overall_success"])
+
+
+def test_a_report_keeps_the_contact_rules_apart(tiny_dataset, tmp_path):
+    base = dict(method="vamp-rrtc-pbs", dataset=tiny_dataset, trees=("t0",), bases=(1,), workers=1,
+                out=str(tmp_path / "runs"), record="none")
+    wrench, rigid = run(RunConfig(**base)), run(RunConfig(contact="rigid", **base))
+    assert json.loads((rigid / "config.json").read_text())["method"]["contact"]["rule"] == "rigid"
+    summary = write_report([wrench, rigid], tmp_path / "rep")
+    assert list(summary) == ["vamp-rrtc-pbs wrench", "vamp-rrtc-pbs rigid"] or \
+        list(summary) == ["vamp-rrtc-pbs rigid", "vamp-rrtc-pbs wrench"]
+    text = (tmp_path / "rep" / "report.md").read_text()
+    assert "## Contacts" in text and "collisions on pliable_branch" in text
+    df = pd.read_parquet(wrench / "results.parquet")
+    executed = df[df["execution_time_s"].notna()]
+    assert set(df["touched_part"]) <= {"none", "pliable_branch", "rigid_wood", "ground", "stand", "self"}
+    assert (executed["max_contact_force_n"] >= 0).all()
 
 
 def test_the_ground_is_the_scans_not_the_lowest_vertex():
