@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from prune_data.treegraph import Skeleton
-from prune_eval.bending import NO_BRANCH, Bending
+from prune_eval.bending import NO_BRANCH
 from prune_eval.collision import World
 from prune_eval.contact import ContactConfig, ContactRule, TouchedPart
 from prune_eval.errors import PruneEvalError
@@ -16,7 +16,7 @@ from prune_eval.servo import ExecStatus, execute
 E_PA = 2.5e9
 
 
-def _lateral(radius_tip_m: float, radius_base_m: float = None) -> Skeleton:
+def _lateral(radius_tip_m: float, radius_base_m: float | None = None) -> Skeleton:
     """A 1 m trunk with a straight 0.5 m lateral from its top along +x, in two edges: ``radius_base_m``
     over the first (a side branch's first edge has its own radius, ``Skeleton.edge_radii``), then
     tapering to ``radius_tip_m``."""
