@@ -309,15 +309,17 @@ class CollisionChecker:
         return self.core.configs_valid(q)
 
     def ignoring(self, drop: np.ndarray) -> CollisionChecker:
-        """The same checker, blind to the capsules where ``drop`` is True (no grid rebuild).
+        """The same checker, blind to the capsules where ``drop`` is True (no grid rebuild), and to
+        those this checker is already blind to.
 
-        Used for cut configurations, where the target branch belongs in the jaw: the dropped
-        capsules get a radius of minus a kilometre, so no sphere ever touches them.
+        Used for cut configurations, where the target branch belongs in the jaw, and for soft
+        obstacles: the dropped capsules get a radius of minus a kilometre, so no sphere ever
+        touches them.
         """
         import copy
 
         other = copy.copy(self)
-        caps = self.world.capsules.copy()
+        caps = self.kernel["caps"].copy()
         caps[np.asarray(drop, bool), 6:] = -1e3
         other._set_kernel({**self.kernel, "caps": caps})
         return other

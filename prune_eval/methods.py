@@ -35,7 +35,7 @@ from prune_eval.errors import PruneEvalError
 from prune_eval.plan.result import PlanStatus
 from prune_eval.plan.rrtc import RRTCConfig
 from prune_eval.plan.smooth import time_parameterize
-from prune_eval.poses import BasePoseConfig, base_poses, facing_theta, pose_generating
+from prune_eval.poses import BasePoseConfig, base_poses, facing_theta, pose_generating, tilted_normals
 from prune_eval.robot import Q_READY_RAD, QDD_MAX_RAD_S2, SHOULDER_HEIGHT_M, load_robot
 from prune_eval.scene import Obstacle
 from prune_eval.contact import ContactConfig, ContactRule, TouchedPart
@@ -103,6 +103,17 @@ class MethodConfig:
     whose margins (up to 1 cm at the jaw) close the narrow approaches there are.
     widen: when no configuration is valid, or no candidate's approach passes the dry run, search
     again at the angles halfway between, then at all of them on a circle of two thirds of r_a.
+    reobserve: in-hand re-observation at the approach pose (``prune_eval.observe``): a frame of a
+    ToF camera on the pruner adds the wood the model lacks, the approach is checked again on it,
+    and another approach is planned for and driven to when it is blocked.
+    soft_diameter_m: under the wrench rule, the planning model's pliable capsules thinner than this
+    are soft obstacles (``prune_eval.soft``): the planner passes through them, a candidate's cost
+    grows with the force its spheres push them with (refused past the threshold), and a path is
+    kept only if it runs on the model's scene under the contact rule, else planned again around
+    them; 0 keeps every capsule hard, as the paper's methods do.
+    tilt_deg: with ``widen``, after the other searches, the circles whose plane is tilted this far
+    out of the branch's normal plane (four of them: both ways about both circle axes), as pruners
+    cut a shoot a little off square; 0 keeps every cut pose in the normal plane, as the paper's.
     precheck_servo: confirm each candidate that passes the dry run by running the approach stage's
     servoing itself on the planning model (the execution's controller, steps and rules). The dry
     run's steps stay inside the joint limits and slide along them; the servoing does not.
@@ -127,6 +138,9 @@ class MethodConfig:
     widen: bool = False
     precheck_servo: bool = False
     leftovers: bool = False
+    reobserve: bool = False
+    tilt_deg: float = 0.0
+    soft_diameter_m: float = 0.0
     speed_fraction: float = 0.5
     range_rad: float = 1.0
     servo: ServoConfig = field(default_factory=ServoConfig)
@@ -142,7 +156,8 @@ METHODS: dict[str, MethodConfig] = {
     "ae2": MethodConfig("ae2", PoseMode.CIRCLE, IKMode.TRACIK, PlannerName.VAMP),
     "holistic": MethodConfig("holistic"),
     "holistic-plus": MethodConfig("holistic-plus", fallback=5, precheck_approach=True, precheck_exact=True,
-                                  widen=True, precheck_servo=True, leftovers=True),
+                                  widen=True, precheck_servo=True, leftovers=True, tilt_deg=15.0,
+                                  soft_diameter_m=0.012, reobserve=True),
 }
 PAPER_METHODS = ("ompl-rrtc", "ompl-rrtc-pbs", "vamp-rrtc", "vamp-rrtc-pbs", "ae1", "ae2", "holistic")
 
@@ -256,6 +271,7 @@ class TrialResult:
     ik_solutions: int = 0
     valid_configs: int = 0
     theta_rad: float = float("nan")
+    cut_tilt_rad: float = float("nan")
     manipulability: float = float("nan")
     path_length_rad: float = float("nan")
     execution_time_s: float = float("nan")
@@ -263,6 +279,8 @@ class TrialResult:
     final_angle_error_rad: float = float("nan")
     max_contact_force_n: float = float("nan")
     touched_part: TouchedPart = TouchedPart.NONE
+    reobserved_points: int = 0
+    replanned: bool = False
 
     def row(self) -> dict:
         d = dict(self.__dict__)
@@ -281,7 +299,8 @@ class TrialTrace:
     names both bodies and ``contact_depth_m`` is the penetration, ``contact_force_n`` the external
     force then (NaN where the contact rule models none: rigid wood, ground, stand, self);
     ``touch_world_m`` (K, 3), ``touch_force_n`` (K,) and ``touch_text`` (K,) are every touch of the
-    execution at its largest force, ``exec_force_n`` the external force at each executed sample.
+    execution at its largest force, ``exec_force_n`` the external force at each executed sample;
+    ``seen_world_m`` (K, 3) the wood the in-hand camera saw that the model lacked.
     """
 
     T_world_base: np.ndarray
@@ -305,6 +324,7 @@ class TrialTrace:
     exec_t_s: np.ndarray = field(default_factory=lambda: np.zeros(0))
     exec_q_rad: np.ndarray = field(default_factory=lambda: np.zeros((0, 7)))
     exec_force_n: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    seen_world_m: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     message: str = ""
 
 
@@ -439,11 +459,16 @@ def sub_seed(seed: int, *keys: int) -> int:
 
 
 def _candidates(cut: Cut, thetas: np.ndarray, r_approach_m: float, config: MethodConfig, solvers: Solvers,
-                T_base_world: np.ndarray, goal_checker: CollisionChecker, seed: int) -> _Candidates:
-    """Lines 1-8 of Algorithm 2: poses at the angles, an IK set for each goal pose, and the cost."""
+                T_base_world: np.ndarray, goal_checker: CollisionChecker, seed: int,
+                normal: np.ndarray | None = None, *, soft=None) -> _Candidates:
+    """Lines 1-8 of Algorithm 2: poses at the angles (on the circle normal to ``normal``, the cut's
+    own by default), an IK set for each goal pose, and the cost; with ``soft`` obstacles
+    (``prune_eval.soft``), each valid configuration's cost is multiplied by its push force's
+    factor (infinite past the contact threshold)."""
     robot = load_robot()
-    T_app = pose_generating(cut.position_m, cut.normal, r_approach_m, thetas)
-    T_cut = pose_generating(cut.position_m, cut.normal, config.r_cut_m, thetas)
+    normal = cut.normal if normal is None else normal
+    T_app = pose_generating(cut.position_m, normal, r_approach_m, thetas)
+    T_cut = pose_generating(cut.position_m, normal, config.r_cut_m, thetas)
     T_b = T_base_world @ (T_app if config.approach else T_cut)
     if config.ik is IKMode.FLOW:
         sets = solvers.flow.solve_poses(T_b, config.ik_set, seed=seed)
@@ -466,6 +491,8 @@ def _candidates(cut: Cut, thetas: np.ndarray, r_approach_m: float, config: Metho
     valid = goal_checker.valid(q)
     manip = robot.manipulability(q)
     cost = np.where(valid, 1.0 / np.maximum(manip, 1e-12), np.inf)
+    if soft is not None and valid.any():
+        cost[valid] *= soft.cost_factor(soft.push_force_n(q[valid]))
     return _Candidates(thetas, T_app, T_cut, q, pose_idx, manip, cost)
 
 
@@ -494,13 +521,87 @@ def _dry_run(cands: _Candidates, first: int, free, T_base_world: np.ndarray, rob
     return passing
 
 
-def _wider(thetas: np.ndarray, config: MethodConfig):
-    """The searches ``widen`` adds, in order, when no candidate's approach passes: the angles halfway
-    between the first ones at the same radius, then all of them at two thirds of the radius."""
+def _execute_reobserving(scene, traj, cands: _Candidates, chosen: int, cut: Cut, model: World, exec_world: World,
+                         exec_target: set[int], model_target: set[int], config: MethodConfig,
+                         result: TrialResult, trace: TrialTrace, seed: int):
+    """Execution with in-hand re-observation (``prune_eval.observe``): the moving stage; at the
+    approach pose, one frame of the pruner's ToF camera, whose wood the model lacks joins the model
+    as spheres; the approach is dry-run again on that model and, when it is blocked, another
+    candidate whose approach passes there is planned for from where the robot stands and driven to;
+    then the approach stage. Returns the whole execution as one ``ExecutionResult``."""
+    from prune_eval.observe import InHandCamera, missing_wood
+    from prune_eval.plan.rrtc import plan_rrtc
+    from prune_eval.scene import Scene
+    from prune_eval.servo import execute
+
+    robot = load_robot()
+    T_world_base = scene.T_world_base
+    rules = dict(target_capsules=exec_target, config=config.servo, contact=config.contact)
+    moving = execute(scene, traj, None, cut.position_m, **rules)
+    if moving.status not in (ExecStatus.SUCCESS, ExecStatus.MISSED_CUT):  # MISSED_CUT: not at the cut yet, as planned
+        return moving
+    q_a = moving.q_rad[-1]
+    seen = InHandCamera().frame(exec_world, robot.tcp_pose(q_a, T_world_base)[0], seed=sub_seed(seed, 77))
+    extra = missing_wood(seen, model, cut.position_m)
+    result.reobserved_points = len(extra)
+    trace.seen_world_m = extra
+    k = int(cands.pose_idx[chosen])
+    if len(extra):
+        seen_model = model.with_points(extra)
+        with Scene(seen_model, T_world_base) as seen_scene:
+            confirm = servo_dry_run(seen_scene, model_target, cut.position_m, config.servo, config.contact)
+            if not confirm(q_a, cands.T_cut[k]):
+                # blocked by what the camera saw: another candidate whose approach passes on that model
+                checker = CollisionChecker(seen_model, T_world_base)
+                T_base_world = np.linalg.inv(T_world_base)
+                others = replace(cands, cost=np.where(checker.valid(cands.q_rad), cands.cost, np.inf))
+                others.cost[chosen] = np.inf
+                free = exact_step_free(seen_scene, model_target, cut.position_m, config.servo, config.contact)
+                passing = _dry_run(others, 0, free, T_base_world, robot, EXACT_PRECHECK_STEPS, config, 1, confirm)
+                trace.message = "; ".join(m for m in (trace.message, f"the in-hand camera saw {len(extra)} "
+                                                      "pieces of wood the model lacked, blocking the approach") if m)
+                if passing:
+                    plan = plan_rrtc(checker, q_a, cands.q_rad[passing[0]][None],
+                                     config=RRTCConfig(range_rad=config.range_rad, seed=sub_seed(seed, 78),
+                                                       timeout_s=config.timeout_s))
+                    if plan.status is PlanStatus.SOLVED:
+                        result.replanned = True
+                        trace.message += "; replanned to another approach"
+                        detour = execute(scene, time_parameterize(plan.path_rad, robot.qd_max_rad_s, QDD_MAX_RAD_S2,
+                                                                  dt_s=0.02, speed_fraction=config.speed_fraction),
+                                         None, cut.position_m, **rules)
+                        moving = moving.then(detour)
+                        if detour.status not in (ExecStatus.SUCCESS, ExecStatus.MISSED_CUT):
+                            return moving
+                        q_a, k = moving.q_rad[-1], int(cands.pose_idx[passing[0]])
+    approach = execute(scene, None, cands.T_cut[k], cut.position_m, q_start=q_a, **rules)
+    return moving.then(approach)
+
+
+def _path_pushes_ok(plan, scene, target: set[int], cut_point_m: np.ndarray, robot, config: MethodConfig) -> bool:
+    """Whether the planned path, timed as execution times it, runs on the planning model's scene
+    under the contact rule without a collision (the soft shoots it passes pushed below the threshold)."""
+    from prune_eval.servo import execute
+
+    traj = time_parameterize(plan.path_rad, robot.qd_max_rad_s, QDD_MAX_RAD_S2, dt_s=0.02,
+                             speed_fraction=config.speed_fraction)
+    ex = execute(scene, traj, None, cut_point_m, target_capsules=target, config=config.servo, contact=config.contact)
+    return ex.status is not ExecStatus.COLLISION
+
+
+def _wider(thetas: np.ndarray, config: MethodConfig, normal: np.ndarray):
+    """The searches ``widen`` adds, in order, when no candidate's approach passes, as (angles, r_a,
+    cut normal): the angles halfway between the first ones at the same radius, then all of them at
+    two thirds of the radius; with ``tilt_deg``, then all of them at r_a on each of the four
+    circles whose plane is tilted that far out of the branch's normal plane."""
     step = 2 * np.pi / max(len(thetas), 1)
     between = thetas + step / 2
-    yield between, config.r_approach_m
-    yield np.concatenate([thetas, between]), config.r_approach_m * 2 / 3
+    both = np.concatenate([thetas, between])
+    yield between, config.r_approach_m, normal
+    yield both, config.r_approach_m * 2 / 3, normal
+    if config.tilt_deg > 0:
+        for tilted in tilted_normals(normal, np.radians(config.tilt_deg)):
+            yield both, config.r_approach_m, tilted
 
 
 def angle_diverse_order(cost: np.ndarray, theta_idx: np.ndarray) -> np.ndarray:
@@ -579,30 +680,44 @@ def run_trial(tree: TreeModel, base_index: int, cut_index: int, config: MethodCo
     # the checker and the model's PyBullet scene are built before the clock starts: on a cache miss
     # (the first trial of a pose) their construction is set-up, not planning
     checker = _checker(world, T_world_base)
-    dry_run_scene = config.precheck_approach and config.approach and (config.precheck_exact or config.precheck_servo)
+    soft = None
+    if config.soft_diameter_m > 0 and config.contact.rule is ContactRule.WRENCH:
+        from prune_eval.soft import SoftObstacles
+
+        soft = _cached(f"soft-{config.soft_diameter_m}-{config.contact}", world, T_world_base,
+                       lambda: SoftObstacles(world, T_world_base, config.contact, config.soft_diameter_m))
+        soft = soft if len(soft.index) else None
+    # the planner passes through soft capsules; the model's scene still holds them for the dry runs
+    plan_checker = checker.ignoring(soft.mask) if soft is not None else checker
+    dry_run_scene = (config.precheck_approach and config.approach and (config.precheck_exact or config.precheck_servo)
+                     or soft is not None)
     model_scene = _scene(world, T_world_base, kind="plan-scene") if dry_run_scene else None
+    if config.ik is IKMode.FLOW:
+        solvers.flow  # noqa: B018 (loaded once per worker: set-up, not planning, like the checker)
     t0 = time.perf_counter()
     target = world.cut_branch(cut.position_m)
-    cut_checker = checker.ignoring(target)
+    model_target = set(np.flatnonzero(target).tolist())
+    cut_checker = plan_checker.ignoring(target)
     if config.pose_mode is PoseMode.CIRCLE:
         thetas = np.linspace(-np.pi, np.pi, config.n_theta, endpoint=False)
     else:
         thetas = np.array([facing_theta(cut.position_m, cut.normal, T_world_base[:3, 3])])
     T_base_world = np.linalg.inv(T_world_base)
-    goal_checker = checker if config.approach else cut_checker
-    cands = _candidates(cut, thetas, config.r_approach_m, config, solvers, T_base_world, goal_checker, seed)
+    goal_checker = plan_checker if config.approach else cut_checker
+    cands = _candidates(cut, thetas, config.r_approach_m, config, solvers, T_base_world, goal_checker, seed, soft=soft)
     # the searches that widening adds: first when no configuration is valid at all, then (below)
     # when no candidate's approach passes the dry run
-    wider = iter(_wider(thetas, config) if config.widen else ())
+    wider = iter(_wider(thetas, config, cut.normal) if config.widen else ())
     rounds = 0
     while not np.isfinite(cands.cost).any():
         search = next(wider, None)
         if search is None:
             break
         rounds += 1
-        cands = cands.extended(_candidates(cut, *search, config, solvers, T_base_world, goal_checker,
-                                           sub_seed(seed, 1000 + rounds)))
-    _show(trace, cands, checker, cut_checker)
+        more_thetas, r_a, normal = search
+        cands = cands.extended(_candidates(cut, more_thetas, r_a, config, solvers, T_base_world, goal_checker,
+                                           sub_seed(seed, 1000 + rounds), normal, soft=soft))
+    _show(trace, cands, plan_checker, cut_checker)
     result.ik_solutions = len(cands.q_rad)
     if len(cands.q_rad) == 0:
         result.failure = Failure.NO_IK
@@ -622,8 +737,6 @@ def run_trial(tree: TreeModel, base_index: int, cut_index: int, config: MethodCo
     rrtc_config = RRTCConfig(range_rad=config.range_rad, seed=seed)
     candidates = [int(i) for i in order]
     if config.precheck_approach and config.approach:
-        if dry_run_scene:
-            model_target = set(np.flatnonzero(target).tolist())
         if config.precheck_exact:
             free = exact_step_free(model_scene, model_target, cut.position_m, config.servo, config.contact)
             steps = EXACT_PRECHECK_STEPS
@@ -635,17 +748,17 @@ def run_trial(tree: TreeModel, base_index: int, cut_index: int, config: MethodCo
         wanted = 1 if confirm else max(config.fallback, 1)
         passing = _dry_run(cands, 0, free, T_base_world, robot, steps, config, wanted, confirm)
         shown = rounds
-        for more_thetas, r_a in wider:
+        for more_thetas, r_a, normal in wider:
             if passing:
                 break
             rounds += 1
             more = _candidates(cut, more_thetas, r_a, config, solvers, T_base_world, goal_checker,
-                               sub_seed(seed, 1000 + rounds))
+                               sub_seed(seed, 1000 + rounds), normal, soft=soft)
             first = len(cands.q_rad)
             cands = cands.extended(more)
             passing = _dry_run(cands, first, free, T_base_world, robot, steps, config, wanted, confirm)
         if rounds > shown:
-            _show(trace, cands, checker, cut_checker)
+            _show(trace, cands, plan_checker, cut_checker)
             result.ik_solutions = len(cands.q_rad)
             result.valid_configs = int(np.isfinite(cands.cost).sum())
         # the passing candidates first, then the cheapest ones, which are all there is when none passes
@@ -661,7 +774,16 @@ def run_trial(tree: TreeModel, base_index: int, cut_index: int, config: MethodCo
             break
         cfg = replace(rrtc_config, timeout_s=remaining)
         planner = plan_rrtc if config.planner is PlannerName.VAMP else plan_ompl_rrtc
-        plan = planner(checker if config.approach else cut_checker, Q_READY_RAD, cands.q_rad[idx][None], config=cfg)
+        plan = planner(plan_checker if config.approach else cut_checker, Q_READY_RAD, cands.q_rad[idx][None], config=cfg)
+        if plan.status is PlanStatus.SOLVED and soft is not None and not _path_pushes_ok(
+                plan, model_scene, model_target, cut.position_m, robot, config):
+            # the path through the soft shoots pushes them past the threshold on the model: plan
+            # this candidate again with every capsule hard
+            trace.message = "; ".join(m for m in (trace.message, "a path through soft shoots pushed too hard on the "
+                                                  "model; planned around them") if m)
+            cfg = replace(rrtc_config, timeout_s=max(config.timeout_s - (time.perf_counter() - t0), 1e-3))
+            hard = checker if config.approach else checker.ignoring(target)
+            plan = planner(hard, Q_READY_RAD, cands.q_rad[idx][None], config=cfg)
         if plan.status is PlanStatus.SOLVED:
             chosen = int(idx)
             break
@@ -674,6 +796,8 @@ def run_trial(tree: TreeModel, base_index: int, cut_index: int, config: MethodCo
     T_cut = cands.T_cut
     result.planning_success = result.planning_time_s <= config.timeout_s
     result.theta_rad = float(cands.thetas[k])
+    # the cut pose's x axis is the normal of its circle (pose_generating): its angle to the cut's normal
+    result.cut_tilt_rad = float(np.arccos(np.clip(abs(T_cut[k][:3, 0] @ cut.normal) / np.linalg.norm(cut.normal), 0, 1)))
     result.manipulability = float(cands.manipulability[chosen])
     result.path_length_rad = plan.path_length_rad
     trace.q_chosen = cands.q_rad[chosen]
@@ -690,8 +814,12 @@ def run_trial(tree: TreeModel, base_index: int, cut_index: int, config: MethodCo
     exec_world = tree.execution.around(shoulder, BODY_REACH_M)
     exec_target = set(np.flatnonzero(exec_world.cut_branch(cut.position_m)).tolist())
     scene = _scene(exec_world, T_world_base)
-    ex = execute(scene, traj, T_cut[k] if config.approach else None, cut.position_m,
-                 target_capsules=exec_target, config=config.servo, contact=config.contact)
+    if config.reobserve and config.approach:
+        ex = _execute_reobserving(scene, traj, cands, chosen, cut, world, exec_world, exec_target, model_target,
+                                  config, result, trace, seed)
+    else:
+        ex = execute(scene, traj, T_cut[k] if config.approach else None, cut.position_m,
+                     target_capsules=exec_target, config=config.servo, contact=config.contact)
     if not config.approach and ex.status is ExecStatus.SUCCESS:
         # straight to the cut configuration: the end pose is the cut pose up to the IK tolerance
         final = robot.tcp_pose(ex.q_rad[-1], T_world_base)[0]

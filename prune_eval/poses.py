@@ -43,6 +43,16 @@ def circle_axes(v_c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return v1 / np.linalg.norm(v1), v2 / np.linalg.norm(v2)
 
 
+def tilted_normals(v_c: np.ndarray, tilt_rad: float) -> np.ndarray:
+    """(4, 3) unit normals ``tilt_rad`` away from ``v_c``, about each of the circle's two axes, both
+    ways: the blade plane tilted by that angle out of the branch's normal plane, as a pruner may
+    cut a shoot somewhat off square."""
+    v1, v2 = circle_axes(v_c)
+    v = np.asarray(v_c, dtype=np.float64) / np.linalg.norm(v_c)
+    # rotating v about v1 moves it towards v2 (v1 x v = v2 up to sign); about v2, towards v1
+    return np.array([np.cos(tilt_rad) * v + s * np.sin(tilt_rad) * w for w in (v2, v1) for s in (1.0, -1.0)])
+
+
 def pose_generating(t_c: np.ndarray, v_c: np.ndarray, radius_m: float, thetas_rad: np.ndarray) -> np.ndarray:
     """TCP poses on the circle around the cut.
 

@@ -243,6 +243,10 @@ def write_recording(path: Path, trees: dict, rows: list[dict], traces: dict, *, 
                 shown.log("world/failure/contact", rr.Points3D([trace.contact_world_m], radii=0.015, colors=YELLOW,
                                                              labels=[f"{trace.contact_text}, "
                                                                      f"{trace.contact_depth_m * 1000:.1f} mm deep"]))
+            if len(trace.seen_world_m):
+                shown.log("world/execution/seen", rr.Points3D(trace.seen_world_m, radii=0.01, colors=(0, 200, 255),
+                                                            labels=["seen by the in-hand camera, not in the model"]
+                                                            + [""] * (len(trace.seen_world_m) - 1)))
             if len(trace.touch_force_n):
                 # every touch at its largest force: the pliable branches pushed on the way
                 shown.log("world/execution/touches", rr.Points3D(trace.touch_world_m, radii=0.01, colors=(255, 120, 200),

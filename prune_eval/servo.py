@@ -23,7 +23,7 @@ Usage::
 from __future__ import annotations
 
 import enum
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -109,6 +109,20 @@ class ExecutionResult:
     @property
     def success(self) -> bool:
         return self.status is ExecStatus.SUCCESS
+
+    def then(self, later: ExecutionResult) -> ExecutionResult:
+        """This execution followed by ``later`` (which started where this one ended), as one: the
+        samples joined on one clock, ``later``'s outcome and approach start, the touches of both."""
+        offset = float(self.t_s[-1]) if len(self.t_s) else 0.0
+        keep = slice(1, None) if len(self.t_s) and len(later.t_s) else slice(None)  # later's first sample repeats our last
+        n = len(self.t_s)
+        return replace(later, t_s=np.concatenate([self.t_s, later.t_s[keep] + offset]),
+                       q_rad=np.vstack([self.q_rad, later.q_rad[keep]]) if n else later.q_rad,
+                       qd_rad_s=np.vstack([self.qd_rad_s, later.qd_rad_s[keep]]) if n else later.qd_rad_s,
+                       force_n=np.concatenate([self.force_n, later.force_n[keep]]),
+                       approach_start=n + later.approach_start - (1 if keep.start else 0),
+                       max_contact_force_n=max(self.max_contact_force_n, later.max_contact_force_n),
+                       touches=self.touches + later.touches)
 
 
 def pose_error(T_world_tcp: np.ndarray, T_world_target: np.ndarray) -> np.ndarray:

@@ -132,7 +132,8 @@ def test_widening_searches_the_angles_between_then_a_smaller_circle():
     config = METHODS["holistic-plus"]
     assert config.widen
     thetas = np.linspace(-np.pi, np.pi, 4, endpoint=False)
-    (between, r1), (both, r2) = list(_wider(thetas, config))
+    (between, r1, n1), (both, r2, n2), *tilted = list(_wider(thetas, config, NORMAL))
+    assert np.allclose(n1, NORMAL) and np.allclose(n2, NORMAL) and len(tilted) == 4  # then the tilted circles
     np.testing.assert_allclose(between, thetas + np.pi / 4)
     assert r1 == config.r_approach_m
     assert sorted(both.tolist()) == sorted(np.concatenate([thetas, between]).tolist())
@@ -197,3 +198,33 @@ def test_the_seeds_of_poses_tries_and_widening_rounds_never_collide():
     tries = [sub_seed(s, k, attempt) for s in [7, *seeds] for k in range(32) for attempt in (0, 1)]
     assert len(set(tries)) == len(tries)
     assert sub_seed(7, 3, 1) == sub_seed(7, 3, 1)  # and they are the same on every run
+
+
+def test_the_in_hand_camera_sees_a_twig_the_model_lacks_and_the_robot_goes_another_way():
+    """A twig across the approach corridor that only the true tree holds: without re-observation the
+    approach hits it; with it, the camera at the approach pose sees it, the approach is refused on
+    the model it joins, and another approach is planned for and executed."""
+    from dataclasses import replace
+
+    from prune_eval.methods import Cut, Failure, Solvers, TreeModel, run_trial
+
+    caps = np.vstack([CAPS, [[0, 0, 0.3, 0.15, 0, 0.45, 0.01, 0.008]]])
+    solvers = Solvers.load()
+    plus = METHODS["holistic-plus"]
+    assert plus.reobserve
+    robot = load_robot()
+    outcomes = []
+    for base in (1, 5):
+        clear = TreeModel("t", World(caps), [Cut(CUT, NORMAL, 0.01)], truth=World(caps))
+        first, trace = run_trial(clear, base, 0, plus, solvers, seed=0)
+        assert first.overall_success and first.reobserved_points == 0 and not first.replanned
+        T_a = robot.tcp_pose(trace.q_chosen, clear.bases()[base])[0]
+        mid = (T_a[:3, 3] + CUT) / 2
+        twig = [[*(mid - 0.04 * T_a[:3, 0]), *(mid + 0.04 * T_a[:3, 0]), 0.006, 0.006]]
+        hidden = TreeModel("t", World(caps), [Cut(CUT, NORMAL, 0.01)], truth=World(np.vstack([caps, twig])))
+        blind, _ = run_trial(hidden, base, 0, replace(plus, reobserve=False), solvers, seed=0)
+        seeing, seen = run_trial(hidden, base, 0, plus, solvers, seed=0)
+        assert blind.failure is Failure.COLLISION
+        assert seeing.reobserved_points > 0 and "in-hand camera" in seen.message
+        outcomes.append(seeing.replanned and seeing.overall_success)
+    assert any(outcomes)

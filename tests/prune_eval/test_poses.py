@@ -94,3 +94,24 @@ def test_one_long_branch_does_not_push_the_bases_away():
     lo, hi = tree.crown_box()
     assert lo[1] > -0.1 and tree.extent_aabb()[0][1] < -1.1  # the box is the crown's; the extent has the branch
     assert tree.bases()[0, 1, 3] == pytest.approx(lo[1] - BasePoseConfig().standoff_m)
+
+
+def test_tilted_circles_lie_the_tilt_out_of_the_normal_plane():
+    from prune_eval.methods import _wider, method_config
+    from prune_eval.poses import tilted_normals
+
+    v_c = np.array([0.3, -0.5, 0.8])
+    tilt = np.radians(15)
+    normals = tilted_normals(v_c, tilt)
+    assert normals.shape == (4, 3)
+    np.testing.assert_allclose(np.linalg.norm(normals, axis=1), 1.0)
+    np.testing.assert_allclose(normals @ (v_c / np.linalg.norm(v_c)), np.cos(tilt))
+    assert len({tuple(np.round(n, 9)) for n in normals}) == 4
+    # a cut pose on a tilted circle still holds the cut 1 cm in front of the jaw, tilted by 15 degrees
+    T = pose_generating(np.zeros(3), normals[0], 0.01, THETAS)
+    np.testing.assert_allclose(np.linalg.norm(T[:, :3, 3], axis=1), 0.01)
+    np.testing.assert_allclose(np.degrees(np.arccos(T[:, :3, 0] @ (v_c / np.linalg.norm(v_c)))), 15.0)
+    thetas = np.linspace(-np.pi, np.pi, 16, endpoint=False)
+    plus = list(_wider(thetas, method_config("holistic-plus"), v_c))
+    assert len(plus) == 6 and all(np.allclose(n, v_c) for _, _, n in plus[:2])
+    assert list(_wider(thetas, method_config("holistic-plus", tilt_deg=0.0), v_c))[-1][1] < plus[0][1]
