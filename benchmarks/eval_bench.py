@@ -80,6 +80,8 @@ def main() -> None:
     result["trees"] = n_trees
     result["bases"] = list(bases)
     result["timeout_s"] = timeout
+    if ("holistic", rules[0]) in minutes:
+        result[f"minutes_holistic_{n_trees}_trees"] = round(minutes["holistic", rules[0]], 2)
     for rule in rules:
         result[f"minutes_all_methods_{rule}"] = round(sum(v for (m, r), v in minutes.items() if r == rule), 1)
     result["machine"] = machine()

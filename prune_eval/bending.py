@@ -122,14 +122,19 @@ class Bending:
         b = int(self.branch[capsule])
         return float(self.profile_radius_m[self.profile_start[b]]) if b >= 0 else float("nan")
 
-    def lever_m(self, capsule: int, point_m: np.ndarray, capsules: np.ndarray) -> float:
-        """Arc length from the branch's junction to ``point_m``'s projection on the capsule's axis."""
+    def length_m(self, branch: int) -> float:
+        """A branch's arc length from its junction to its tip."""
+        return float(self.profile_arc_m[self.profile_start[branch + 1] - 1])
+
+    def lever_m(self, capsule: int, point_m: np.ndarray, capsules: np.ndarray, *, clip: bool = True) -> float:
+        """Arc length from the branch's junction to ``point_m``'s projection on the capsule's axis
+        (with ``clip=False``, the projection on the axis's line, which may lie past either end)."""
         c = capsules[capsule]
         near, far = c[3:6], c[:3]
         axis = far - near
         length = float(np.linalg.norm(axis))
-        t = 0.0 if length < 1e-12 else float(np.clip((np.asarray(point_m) - near) @ axis / length, 0.0, length))
-        return float(self.arc_near_m[capsule]) + t
+        t = 0.0 if length < 1e-12 else float((np.asarray(point_m) - near) @ axis / length)
+        return float(self.arc_near_m[capsule]) + (float(np.clip(t, 0.0, length)) if clip else t)
 
     def stiffness_n_m(self, capsule: int, point_m: np.ndarray, capsules: np.ndarray, *,
                       youngs_modulus_pa: float) -> float:

@@ -118,24 +118,39 @@ class Touch:
 @dataclass(frozen=True)
 class Stop:
     """The contact that stops the robot, what it touched and the external force then (N; NaN for a
-    touch whose force is not modelled: rigid wood, the ground, the stand, the robot itself)."""
+    touch whose force is not modelled: rigid wood, the ground, the stand, the robot itself);
+    ``by_force``: the summed force passed the threshold (the wrench rule's stop)."""
 
     contact: Contact
     part: TouchedPart
     force_n: float
+    by_force: bool = False
 
 
 @dataclass
 class _Push:
+    contact: Contact         # the touch as it began
     point_link: np.ndarray   # the robot's touching point, in its link's frame
     first_world: np.ndarray  # that point when the touch began
     direction: np.ndarray    # into the branch (minus the normal on it)
     depth0_m: float
 
+    def now_m(self, T_world_link: np.ndarray) -> tuple[np.ndarray, float]:
+        """Where the touching point is now, and how far it has pushed the branch."""
+        now = T_world_link[:3, :3] @ self.point_link + T_world_link[:3, 3]
+        return now, self.depth0_m + float((now - self.first_world) @ self.direction)
+
 
 @dataclass
 class ContactTracker:
-    """The contacts of one execution, configuration after configuration (see the module's rules)."""
+    """The contacts of one execution, configuration after configuration (see the module's rules).
+
+    A push is kept per (robot frame, branch): it carries on when the touch slides from one capsule
+    of the branch to the next, and while the robot's touching point stays past where it first
+    touched, even where the (static) branch no longer overlaps the robot (the robot went through
+    where the branch was, so it bent it that far); it ends when the point comes back out or slides
+    past the branch's tip. A branch pushed by several frames counts once, by its largest force.
+    """
 
     world: object
     config: ContactConfig = field(default_factory=ContactConfig)
@@ -162,20 +177,23 @@ class ContactTracker:
                 and self.cut_point_m is not None
                 and np.linalg.norm(np.asarray(c.position_world) - self.cut_point_m) <= self.allowed_radius_m)
 
-    def _push_m(self, c: Contact, frames_world: np.ndarray | None) -> float:
+    def _stiffness(self, capsule: int, point: np.ndarray) -> float:
+        return self.world.bending.stiffness_n_m(capsule, point, self.world.capsules,
+                                                youngs_modulus_pa=self.config.youngs_modulus_pa)
+
+    def _push_m(self, c: Contact, branch: int, frames_world: np.ndarray | None) -> float:
         depth = -float(c.distance_m)
-        key = (c.frame, c.index)
         if frames_world is None:        # a configuration on its own: the push is the penetration
             return depth
+        key = (c.frame, branch)
         T = frames_world[FRAME_INDEX[c.frame]]
-        p = np.asarray(c.position_world, np.float64)
         push = self._pushes.get(key)
         if push is None:
-            n = np.asarray(c.normal_world, np.float64)
-            self._pushes[key] = _Push(np.linalg.solve(T[:3, :3], p - T[:3, 3]), p, -n, depth)
+            p = np.asarray(c.position_world, np.float64)
+            self._pushes[key] = _Push(c, np.linalg.solve(T[:3, :3], p - T[:3, 3]), p,
+                                      -np.asarray(c.normal_world, np.float64), depth)
             return depth
-        now = T[:3, :3] @ push.point_link + T[:3, 3]
-        return max(depth, push.depth0_m + float((now - push.first_world) @ push.direction))
+        return max(depth, push.now_m(T)[1])
 
     def judge(self, contacts: list[Contact], frames_world: np.ndarray | None = None) -> Stop | None:
         """The contact that stops the robot at this configuration, or None.
@@ -183,32 +201,48 @@ class ContactTracker:
         ``frames_world`` (F, 4, 4), the robot's frames there (``Robot.fk``), carries the pushes on
         from the configurations judged before; without it each push is the penetration alone.
         """
+        bending = self.world.bending
         stop = None
-        forces: list[tuple[float, Contact]] = []
-        seen = set()
+        by_branch: dict[int, list[tuple[float, Contact]]] = {}
+        touching = set()
         for c in contacts:
             if self.allowed(c):
                 continue
             part = self.part(c)
             force, push = float("nan"), float("nan")
             if part is TouchedPart.PLIABLE:
-                seen.add((c.frame, c.index))
-                push = self._push_m(c, frames_world)
-                k = self.world.bending.stiffness_n_m(c.index, np.asarray(c.position_world), self.world.capsules,
-                                                     youngs_modulus_pa=self.config.youngs_modulus_pa)
-                force = k * max(push, 0.0)
-                forces.append((force, c))
+                branch = int(bending.branch[c.index])
+                k = self._stiffness(c.index, np.asarray(c.position_world))
+                if np.isfinite(k):
+                    touching.add((c.frame, branch))
+                    push = self._push_m(c, branch, frames_world)
+                    force = k * max(push, 0.0)
+                    by_branch.setdefault(branch, []).append((force, c))
+                else:
+                    part = TouchedPart.RIGID_WOOD  # at the junction itself: the parent's wood
             self._note(c, part, force, push)
             if stop is None and (part is not TouchedPart.PLIABLE or self.config.rule is ContactRule.RIGID):
                 stop = Stop(c, part, force)
-        for key in [k for k in self._pushes if k not in seen]:
-            del self._pushes[key]  # the touch ended: the branch springs back
-        total = float(sum(f for f, _ in forces))
+        if frames_world is not None:
+            for key, push in list(self._pushes.items()):
+                if key in touching:
+                    continue
+                frame, branch = key
+                now, depth = push.now_m(frames_world[FRAME_INDEX[frame]])
+                off_tip = bending.lever_m(push.contact.index, now, self.world.capsules, clip=False) >= bending.length_m(branch)
+                if depth <= 0 or off_tip:
+                    del self._pushes[key]  # the point came back out, or slid off the tip: the branch springs back
+                    continue
+                # past where the branch was: it is bent that far, though the robot no longer overlaps it
+                force = self._stiffness(push.contact.index, now) * depth
+                by_branch.setdefault(branch, []).append((force, push.contact))
+                self._note(push.contact, TouchedPart.PLIABLE, force, depth)
+        strongest = [max(v, key=lambda fc: fc[0]) for v in by_branch.values()]
+        total = float(sum(f for f, _ in strongest))
         self.force_n = total
         self.max_force_n = max(self.max_force_n, total)
         if stop is None and total > self.config.force_threshold_n:
-            strongest = max(forces, key=lambda fc: fc[0])[1]
-            stop = Stop(strongest, TouchedPart.PLIABLE, total)
+            stop = Stop(max(strongest, key=lambda fc: fc[0])[1], TouchedPart.PLIABLE, total, by_force=True)
         return stop
 
     def _note(self, c: Contact, part: TouchedPart, force: float, push: float) -> None:

@@ -522,13 +522,16 @@ def _dry_run(cands: _Candidates, first: int, free, T_base_world: np.ndarray, rob
 
 
 def _execute_reobserving(scene, traj, cands: _Candidates, chosen: int, cut: Cut, model: World, exec_world: World,
-                         exec_target: set[int], model_target: set[int], config: MethodConfig,
+                         exec_target: set[int], model_target: set[int], soft, config: MethodConfig,
                          result: TrialResult, trace: TrialTrace, seed: int):
     """Execution with in-hand re-observation (``prune_eval.observe``): the moving stage; at the
     approach pose, one frame of the pruner's ToF camera, whose wood the model lacks joins the model
-    as spheres; the approach is dry-run again on that model and, when it is blocked, another
-    candidate whose approach passes there is planned for from where the robot stands and driven to;
-    then the approach stage. Returns the whole execution as one ``ExecutionResult``."""
+    as spheres (those within the jaw's allowance of the cut as the branch being cut); the approach
+    is dry-run again on that model and, when it is blocked, another candidate whose approach passes
+    there is planned for from where the robot stands and driven to; then the approach stage. One
+    contact tracker runs through all stages, so a push carries on. Returns the whole execution as
+    one ``ExecutionResult`` and the candidate it ended with."""
+    from prune_eval.contact import ContactTracker
     from prune_eval.observe import InHandCamera, missing_wood
     from prune_eval.plan.rrtc import plan_rrtc
     from prune_eval.scene import Scene
@@ -536,10 +539,12 @@ def _execute_reobserving(scene, traj, cands: _Candidates, chosen: int, cut: Cut,
 
     robot = load_robot()
     T_world_base = scene.T_world_base
-    rules = dict(target_capsules=exec_target, config=config.servo, contact=config.contact)
+    tracker = ContactTracker(scene.world, config.contact, frozenset(exec_target), cut.position_m,
+                             config.servo.allowed_radius_m)
+    rules = dict(target_capsules=exec_target, config=config.servo, contact=config.contact, tracker=tracker)
     moving = execute(scene, traj, None, cut.position_m, **rules)
     if moving.status not in (ExecStatus.SUCCESS, ExecStatus.MISSED_CUT):  # MISSED_CUT: not at the cut yet, as planned
-        return moving
+        return moving, chosen
     q_a = moving.q_rad[-1]
     seen = InHandCamera().frame(exec_world, robot.tcp_pose(q_a, T_world_base)[0], seed=sub_seed(seed, 77))
     extra = missing_wood(seen, model, cut.position_m)
@@ -548,15 +553,20 @@ def _execute_reobserving(scene, traj, cands: _Candidates, chosen: int, cut: Cut,
     k = int(cands.pose_idx[chosen])
     if len(extra):
         seen_model = model.with_points(extra)
+        # wood seen where the jaw may touch the branch being cut is taken for that branch
+        at_cut = np.linalg.norm(extra - cut.position_m, axis=1) <= config.servo.allowed_radius_m
+        seen_target = model_target | {len(model.capsules) + int(i) for i in np.flatnonzero(at_cut)}
         with Scene(seen_model, T_world_base) as seen_scene:
-            confirm = servo_dry_run(seen_scene, model_target, cut.position_m, config.servo, config.contact)
+            confirm = servo_dry_run(seen_scene, seen_target, cut.position_m, config.servo, config.contact)
             if not confirm(q_a, cands.T_cut[k]):
                 # blocked by what the camera saw: another candidate whose approach passes on that model
                 checker = CollisionChecker(seen_model, T_world_base)
+                if soft is not None:  # the soft shoots stay soft for the planner, as before
+                    checker = checker.ignoring(np.concatenate([soft.mask, np.zeros(len(extra), bool)]))
                 T_base_world = np.linalg.inv(T_world_base)
                 others = replace(cands, cost=np.where(checker.valid(cands.q_rad), cands.cost, np.inf))
                 others.cost[chosen] = np.inf
-                free = exact_step_free(seen_scene, model_target, cut.position_m, config.servo, config.contact)
+                free = exact_step_free(seen_scene, seen_target, cut.position_m, config.servo, config.contact)
                 passing = _dry_run(others, 0, free, T_base_world, robot, EXACT_PRECHECK_STEPS, config, 1, confirm)
                 trace.message = "; ".join(m for m in (trace.message, f"the in-hand camera saw {len(extra)} "
                                                       "pieces of wood the model lacked, blocking the approach") if m)
@@ -571,11 +581,23 @@ def _execute_reobserving(scene, traj, cands: _Candidates, chosen: int, cut: Cut,
                                                                   dt_s=0.02, speed_fraction=config.speed_fraction),
                                          None, cut.position_m, **rules)
                         moving = moving.then(detour)
+                        chosen = passing[0]
                         if detour.status not in (ExecStatus.SUCCESS, ExecStatus.MISSED_CUT):
-                            return moving
-                        q_a, k = moving.q_rad[-1], int(cands.pose_idx[passing[0]])
+                            return moving, chosen
+                        q_a, k = moving.q_rad[-1], int(cands.pose_idx[chosen])
     approach = execute(scene, None, cands.T_cut[k], cut.position_m, q_start=q_a, **rules)
-    return moving.then(approach)
+    return moving.then(approach), chosen
+
+
+def _describe(result: TrialResult, trace: TrialTrace, cands: _Candidates, chosen: int, cut: Cut) -> None:
+    """The chosen candidate's angle, cut-plane tilt and manipulability into the result and trace."""
+    k = int(cands.pose_idx[chosen])
+    result.theta_rad = float(cands.thetas[k])
+    # the cut pose's x axis is the normal of its circle (pose_generating): its angle to the cut's normal
+    x = cands.T_cut[k][:3, 0]
+    result.cut_tilt_rad = float(np.arccos(np.clip(abs(x @ cut.normal) / np.linalg.norm(cut.normal), 0.0, 1.0)))
+    result.manipulability = float(cands.manipulability[chosen])
+    trace.q_chosen = cands.q_rad[chosen]
 
 
 def _path_pushes_ok(plan, scene, target: set[int], cut_point_m: np.ndarray, robot, config: MethodConfig) -> bool:
@@ -795,12 +817,8 @@ def run_trial(tree: TreeModel, base_index: int, cut_index: int, config: MethodCo
     k = int(cands.pose_idx[chosen])
     T_cut = cands.T_cut
     result.planning_success = result.planning_time_s <= config.timeout_s
-    result.theta_rad = float(cands.thetas[k])
-    # the cut pose's x axis is the normal of its circle (pose_generating): its angle to the cut's normal
-    result.cut_tilt_rad = float(np.arccos(np.clip(abs(T_cut[k][:3, 0] @ cut.normal) / np.linalg.norm(cut.normal), 0, 1)))
-    result.manipulability = float(cands.manipulability[chosen])
+    _describe(result, trace, cands, chosen, cut)
     result.path_length_rad = plan.path_length_rad
-    trace.q_chosen = cands.q_rad[chosen]
     trace.path_rad = plan.path_rad
     if not result.planning_success:
         result.failure = Failure.PLAN_TIMEOUT
@@ -815,8 +833,10 @@ def run_trial(tree: TreeModel, base_index: int, cut_index: int, config: MethodCo
     exec_target = set(np.flatnonzero(exec_world.cut_branch(cut.position_m)).tolist())
     scene = _scene(exec_world, T_world_base)
     if config.reobserve and config.approach:
-        ex = _execute_reobserving(scene, traj, cands, chosen, cut, world, exec_world, exec_target, model_target,
-                                  config, result, trace, seed)
+        ex, chosen = _execute_reobserving(scene, traj, cands, chosen, cut, world, exec_world, exec_target,
+                                          model_target, soft, config, result, trace, seed)
+        k = int(cands.pose_idx[chosen])
+        _describe(result, trace, cands, chosen, cut)
     else:
         ex = execute(scene, traj, T_cut[k] if config.approach else None, cut.position_m,
                      target_capsules=exec_target, config=config.servo, contact=config.contact)
@@ -859,8 +879,11 @@ def run_trial(tree: TreeModel, base_index: int, cut_index: int, config: MethodCo
         trace.contact_force_n = ex.contact_force_n
         what = (f"{ex.contact.obstacle.value} {ex.contact.index}" if ex.contact.obstacle is Obstacle.TREE
                 else ex.contact.obstacle.value)
-        force = (f", {ex.contact_force_n:.1f} N over {config.contact.force_threshold_n:.0f} N"
-                 if np.isfinite(ex.contact_force_n) else "")
+        force = ""
+        if ex.contact_by_force:
+            force = f", {ex.contact_force_n:.1f} N over {config.contact.force_threshold_n:.0f} N"
+        elif np.isfinite(ex.contact_force_n):
+            force = f", {ex.contact_force_n:.2g} N"
         trace.contact_text = f"{ex.contact.frame} touched {what} ({ex.contact_part.value}{force})"
         contact = f" ({trace.contact_text}"
         if ex.contact.obstacle is Obstacle.TREE:

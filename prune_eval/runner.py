@@ -462,7 +462,8 @@ def run(config: RunConfig, *, progress=None) -> Path:
     run_dir = run_dir.resolve()
     with locked(run_dir):
         _write_json(run_dir / "config.json", {
-            "run": asdict(config), "method": _method_dict(method), "dataset": config.dataset,
+            "run": asdict(config), "method": _method_dict(method), "base_poses": _base_poses_dict(),
+            "dataset": config.dataset,
             "dataset_ref": ref, "dataset_version": int(ref.rsplit("@", 1)[1]), "seed": config.seed,
             "versions": _versions(), "git_sha": _git_sha(), "started": datetime.now().isoformat(timespec="seconds"),
             # the flow's draws for a seed depend on it (Precision.AUTO, docs/ik.md)
@@ -517,6 +518,13 @@ def _method_dict(method: MethodConfig) -> dict:
         return v.value if isinstance(v, enum.Enum) else v
 
     return plain(asdict(method))
+
+
+def _base_poses_dict() -> dict:
+    """The base pose layout every trial of a run uses, as ``config.json`` stores it."""
+    from prune_eval.poses import BasePoseConfig
+
+    return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(BasePoseConfig()).items()}
 
 
 def _stored_ref(config: dict) -> str:
@@ -606,9 +614,14 @@ def _differences(stored: dict, config: RunConfig) -> list[str]:
     """What differs between the code and method that started a run and today's."""
     out = []
     today = _method_dict(config.method_config())
-    changed = sorted(k for k in set(today) | set(stored["method"]) if today.get(k) != stored["method"].get(k))
+    # the stored method read as this code reads it: settings it lacks take the values it ran with
+    was = _method_dict(method_from_dict(stored["method"]))
+    changed = sorted(k for k in set(today) | set(was) if today.get(k) != was.get(k))
     if changed:
         out.append(f"the method {config.method!r} differs in {', '.join(changed)}")
+    if stored.get("base_poses") != _base_poses_dict():
+        # runs from before the layout was recorded stood in one aisle
+        out.append("the base poses differ from the run's (its trials would mix two layouts under one index)")
     sha = _git_sha()
     if stored.get("git_sha") and sha and stored["git_sha"] != sha:
         out.append(f"the code is at {sha[:10]}, the run was started at {stored['git_sha'][:10]}")

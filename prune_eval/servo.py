@@ -87,7 +87,8 @@ class ExecutionResult:
     ``contact_part`` what it touched and ``contact_force_n`` the external force then (NaN where the
     rule models none); ``force_n``: the external force at each sample; ``max_contact_force_n`` the
     largest over the execution (its checks between samples included); ``touches``: every touch,
-    at its largest force.
+    at its largest force; ``contact_by_force``: the stop came from the summed force passing the
+    threshold (the wrench rule), not from a touch of rigid wood or a rigid-rule touch.
     """
 
     status: ExecStatus
@@ -102,6 +103,7 @@ class ExecutionResult:
     converge_time_s: float = float("nan")
     contact_part: TouchedPart = TouchedPart.NONE
     contact_force_n: float = float("nan")
+    contact_by_force: bool = False
     force_n: np.ndarray = field(default_factory=lambda: np.zeros(0))
     max_contact_force_n: float = 0.0
     touches: tuple[Touch, ...] = ()
@@ -114,15 +116,20 @@ class ExecutionResult:
         """This execution followed by ``later`` (which started where this one ended), as one: the
         samples joined on one clock, ``later``'s outcome and approach start, the touches of both."""
         offset = float(self.t_s[-1]) if len(self.t_s) else 0.0
-        keep = slice(1, None) if len(self.t_s) and len(later.t_s) else slice(None)  # later's first sample repeats our last
+        drop = 1 if len(self.t_s) and len(later.t_s) else 0  # later's first sample repeats our last
         n = len(self.t_s)
-        return replace(later, t_s=np.concatenate([self.t_s, later.t_s[keep] + offset]),
-                       q_rad=np.vstack([self.q_rad, later.q_rad[keep]]) if n else later.q_rad,
-                       qd_rad_s=np.vstack([self.qd_rad_s, later.qd_rad_s[keep]]) if n else later.qd_rad_s,
-                       force_n=np.concatenate([self.force_n, later.force_n[keep]]),
-                       approach_start=n + later.approach_start - (1 if keep.start else 0),
+        touches = {}
+        for t in self.touches + later.touches:  # one per (frame, obstacle), at its largest force
+            key = (t.frame, t.obstacle, t.index)
+            if key not in touches or np.nan_to_num(t.force_n, nan=-1.0) > np.nan_to_num(touches[key].force_n, nan=-1.0):
+                touches[key] = t
+        return replace(later, t_s=np.concatenate([self.t_s, later.t_s[drop:] + offset]),
+                       q_rad=np.vstack([self.q_rad, later.q_rad[drop:]]) if n else later.q_rad,
+                       qd_rad_s=np.vstack([self.qd_rad_s, later.qd_rad_s[drop:]]) if n else later.qd_rad_s,
+                       force_n=np.concatenate([self.force_n, later.force_n[drop:]]),
+                       approach_start=n + max(later.approach_start - drop, 0),
                        max_contact_force_n=max(self.max_contact_force_n, later.max_contact_force_n),
-                       touches=self.touches + later.touches)
+                       touches=tuple(touches.values()))
 
 
 def pose_error(T_world_tcp: np.ndarray, T_world_target: np.ndarray) -> np.ndarray:
@@ -163,9 +170,10 @@ def offending_contact(scene: Scene, contacts: list[Contact], target: set[int], c
 def execute(scene: Scene, trajectory: Trajectory | None, T_world_cut: np.ndarray | None,
             cut_point_world: np.ndarray | None, *, target_capsules: set[int] | frozenset = frozenset(),
             q_start: np.ndarray | None = None, config: ServoConfig = ServoConfig(),
-            contact: ContactConfig = ContactConfig()) -> ExecutionResult:
+            contact: ContactConfig = ContactConfig(), tracker: ContactTracker | None = None) -> ExecutionResult:
     """Run the moving stage (``trajectory``), then PBS to ``T_world_cut`` when it is given, under
-    the contact rule ``contact``."""
+    the contact rule ``contact``; ``tracker``, the tracker of an execution this one continues (on
+    the same scene), carries its pushes and touches on."""
     robot = load_robot()
     T_world_base = scene.T_world_base
     cut_point = None if cut_point_world is None else np.asarray(cut_point_world, dtype=np.float64)
@@ -173,7 +181,8 @@ def execute(scene: Scene, trajectory: Trajectory | None, T_world_cut: np.ndarray
     qs: list[np.ndarray] = []
     qds: list[np.ndarray] = []
     forces: list[float] = []
-    tracker = ContactTracker(scene.world, contact, frozenset(target_capsules), cut_point, config.allowed_radius_m)
+    if tracker is None:
+        tracker = ContactTracker(scene.world, contact, frozenset(target_capsules), cut_point, config.allowed_radius_m)
 
     def finish(status, stop=None, converge=float("nan")):
         q_last = qs[-1]
@@ -189,7 +198,8 @@ def execute(scene: Scene, trajectory: Trajectory | None, T_world_cut: np.ndarray
         return ExecutionResult(status, np.array(ts), np.array(qs), np.array(qds), approach_start, pe, ae, in_jaw,
                                stop.contact if stop else None, converge,
                                stop.part if stop else TouchedPart.NONE, stop.force_n if stop else float("nan"),
-                               np.array(forces), tracker.max_force_n, tuple(tracker.touches.values()))
+                               bool(stop and stop.by_force), np.array(forces), tracker.max_force_n,
+                               tuple(tracker.touches.values()))
 
     def collides(q):
         scene.set_q(q)

@@ -134,3 +134,78 @@ def test_a_run_from_before_the_contact_rule_resumes_rigid():
     assert method_from_dict(stored).contact.rule is ContactRule.WRENCH
     del stored["contact"]
     assert method_from_dict(stored).contact.rule is ContactRule.RIGID
+
+
+def _frames(offset_m) -> np.ndarray:
+    """Every robot frame at the identity, moved by ``offset_m``."""
+    frames = np.tile(np.eye(4), (11, 1, 1))
+    frames[:, :3, 3] = offset_m
+    return frames
+
+
+def test_a_push_follows_its_branch_across_capsules_and_counts_once():
+    from prune_eval.contact import ContactTracker
+    from prune_eval.scene import Contact, Obstacle
+
+    world = World.from_skeleton(_lateral(0.005))     # lateral capsules 2 (0-0.25 m) and 3 (0.25-0.5 m)
+    tracker = ContactTracker(world, ContactConfig())
+    down = (0.0, 0.0, 1.0)                             # the normal from the branch towards the robot
+    first = Contact("panda_link7", Obstacle.TREE, 2, -0.001, (0.24, 0.0, 1.005), down)
+    assert tracker.judge([first], _frames([0, 0, 0])) is None
+    one = tracker.force_n
+    # 1 cm further down, sliding onto the next capsule: the push goes on, it does not start over
+    slid = Contact("panda_link7", Obstacle.TREE, 3, -0.001, (0.26, 0.0, 0.995), down)
+    tracker.judge([slid], _frames([0.02, 0, -0.01]))
+    push = next(t for t in tracker.touches.values() if t.index == 3).push_m
+    assert push == pytest.approx(0.011)
+    # at the shared vertex both capsules report the touch: the branch counts once
+    both = [Contact("panda_link7", Obstacle.TREE, 2, -0.001, (0.25, 0.0, 0.995), down),
+            Contact("panda_link7", Obstacle.TREE, 3, -0.001, (0.25, 0.0, 0.995), down)]
+    tracker.judge(both, _frames([0.01, 0, -0.01]))
+    k = world.bending.stiffness_n_m(2, np.array([0.25, 0, 1.0]), world.capsules, youngs_modulus_pa=E_PA)
+    assert tracker.force_n == pytest.approx(k * 0.011, rel=1e-6) and tracker.force_n > one
+
+
+def test_a_push_stays_while_the_robot_is_past_the_branch_and_ends_when_it_comes_back():
+    from prune_eval.contact import ContactTracker
+    from prune_eval.scene import Contact, Obstacle
+
+    world = World.from_skeleton(_lateral(0.005))
+    tracker = ContactTracker(world, ContactConfig())
+    touch = Contact("pruner", Obstacle.TREE, 3, -0.002, (0.4, 0.0, 1.005), (0.0, 0.0, 1.0))
+    tracker.judge([touch], _frames([0, 0, 0]))
+    # 5 cm on downwards, the static branch no longer overlaps the pruner: it is bent 5.2 cm
+    tracker.judge([], _frames([0, 0, -0.05]))
+    k = world.bending.stiffness_n_m(3, np.array([0.4, 0, 1.0]), world.capsules, youngs_modulus_pa=E_PA)
+    assert tracker.force_n == pytest.approx(k * 0.052, rel=1e-3)
+    tracker.judge([], _frames([0, 0, 0.01]))          # back out above it: the branch springs back
+    assert tracker.force_n == 0.0 and not tracker._pushes
+    tracker.judge([touch], _frames([0, 0, 0]))
+    tracker.judge([], _frames([0.2, 0, -0.01]))       # slid off the tip (0.5 m): released
+    assert tracker.force_n == 0.0
+
+
+def test_a_shoot_the_jaw_goes_through_is_bent_the_whole_way():
+    world, traj = _sweep_through_a_twig(0.006)  # a 12 mm shoot across the TCP's 12 cm sweep
+    with Scene(world, np.eye(4)) as scene:
+        res = execute(scene, traj, None, None, contact=ContactConfig())
+    # it is pushed by the rest of the sweep past the first touch, not by the jaw's thickness (1 cm)
+    (touch,) = res.touches
+    assert touch.push_m > 0.05 and res.max_contact_force_n == pytest.approx(touch.force_n)
+    with Scene(world, np.eye(4)) as scene:
+        stiff = execute(scene, traj, None, None, contact=ContactConfig(youngs_modulus_pa=5e9))
+    assert stiff.status is ExecStatus.COLLISION and stiff.contact_part is TouchedPart.PLIABLE
+    assert stiff.contact_force_n > ContactConfig().force_threshold_n
+
+
+def test_a_resume_compares_the_stored_method_as_it_ran_and_the_base_pose_layout():
+    from prune_eval.methods import method_config
+    from prune_eval.runner import RunConfig, _base_poses_dict, _differences, _method_dict
+
+    old = _method_dict(method_config("holistic"))
+    for key in ("contact", "tilt_deg", "soft_diameter_m", "reobserve"):
+        del old[key]  # a run config.json from before these settings
+    config = RunConfig(method="holistic", dataset="trees.lance", contact="rigid")
+    assert _differences({"method": old, "base_poses": _base_poses_dict()}, config) == []
+    (layout,) = _differences({"method": old}, config)  # no recorded layout: the one-aisle poses
+    assert "base poses differ" in layout
