@@ -163,6 +163,11 @@ class ContactTracker:
     max_force_n: float = 0.0
     _pushes: dict = field(default_factory=dict)
 
+    @property
+    def pushing(self) -> bool:
+        """Whether a branch is still pushed (its touch may have ended, the push not)."""
+        return bool(self._pushes)
+
     def part(self, c: Contact) -> TouchedPart:
         if c.obstacle is not Obstacle.TREE:
             return _PART_OF_OBSTACLE[c.obstacle]

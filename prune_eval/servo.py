@@ -204,7 +204,8 @@ def execute(scene: Scene, trajectory: Trajectory | None, T_world_cut: np.ndarray
     def collides(q):
         scene.set_q(q)
         found = scene.contacts()
-        return tracker.judge(found, robot.fk(q, T_world_base)[0] if found else None)
+        # the frames carry pushes on: needed where something touches, or a branch is still bent
+        return tracker.judge(found, robot.fk(q, T_world_base)[0] if found or tracker.pushing else None)
 
     def sample(t, q, qd) -> None:
         ts.append(t)

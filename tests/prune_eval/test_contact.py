@@ -209,3 +209,19 @@ def test_a_resume_compares_the_stored_method_as_it_ran_and_the_base_pose_layout(
     assert _differences({"method": old, "base_poses": _base_poses_dict()}, config) == []
     (layout,) = _differences({"method": old}, config)  # no recorded layout: the one-aisle poses
     assert "base poses differ" in layout
+
+
+def test_a_branch_stays_bent_where_nothing_touches_the_robot():
+    """The pruner passes a 4 mm shoot and goes on with nothing else touching it: the shoot's push
+    is still counted at those samples (execute gives the tracker the frames while it holds a push)."""
+    world, traj = _sweep_through_a_twig(0.002)
+    with Scene(world, np.eye(4)) as scene:
+        res = execute(scene, traj, None, None, contact=ContactConfig())
+        touching = []
+        for q in res.q_rad:
+            scene.set_q(q)
+            touching.append(bool(scene.contacts()))
+    touching = np.array(touching)
+    last_touch = int(np.flatnonzero(touching).max())
+    after = res.force_n[last_touch + 1:]
+    assert len(after) and (after > 0).any()  # bent, though nothing overlaps the robot any more
