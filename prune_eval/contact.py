@@ -234,12 +234,17 @@ class ContactTracker:
                     continue
                 frame, branch = key
                 now, depth = push.now_m(frames_world[FRAME_INDEX[frame]])
-                off_tip = bending.lever_m(push.contact.index, now, self.world.capsules, clip=False) >= bending.length_m(branch)
-                if depth <= 0 or off_tip:
-                    del self._pushes[key]  # the point came back out, or slid off the tip: the branch springs back
+                lever = bending.lever_m(push.contact.index, now, self.world.capsules, clip=False)
+                if depth <= 0 or not 0.0 < lever < bending.length_m(branch):
+                    # the point came back out, or slid off the tip or back over the junction: it springs back
+                    del self._pushes[key]
+                    continue
+                k = self._stiffness(push.contact.index, now)
+                if not np.isfinite(k):
+                    del self._pushes[key]  # moved back over the junction: the parent's wood, not this branch
                     continue
                 # past where the branch was: it is bent that far, though the robot no longer overlaps it
-                force = self._stiffness(push.contact.index, now) * depth
+                force = k * depth
                 by_branch.setdefault(branch, []).append((force, push.contact))
                 self._note(push.contact, TouchedPart.PLIABLE, force, depth)
         strongest = [max(v, key=lambda fc: fc[0]) for v in by_branch.values()]

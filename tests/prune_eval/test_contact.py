@@ -183,6 +183,9 @@ def test_a_push_stays_while_the_robot_is_past_the_branch_and_ends_when_it_comes_
     tracker.judge([touch], _frames([0, 0, 0]))
     tracker.judge([], _frames([0.2, 0, -0.01]))       # slid off the tip (0.5 m): released
     assert tracker.force_n == 0.0
+    tracker.judge([touch], _frames([0, 0, 0]))
+    tracker.judge([], _frames([-0.45, 0, -0.01]))     # back over the junction: the parent's, released
+    assert tracker.force_n == 0.0 and np.isfinite(tracker.max_force_n)
 
 
 def test_a_shoot_the_jaw_goes_through_is_bent_the_whole_way():
