@@ -117,11 +117,6 @@ class Bending:
         return b"".join(np.ascontiguousarray(a).tobytes() for a in (
             self.branch, self.arc_near_m, self.order, self.profile_start, self.profile_arc_m, self.profile_radius_m))
 
-    def base_radius_m(self, capsule: int) -> float:
-        """The radius of the capsule's branch at its junction (NaN without a branch)."""
-        b = int(self.branch[capsule])
-        return float(self.profile_radius_m[self.profile_start[b]]) if b >= 0 else float("nan")
-
     def length_m(self, branch: int) -> float:
         """A branch's arc length from its junction to its tip."""
         return float(self.profile_arc_m[self.profile_start[branch + 1] - 1])

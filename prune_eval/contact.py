@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import enum
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 
@@ -94,6 +95,17 @@ class ContactConfig:
             v = getattr(self, name)
             if not (np.isfinite(v) and v > 0):
                 raise PruneEvalError(f"contact {name} must be a positive number, got {v}")
+
+
+def pliable_capsules(bending, config: ContactConfig) -> np.ndarray:
+    """(M,) bool: the capsules of pliable wood: on a branch other than the leader with the trunk,
+    thinner than ``config.rigid_diameter_m`` at its junction. The rest is rigid wood."""
+    branch = bending.branch
+    if len(bending.order) == 0:
+        return np.zeros(len(branch), bool)
+    b = np.where(branch == NO_BRANCH, 0, branch)
+    base_d = 2 * bending.profile_radius_m[bending.profile_start[b]]
+    return (branch != NO_BRANCH) & (bending.order[b] > 0) & (base_d < config.rigid_diameter_m)
 
 
 @dataclass
@@ -168,14 +180,15 @@ class ContactTracker:
         """Whether a branch is still pushed (its touch may have ended, the push not)."""
         return bool(self._pushes)
 
+    @cached_property
+    def _pliable(self) -> np.ndarray:
+        return pliable_capsules(self.world.bending, self.config)
+
     def part(self, c: Contact) -> TouchedPart:
         if c.obstacle is not Obstacle.TREE:
             return _PART_OF_OBSTACLE[c.obstacle]
-        b = self.world.bending
-        branch = int(b.branch[c.index]) if 0 <= c.index < len(b.branch) else NO_BRANCH
-        if branch == NO_BRANCH or b.order[branch] == 0 or 2 * b.base_radius_m(c.index) >= self.config.rigid_diameter_m:
-            return TouchedPart.RIGID_WOOD
-        return TouchedPart.PLIABLE
+        pliable = 0 <= c.index < len(self._pliable) and self._pliable[c.index]
+        return TouchedPart.PLIABLE if pliable else TouchedPart.RIGID_WOOD
 
     def allowed(self, c: Contact) -> bool:
         return (c.frame == "pruner" and c.obstacle is Obstacle.TREE and c.index in self.target

@@ -532,7 +532,7 @@ def _execute_reobserving(scene, traj, cands: _Candidates, chosen: int, cut: Cut,
     contact tracker runs through all stages, so a push carries on. Returns the whole execution as
     one ``ExecutionResult`` and the candidate it ended with."""
     from prune_eval.contact import ContactTracker
-    from prune_eval.observe import InHandCamera, missing_wood
+    from prune_eval.observe import InHandCamera, missing_wood, ray_cast_scene
     from prune_eval.plan.rrtc import plan_rrtc
     from prune_eval.scene import Scene
     from prune_eval.servo import execute
@@ -546,7 +546,9 @@ def _execute_reobserving(scene, traj, cands: _Candidates, chosen: int, cut: Cut,
     if moving.status not in (ExecStatus.SUCCESS, ExecStatus.MISSED_CUT):  # MISSED_CUT: not at the cut yet, as planned
         return moving, chosen
     q_a = moving.q_rad[-1]
-    seen = InHandCamera().frame(exec_world, robot.tcp_pose(q_a, T_world_base)[0], seed=sub_seed(seed, 77))
+    # the ray-cast scene of the true tree is the same for every trial of this tree and base pose
+    camera_scene = _cached("camera-scene", exec_world, T_world_base, lambda: ray_cast_scene(exec_world))
+    seen = InHandCamera().frame(camera_scene, robot.tcp_pose(q_a, T_world_base)[0], seed=sub_seed(seed, 77))
     extra = missing_wood(seen, model, cut.position_m)
     result.reobserved_points = len(extra)
     trace.seen_world_m = extra
@@ -577,9 +579,7 @@ def _execute_reobserving(scene, traj, cands: _Candidates, chosen: int, cut: Cut,
                     if plan.status is PlanStatus.SOLVED:
                         result.replanned = True
                         trace.message += "; replanned to another approach"
-                        detour = execute(scene, time_parameterize(plan.path_rad, robot.qd_max_rad_s, QDD_MAX_RAD_S2,
-                                                                  dt_s=0.02, speed_fraction=config.speed_fraction),
-                                         None, cut.position_m, **rules)
+                        detour = execute(scene, _timed(plan.path_rad, robot, config), None, cut.position_m, **rules)
                         moving = moving.then(detour)
                         chosen = passing[0]
                         if detour.status not in (ExecStatus.SUCCESS, ExecStatus.MISSED_CUT):
@@ -587,6 +587,11 @@ def _execute_reobserving(scene, traj, cands: _Candidates, chosen: int, cut: Cut,
                         q_a, k = moving.q_rad[-1], int(cands.pose_idx[chosen])
     approach = execute(scene, None, cands.T_cut[k], cut.position_m, q_start=q_a, **rules)
     return moving.then(approach), chosen
+
+
+def _timed(path_rad: np.ndarray, robot, config: MethodConfig):
+    """A planned path timed as execution runs it: 20 ms samples at the method's share of the limits."""
+    return time_parameterize(path_rad, robot.qd_max_rad_s, QDD_MAX_RAD_S2, dt_s=0.02, speed_fraction=config.speed_fraction)
 
 
 def _describe(result: TrialResult, trace: TrialTrace, cands: _Candidates, chosen: int, cut: Cut) -> None:
@@ -605,9 +610,8 @@ def _path_pushes_ok(plan, scene, target: set[int], cut_point_m: np.ndarray, robo
     under the contact rule without a collision (the soft shoots it passes pushed below the threshold)."""
     from prune_eval.servo import execute
 
-    traj = time_parameterize(plan.path_rad, robot.qd_max_rad_s, QDD_MAX_RAD_S2, dt_s=0.02,
-                             speed_fraction=config.speed_fraction)
-    ex = execute(scene, traj, None, cut_point_m, target_capsules=target, config=config.servo, contact=config.contact)
+    ex = execute(scene, _timed(plan.path_rad, robot, config), None, cut_point_m, target_capsules=target,
+                 config=config.servo, contact=config.contact)
     return ex.status is not ExecStatus.COLLISION
 
 
@@ -827,8 +831,7 @@ def run_trial(tree: TreeModel, base_index: int, cut_index: int, config: MethodCo
         return result, trace
     from prune_eval.servo import execute
 
-    traj = time_parameterize(plan.path_rad, robot.qd_max_rad_s, QDD_MAX_RAD_S2, dt_s=0.02,
-                             speed_fraction=config.speed_fraction)
+    traj = _timed(plan.path_rad, robot, config)
     exec_world = tree.execution.around(shoulder, BODY_REACH_M)
     exec_target = set(np.flatnonzero(exec_world.cut_branch(cut.position_m)).tolist())
     scene = _scene(exec_world, T_world_base)

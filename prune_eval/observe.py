@@ -16,7 +16,7 @@ Azure Kinect of the scans sees nothing nearer than 0.5 m, and the cut is 12 cm f
 Usage::
 
     cam = InHandCamera()
-    points_world = cam.frame(true_world, robot.tcp_pose(q_a, T_world_base)[0], seed=7)
+    points_world = cam.frame(ray_cast_scene(true_world), robot.tcp_pose(q_a, T_world_base)[0], seed=7)
     missing = missing_wood(points_world, planning_world)     # (K, 3) sphere centres
 """
 
@@ -40,23 +40,33 @@ OBSERVED_WITHIN_M = 0.5
 """Only wood this near the cut is added: the approach corridor, not the far crown the camera sees."""
 
 
+def ray_cast_scene(world):
+    """The simulator's ray-casting scene of a world's capsules (closed tapered cylinders), or None
+    for a world without any."""
+    from prune_data.synth.mesh import TriMesh, cylinders
+    from prune_data.synth.sensors import PART_TREE, Scene
+
+    caps = world.capsules
+    if len(caps) == 0:
+        return None
+    verts, tris = cylinders(caps[:, :3], caps[:, 3:6], caps[:, 6], caps[:, 7], sides=10)
+    return Scene([(TriMesh(verts, tris, np.full(len(tris), -1)), PART_TREE)])
+
+
 @dataclass(frozen=True)
 class InHandCamera:
     tof: ToFConfig = IN_HAND_TOF
     T_tcp_camera: np.ndarray = field(default_factory=lambda: T_TCP_CAMERA.copy())
 
-    def frame(self, world, T_world_tcp: np.ndarray, *, seed: int) -> np.ndarray:
-        """(N, 3) world points of one depth frame of ``world``'s capsules from the camera at the TCP
-        pose ``T_world_tcp`` (noise, range limits and flying pixels as the simulator makes them)."""
+    def frame(self, scene, T_world_tcp: np.ndarray, *, seed: int) -> np.ndarray:
+        """(N, 3) world points of one depth frame of ``scene`` (:func:`ray_cast_scene`) from the
+        camera at the TCP pose ``T_world_tcp`` (noise, range limits and flying pixels as the
+        simulator makes them)."""
         from prune_data.io import depth_to_points
-        from prune_data.synth.mesh import TriMesh, cylinders
-        from prune_data.synth.sensors import PART_TREE, Scene, tof_frame
+        from prune_data.synth.sensors import tof_frame
 
-        caps = world.capsules
-        if len(caps) == 0:
+        if scene is None:
             return np.zeros((0, 3))
-        verts, tris = cylinders(caps[:, :3], caps[:, 3:6], caps[:, 6], caps[:, 7], sides=10)
-        scene = Scene([(TriMesh(verts, tris, np.full(len(tris), -1)), PART_TREE)])
         T_world_camera = np.asarray(T_world_tcp, np.float64) @ self.T_tcp_camera
         depth, _, _, _ = tof_frame(scene, T_world_camera, self.tof, np.random.default_rng(seed))
         p_cam = depth_to_points(depth, self.tof.intrinsics())

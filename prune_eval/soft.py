@@ -22,9 +22,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from prune_eval.bending import NO_BRANCH
 from prune_eval.collision import CollisionChecker
-from prune_eval.contact import ContactConfig
+from prune_eval.contact import ContactConfig, pliable_capsules
 from prune_eval.native import LIB
 from prune_eval.robot import load_robot
 from prune_eval.spheres import load_spheres
@@ -40,14 +39,9 @@ class SoftObstacles:
     def __init__(self, world, T_world_base: np.ndarray, contact: ContactConfig, soft_diameter_m: float) -> None:
         self.world, self.contact = world, contact
         self.T_world_base = np.asarray(T_world_base, np.float64)
-        b = world.bending
         caps = world.capsules
-        branch = b.branch
-        pliable = branch != NO_BRANCH
-        pliable[pliable] &= b.order[branch[pliable]] > 0
-        base_d = np.array([2 * b.base_radius_m(k) if pliable[k] else np.inf for k in range(len(caps))])
-        pliable &= base_d < contact.rigid_diameter_m
-        self.mask = pliable & (2 * np.maximum(caps[:, 6], caps[:, 7]) < soft_diameter_m)
+        thin = 2 * np.maximum(caps[:, 6], caps[:, 7]) < soft_diameter_m
+        self.mask = pliable_capsules(world.bending, contact) & thin
         self.index = np.flatnonzero(self.mask)
         # the compiled checker of the soft capsules alone tells which configurations touch any
         self._touching = CollisionChecker(world.without(~self.mask), self.T_world_base) if len(self.index) else None
