@@ -35,7 +35,8 @@ from benchmarks._common import machine  # noqa: E402
 def feasible_angles(ref: str, tree_id: str, n_angles: int, ik_seeds: int) -> list[dict]:
     """Per reachable trial of one tree: how many angles have a free cut configuration, in truth and model."""
     from prune_eval.ik.solvers import TracIKSolver
-    from prune_eval.methods import BODY_REACH_M, REACH_M, MethodConfig
+    from prune_eval.methods import BODY_REACH_M, REACH_M
+    from prune_eval.methods.pose_sampler import PoseSamplerConfig
     from prune_eval.poses import pose_generating
     from prune_eval.robot import SHOULDER_HEIGHT_M
     from prune_eval.scene import Scene
@@ -58,7 +59,7 @@ def feasible_angles(ref: str, tree_id: str, n_angles: int, ik_seeds: int) -> lis
             for c, cut in enumerate(tree.cuts):
                 if np.linalg.norm(cut.position_m - shoulder) > REACH_M:
                     continue
-                T_world_cut = pose_generating(cut.position_m, cut.normal, MethodConfig.r_cut_m, thetas)
+                T_world_cut = pose_generating(cut.position_m, cut.normal, PoseSamplerConfig.r_cut_m, thetas)
                 row = {"tree_id": tree_id, "base_pose": b, "cut_id": c}
                 solutions = [tracik.solve(T_base_world @ T_world_cut[k], ik_seeds, seed=k).q_rad for k in range(n_angles)]
                 for kind, scene in scenes.items():
@@ -97,7 +98,7 @@ def main() -> None:
     from rich.progress import Progress
     from rich.table import Table
 
-    from prune_eval.methods import MethodConfig
+    from prune_eval.methods.pose_sampler import PoseSamplerConfig
     from prune_eval.trees import list_tree_ids
 
     ids = args.trees.split(",") if args.trees else list_tree_ids(args.dataset)
@@ -156,7 +157,7 @@ def main() -> None:
         ax.set_ylim(0, 1)
         ax.set_ylabel("share of trials")
         ax.legend(fontsize=8, loc="lower right")
-        ax.set_title(f"Cuts any method on the circle could execute ({args.angles} angles, r_c = {MethodConfig.r_cut_m} m)")
+        ax.set_title(f"Cuts any method on the circle could execute ({args.angles} angles, r_c = {PoseSamplerConfig.r_cut_m} m)")
         args.plot.parent.mkdir(parents=True, exist_ok=True)
         tmp = args.plot.with_suffix(".tmp.png")
         fig.savefig(tmp, dpi=110, bbox_inches="tight")

@@ -227,7 +227,7 @@ def main() -> None:
 
     from prune_eval.collision import CollisionChecker, World
     from prune_eval.ik.solvers import free_ik_farthest_from_limits
-    from prune_eval.methods import MethodConfig
+    from prune_eval.methods.pose_sampler import PoseSamplerConfig
     from prune_eval.plan.ompl_rrtc import plan_ompl_rrtc
     from prune_eval.plan.rrtc import RRTCConfig, plan_rrtc
     from prune_eval.plan.smooth import time_parameterize
@@ -236,7 +236,7 @@ def main() -> None:
     from prune_eval.scene import Scene
     from prune_eval.servo import execute
 
-    method = MethodConfig("holistic")  # the evaluator's radii of the approach and cut poses
+    poses = PoseSamplerConfig()  # the evaluator's radii of the approach and cut poses
     per_base = args.per_base or (1 if args.quick else 3)
     timeout = 5.0 if args.quick else 30.0
     trees = qsm_trees(args.data)
@@ -264,8 +264,8 @@ def main() -> None:
                     break
                 t_c, v_c = cut_pos[c], cut_normal[c]
                 theta = facing_theta(t_c, v_c, T_world_base[:3, 3])
-                T_a = pose_generating(t_c, v_c, method.r_approach_m, [theta])[0]
-                T_c = pose_generating(t_c, v_c, method.r_cut_m, [theta])[0]
+                T_a = pose_generating(t_c, v_c, poses.r_approach_m, [theta])[0]
+                T_c = pose_generating(t_c, v_c, poses.r_cut_m, [theta])[0]
                 goal = free_ik_farthest_from_limits(checker, T_a, seed=int(c), robot=robot)
                 if goal is None:
                     continue

@@ -41,6 +41,7 @@ from prune_eval.errors import PruneEvalError, RunStateError
 from prune_eval.ik.flow import Precision
 from prune_eval.contact import CONTACT_CHOICES, ContactConfig, ContactRule
 from prune_eval.methods import METHODS, Failure, MethodConfig, TrialResult, TrialTrace, method_config, method_from_dict
+from prune_eval.methods.config import FLAT_SETTINGS
 
 RECORD_CHOICES = ("failures", "all", "none")
 EXECUTOR_CHOICES = ("local", "ray")
@@ -104,8 +105,8 @@ class RunConfig:
 
     def method_config(self) -> MethodConfig:
         """The method with the run's timeout and contact rule."""
-        return method_config(self.method, timeout_s=self.timeout_s, contact=ContactConfig(rule=ContactRule(self.contact)),
-                             **self.overrides)
+        return method_config(self.method, **{"contact": ContactConfig(rule=ContactRule(self.contact)),
+                                             "planner.timeout_s": self.timeout_s, **self.overrides})
 
 
 def trial_seed(run_seed: int, tree_id: str, base: int, cut: int) -> int:
@@ -153,7 +154,7 @@ def work(ref: str, tree_id: str, base: int, cut: int, config: MethodConfig, seed
     """One trial (runs in a worker): the result row and, when it is to be recorded, the trace."""
     from prune_eval.methods import Solvers, run_trial
 
-    tree = _tree(ref, tree_id, config.leftovers)
+    tree = _tree(ref, tree_id, config.cost.leftovers)
     result, trace = run_trial(tree, base, cut, config, Solvers.load(ik_weights), seed=seed)
     keep = record == "all" or (record == "failures" and result.reachable and not result.overall_success)
     return result.row(), (trace if keep else None)
@@ -520,6 +521,17 @@ def _method_dict(method: MethodConfig) -> dict:
     return plain(asdict(method))
 
 
+def _flat(d: dict, prefix: str = "") -> dict:
+    """A nested dict's leaves by dotted path (``planner.timeout_s``)."""
+    out = {}
+    for k, v in d.items():
+        if isinstance(v, dict):
+            out.update(_flat(v, f"{prefix}{k}."))
+        else:
+            out[f"{prefix}{k}"] = v
+    return out
+
+
 def _base_poses_dict() -> dict:
     """The base pose layout every trial of a run uses, as ``config.json`` stores it."""
     from prune_eval.poses import BasePoseConfig
@@ -547,7 +559,8 @@ def write_run_recording(run_dir: Path, path: Path, *, open_at: int | None = None
     config = config if config is not None else json.loads((run_dir / "config.json").read_text())
     traces = {i: _load_trace(run_dir / "traces" / r["trace"]) for i, r in enumerate(rows) if r.get("trace")}
     wanted = {rows[i]["tree_id"] for i in traces}
-    trees = {t: _tree(_stored_ref(config), t, config["method"].get("leftovers", False)) for t in wanted}
+    leftovers = method_from_dict(config["method"]).cost.leftovers
+    trees = {t: _tree(_stored_ref(config), t, leftovers) for t in wanted}
     rid = run_dir.name if open_at is None else f"{run_dir.name}-trial{open_at}"
     return write_recording(path, trees, rows, traces, recording_id=rid, meta=config, open_at=open_at)
 
@@ -602,6 +615,8 @@ def load_config(run_dir: Path) -> RunConfig:
 def _run_config(stored: dict, run_dir: Path) -> RunConfig:
     data = dict(stored["run"])
     data.setdefault("contact", ContactRule.RIGID.value)  # a run from before the contact rule: every touch collided
+    # a run from before the stages named its method overrides flat ("ik_set"): as stage.setting now
+    data["overrides"] = {FLAT_SETTINGS.get(k, k): v for k, v in data.get("overrides", {}).items()}
     try:
         data["trees"] = tuple(data["trees"])
         data["bases"] = tuple(data["bases"])
@@ -613,9 +628,9 @@ def _run_config(stored: dict, run_dir: Path) -> RunConfig:
 def _differences(stored: dict, config: RunConfig) -> list[str]:
     """What differs between the code and method that started a run and today's."""
     out = []
-    today = _method_dict(config.method_config())
+    today = _flat(_method_dict(config.method_config()))
     # the stored method read as this code reads it: settings it lacks take the values it ran with
-    was = _method_dict(method_from_dict(stored["method"]))
+    was = _flat(_method_dict(method_from_dict(stored["method"])))
     changed = sorted(k for k in set(today) | set(was) if today.get(k) != was.get(k))
     if changed:
         out.append(f"the method {config.method!r} differs in {', '.join(changed)}")

@@ -202,12 +202,15 @@ def test_a_shoot_the_jaw_goes_through_is_bent_the_whole_way():
 
 
 def test_a_resume_compares_the_stored_method_as_it_ran_and_the_base_pose_layout():
-    from prune_eval.methods import method_config
-    from prune_eval.runner import RunConfig, _base_poses_dict, _differences, _method_dict
+    import json
+    from pathlib import Path
 
-    old = _method_dict(method_config("holistic"))
+    from prune_eval.runner import RunConfig, _base_poses_dict, _differences
+
+    # a run config.json from before the stages, the contact rule, the tilt, soft shoots and re-observation
+    old = json.loads((Path(__file__).parents[1] / "data" / "methods_before_stages.json").read_text())["holistic"]
     for key in ("contact", "tilt_deg", "soft_diameter_m", "reobserve"):
-        del old[key]  # a run config.json from before these settings
+        del old[key]
     config = RunConfig(method="holistic", dataset="trees.lance", contact="rigid")
     assert _differences({"method": old, "base_poses": _base_poses_dict()}, config) == []
     (layout,) = _differences({"method": old}, config)  # no recorded layout: the one-aisle poses

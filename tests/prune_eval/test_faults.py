@@ -22,7 +22,7 @@ from prune_eval.runner import RunConfig, _execute, locked, resume, run
 from tests.faults import invoke, refused, snapshot
 
 ROOT = Path(__file__).resolve().parents[2]
-FAST = {"ik_set": 48, "n_theta": 6}
+FAST = {"ik.ik_set": 48, "poses.n_theta": 6}
 
 
 def _config(dataset, out, **kw):
@@ -107,15 +107,15 @@ def test_a_resume_runs_the_method_and_dataset_version_the_run_started_with(tiny_
     cfg = json.loads((run_dir / "config.json").read_text())
     assert cfg["dataset_ref"].endswith("ds.lance@1")
     # a method that differs from the run's is refused, unless forced (and then recorded)
-    changed = dict(cfg, method={**cfg["method"], "n_theta": 3})
+    changed = dict(cfg, method={**cfg["method"], "poses": {**cfg["method"]["poses"], "n_theta": 3}})
     (run_dir / "config.json").write_text(json.dumps(changed))
-    with pytest.raises(RunStateError, match="differs in n_theta"):
+    with pytest.raises(RunStateError, match="differs in poses.n_theta"):
         resume(run_dir)
     resume(run_dir, force=True)
     df = pd.read_parquet(run_dir / "results.parquet")
     assert set(df["tree_id"]) == {"t0", "t1"} and (df["dataset_version"] == 1).all()
     record = json.loads((run_dir / "config.json").read_text())["resumes"][-1]
-    assert record["forced"] and "n_theta" in record["differences"][0]
+    assert record["forced"] and "poses.n_theta" in record["differences"][0]
 
 
 def _trial_failing_on_cut_0(ref, tree_id, base, cut, config, seed, record, ik_weights):

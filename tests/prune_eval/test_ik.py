@@ -247,10 +247,11 @@ def test_analytic_solutions_are_exact_diverse_and_cover_the_numerical_sweep(robo
 
 def test_a_method_can_take_the_analytic_ik(tiny_dataset):
     """``ik: analytic`` plans with the analytic solver's candidates (no paper method uses it)."""
-    from prune_eval.methods import IKMode, Solvers, method_config, run_trial
+    from prune_eval.methods import Solvers, method_config, run_trial
+    from prune_eval.methods.ik_stage import IKConfig, IKMode
     from prune_eval.trees import load_tree
 
-    config = method_config("holistic", ik=IKMode.ANALYTIC, ik_set=32, timeout_s=5.0)
+    config = method_config("holistic", ik=IKConfig(IKMode.ANALYTIC, ik_set=32), **{"planner.timeout_s": 5.0})
     tree = load_tree(tiny_dataset, "t0")
     tried = [run_trial(tree, b, 0, config, Solvers.load(), seed=b, execute_trial=False)[0] for b in range(8)]
     reached = [r for r in tried if r.reachable]

@@ -2,8 +2,10 @@ import numpy as np
 
 from prune_eval.collision import CollisionChecker, World
 
-from prune_eval.methods import (METHODS, _approach_precheck, _Candidates, _dry_run, _wider, angle_diverse_order,
-                                exact_step_free, servo_dry_run)
+from prune_eval.methods import METHODS
+from prune_eval.methods.cost import Candidates, angle_diverse_order
+from prune_eval.methods.pose_sampler import wider
+from prune_eval.methods.precheck import approach_precheck, dry_run, exact_step_free, servo_dry_run
 from prune_eval.poses import BasePoseConfig, base_poses, facing_theta, pose_generating
 from prune_eval.robot import load_robot
 from prune_eval.scene import Scene
@@ -29,7 +31,7 @@ def test_approach_precheck_sees_an_obstacle_on_the_way():
     target = world.cut_branch(CUT)
     q_a = approach_configuration(checker, T_a)
     T_base_cut = np.linalg.inv(T_world_base) @ T_c
-    assert _approach_precheck(checker.ignoring(target).valid_motion, q_a, T_base_cut, robot)
+    assert approach_precheck(checker.ignoring(target).valid_motion, q_a, T_base_cut, robot)
     # a twig across the approach line, half way between the approach and the cut pose
     mid = (T_a[:3, 3] + T_c[:3, 3]) / 2
     across = np.cross(T_a[:3, 2], NORMAL)
@@ -37,12 +39,12 @@ def test_approach_precheck_sees_an_obstacle_on_the_way():
     blocked = World(np.vstack([CAPS, twig]))
     checker_b = CollisionChecker(blocked, T_world_base)
     assert checker_b.valid(q_a[None])[0]
-    assert not _approach_precheck(checker_b.ignoring(blocked.cut_branch(CUT)).valid_motion, q_a, T_base_cut, robot)
+    assert not approach_precheck(checker_b.ignoring(blocked.cut_branch(CUT)).valid_motion, q_a, T_base_cut, robot)
     # the same on PyBullet's exact geometry
     for w, clear in ((world, True), (blocked, False)):
         with Scene(w, T_world_base) as scene:
             free = exact_step_free(scene, set(np.flatnonzero(w.cut_branch(CUT)).tolist()), CUT)
-            assert _approach_precheck(free, q_a, T_base_cut, robot, 24) is clear
+            assert approach_precheck(free, q_a, T_base_cut, robot, 24) is clear
 
 
 def test_ignoring_and_cropping():
@@ -90,8 +92,8 @@ def test_approach_precheck_sees_a_joint_limit_on_the_way():
     upper = np.where(step > 0, q_a + step, robot.q_upper_rad)
     limited = dataclasses.replace(robot, q_lower_rad=lower, q_upper_rad=upper)
     target = world.cut_branch(CUT)
-    assert _approach_precheck(checker.ignoring(target).valid_motion, q_a, T_base_cut, robot)
-    assert not _approach_precheck(checker.ignoring(target).valid_motion, q_a, T_base_cut, limited)
+    assert approach_precheck(checker.ignoring(target).valid_motion, q_a, T_base_cut, robot)
+    assert not approach_precheck(checker.ignoring(target).valid_motion, q_a, T_base_cut, limited)
 
 
 def test_servo_dry_run_confirms_or_refuses_a_candidate():
@@ -104,19 +106,19 @@ def test_servo_dry_run_confirms_or_refuses_a_candidate():
     checker = CollisionChecker(world, T_world_base)
     sols = FlowSolver(load_flow()).solve(np.linalg.inv(T_world_base) @ T_a, 64, seed=0).q_rad
     q_a = sols[checker.valid(sols)][0]
-    cands = _Candidates(np.zeros(1), T_a[None], T_c[None], q_a[None], np.zeros(1, np.int64), np.ones(1), np.ones(1))
+    cands = Candidates(np.zeros(1), T_a[None], T_c[None], q_a[None], np.zeros(1, np.int64), np.ones(1), np.ones(1))
     target = set(np.flatnonzero(world.cut_branch(CUT)).tolist())
     config = METHODS["holistic-plus"]
     with Scene(world, T_world_base) as scene:
         free = exact_step_free(scene, target, CUT)
-        args = (cands, 0, free, np.linalg.inv(T_world_base), robot, 24, config, 1)
+        args = (cands, 0, free, np.linalg.inv(T_world_base), robot, 24, config.executor.servo, 1)
         assert servo_dry_run(scene, target, CUT)(q_a, T_c)
-        assert _dry_run(*args) == [0]
-        assert _dry_run(*args, servo_dry_run(scene, target, CUT)) == [0]
+        assert dry_run(*args) == [0]
+        assert dry_run(*args, servo_dry_run(scene, target, CUT)) == [0]
         # servoing that may not take the time it needs to arrive refuses the same approach
         hurried = servo_dry_run(scene, target, CUT, ServoConfig(timeout_s=0.1))
         assert not hurried(q_a, T_c)
-        assert _dry_run(*args, hurried) == []
+        assert dry_run(*args, hurried) == []
 
 
 def test_angle_diverse_order_takes_every_angle_before_any_second_candidate():
@@ -130,14 +132,14 @@ def test_angle_diverse_order_takes_every_angle_before_any_second_candidate():
 
 def test_widening_searches_the_angles_between_then_a_smaller_circle():
     config = METHODS["holistic-plus"]
-    assert config.widen
+    assert config.poses.widen
     thetas = np.linspace(-np.pi, np.pi, 4, endpoint=False)
-    (between, r1, n1), (both, r2, n2), *tilted = list(_wider(thetas, config, NORMAL))
+    (between, r1, n1), (both, r2, n2), *tilted = list(wider(thetas, config.poses, NORMAL))
     assert np.allclose(n1, NORMAL) and np.allclose(n2, NORMAL) and len(tilted) == 4  # then the tilted circles
     np.testing.assert_allclose(between, thetas + np.pi / 4)
-    assert r1 == config.r_approach_m
+    assert r1 == config.poses.r_approach_m
     assert sorted(both.tolist()) == sorted(np.concatenate([thetas, between]).tolist())
-    assert np.isclose(r2, config.r_approach_m * 2 / 3) and r2 > config.r_cut_m
+    assert np.isclose(r2, config.poses.r_approach_m * 2 / 3) and r2 > config.poses.r_cut_m
 
 
 def test_holistic_plus_plans_and_executes_a_cut_on_a_small_tree():
@@ -159,23 +161,24 @@ def test_cached_checkers_and_scenes_follow_the_world_not_the_tree_id():
     """Two datasets (or versions) can hold a tree of the same id: one process must not serve
     one's checker or scene for the other."""
     from prune_eval.collision import World
-    from prune_eval.methods import _checker, _scene
+    from prune_eval.methods.cache import checker_of, scene_of
     from tests.prune_eval.conftest import small_tree_capsules
 
     T = np.eye(4)
     T[:3, 3] = [0.0, -0.8, 0.0]
     a, b = World(small_tree_capsules(0)), World(small_tree_capsules(1))
-    assert _checker(a, T) is _checker(World(small_tree_capsules(0)), T)  # same obstacles: shared
-    assert _checker(a, T) is not _checker(b, T)
+    assert checker_of(a, T) is checker_of(World(small_tree_capsules(0)), T)  # same obstacles: shared
+    assert checker_of(a, T) is not checker_of(b, T)
     T2 = T.copy()
     T2[0, 3] = 0.3
-    assert _checker(a, T) is not _checker(a, T2)
-    assert _scene(a, T) is not _scene(b, T)
+    assert checker_of(a, T) is not checker_of(a, T2)
+    assert scene_of(a, T) is not scene_of(b, T)
 
 
 def test_an_invalid_start_is_its_own_failure_not_a_timeout():
     """A branch through the arm at its ready pose: planning cannot start, which is not a timeout."""
-    from prune_eval.methods import Cut, Failure, Solvers, TreeModel, _exec_failure, run_trial
+    from prune_eval.methods import Cut, Failure, Solvers, TreeModel, run_trial
+    from prune_eval.methods.executor import exec_failure
     from prune_eval.robot import Q_READY_RAD
     from prune_eval.servo import ExecStatus
 
@@ -188,7 +191,7 @@ def test_an_invalid_start_is_its_own_failure_not_a_timeout():
     result, _ = run_trial(tree, base, 0, METHODS["holistic"], Solvers.load(), seed=0)
     assert result.reachable and result.valid_configs > 0
     assert result.failure is Failure.INVALID_START and not result.planning_success
-    assert _exec_failure(ExecStatus.MISSED_CUT) is Failure.MISSED_CUT  # not "not converged"
+    assert exec_failure(ExecStatus.MISSED_CUT) is Failure.MISSED_CUT  # not "not converged"
 
 
 def test_the_seeds_of_poses_tries_and_widening_rounds_never_collide():
@@ -204,14 +207,12 @@ def test_the_in_hand_camera_sees_a_twig_the_model_lacks_and_the_robot_goes_anoth
     """A twig across the approach corridor that only the true tree holds: without re-observation the
     approach hits it; with it, the camera at the approach pose sees it, the approach is refused on
     the model it joins, and another approach is planned for and executed."""
-    from dataclasses import replace
-
-    from prune_eval.methods import Cut, Failure, Solvers, TreeModel, run_trial
+    from prune_eval.methods import Cut, Failure, Solvers, TreeModel, method_config, run_trial
 
     caps = np.vstack([CAPS, [[0, 0, 0.3, 0.15, 0, 0.45, 0.01, 0.008]]])
     solvers = Solvers.load()
     plus = METHODS["holistic-plus"]
-    assert plus.reobserve
+    assert plus.executor.reobserve
     robot = load_robot()
     outcomes = []
     for base in (1, 5):
@@ -222,9 +223,46 @@ def test_the_in_hand_camera_sees_a_twig_the_model_lacks_and_the_robot_goes_anoth
         mid = (T_a[:3, 3] + CUT) / 2
         twig = [[*(mid - 0.04 * T_a[:3, 0]), *(mid + 0.04 * T_a[:3, 0]), 0.006, 0.006]]
         hidden = TreeModel("t", World(caps), [Cut(CUT, NORMAL, 0.01)], truth=World(np.vstack([caps, twig])))
-        blind, _ = run_trial(hidden, base, 0, replace(plus, reobserve=False), solvers, seed=0)
+        blind, _ = run_trial(hidden, base, 0, method_config("holistic-plus", **{"executor.reobserve": False}), solvers, seed=0)
         seeing, seen = run_trial(hidden, base, 0, plus, solvers, seed=0)
         assert blind.failure is Failure.COLLISION
         assert seeing.reobserved_points > 0 and "in-hand camera" in seen.message
         outcomes.append(seeing.replanned and seeing.overall_success)
     assert any(outcomes)
+
+
+def test_a_method_is_its_stages_and_runs_from_before_the_stages_read_back_as_they_ran():
+    import json
+    from pathlib import Path
+
+    import pytest
+
+    from prune_eval.errors import PruneEvalError
+    from prune_eval.methods import STAGES, method_config, method_from_dict
+    from prune_eval.methods.ik_stage import IKConfig, IKMode
+    from prune_eval.methods.precheck import PreCheckConfig, PreCheckMode
+    from prune_eval.runner import _method_dict
+
+    # config.json's "method" of every method as runs stored it when a method was one flat list of settings
+    flat = json.loads((Path(__file__).parents[1] / "data" / "methods_before_stages.json").read_text())
+    assert set(flat) == set(METHODS)
+    for name, stored in flat.items():
+        assert method_from_dict(stored) == METHODS[name], name
+        assert method_from_dict(_method_dict(METHODS[name])) == METHODS[name]  # and today's layout round-trips
+    assert STAGES == ("poses", "ik", "cost", "precheck", "planner", "executor", "contact")
+    plus = METHODS["holistic-plus"]
+    assert plus.precheck == PreCheckConfig(PreCheckMode.EXACT, servo=True) and plus.cost.leftovers
+    assert not METHODS["vamp-rrtc"].two_stage and METHODS["vamp-rrtc-pbs"].two_stage
+    # overrides: a whole stage, or one setting as stage.setting
+    mine = method_config("holistic", ik=IKConfig(IKMode.ANALYTIC), **{"planner.timeout_s": 5.0, "poses.n_theta": 8})
+    assert (mine.ik.mode, mine.planner.timeout_s, mine.poses.n_theta) == (IKMode.ANALYTIC, 5.0, 8)
+    assert mine.cost == METHODS["holistic"].cost
+    assert method_config("holistic", **{"ik.mode": "analytic"}).ik.mode is IKMode.ANALYTIC  # as a run's JSON holds it
+    with pytest.raises(PruneEvalError, match="ik.mode.*'ikflow', 'tracik' or 'analytic'"):
+        method_config("holistic", **{"ik.mode": "newton"})
+    with pytest.raises(PruneEvalError, match="planner.timeout_s"):
+        method_config("holistic", timeout_s=5.0)  # the valid names are listed
+    with pytest.raises(PruneEvalError, match="needs precheck.mode"):
+        PreCheckConfig(servo=True)
+    with pytest.raises(PruneEvalError, match="method config: planner"):
+        method_from_dict({**_method_dict(METHODS["holistic"]), "planner": {"name": "rrt-star"}})

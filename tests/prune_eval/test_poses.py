@@ -97,7 +97,8 @@ def test_one_long_branch_does_not_push_the_bases_away():
 
 
 def test_tilted_circles_lie_the_tilt_out_of_the_normal_plane():
-    from prune_eval.methods import _wider, method_config
+    from prune_eval.methods import method_config
+    from prune_eval.methods.pose_sampler import wider
     from prune_eval.poses import tilted_normals
 
     v_c = np.array([0.3, -0.5, 0.8])
@@ -112,6 +113,6 @@ def test_tilted_circles_lie_the_tilt_out_of_the_normal_plane():
     np.testing.assert_allclose(np.linalg.norm(T[:, :3, 3], axis=1), 0.01)
     np.testing.assert_allclose(np.degrees(np.arccos(T[:, :3, 0] @ (v_c / np.linalg.norm(v_c)))), 15.0)
     thetas = np.linspace(-np.pi, np.pi, 16, endpoint=False)
-    plus = list(_wider(thetas, method_config("holistic-plus"), v_c))
+    plus = list(wider(thetas, method_config("holistic-plus").poses, v_c))
     assert len(plus) == 6 and all(np.allclose(n, v_c) for _, _, n in plus[:2])
-    assert list(_wider(thetas, method_config("holistic-plus", tilt_deg=0.0), v_c))[-1][1] < plus[0][1]
+    assert list(wider(thetas, method_config("holistic-plus", **{"poses.tilt_deg": 0.0}).poses, v_c))[-1][1] < plus[0][1]

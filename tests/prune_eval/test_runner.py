@@ -15,16 +15,17 @@ from prune_eval.runner import RESULT_COLUMNS, RunConfig, parse_bases, resume, ru
 from prune_eval.trees import load_tree
 from tests.prune_eval.conftest import CUTS, NEIGHBOUR_CUT
 
-FAST = {"ik_set": 48, "n_theta": 6}
+FAST = {"ik.ik_set": 48, "poses.n_theta": 6}
 COMPARED = ["planning_success", "overall_success", "failure", "ik_solutions", "valid_configs", "theta_rad", "reachable"]
 
 
 def test_method_table_follows_the_design():
     assert set(PAPER_METHODS) <= set(METHODS) and len(PAPER_METHODS) == 7
-    assert METHODS["ompl-rrtc"].approach is False and METHODS["vamp-rrtc-pbs"].approach is True
-    assert METHODS["ae1"].pose_mode.value == "one" and METHODS["ae1"].ik.value == "ikflow"
-    assert METHODS["ae2"].pose_mode.value == "circle" and METHODS["ae2"].ik.value == "tracik"
-    assert METHODS["holistic"].timeout_s == 30.0
+    assert METHODS["ompl-rrtc"].two_stage is False and METHODS["vamp-rrtc-pbs"].two_stage is True
+    assert METHODS["ae1"].poses.mode.value == "one" and METHODS["ae1"].ik.mode.value == "ikflow"
+    assert METHODS["ae2"].poses.mode.value == "circle" and METHODS["ae2"].ik.mode.value == "tracik"
+    assert METHODS["ompl-rrtc"].planner.name.value == "ompl" and METHODS["vamp-rrtc"].planner.name.value == "vamp"
+    assert METHODS["holistic"].planner.timeout_s == 30.0
     with pytest.raises(PruneEvalError, match="must be one of ompl-rrtc, "):
         method_config("rrt-star")
 
