@@ -13,6 +13,7 @@ Usage::
 
     T_world_tcp = pose_generating(t_c, v_c, 0.15, np.linspace(-np.pi, np.pi, 16, endpoint=False))
     T_world_bases = base_poses(aabb_min, aabb_max)        # (8, 4, 4)
+    T_world_bases = clear_of_wood(T_world_bases, planning_world)  # each moved back until the ready pose is free
 """
 
 from __future__ import annotations
@@ -100,7 +101,8 @@ class BasePoseConfig:
 
     The row runs along the longer horizontal side of the tree's crown box; the robot works from
     both aisles (``sides``: the negative, then the positive side of the other horizontal axis),
-    ``standoff_m`` outside the box, facing it. The crown is split in halves along the row and in
+    ``standoff_m`` outside the box, facing it (the nearest a pose stands: ``TreeModel.bases`` then
+    moves each back until the robot's ready pose is clear of the wood, ``clear_of_wood``). The crown is split in halves along the row and in
     height; a pose stands at the middle of its half along the row (``along_fractions``) with its
     base lifted so that the shoulder is at the middle of its half of the height
     (``shoulder_fractions``, of the box from the ground up), as the paper's stand "can be lifted
@@ -109,12 +111,19 @@ class BasePoseConfig:
     branch does not push the robot away from the rest.
     """
 
-    standoff_m: float = 0.35
+    standoff_m: float = 0.10
     along_fractions: tuple[float, ...] = (1 / 4, 3 / 4)
     shoulder_fractions: tuple[float, ...] = (1 / 4, 3 / 4)
     sides: tuple[int, ...] = (-1, 1)
     row_axis: str = "auto"
     crown_quantile: float = 0.05
+    ready_clearance_m: float = 0.02
+    back_step_m: float = 0.05
+    back_max_m: float = 0.6
+    """A pose whose robot, in its ready pose, comes within ``ready_clearance_m`` of the model's wood
+    moves straight back across the row by ``back_step_m`` at a time, at most ``back_max_m``, as an
+    operator places the robot where it can start; one blocked all the way back stays where it was
+    laid out (``clear_of_wood``)."""
 
 
 def base_poses(aabb_min: np.ndarray, aabb_max: np.ndarray, config: BasePoseConfig = BasePoseConfig(),
@@ -152,3 +161,32 @@ def base_poses(aabb_min: np.ndarray, aabb_max: np.ndarray, config: BasePoseConfi
                 T[:3, :3] = R
                 out.append(T)
     return np.array(out)
+
+
+def clear_of_wood(T_world_bases: np.ndarray, world, config: BasePoseConfig = BasePoseConfig()) -> np.ndarray:
+    """The base poses, each moved straight back from the tree (along its -x axis) until the robot
+    in its ready pose keeps ``ready_clearance_m`` from the capsules of ``world`` (the planning
+    model), in steps of ``back_step_m``, at most ``back_max_m``; a pose blocked all the way back
+    stays where the layout put it, and its trials fail as ``invalid_start``.
+
+    The test is every collision sphere of the robot (the checker's) against the exact capsule
+    distances, so that it agrees with the compiled checker without building its grid at each step.
+    """
+    from prune_eval.robot import Q_READY_RAD, load_robot
+    from prune_eval.spheres import load_spheres
+
+    robot, spheres = load_robot(), load_spheres()
+    out = np.array(T_world_bases, dtype=np.float64, copy=True)
+    if not len(world.capsules):
+        return out
+    steps = int(round(config.back_max_m / config.back_step_m)) if config.back_step_m > 0 else 0
+    for T in out:
+        start = T[:3, 3].copy()
+        for k in range(steps + 1):
+            T[:3, 3] = start - k * config.back_step_m * T[:3, 0]
+            centres = spheres.world(robot.fk(Q_READY_RAD, T)[0])
+            if (world.distances_m(centres) - spheres.radius_m >= config.ready_clearance_m).all():
+                break
+        else:
+            T[:3, 3] = start  # blocked all the way back: where the layout put it, its start a failure to see
+    return out

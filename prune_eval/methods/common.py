@@ -15,7 +15,7 @@ import numpy as np
 
 from prune_eval.collision import World
 from prune_eval.contact import TouchedPart
-from prune_eval.poses import BasePoseConfig, base_poses
+from prune_eval.poses import BasePoseConfig, base_poses, clear_of_wood
 
 
 class Failure(enum.Enum):
@@ -57,6 +57,7 @@ class TreeModel:
     truth: World | None = None
     leftover_points_m: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     cut_on_true_wood: np.ndarray | None = None
+    _bases: dict = field(default_factory=dict, init=False, repr=False, compare=False)
 
     @property
     def execution(self) -> World:
@@ -96,8 +97,14 @@ class TreeModel:
         return np.append(np.where(thin, lo[:2], qlo), lo[2]), np.append(np.where(thin, hi[:2], qhi), hi[2])
 
     def bases(self, config: BasePoseConfig = BasePoseConfig()) -> np.ndarray:
-        lo, hi = self.crown_box(config.crown_quantile)
-        return base_poses(lo, hi, config, ground_z_m=self.planning.ground_z_m)
+        """(8, 4, 4) T_world_base: the layout around the crown box, each pose moved back until the
+        robot's ready pose is clear of the planning model's wood (``poses.clear_of_wood``);
+        computed once per config."""
+        if config not in self._bases:
+            lo, hi = self.crown_box(config.crown_quantile)
+            laid_out = base_poses(lo, hi, config, ground_z_m=self.planning.ground_z_m)
+            self._bases[config] = clear_of_wood(laid_out, self.planning, config)
+        return self._bases[config].copy()
 
 
 @dataclass

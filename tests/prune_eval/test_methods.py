@@ -185,8 +185,11 @@ def test_an_invalid_start_is_its_own_failure_not_a_timeout():
     caps = np.vstack([CAPS, [[0, 0, 0.3, 0.15, 0, 0.45, 0.01, 0.008]]])
     base = 4
     free = TreeModel("t", World(caps), [Cut(CUT, NORMAL, 0.01)])  # the base poses face the tree's cuts
-    elbow = load_robot().fk(Q_READY_RAD, free.bases()[base])[0][4, :3, 3]
-    blocked = World(np.vstack([caps, [[*elbow, *elbow, 0.05, 0.05]]]))
+    T_world_base = free.bases()[base]
+    elbow = load_robot().fk(Q_READY_RAD, T_world_base)[0][4, :3, 3]
+    # a bar through the elbow, reaching back past where the base may move to (poses.clear_of_wood)
+    behind = elbow - 1.0 * T_world_base[:3, 0]
+    blocked = World(np.vstack([caps, [[*behind, *elbow, 0.05, 0.05]]]))
     tree = TreeModel("t", blocked, [Cut(CUT, NORMAL, 0.01)], truth=blocked)
     result, _ = run_trial(tree, base, 0, METHODS["holistic"], Solvers.load(), seed=0)
     assert result.reachable and result.valid_configs > 0

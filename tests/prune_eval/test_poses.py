@@ -56,8 +56,8 @@ def test_eight_base_poses_face_the_tree_from_both_aisles():
     lo, hi = np.array([-0.5, -0.3, 0.0]), np.array([1.5, 0.4, 3.0])
     T = base_poses(lo, hi)
     assert T.shape == (8, 4, 4)
-    np.testing.assert_allclose(T[:4, 1, 3], lo[1] - 0.35)
-    np.testing.assert_allclose(T[4:, 1, 3], hi[1] + 0.35)
+    np.testing.assert_allclose(T[:4, 1, 3], lo[1] - BasePoseConfig().standoff_m)
+    np.testing.assert_allclose(T[4:, 1, 3], hi[1] + BasePoseConfig().standoff_m)
     # the middle of each half of the crown, along the row and in height
     np.testing.assert_allclose(T[:4, 0, 3], [0.0, 0.0, 1.0, 1.0])
     np.testing.assert_allclose(T[:4, 2, 3] + SHOULDER_HEIGHT_M, [0.75, 2.25, 0.75, 2.25])
@@ -93,7 +93,54 @@ def test_one_long_branch_does_not_push_the_bases_away():
     tree = TreeModel("t", World(np.vstack([caps, long_branch])), cuts)
     lo, hi = tree.crown_box()
     assert lo[1] > -0.1 and tree.extent_aabb()[0][1] < -1.1  # the box is the crown's; the extent has the branch
-    assert tree.bases()[0, 1, 3] == pytest.approx(lo[1] - BasePoseConfig().standoff_m)
+    laid_out = BasePoseConfig(back_max_m=0.0)  # the layout, before a pose steps back from the wood
+    assert tree.bases(laid_out)[0, 1, 3] == pytest.approx(lo[1] - BasePoseConfig().standoff_m)
+
+
+def test_a_base_pose_steps_back_until_the_ready_pose_is_clear_of_the_wood():
+    from prune_eval.collision import CollisionChecker, World
+    from prune_eval.methods import Cut, TreeModel
+    from prune_eval.robot import Q_READY_RAD, load_robot
+    from prune_eval.spheres import load_spheres
+
+    rng = np.random.default_rng(0)
+    start = np.column_stack([rng.uniform(0, 1.0, 30), rng.uniform(0, 0.5, 30), rng.uniform(0.5, 2.0, 30)])
+    caps = np.column_stack([start, start + [0.05, 0.0, 0.1], np.full((30, 2), 0.01)])
+    cuts = [Cut(np.array([0.5, 0.25, 1.2]), np.array([0, 0, 1.0]), 0.01)]
+    config = BasePoseConfig()
+    laid_out = BasePoseConfig(back_max_m=0.0)
+    crown = TreeModel("t", World(caps), cuts)
+    before = crown.bases(laid_out)
+    stays = np.linalg.norm(crown.bases()[:, :3, 3] - before[:, :3, 3], axis=1) == 0
+    # where the ready pose is clear, the base stays; where it is not, the checker says so too
+    for T, kept in zip(before, stays):
+        assert CollisionChecker(World(caps), T).valid(Q_READY_RAD[None])[0] or not kept
+    assert stays.any() and not stays.all()
+    k = int(np.flatnonzero(stays)[0])
+    # a vertical shoot through the elbow of base k's ready pose
+    elbow = load_robot().fk(Q_READY_RAD, before[k])[0][4, :3, 3]
+    shoot = [[*(elbow - [0, 0, 0.3]), *(elbow + [0, 0, 0.3]), 0.01, 0.01]]
+    tree = TreeModel("t", World(np.vstack([caps, shoot])), cuts)
+    after = tree.bases()
+    np.testing.assert_allclose(tree.bases(laid_out), before)  # the shoot leaves the crown box as it was
+    moved = np.linalg.norm(after[:, :3, 3] - before[:, :3, 3], axis=1)
+    np.testing.assert_allclose(np.delete(after, k, axis=0), np.delete(crown.bases(), k, axis=0))
+    assert moved[k] > 0
+    # straight back, by whole steps, to the first pose whose ready pose is clear
+    np.testing.assert_allclose(after[k, :3, 3], before[k, :3, 3] - moved[k] * before[k, :3, 0])
+    assert moved[k] / config.back_step_m == pytest.approx(round(moved[k] / config.back_step_m))
+    assert moved[k] <= config.back_max_m + 1e-9
+    assert not CollisionChecker(tree.planning, before[k]).valid(Q_READY_RAD[None])[0]
+    assert CollisionChecker(tree.planning, after[k]).valid(Q_READY_RAD[None])[0]
+    spheres = load_spheres()
+
+    def clearance_m(T):
+        centres = spheres.world(load_robot().fk(Q_READY_RAD, T)[0])
+        return (tree.planning.distances_m(centres) - spheres.radius_m).min()
+
+    one_step_less = after[k].copy()
+    one_step_less[:3, 3] += config.back_step_m * before[k, :3, 0]
+    assert clearance_m(after[k]) >= config.ready_clearance_m > clearance_m(one_step_less)
 
 
 def test_tilted_circles_lie_the_tilt_out_of_the_normal_plane():
