@@ -340,6 +340,30 @@ def contacts_table(results: pd.DataFrame) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
+STAGE_TIMES = (("ik_time_s", "IK"), ("cost_time_s", "cost"), ("precheck_time_s", "pre-check"),
+               ("planner_time_s", "planner"), ("planning_time_s", "planning, all"), ("execution_wall_s", "execution"))
+"""The stage times of ``results.parquet`` and their headings in the report."""
+
+
+def stage_times_table(results: pd.DataFrame) -> pd.DataFrame:
+    """Per method: the median wall seconds of each stage over the reachable trials (execution: over
+    the executed ones), and the mean share of planning time the IK, cost, pre-check and planner
+    stages take. Runs from before the stage times show blanks."""
+    rows = []
+    for m in _order(results["method"].unique()):
+        r = results[(results["method"] == m) & results["reachable"]]
+        row = {"method": m, "trials": len(r)}
+        for col, name in STAGE_TIMES:
+            t = r[col] if col in r else pd.Series(np.nan, index=r.index)
+            row[f"{name} median s"] = round(float(t.median()), 4) if t.notna().any() else np.nan
+        if "ik_time_s" in r and r["planning_time_s"].gt(0).any():
+            planned = r[r["planning_time_s"] > 0]
+            for col, name in STAGE_TIMES[:4]:
+                row[f"{name} share"] = round(float((planned[col] / planned["planning_time_s"]).mean()), 3)
+        rows.append(row)
+    return pd.DataFrame(rows)
+
+
 def _write_report_into(out_dir: Path, run_dirs: list[Path], results: pd.DataFrame, configs: list[dict]) -> dict:
     summary, per_tree = summarize(results)
     fail = failures(results)
@@ -371,6 +395,10 @@ def _write_report_into(out_dir: Path, run_dirs: list[Path], results: pd.DataFram
          "near the cut, their collisions by what was touched, and the largest external force of the trials "
          "that pushed a pliable branch (the wrench rule stops the robot above 20 N; docs/evaluation.md).",
          contacts_table(results), None),
+        ("Time per stage", "Median wall seconds of each stage of a trial (IK, cost and pre-check over all its "
+         "searches; planning, all: from the clock's start to a plan, the timeout's measure; execution: the "
+         "simulation, over the executed trials), and the mean share of planning time each stage takes.",
+         stage_times_table(results), None),
         ("Per tree", "Reachable out of all trials, and the shares of the reachable ones, pooled per tree.", trees, None),
         ("Per base pose", "As per tree, per base pose: a base pose where the start collides shows here.", bases, None),
         ("Failed trials", f"Each failed reachable trial, with the command that opens it in the viewer; at most "

@@ -49,8 +49,8 @@ RESULT_COLUMNS = ["run_id", "method", "dataset", "dataset_version", "tree_id", "
                   "planning_success", "overall_success", "failure", "planning_time_s", "ik_solutions",
                   "valid_configs", "theta_rad", "cut_tilt_rad", "manipulability", "path_length_rad", "execution_time_s",
                   "final_position_error_m", "final_angle_error_rad", "max_contact_force_n", "touched_part", "reobserved_points",
-                  "replanned", "seed",
-                  "error"]
+                  "replanned", "ik_time_s", "cost_time_s", "precheck_time_s", "planner_time_s", "execution_wall_s",
+                  "seed", "error"]
 JOURNAL_KEYS = {"tree_id": str, "base_pose": int, "cut_id": int, "overall_success": bool, "reachable": bool}
 """A journal line is a trial record only if it holds these keys with these types."""
 ALLOWED_ON_RESUME = ("workers", "executor", "ray_address")

@@ -109,7 +109,14 @@ class TreeModel:
 
 @dataclass
 class TrialResult:
-    """One row of ``results.parquet`` (DESIGN.md section 4), failure as an enum."""
+    """One row of ``results.parquet`` (DESIGN.md section 4), failure as an enum.
+
+    The stage times are wall seconds: ``ik_time_s``, ``cost_time_s`` and ``precheck_time_s`` over
+    all searches, ``planner_time_s`` of the planner stage (its checks of soft paths included);
+    ``planning_time_s`` is all of them and the trial's bookkeeping, from the clock's start to a
+    plan; ``execution_wall_s`` is what the executor took to simulate (NaN when nothing ran), against
+    ``execution_time_s``, the robot's time.
+    """
 
     tree_id: str
     base_pose: int
@@ -135,6 +142,11 @@ class TrialResult:
     touched_part: TouchedPart = TouchedPart.NONE
     reobserved_points: int = 0
     replanned: bool = False
+    ik_time_s: float = 0.0
+    cost_time_s: float = 0.0
+    precheck_time_s: float = 0.0
+    planner_time_s: float = 0.0
+    execution_wall_s: float = float("nan")
 
     def row(self) -> dict:
         d = dict(self.__dict__)

@@ -19,6 +19,7 @@ Usage::
 from __future__ import annotations
 
 import time
+from contextlib import contextmanager
 
 import numpy as np
 
@@ -65,6 +66,16 @@ def _describe(result: TrialResult, trace: TrialTrace, cands: Candidates, chosen:
     result.cut_tilt_rad = float(np.arccos(np.clip(abs(x @ cut.normal) / np.linalg.norm(cut.normal), 0.0, 1.0)))
     result.manipulability = float(cands.manipulability[chosen])
     trace.q_chosen = cands.q_rad[chosen]
+
+
+@contextmanager
+def _timing(result: TrialResult, stage: str):
+    """Add the wall seconds of the block to ``result``'s ``<stage>`` time."""
+    t = time.perf_counter()
+    try:
+        yield
+    finally:
+        setattr(result, stage, getattr(result, stage) + time.perf_counter() - t)
 
 
 def _note(trace: TrialTrace, *notes: str) -> None:
@@ -122,8 +133,10 @@ def run_trial(tree: TreeModel, base_index: int, cut_index: int, config: MethodCo
     cands, passing, checked, rounds, fallback = None, [], 0, -1, None
     for rounds, poses in enumerate(searches(config.poses, cut, T_world_base)):
         goals = poses.T_world_app if config.two_stage else poses.T_world_cut
-        ik = ik_stage.solve(config.ik, solvers, T_base_world @ goals, seed if rounds == 0 else sub_seed(seed, 1000 + rounds))
-        more = cost_stage.evaluate(poses, ik, goal_checker, soft)
+        with _timing(result, "ik_time_s"):
+            ik = ik_stage.solve(config.ik, solvers, T_base_world @ goals, seed if rounds == 0 else sub_seed(seed, 1000 + rounds))
+        with _timing(result, "cost_time_s"):
+            more = cost_stage.evaluate(poses, ik, goal_checker, soft)
         cands = more if cands is None else cands.extended(more)
         if not np.isfinite(cands.cost).any():
             continue  # no valid configuration yet: widen
@@ -133,7 +146,8 @@ def run_trial(tree: TreeModel, base_index: int, cut_index: int, config: MethodCo
             fallback = planner_stage.cheapest(cands, config.planner.fallback)
         if dry_run is None:
             break
-        passing = dry_run.passing(cands, checked, T_base_world)
+        with _timing(result, "precheck_time_s"):
+            passing = dry_run.passing(cands, checked, T_base_world)
         checked = len(cands.q_rad)
         if passing:
             break
@@ -165,8 +179,9 @@ def run_trial(tree: TreeModel, base_index: int, cut_index: int, config: MethodCo
 
         # a path refused for its pushes is planned again with every capsule hard
         hard_checker = checker if config.two_stage else checker.ignoring(target)
-    planned = plan_first(config.planner, planner_stage.plan_order(passing, fallback), cands.q_rad,
-                         goal_checker, t0=t0, seed=seed, accept=accept, hard_checker=hard_checker)
+    with _timing(result, "planner_time_s"):
+        planned = plan_first(config.planner, planner_stage.plan_order(passing, fallback), cands.q_rad,
+                             goal_checker, t0=t0, seed=seed, accept=accept, hard_checker=hard_checker)
     _note(trace, *planned.notes)
     result.planning_time_s = time.perf_counter() - t0
     plan, chosen = planned.plan, planned.chosen
@@ -188,9 +203,11 @@ def run_trial(tree: TreeModel, base_index: int, cut_index: int, config: MethodCo
     # 3. execution on the true tree
     exec_world = tree.execution.around(shoulder, BODY_REACH_M)
     exec_target = set(np.flatnonzero(exec_world.cut_branch(cut.position_m)).tolist())
-    done = execute_plan(config, plan.path_rad, cands, chosen, cut, scene=scene_of(exec_world, T_world_base),
-                        exec_target=exec_target, model=world, model_target=model_target, soft=soft, result=result,
-                        trace=trace, seed=seed)
+    scene = scene_of(exec_world, T_world_base)
+    result.execution_wall_s = 0.0
+    with _timing(result, "execution_wall_s"):
+        done = execute_plan(config, plan.path_rad, cands, chosen, cut, scene=scene, exec_target=exec_target, model=world,
+                            model_target=model_target, soft=soft, result=result, trace=trace, seed=seed)
     if done.chosen != chosen:
         _describe(result, trace, cands, done.chosen, cut)
     ex, ok = done.ex, done.ok

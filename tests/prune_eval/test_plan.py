@@ -7,7 +7,7 @@ from prune_eval.plan.ompl_rrtc import plan_ompl_rrtc
 from prune_eval.plan.result import PlanStatus
 from prune_eval.plan.rrtc import RRTCConfig, plan_rrtc
 from prune_eval.plan.smooth import shortcut, time_parameterize
-from prune_eval.poses import base_poses
+from prune_eval.poses import base_poses, clear_of_wood
 from prune_eval.robot import Q_READY_RAD, QDD_MAX_RAD_S2, load_robot
 
 from .conftest import small_tree_capsules
@@ -18,7 +18,7 @@ def problem():
     """A start, goals behind obstacles that a straight motion hits, and the checker."""
     world = World(small_tree_capsules(seed=1, n_branches=20))
     lo, hi = world.aabb_m
-    checker = CollisionChecker(world, base_poses(lo, hi)[2])
+    checker = CollisionChecker(world, clear_of_wood(base_poses(lo, hi), world)[2])  # where the evaluator stands
     robot = load_robot()
     q = robot.sample(4000, np.random.default_rng(3))
     ok = q[checker.valid(q)]

@@ -58,6 +58,12 @@ def test_a_run_writes_results_recording_and_latest(tiny_dataset, tmp_path):
     assert set(df["failure"]) <= {f.value for f in Failure}
     assert df["overall_success"].any(), df[["failure", "reachable"]]
     assert (df.loc[df["overall_success"], "failure"] == "none").all()
+    # the stage times: within the planning time they make up, and execution's own clock
+    planned = df[df["reachable"]]
+    stages = planned[["ik_time_s", "cost_time_s", "precheck_time_s", "planner_time_s"]].sum(axis=1)
+    assert (stages <= planned["planning_time_s"] + 1e-9).all() and (planned["ik_time_s"] > 0).all()
+    executed = df["execution_time_s"].notna()
+    assert (df.loc[executed, "execution_wall_s"] > 0).all() and df.loc[~executed, "execution_wall_s"].isna().all()
     assert (tmp_path / "latest").resolve() == run_dir.resolve()
     cfg = json.loads((run_dir / "config.json").read_text())
     assert cfg["dataset_version"] >= 1 and cfg["method"]["name"] == "vamp-rrtc-pbs"
@@ -182,6 +188,12 @@ def test_report_numbers_match_the_results(tiny_dataset, tmp_path):
     assert summary["vamp-rrtc"]["trials"] == len(reach)
     assert summary["vamp-rrtc"]["overall_success"] == pytest.approx(reach["overall_success"].mean())
     assert np.isfinite(summary["vamp-rrtc"]["planning_success"])
+    from prune_eval.report import stage_times_table
+
+    times = stage_times_table(df).iloc[0]
+    assert times["IK median s"] == pytest.approx(round(float(reach["ik_time_s"].median()), 4))
+    assert times["planner median s"] == pytest.approx(round(float(reach["planner_time_s"].median()), 4))
+    assert "## Time per stage" in (tmp_path / "rep" / "report.md").read_text()
 
 
 def test_report_pools_only_runs_of_one_dataset_version_and_config(tiny_dataset, tmp_path):

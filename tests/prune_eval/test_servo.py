@@ -23,7 +23,8 @@ NORMAL = np.array([0.0, -0.4, 0.1]) / np.linalg.norm([0.0, -0.4, 0.1])
 def setup():
     world = World(CAPS)
     lo, hi = world.aabb_m
-    T_world_base = base_poses(lo, hi, BasePoseConfig(shoulder_fractions=(0.5,)))[0]
+    # the robot 0.35 m off the crown, where the failures below were laid out
+    T_world_base = base_poses(lo, hi, BasePoseConfig(shoulder_fractions=(0.5,), standoff_m=0.35))[0]
     theta = facing_theta(CUT, NORMAL, T_world_base[:3, 3])
     T_a = pose_generating(CUT, NORMAL, 0.12, [theta])[0]
     T_c = pose_generating(CUT, NORMAL, 0.01, [theta])[0]
