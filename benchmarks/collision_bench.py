@@ -59,7 +59,11 @@ def main() -> None:
 
     from prune_data.dataset_io import read_cylinders
     from prune_eval.collision import SIMD_LEVEL, CollisionChecker, World, cpu_builds, load_build
-    from prune_eval.poses import base_poses
+    from prune_eval.poses import BasePoseConfig, base_poses
+
+    # the poses these figures were measured at: 0.35 m off the model's box (the evaluator's own
+    # step back from 0.10 m until the ready pose is clear; docs/evaluation.md, "Base poses")
+    LAYOUT = BasePoseConfig(standoff_m=0.35)
     from prune_eval.robot import fk_batch, load_robot
     from prune_eval.scene import Scene
 
@@ -87,7 +91,7 @@ def main() -> None:
         world = World.from_cylinders(start, axis, radius)
         lo, hi = world.aabb_m
         for b in bases_used:
-            T_world_base = base_poses(lo, hi)[b]
+            T_world_base = base_poses(lo, hi, LAYOUT)[b]
             checker = CollisionChecker(world, T_world_base)
             q = robot.sample(n_cfg, rng)
             checker.valid(q[:2])

@@ -231,7 +231,11 @@ def main() -> None:
     from prune_eval.plan.ompl_rrtc import plan_ompl_rrtc
     from prune_eval.plan.rrtc import RRTCConfig, plan_rrtc
     from prune_eval.plan.smooth import time_parameterize
-    from prune_eval.poses import base_poses, facing_theta, pose_generating
+    from prune_eval.poses import BasePoseConfig, base_poses, facing_theta, pose_generating
+
+    # the poses these figures were measured at: 0.35 m off the model's box (the evaluator's own
+    # step back from 0.10 m until the ready pose is clear; docs/evaluation.md, "Base poses")
+    layout = BasePoseConfig(standoff_m=0.35)
     from prune_eval.robot import Q_READY_RAD, QDD_MAX_RAD_S2, SHOULDER_HEIGHT_M, load_robot
     from prune_eval.scene import Scene
     from prune_eval.servo import execute
@@ -251,7 +255,7 @@ def main() -> None:
     for name, caps, cut_pos, cut_normal in trees:
         world = World(caps)
         lo, hi = world.aabb_m
-        bases = base_poses(lo, hi)
+        bases = base_poses(lo, hi, layout)
         for b, T_world_base in enumerate(bases[:2] if args.quick else bases):
             checker = CollisionChecker(world, T_world_base)
             venv = vamp_environment(caps, T_world_base, world.ground_z_m) if args.vamp else None

@@ -177,14 +177,14 @@ def main() -> None:
 
     from prune_data.dataset_io import read_cylinders
     from prune_eval.collision import World
-    from prune_eval.poses import base_poses
+    from prune_eval.poses import BasePoseConfig, base_poses
 
     args.out.mkdir(parents=True, exist_ok=True)
     render_spheres(args.out / "robot_spheres.png")
     start, axis, radius, _ = read_cylinders(args.data / "qsm_models" / f"{args.model}.txt")
     world = World.from_cylinders(start, axis, radius)
     lo, hi = world.aabb_m
-    T_world_base = base_poses(lo, hi)[1]
+    T_world_base = base_poses(lo, hi, BasePoseConfig(standoff_m=0.35))[1]  # where docs/robot.md's pictures stand
     # the models carry no pruning labels: cut a side branch (1-2.5 cm thick) a third of the way
     # along a cylinder, the one nearest a point half a metre in front of the robot's shoulder
     front = T_world_base[:3, 3] + [0, 0, 0.333] + 0.5 * T_world_base[:3, 0]
@@ -219,7 +219,7 @@ def example_execution():
     cut, normal = np.array([0.0, -0.2, 0.85]), np.array([0.0, -0.4, 0.1]) / np.linalg.norm([0.0, -0.4, 0.1])
     world = World(caps)
     lo, hi = world.aabb_m
-    T_world_base = base_poses(lo, hi, BasePoseConfig(shoulder_fractions=(0.5,)))[0]
+    T_world_base = base_poses(lo, hi, BasePoseConfig(shoulder_fractions=(0.5,), standoff_m=0.35))[0]
     theta = facing_theta(cut, normal, T_world_base[:3, 3])
     T_a = pose_generating(cut, normal, 0.12, [theta])[0]
     T_c = pose_generating(cut, normal, 0.01, [theta])[0]
