@@ -165,6 +165,7 @@ def train_ik(
 @app.command("run", epilog="**Examples**\n\nprune-eval run --method holistic\n\n"
              "prune-eval run --method ompl-rrtc --dataset trees.lance@v1.0 --bases 0-3 --workers 2\n\n"
              "prune-eval run --method holistic --contact rigid\n\n"
+             "prune-eval run --method holistic --set ik.mode=analytic --set planner.fallback=3\n\n"
              "prune-eval run --method holistic --executor ray --record all\n\n"
              "prune-eval run --resume runs/20261213-140000_holistic\n\n"
              "prune-eval run --resume runs/latest --workers 1")
@@ -188,6 +189,9 @@ def run_cmd(
     contact: str = typer.Option("wrench", "--contact", help="Contact rule of execution: wrench (the real robot's: "
                                 "pliable branches may be pushed until the external force passes 20 N) or rigid "
                                 "(every touch but the jaw on the cut branch is a collision)."),
+    settings: list[str] = typer.Option([], "--set", help="A method setting, stage.setting=VALUE, repeatable "
+                                       "(e.g. ik.mode=analytic, precheck.mode=exact, executor.reobserve=false); "
+                                       "the stages and their settings are in docs/evaluation.md."),
     resume: Path = typer.Option(None, "--resume", help="Finish an interrupted run folder (or runs/latest) as its "
                                 "config.json says; only --workers, --executor and --ray-address may be given with it."),
     force: bool = typer.Option(False, "--force", help="With --resume: go on although the code or the method differs "
@@ -196,7 +200,7 @@ def run_cmd(
     """Run a method over every (tree, base pose, cut) of a dataset version; results, recording, runs/latest."""
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
-    from prune_eval.runner import ALLOWED_ON_RESUME, RunConfig, parse_bases
+    from prune_eval.runner import ALLOWED_ON_RESUME, RunConfig, parse_bases, parse_settings
     from prune_eval.runner import resume as resume_run
     from prune_eval.runner import run as start_run
 
@@ -204,8 +208,9 @@ def run_cmd(
     if resume is not None:
         refused = [n for n in given if n not in (*ALLOWED_ON_RESUME, "resume", "force")]
         if refused:
+            flag = {p.name: p.opts[0] for p in ctx.command.params}
             fail(f"--resume continues {resume} as its config.json says; drop "
-                 f"{', '.join('--' + n.replace('_', '-') for n in refused)} (or start a new run)")
+                 f"{', '.join(flag[n] for n in refused)} (or start a new run)")
         changes = {n: ctx.params[n] for n in given if n in ALLOWED_ON_RESUME}
     else:
         if force:
@@ -214,7 +219,8 @@ def run_cmd(
         config = RunConfig(method=method, dataset=dataset or "example", trees=tuple(t for t in trees.split(",") if t),
                            bases=parse_bases(bases), timeout_s=timeout, workers=workers, executor=executor,
                            ray_address=ray_address, record=record, out=str(out_dir), seed=seed,
-                           max_cuts=max_cuts, ik_weights=str(ik_weights) if ik_weights else None, contact=contact)
+                           max_cuts=max_cuts, ik_weights=str(ik_weights) if ik_weights else None, contact=contact,
+                           overrides=parse_settings(settings))
         if ik_weights is not None and not ik_weights.is_file():
             fail(f"{ik_weights}: no such IK weights file")
     notices: list[str] = []

@@ -109,6 +109,21 @@ class RunConfig:
                                              "planner.timeout_s": self.timeout_s, **self.overrides})
 
 
+def parse_settings(items: list[str]) -> dict:
+    """``--set stage.setting=VALUE`` options as method overrides: the value read as JSON (``3``,
+    ``false``, ``0.5``), else as the word it is (``analytic``)."""
+    out = {}
+    for item in items:
+        key, sep, text = item.partition("=")
+        if not sep or "." not in key:
+            raise PruneEvalError(f"--set takes stage.setting=VALUE (e.g. ik.mode=analytic), got {item!r}")
+        try:
+            out[key.strip()] = json.loads(text)
+        except json.JSONDecodeError:
+            out[key.strip()] = text
+    return out
+
+
 def trial_seed(run_seed: int, tree_id: str, base: int, cut: int) -> int:
     return zlib.crc32(f"{run_seed}/{tree_id}/{base}/{cut}".encode()) & 0x7FFFFFFF
 

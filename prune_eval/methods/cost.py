@@ -21,6 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from prune_eval.collision import CollisionChecker
+from prune_eval.errors import PruneEvalError
 from prune_eval.methods.ik_stage import IKSet
 from prune_eval.methods.pose_sampler import PoseSet
 from prune_eval.robot import load_robot
@@ -37,6 +38,10 @@ class CostConfig:
 
     leftovers: bool = False
     soft_diameter_m: float = 0.0
+
+    def __post_init__(self) -> None:
+        if not self.soft_diameter_m >= 0:
+            raise PruneEvalError(f"cost.soft_diameter_m must be 0 (none soft) or more, got {self.soft_diameter_m}")
 
 
 @dataclass

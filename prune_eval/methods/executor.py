@@ -23,6 +23,7 @@ import numpy as np
 
 from prune_eval.collision import CollisionChecker, World
 from prune_eval.contact import ContactConfig
+from prune_eval.errors import PruneEvalError
 from prune_eval.methods.cache import cached
 from prune_eval.methods.common import Cut, Failure, TrialResult, TrialTrace, sub_seed
 from prune_eval.methods.cost import Candidates
@@ -49,6 +50,12 @@ class ExecutorConfig:
     speed_fraction: float = 0.5
     reobserve: bool = False
     servo: ServoConfig = field(default_factory=ServoConfig)
+
+    def __post_init__(self) -> None:
+        if not 0 < self.speed_fraction <= 1:
+            raise PruneEvalError(f"executor.speed_fraction must be in (0, 1], got {self.speed_fraction}")
+        if self.reobserve and not self.two_stage:
+            raise PruneEvalError("executor.reobserve looks at the approach pose: it needs executor.two_stage")
 
 
 @dataclass

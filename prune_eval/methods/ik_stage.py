@@ -21,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
+from prune_eval.errors import PruneEvalError
 from prune_eval.methods.common import sub_seed
 
 
@@ -38,6 +39,10 @@ class IKConfig:
     mode: IKMode = IKMode.FLOW
     ik_set: int = 256
     tracik_seeds: int = 8
+
+    def __post_init__(self) -> None:
+        if self.ik_set < 1 or self.tracik_seeds < 1:
+            raise PruneEvalError(f"ik.ik_set and ik.tracik_seeds must be at least 1, got {self.ik_set} and {self.tracik_seeds}")
 
 
 @dataclass(frozen=True)

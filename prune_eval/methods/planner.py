@@ -21,6 +21,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from prune_eval.collision import CollisionChecker
+from prune_eval.errors import PruneEvalError
 from prune_eval.methods.cost import Candidates
 from prune_eval.plan.result import PlanStatus
 from prune_eval.plan.rrtc import RRTCConfig
@@ -42,6 +43,13 @@ class PlannerConfig:
     timeout_s: float = 30.0
     fallback: int = 1
     range_rad: float = 1.0
+
+    def __post_init__(self) -> None:
+        if not (self.timeout_s > 0 and self.range_rad > 0):
+            raise PruneEvalError(f"planner.timeout_s and planner.range_rad must be positive, got {self.timeout_s} and "
+                                 f"{self.range_rad}")
+        if self.fallback < 1:
+            raise PruneEvalError(f"planner.fallback must be at least 1, got {self.fallback}")
 
 
 @dataclass

@@ -20,6 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from prune_eval.errors import PruneEvalError
 from prune_eval.methods.common import Cut
 from prune_eval.poses import facing_theta, pose_generating, tilted_normals
 
@@ -48,6 +49,14 @@ class PoseSamplerConfig:
     n_theta: int = 16
     widen: bool = False
     tilt_deg: float = 0.0
+
+    def __post_init__(self) -> None:
+        if not self.r_approach_m >= self.r_cut_m > 0:
+            raise PruneEvalError(f"poses: need r_approach_m >= r_cut_m > 0, got {self.r_approach_m} and {self.r_cut_m}")
+        if self.n_theta < 1:
+            raise PruneEvalError(f"poses.n_theta must be at least 1, got {self.n_theta}")
+        if not 0 <= self.tilt_deg < 90:
+            raise PruneEvalError(f"poses.tilt_deg must be in [0, 90), got {self.tilt_deg}")
 
 
 @dataclass(frozen=True)

@@ -22,6 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from prune_eval.contact import ContactConfig
+from prune_eval.errors import PruneEvalError
 from prune_eval.methods.cost import Candidates, angle_diverse_order
 from prune_eval.robot import load_robot
 from prune_eval.servo import ServoConfig, offending_contact
@@ -49,8 +50,6 @@ class PreCheckConfig:
     servo: bool = False
 
     def __post_init__(self) -> None:
-        from prune_eval.errors import PruneEvalError
-
         if self.servo and self.mode is PreCheckMode.NONE:
             raise PruneEvalError("precheck.servo confirms a dry run: it needs precheck.mode spheres or exact")
 

@@ -267,5 +267,14 @@ def test_a_method_is_its_stages_and_runs_from_before_the_stages_read_back_as_the
         method_config("holistic", timeout_s=5.0)  # the valid names are listed
     with pytest.raises(PruneEvalError, match="needs precheck.mode"):
         PreCheckConfig(servo=True)
+    # each stage checks its settings where it is made, a stored config's too
+    for setting, value, why in (("poses.r_approach_m", 0.005, "r_approach_m >= r_cut_m"), ("poses.n_theta", 0, "at least 1"),
+                                ("ik.ik_set", 0, "at least 1"), ("planner.timeout_s", float("nan"), "positive"),
+                                ("cost.soft_diameter_m", -0.01, "0 .none soft. or more"),
+                                ("executor.speed_fraction", 1.5, r"\(0, 1\]")):
+        with pytest.raises(PruneEvalError, match=why):
+            method_config("holistic", **{setting: value})
+    with pytest.raises(PruneEvalError, match="needs executor.two_stage"):
+        method_config("vamp-rrtc", **{"executor.reobserve": True})
     with pytest.raises(PruneEvalError, match="method config: planner"):
         method_from_dict({**_method_dict(METHODS["holistic"]), "planner": {"name": "rrt-star"}})

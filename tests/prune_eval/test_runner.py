@@ -177,6 +177,28 @@ def test_cli_run_report_and_view(tiny_dataset, tmp_path):
     assert r.exit_code == 1 and "must be one of" in r.output
     r = runner.invoke(app, ["run", "--dataset", str(tmp_path / "missing.lance")])
     assert r.exit_code == 1 and "missing.lance" in r.output
+    # method settings: one clear line for a bad form, an unknown setting (the valid ones listed) or value
+    for setting, why in (("ik.mode", "stage.setting=VALUE"), ("ik.newton=3", "valid ones are"),
+                         ("planner.fallback=0", "planner.fallback must be at least 1"),
+                         ("ik.mode=newton", "'ikflow', 'tracik' or 'analytic'")):
+        r = runner.invoke(app, ["run", "--dataset", tiny_dataset, "--set", setting])
+        assert r.exit_code == 1 and why in r.output and "Traceback" not in r.output, (setting, r.output)
+    r = runner.invoke(app, ["run", "--resume", str(latest), "--set", "ik.ik_set=3"])
+    assert r.exit_code == 1 and "drop --set" in r.output
+
+
+def test_method_settings_from_the_command_line():
+    from prune_eval.methods.ik_stage import IKMode
+    from prune_eval.runner import parse_settings
+
+    overrides = parse_settings(["ik.mode=analytic", "planner.fallback=3", "executor.reobserve=false",
+                                "contact.force_threshold_n=30.5"])
+    assert overrides == {"ik.mode": "analytic", "planner.fallback": 3, "executor.reobserve": False,
+                         "contact.force_threshold_n": 30.5}
+    method = RunConfig(method="holistic-plus", dataset="trees.lance", contact="rigid", overrides=overrides).method_config()
+    assert method.ik.mode is IKMode.ANALYTIC and method.planner.fallback == 3 and not method.executor.reobserve
+    # the run's contact rule and the setting of the same stage both hold
+    assert method.contact.rule.value == "rigid" and method.contact.force_threshold_n == 30.5
 
 
 def test_report_numbers_match_the_results(tiny_dataset, tmp_path):
