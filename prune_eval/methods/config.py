@@ -76,12 +76,14 @@ PAPER_METHODS = ("ompl-rrtc", "ompl-rrtc-pbs", "vamp-rrtc", "vamp-rrtc-pbs", "ae
 STAGES = tuple(f.name for f in fields(MethodConfig) if f.name != "name")
 """The stages of a method, in the order a trial runs them (the contact rule runs through execution)."""
 
-FLAT_SETTINGS = {"pose_mode": "poses.mode", "r_approach_m": "poses.r_approach_m", "r_cut_m": "poses.r_cut_m",
-         "n_theta": "poses.n_theta", "widen": "poses.widen", "tilt_deg": "poses.tilt_deg", "ik": "ik.mode",
-         "ik_set": "ik.ik_set", "tracik_seeds": "ik.tracik_seeds", "leftovers": "cost.leftovers",
-         "soft_diameter_m": "cost.soft_diameter_m", "planner": "planner.name", "timeout_s": "planner.timeout_s",
-         "fallback": "planner.fallback", "range_rad": "planner.range_rad", "approach": "executor.two_stage",
-         "speed_fraction": "executor.speed_fraction", "reobserve": "executor.reobserve", "servo": "executor.servo"}
+FLAT_SETTINGS = {
+    "pose_mode": "poses.mode", "r_approach_m": "poses.r_approach_m", "r_cut_m": "poses.r_cut_m",
+    "n_theta": "poses.n_theta", "widen": "poses.widen", "tilt_deg": "poses.tilt_deg", "ik": "ik.mode",
+    "ik_set": "ik.ik_set", "tracik_seeds": "ik.tracik_seeds", "leftovers": "cost.leftovers",
+    "soft_diameter_m": "cost.soft_diameter_m", "planner": "planner.name", "timeout_s": "planner.timeout_s",
+    "fallback": "planner.fallback", "range_rad": "planner.range_rad", "approach": "executor.two_stage",
+    "speed_fraction": "executor.speed_fraction", "reobserve": "executor.reobserve", "servo": "executor.servo",
+}
 """The flat settings of runs from before the stages (config.json's "method" and "overrides"), as stage.setting."""
 
 
@@ -109,7 +111,10 @@ def method_config(name: str, **overrides) -> MethodConfig:
         if key in STAGES:
             continue
         stage, setting = key.split(".")
-        method = replace(method, **{stage: replace(getattr(method, stage), **{setting: value})})
+        try:
+            method = replace(method, **{stage: replace(getattr(method, stage), **{setting: value})})
+        except (TypeError, ValueError) as exc:  # a value of another type than the setting's, met by its check
+            raise PruneEvalError(f"method setting {key}={value!r} does not fit ({exc})") from exc
     # validated and typed as a stored one is: a setting given by its value ("analytic") becomes its enum
     return method_from_dict(asdict(method))
 

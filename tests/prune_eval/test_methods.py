@@ -274,6 +274,8 @@ def test_a_method_is_its_stages_and_runs_from_before_the_stages_read_back_as_the
                                 ("executor.speed_fraction", 1.5, r"\(0, 1\]")):
         with pytest.raises(PruneEvalError, match=why):
             method_config("holistic", **{setting: value})
+    with pytest.raises(PruneEvalError, match="planner.fallback='three' does not fit"):
+        method_config("holistic", **{"planner.fallback": "three"})  # --set planner.fallback=three
     with pytest.raises(PruneEvalError, match="needs executor.two_stage"):
         method_config("vamp-rrtc", **{"executor.reobserve": True})
     with pytest.raises(PruneEvalError, match="method config: planner"):
