@@ -14,7 +14,9 @@
 
 #include <cmath>
 #include <cstdint>
+#include <algorithm>
 #include <initializer_list>
+#include <limits>
 #include <stdexcept>
 #include <string>
 #include <utility>
@@ -407,7 +409,8 @@ inline double next_uniform(uint64_t *s) {
     return (double)(result >> 11) * 0x1.0p-53;
 }
 
-int64_t nearest(const double *nodes, int64_t n, const double *q, int64_t dof) {
+// The node of nodes (n, dof) nearest to q; its squared distance into *d2_out when given.
+int64_t nearest(const double *nodes, int64_t n, const double *q, int64_t dof, double *d2_out = nullptr) {
     int64_t best = 0;
     double best_d = 1e300;
     for (int64_t i = 0; i < n; i++) {
@@ -418,6 +421,7 @@ int64_t nearest(const double *nodes, int64_t n, const double *q, int64_t dof) {
         }
         if (d < best_d) best = i, best_d = d;
     }
+    if (d2_out) *d2_out = best_d;
     return best;
 }
 
@@ -493,40 +497,110 @@ void seed_rng(uint64_t seed, uint64_t *rng) {
     }
 }
 
-// Up to `iterations` RRT-Connect iterations on the start tree (s) and the goal tree (g), as
+// RRT-Connect's settings, prune_eval.plan.rrtc.RRTCConfig's fields of the same names.
+struct SearchSettings {
+    double range_rad = 1.0;
+    double states_per_rad = 32.0;
+    bool dynamic_domain = false;
+    double domain_radius_rad = 4.0;
+    double domain_alpha = 1e-4;
+    double domain_min_radius_rad = 1.0;
+    bool balance = false;
+    double tree_ratio = 1.0;
+    bool connect_from_new = false;
+};
+
+// One tree's storage: nodes (cap, dof), parents (cap), dynamic-domain radii (cap, +inf until the
+// node's first failed extension).
+struct Tree {
+    double *nodes;
+    int64_t *parent;
+    double *radius;
+};
+
+// Up to `iterations` RRT-Connect iterations on the start tree and the goal tree, as
 // prune_eval.plan.rrtc documents: counts = [n_s, n_g, iterations so far]; state = [which tree
-// extends next (0: start), connection node in the start tree, in the goal tree]. Returns 0
-// (running), 1 (solved) or 2 (a tree's storage of `cap` nodes is full).
-int64_t rrtc_chunk(const Ctx *c, double *nodes_s, int64_t *parent_s, double *nodes_g, int64_t *parent_g,
-                      int64_t cap, int64_t *counts, int64_t *state, int64_t iterations, double range_rad,
-                      double states_per_rad, uint64_t *rng) {
+// extends next (0: start), the path's node in the start tree, in the goal tree (-1: none, the
+// other half ends at a root)]. Returns 0 (running), 1 (solved) or 2 (a tree's storage of `cap`
+// nodes is full).
+//
+// Dynamic domain (Yershova et al. 2005): a sample farther from its nearest node than that node's
+// radius is dropped (the iteration still counts); a node's first failed extension sets its radius
+// to domain_radius_rad, later failures shrink it by (1 - alpha) down to domain_min_radius_rad, and
+// successes grow a finite radius by (1 + alpha). Balancing: the trees take turns, save that the
+// tree that extended last extends again while the other has at least (1 + tree_ratio) times its
+// nodes.
+int64_t rrtc_chunk(const Ctx *c, Tree ts, Tree tg, int64_t cap, int64_t *counts, int64_t *state, int64_t iterations,
+                   const SearchSettings &p, uint64_t *rng) {
     Scratch S;
     const int64_t dof = c->dof;
+    const double inf = std::numeric_limits<double>::infinity();
     double q_rand[MAX_DOF], q_new[MAX_DOF];
     for (int64_t it = 0; it < iterations; it++) {
         if (counts[0] >= cap - 1 || counts[1] >= cap - 1) return 2;
         counts[2] += 1;
         for (int64_t j = 0; j < dof; j++) q_rand[j] = c->q_lo[j] + next_uniform(rng) * (c->q_hi[j] - c->q_lo[j]);
-        const bool from_start = state[0] == 0;
+        int next = (int)state[0];
+        if (p.balance && (double)counts[next] >= (1.0 + p.tree_ratio) * (double)counts[1 - next]) next = 1 - next;
+        const bool from_start = next == 0;
+        state[0] = 1 - next;
         const int na = from_start ? 0 : 1, nb = 1 - na;
-        double *nodes_a = from_start ? nodes_s : nodes_g, *nodes_b = from_start ? nodes_g : nodes_s;
-        int64_t *parent_a = from_start ? parent_s : parent_g, *parent_b = from_start ? parent_g : parent_s;
-        state[0] = 1 - state[0];
-        int64_t i = nearest(nodes_a, counts[na], q_rand, dof);
-        steer(nodes_a + i * dof, q_rand, range_rad, q_new, dof);
-        if (!motion_valid(c, nodes_a + i * dof, q_new, states_per_rad, S)) continue;
+        const Tree &a = from_start ? ts : tg, &b = from_start ? tg : ts;
+        double d2;
+        const int64_t i = nearest(a.nodes, counts[na], q_rand, dof, &d2);
+        if (p.dynamic_domain && d2 > a.radius[i] * a.radius[i]) continue;
+        steer(a.nodes + i * dof, q_rand, p.range_rad, q_new, dof);
+        if (!motion_valid(c, a.nodes + i * dof, q_new, p.states_per_rad, S)) {
+            if (p.dynamic_domain)
+                a.radius[i] = a.radius[i] == inf ? p.domain_radius_rad
+                                                 : std::max(a.radius[i] * (1.0 - p.domain_alpha), p.domain_min_radius_rad);
+            continue;
+        }
+        if (p.dynamic_domain && a.radius[i] != inf) a.radius[i] *= 1.0 + p.domain_alpha;
         const int64_t ia = counts[na];
-        for (int64_t j = 0; j < dof; j++) nodes_a[ia * dof + j] = q_new[j];
-        parent_a[ia] = i;
+        for (int64_t j = 0; j < dof; j++) a.nodes[ia * dof + j] = q_new[j];
+        a.parent[ia] = i;
+        a.radius[ia] = inf;
         counts[na] += 1;
+        if (p.connect_from_new) {
+            // connect: the new node's tree goes on towards the other tree's nearest node, in equal
+            // steps of at most range_rad; the last step lands on that node exactly
+            double d2b;
+            const int64_t jn = nearest(b.nodes, counts[nb], q_new, dof, &d2b);
+            const double *q_b = b.nodes + jn * dof;
+            int64_t steps = (int64_t)std::ceil(std::sqrt(d2b) / p.range_rad);
+            if (steps < 1) steps = 1;
+            int64_t prev = ia;
+            bool blocked = false;
+            for (int64_t k = 1; k <= steps && !blocked; k++) {
+                if (counts[na] >= cap - 1) return 2;
+                const int64_t jk = counts[na];
+                double *q_next = a.nodes + jk * dof;
+                const double t = (double)k / (double)steps;
+                for (int64_t j = 0; j < dof; j++) q_next[j] = k == steps ? q_b[j] : q_new[j] + t * (q_b[j] - q_new[j]);
+                blocked = !motion_valid(c, a.nodes + prev * dof, q_next, p.states_per_rad, S);
+                if (blocked) break;
+                a.parent[jk] = prev;
+                a.radius[jk] = inf;
+                counts[na] += 1;
+                prev = jk;
+            }
+            if (!blocked) {  // a's last node is b's node jn: the path goes on from jn's parent
+                state[1] = from_start ? prev : b.parent[jn];
+                state[2] = from_start ? b.parent[jn] : prev;
+                return 1;
+            }
+            continue;
+        }
         // connect: grow the other tree towards the new node until it arrives or is blocked
-        int64_t jn = nearest(nodes_b, counts[nb], q_new, dof);
+        int64_t jn = nearest(b.nodes, counts[nb], q_new, dof);
         while (true) {
             if (counts[nb] >= cap - 1) return 2;
             const int64_t jb = counts[nb];
-            bool reached = steer(nodes_b + jn * dof, q_new, range_rad, nodes_b + jb * dof, dof);
-            if (!motion_valid(c, nodes_b + jn * dof, nodes_b + jb * dof, states_per_rad, S)) break;
-            parent_b[jb] = jn;
+            bool reached = steer(b.nodes + jn * dof, q_new, p.range_rad, b.nodes + jb * dof, dof);
+            if (!motion_valid(c, b.nodes + jn * dof, b.nodes + jb * dof, p.states_per_rad, S)) break;
+            b.parent[jb] = jn;
+            b.radius[jb] = inf;
             counts[nb] += 1;
             jn = jb;
             if (reached) {
@@ -878,9 +952,9 @@ class Kernel {
         return {code, as_bool(ok)};
     }
 
-    int64_t rrtc_chunk(py::array nodes_s, py::array parent_s, py::array nodes_g, py::array parent_g, py::array counts,
-                       py::array state, int64_t iterations, double range_rad, double states_per_rad,
-                       py::array rng) const {
+    int64_t rrtc_chunk(py::array nodes_s, py::array parent_s, py::array radius_s, py::array nodes_g,
+                       py::array parent_g, py::array radius_g, py::array counts, py::array state, int64_t iterations,
+                       const SearchSettings &settings, py::array rng) const {
         const py::ssize_t cap = nodes_s.ndim() == 2 ? nodes_s.shape(0) : 0;
         auto check = [](bool ok, const char *name) {
             if (!ok) throw std::invalid_argument(std::string(name) + " has the wrong shape");
@@ -888,13 +962,16 @@ class Kernel {
         check(nodes_s.ndim() == 2 && nodes_s.shape(1) == ctx_.dof, "nodes_s");
         check(nodes_g.ndim() == 2 && nodes_g.shape(0) == cap && nodes_g.shape(1) == ctx_.dof, "nodes_g");
         check(parent_s.size() == cap && parent_g.size() == cap, "parent_s/parent_g");
+        check(radius_s.size() == cap && radius_g.size() == cap, "radius_s/radius_g");
         check(counts.size() == 3 && state.size() == 3 && rng.size() == 4, "counts/state/rng");
-        double *ns = in_place<double>(nodes_s, "nodes_s"), *ng = in_place<double>(nodes_g, "nodes_g");
-        int64_t *ps = in_place<int64_t>(parent_s, "parent_s"), *pg = in_place<int64_t>(parent_g, "parent_g");
+        const Tree ts{in_place<double>(nodes_s, "nodes_s"), in_place<int64_t>(parent_s, "parent_s"),
+                      in_place<double>(radius_s, "radius_s")};
+        const Tree tg{in_place<double>(nodes_g, "nodes_g"), in_place<int64_t>(parent_g, "parent_g"),
+                      in_place<double>(radius_g, "radius_g")};
         int64_t *cn = in_place<int64_t>(counts, "counts"), *st = in_place<int64_t>(state, "state");
         uint64_t *r = in_place<uint64_t>(rng, "rng");
         py::gil_scoped_release free;
-        return ::rrtc_chunk(&ctx_, ns, ps, ng, pg, cap, cn, st, iterations, range_rad, states_per_rad, r);
+        return ::rrtc_chunk(&ctx_, ts, tg, cap, cn, st, iterations, settings, r);
     }
 
   private:
@@ -912,6 +989,18 @@ PYBIND11_MODULE(FASTCHECK_MODULE, m) {
     m.doc() = "The compiled collision checker and RRT-Connect loop of prune_eval (one SIMD build).";
     m.def("simd_level", &simd_level, "The SIMD level this build was compiled for (4, 3 or 1).");
     m.def("cpu_level", &cpu_level, "The highest SIMD level the running CPU has (4, 3 or 1).");
+    py::class_<SearchSettings>(m, "SearchSettings", py::module_local(),
+                               "RRT-Connect's settings (prune_eval.plan.rrtc.RRTCConfig's fields of the same names).")
+        .def(py::init<>())
+        .def_readwrite("range_rad", &SearchSettings::range_rad)
+        .def_readwrite("states_per_rad", &SearchSettings::states_per_rad)
+        .def_readwrite("dynamic_domain", &SearchSettings::dynamic_domain)
+        .def_readwrite("domain_radius_rad", &SearchSettings::domain_radius_rad)
+        .def_readwrite("domain_alpha", &SearchSettings::domain_alpha)
+        .def_readwrite("domain_min_radius_rad", &SearchSettings::domain_min_radius_rad)
+        .def_readwrite("balance", &SearchSettings::balance)
+        .def_readwrite("tree_ratio", &SearchSettings::tree_ratio)
+        .def_readwrite("connect_from_new", &SearchSettings::connect_from_new);
     m.def("seed", [](uint64_t seed) {
         py::array_t<uint64_t> rng(4);
         seed_rng(seed, rng.mutable_data());
@@ -1014,7 +1103,7 @@ PYBIND11_MODULE(FASTCHECK_MODULE, m) {
         .def("tools_free", &Kernel::tools_free, py::arg("T_world_frame"), py::arg("s0"), py::arg("s1"))
         .def("check_ends", &Kernel::check_ends, py::arg("start"), py::arg("goals"), py::arg("states_per_rad"),
              py::arg("try_direct"))
-        .def("rrtc_chunk", &Kernel::rrtc_chunk, py::arg("nodes_s"), py::arg("parent_s"), py::arg("nodes_g"),
-             py::arg("parent_g"), py::arg("counts"), py::arg("state"), py::arg("iterations"), py::arg("range_rad"),
-             py::arg("states_per_rad"), py::arg("rng"));
+        .def("rrtc_chunk", &Kernel::rrtc_chunk, py::arg("nodes_s"), py::arg("parent_s"), py::arg("radius_s"),
+             py::arg("nodes_g"), py::arg("parent_g"), py::arg("radius_g"), py::arg("counts"), py::arg("state"),
+             py::arg("iterations"), py::arg("settings"), py::arg("rng"));
 }

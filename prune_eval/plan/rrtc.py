@@ -35,6 +35,17 @@ class RRTCConfig:
 
     ``range_rad`` is the longest edge an extension adds (VAMP and OMPL call it the range);
     ``chunk_iterations`` bounds how long the compiled loop runs between time checks.
+
+    ``dynamic_domain`` (Yershova et al. 2005, as VAMP's RRT-Connect has it) drops a sample farther
+    from its nearest node than that node's radius: a node's first failed extension sets its radius
+    to ``domain_radius_rad``, each further failure shrinks it by a factor ``1 - domain_alpha`` down
+    to ``domain_min_radius_rad``, each success grows it by ``1 + domain_alpha``. ``balance`` extends
+    the smaller tree (the start tree while it has at most ``tree_ratio`` times the goal tree's
+    nodes) instead of the two trees taking turns. ``connect_from_new`` is the connect step VAMP
+    takes: the tree that just grew goes on from its new node to the other tree's nearest node, in
+    equal steps of at most ``range_rad``, where Kuffner and LaValle's (and OMPL's) grows the other
+    tree towards the new node. Only our planner has these; OMPL's RRTConnect takes the range, the
+    time limit and the seed.
     """
 
     range_rad: float = 1.0
@@ -44,6 +55,31 @@ class RRTCConfig:
     chunk_iterations: int = 256
     shortcut_attempts: int = 200
     capacity: int = 4096
+    dynamic_domain: bool = False
+    domain_radius_rad: float = 4.0
+    domain_alpha: float = 1e-4
+    domain_min_radius_rad: float = 1.0
+    balance: bool = False
+    tree_ratio: float = 1.0
+    connect_from_new: bool = False
+
+    def __post_init__(self) -> None:
+        if not (self.range_rad > 0 and self.tree_ratio > 0 and self.timeout_s >= 0):
+            raise PruneEvalError(f"range_rad and tree_ratio must be positive and timeout_s at least 0, got "
+                                 f"{self.range_rad}, {self.tree_ratio} and {self.timeout_s}")
+        if not (0 < self.domain_min_radius_rad <= self.domain_radius_rad and 0 <= self.domain_alpha < 1):
+            raise PruneEvalError("the dynamic domain needs 0 < domain_min_radius_rad <= domain_radius_rad and "
+                                 f"0 <= domain_alpha < 1, got {self.domain_min_radius_rad}, {self.domain_radius_rad} "
+                                 f"and {self.domain_alpha}")
+
+    def search_settings(self, states_per_rad: float):
+        """The compiled loop's ``SearchSettings`` (named fields, the same names as here)."""
+        out = LIB.SearchSettings()
+        out.states_per_rad = float(states_per_rad)
+        for name in ("range_rad", "dynamic_domain", "domain_radius_rad", "domain_alpha", "domain_min_radius_rad",
+                     "balance", "tree_ratio", "connect_from_new"):
+            setattr(out, name, getattr(self, name))
+        return out
 
 
 def _trace(nodes: np.ndarray, parent: np.ndarray, i: int) -> list[np.ndarray]:
@@ -95,25 +131,26 @@ def plan_rrtc(checker: CollisionChecker, q_start: np.ndarray, q_goals: np.ndarra
         return done
     cap = max(config.capacity, 2 * len(goals) + 2)
     dof = checker.robot.dof
-    nodes_s, parent_s = np.zeros((cap, dof)), np.full(cap, -1, np.int64)
-    nodes_g, parent_g = np.zeros((cap, dof)), np.full(cap, -1, np.int64)
+    nodes_s, parent_s, radius_s = np.zeros((cap, dof)), np.full(cap, -1, np.int64), np.full(cap, np.inf)
+    nodes_g, parent_g, radius_g = np.zeros((cap, dof)), np.full(cap, -1, np.int64), np.full(cap, np.inf)
     nodes_s[0] = start
     nodes_g[: len(goals)] = goals
     counts = np.array([1, len(goals), 0], np.int64)
     state = np.zeros(3, np.int64)
     rng = LIB.seed(config.seed)
+    settings = config.search_settings(checker.states_per_rad)
     status = RUNNING
     while True:
         budget = min(config.chunk_iterations, config.max_iterations - counts[2])
         if budget <= 0 or time.perf_counter() - t0 > config.timeout_s:
             break
-        status = checker.core.rrtc_chunk(nodes_s, parent_s, nodes_g, parent_g, counts, state, int(budget),
-                                         config.range_rad, checker.states_per_rad, rng)
+        status = checker.core.rrtc_chunk(nodes_s, parent_s, radius_s, nodes_g, parent_g, radius_g, counts, state,
+                                         int(budget), settings, rng)
         if status == SOLVED:
             break
         if status == FULL:
-            nodes_s, parent_s = _grow(nodes_s, 0.0), _grow(parent_s, -1)
-            nodes_g, parent_g = _grow(nodes_g, 0.0), _grow(parent_g, -1)
+            nodes_s, parent_s, radius_s = _grow(nodes_s, 0.0), _grow(parent_s, -1), _grow(radius_s, np.inf)
+            nodes_g, parent_g, radius_g = _grow(nodes_g, 0.0), _grow(parent_g, -1), _grow(radius_g, np.inf)
     t_plan = time.perf_counter() - t0
     if status != SOLVED:
         return PlanResult(PlanStatus.TIMEOUT, iterations=int(counts[2]), planning_time_s=t_plan)

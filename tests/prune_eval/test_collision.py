@@ -295,5 +295,6 @@ def test_the_compiled_kernel_checks_its_fields_by_name(world_and_base):
         checker.core.configs_valid(np.zeros((3, 6)))
     nodes = np.zeros((8, 7), np.float32)
     with pytest.raises(ValueError, match="nodes_s must be a writeable C-contiguous array of float64"):
-        checker.core.rrtc_chunk(nodes, np.zeros(8, np.int64), np.zeros((8, 7)), np.zeros(8, np.int64),
-                                np.zeros(3, np.int64), np.zeros(3, np.int64), 1, 1.0, 32.0, LIB.seed(0))
+        checker.core.rrtc_chunk(nodes, np.zeros(8, np.int64), np.zeros(8), np.zeros((8, 7)), np.zeros(8, np.int64),
+                                np.zeros(8), np.zeros(3, np.int64), np.zeros(3, np.int64), 1, LIB.SearchSettings(),
+                                LIB.seed(0))

@@ -41,6 +41,103 @@ def test_planners_find_collision_free_paths(problem, planner):
         assert res.path_length_rad <= np.linalg.norm(np.diff(res.raw_path_rad, axis=0), axis=1).sum() + 1e-9
 
 
+SEARCHES = {"dynamic domain": {"dynamic_domain": True}, "balance": {"balance": True},
+            "connect from new": {"connect_from_new": True},
+            "as VAMP": {"dynamic_domain": True, "balance": True, "connect_from_new": True}}
+
+
+@pytest.mark.parametrize("search", SEARCHES.values(), ids=SEARCHES.keys())
+def test_every_search_setting_gives_valid_paths_to_the_reached_goal(problem, search):
+    checker, goals = problem
+    for k in range(3):
+        res = plan_rrtc(checker, Q_READY_RAD, goals, config=RRTCConfig(timeout_s=10.0, seed=k, **search))
+        assert res.status is PlanStatus.SOLVED and res.iterations > 0, k
+        for path in (res.raw_path_rad, res.path_rad):  # the raw path is the two trees' halves joined
+            np.testing.assert_allclose(path[0], Q_READY_RAD)
+            np.testing.assert_allclose(path[-1], goals[res.goal_index])
+            if search.get("connect_from_new"):  # Kuffner's connect repeats the meeting node (docs/planning.md)
+                assert np.linalg.norm(np.diff(path, axis=0), axis=1).min() > 0, "a node repeated where the trees met"
+            assert all(checker.valid_motion(a, b) for a, b in zip(path[:-1], path[1:]))
+
+
+def _step(checker, search, goals, iterations, start=Q_READY_RAD):
+    """Run the compiled loop one iteration at a time; yield (counts before, state before, counts
+    after, the trees' radii)."""
+    from prune_eval.collision import LIB
+
+    cap, dof = 4096, checker.robot.dof
+    nodes = [np.zeros((cap, dof)), np.zeros((cap, dof))]
+    parent = [np.full(cap, -1, np.int64), np.full(cap, -1, np.int64)]
+    radius = [np.full(cap, np.inf), np.full(cap, np.inf)]
+    nodes[0][0], nodes[1][: len(goals)] = start, goals
+    counts, state, rng = np.array([1, len(goals), 0], np.int64), np.zeros(3, np.int64), LIB.seed(4)
+    settings = RRTCConfig(**search).search_settings(checker.states_per_rad)
+    for _ in range(iterations):
+        before, turn = counts.copy(), int(state[0])
+        status = checker.core.rrtc_chunk(nodes[0], parent[0], radius[0], nodes[1], parent[1], radius[1], counts,
+                                         state, 1, settings, rng)
+        yield before, turn, counts.copy(), radius
+        if status != 0:
+            return
+
+
+def test_balancing_lets_the_smaller_tree_extend_again(problem):
+    checker, goals = problem
+    many_goals = np.repeat(goals[:1], 6, axis=0)  # a goal tree six times the start tree's size
+    for search, balanced in (({"connect_from_new": True}, False), ({"connect_from_new": True, "balance": True}, True)):
+        again = 0
+        for before, turn, after, _ in _step(checker, search, many_goals, 300):
+            grew = np.flatnonzero(after[:2] > before[:2])
+            assert len(grew) <= 1, "with connect_from_new only the extending tree grows"
+            expected = 1 - turn if balanced and before[turn] >= 2 * before[1 - turn] else turn
+            if len(grew):
+                assert grew[0] == expected, (before, turn, after)
+            again += expected != turn
+        assert (again > 0) == balanced
+
+
+def test_kuffner_connect_grows_the_other_tree(problem):
+    checker, goals = problem
+    both = [np.all(after[:2] > before[:2]) for before, _, after, _ in _step(checker, {}, goals[:1], 300)]
+    assert any(both)
+
+
+@pytest.fixture(scope="module")
+def cage():
+    """A problem every planner must search long on: 14 balls of 0.2 m around the base (the
+    arrangement of VAMP's sphere-cage example), a start among them and a goal across."""
+    centres = np.array([[0.55, 0, 0.25], [0.35, 0.35, 0.25], [0, 0.55, 0.25], [-0.55, 0, 0.25], [-0.35, -0.35, 0.25],
+                        [0, -0.55, 0.25], [0.35, -0.35, 0.25], [0.35, 0.35, 0.8], [0, 0.55, 0.8], [-0.35, 0.35, 0.8],
+                        [-0.55, 0, 0.8], [-0.35, -0.35, 0.8], [0, -0.55, 0.8], [0.35, -0.35, 0.8]])
+    r = np.full(len(centres), 0.2)
+    checker = CollisionChecker(World(np.column_stack([centres, centres, r, r]), ground_z_m=0.0), np.eye(4))
+    start = np.array([0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785])
+    goal = np.array([2.35, 1.0, 0.0, -0.8, 0.0, 2.5, 0.785])
+    assert checker.valid(np.vstack([start, goal])).all() and not checker.valid_motion(start, goal)
+    return checker, start, goal
+
+
+def test_dynamic_domain_radii_are_set_by_failed_extensions(cage):
+    checker, start, goal = cage
+    plain = list(_step(checker, {}, goal[None], 300, start=start))
+    _, _, after, radius = plain[-1]
+    assert np.isinf(radius[0][: after[0]]).all() and np.isinf(radius[1][: after[1]]).all()
+    search = {"dynamic_domain": True, "domain_radius_rad": 3.0, "domain_min_radius_rad": 2.0, "domain_alpha": 0.01}
+    _, _, after, radius = list(_step(checker, search, goal[None], 300, start=start))[-1]
+    finite = np.concatenate([r[:n][np.isfinite(r[:n])] for r, n in zip(radius, after[:2])])
+    assert len(finite) > 0, "no extension failed"
+    assert (finite >= 2.0).all() and (finite <= 3.0 * 1.01 ** 300).all()
+    assert np.isclose(finite, 3.0).any()  # a node that failed once has the domain's radius
+
+
+@pytest.mark.parametrize("search", SEARCHES.values(), ids=SEARCHES.keys())
+def test_every_search_setting_solves_the_cage(cage, search):
+    checker, start, goal = cage
+    res = plan_rrtc(checker, start, goal[None], config=RRTCConfig(timeout_s=10.0, seed=0, **search))
+    assert res.solved and res.iterations > 50
+    assert all(checker.valid_motion(a, b) for a, b in zip(res.raw_path_rad[:-1], res.raw_path_rad[1:]))
+
+
 def test_vectorized_planner_is_deterministic_for_a_seed(problem):
     checker, goals = problem
     a = plan_rrtc(checker, Q_READY_RAD, goals[:1], config=RRTCConfig(seed=5))
