@@ -30,15 +30,24 @@ Franka hand, not our pruner, so a goal may be invalid for it: counted apart), ca
 larger end radius (VAMP has no round cones) and a ground cuboid 3 cm below the ground (VAMP checks
 its base link against every obstacle). Its times are its own clock (``PlanningResult.nanoseconds``,
 the C++ solve) and the wall time of the Python call; ``*_searched_vamp`` pairs it with ours on the
-searched problems both solved.
+searched problems both solved. VAMP's sampler takes no seed: each problem gets its own stretch of
+its random stream (``VAMP_STREAM_STRIDE`` samples apart), as ours gets its own seed, so that a
+median over problems is a median over searches (one stream for every problem would time one
+search of each, the same draws every time). Beside ours as the evaluator runs it, ours with VAMP's
+search (``VAMP_SEARCH``: dynamic domain, balancing, VAMP's connect step; ``*_vamp_search``) and,
+where robot geometry would otherwise decide, ours with VAMP's own Panda spheres
+(``vamp_sphere_model``; ``*_vamp_spheres``, paired on the problems both searched).
+``us_per_config_*``: microseconds per state of free motions at the first base pose of each tree
+(``per_state_us``), ours and VAMP's, by tree size in ``us_per_config_by_tree``.
 
 VAMP's sphere cage (``--cage N``, with ``--vamp``): VAMP's own benchmark problem
 (``scripts/sphere_cage_example.py`` of its repository: 14 spheres of 0.2 m around the base, each
 jittered by up to 1 cm per trial, a fixed start and goal), N trials, with a ground at z = 0 (for
-VAMP 3 cm lower). Ours plans with the Panda and pruner, VAMP with its Panda and hand; a trial whose
-ends are invalid for either robot is counted apart. Each trial is planned ``--repeats`` times by
-each, interleaved; ``median_ms_cage_*`` are medians over the trials of each one's median, paired
-(``ratio_cage_vamp_over_ours``).
+VAMP 3 cm lower). Ours plans four ways (``CAGE_VARIANTS``: with the pruner or with VAMP's Panda
+spheres, our search or VAMP's), VAMP with its Panda and hand; a trial whose ends are invalid for
+a robot is counted apart. Each trial is planned ``--repeats`` times by each, interleaved;
+``median_ms_cage_*`` are medians over the trials of each one's median, paired with VAMP
+(``ratio_cage_vamp_over_*``), with the median iterations beside.
 
 Usage::
 
@@ -94,20 +103,71 @@ def vamp_environment(caps: np.ndarray, T_world_base: np.ndarray, ground_z_m: flo
     return env
 
 
-def plan_vamp(env, start: np.ndarray, goal: np.ndarray) -> dict:
-    """One VAMP RRT-Connect plan: solved, its own clock and the Python call's wall time (s)."""
+VAMP_STREAM_STRIDE = 100_000
+"""Samples between the starts of two problems' VAMP random streams (a search here draws at most a few
+thousand): each problem gets its own stream, as ours gets its own seed; a problem's repeats reuse it."""
+
+
+def vamp_rng(stream: int):
+    """VAMP's xorshift sampler, ``stream * VAMP_STREAM_STRIDE`` samples on (VAMP's sampler takes no seed)."""
+    import vamp
+
+    rng = vamp.panda.xorshift()
+    rng.skip(stream * VAMP_STREAM_STRIDE)
+    return rng
+
+
+def plan_vamp(env, start: np.ndarray, goal: np.ndarray, stream: int) -> dict:
+    """One VAMP RRT-Connect plan (VAMP's default search: dynamic domain, balancing, range 1.0 for
+    the Panda) on random stream ``stream``: solved, iterations, its own clock and the Python
+    call's wall time (s)."""
     import time
 
     import vamp
 
     settings = vamp.RRTCSettings()
     settings.range = vamp.ROBOT_RRT_RANGES["panda"]
-    rng = vamp.panda.xorshift()  # the same stream for every problem: a run is repeatable
+    rng = vamp_rng(stream)
     s, g = np.asarray(start, np.float32), np.asarray(goal, np.float32)
     t0 = time.perf_counter()
     res = vamp.panda.rrtc(s, g, env, settings, rng)
     wall = time.perf_counter() - t0
-    return {"solved": bool(res.solved), "s": res.nanoseconds * 1e-9, "wall_s": wall}
+    return {"solved": bool(res.solved), "s": res.nanoseconds * 1e-9, "wall_s": wall, "iterations": int(res.iterations)}
+
+
+VAMP_SEARCH = {"dynamic_domain": True, "balance": True, "connect_from_new": True}
+"""Our planner with VAMP's search (``RRTCConfig``'s defaults for the domain and the ratio are VAMP's)."""
+
+
+def vamp_sphere_model(robot):
+    """VAMP's Panda (arm and Franka hand, 59 spheres) as a ``SphereModel`` for our checker.
+
+    Each sphere is fixed to the frame of ours in which it does not move over random
+    configurations (VAMP's kinematics are the same Panda's); spheres fixed to the flange beyond
+    it (the hand) go to the pruner's frame, so that our self-collision pairs apply to them as to
+    the pruner. Our self-collision pairs are kept.
+    """
+    import vamp
+
+    from prune_eval.robot import FRAME_NAMES
+    from prune_eval.spheres import SphereModel, load_spheres
+
+    qs = np.random.default_rng(0).uniform(robot.q_lower_rad, robot.q_upper_rad, (4, robot.dof))
+    p = np.array([[[sp.x, sp.y, sp.z] for sp in vamp.panda.fk(q.astype(np.float32))] for q in qs])  # (4, S, 3)
+    radius = np.array([sp.r for sp in vamp.panda.fk(qs[0].astype(np.float32))])
+    T = np.array([robot.fk(q)[0] for q in qs])  # (4, F, 4, 4)
+    local = np.einsum("cfji,cfsj->cfsi", T[:, :, :3, :3], p[:, None] - T[:, :, None, :3, 3])  # (4, F, S, 3)
+    spread = local.std(axis=0).max(axis=-1)  # (F, S): how far a sphere moves in each frame
+    frame = spread.argmin(axis=0)
+    if spread.min(axis=0).max() > 1e-5:
+        raise SystemExit("VAMP's Panda spheres are not fixed to any frame of ours: the kinematics differ")
+    link7, link8, pruner = (FRAME_NAMES.index(n) for n in ("panda_link7", "panda_link8", "pruner"))
+    on_flange = spread[link7] < 1e-5
+    beyond = local.mean(axis=0)[link8][:, 2] >= 0
+    frame[on_flange] = np.where(beyond[on_flange], pruner, link7)
+    centre = local.mean(axis=0)[frame, np.arange(len(frame))]
+    return SphereModel(center_link_m=centre, radius_m=radius, frame=frame.astype(np.int64),
+                       self_pairs=load_spheres().self_pairs, margin_m={})
 
 
 CAGE_START = np.array([0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785])
@@ -124,53 +184,113 @@ def cage_trials(n: int, seed: int = 0) -> list[np.ndarray]:
     return [CAGE_CENTRES + rng.uniform(-CAGE_JITTER_M, CAGE_JITTER_M, CAGE_CENTRES.shape) for _ in range(n)]
 
 
+CAGE_VARIANTS = {"ours": ({}, False), "ours_vamp_search": (VAMP_SEARCH, False),
+                 "ours_vamp_spheres": ({}, True), "ours_vamp_spheres_vamp_search": (VAMP_SEARCH, True)}
+"""Our planner on the cage: (search settings, with VAMP's Panda spheres instead of the pruner's robot)."""
+
+
 def cage_bench(n: int, repeats: int, timeout_s: float, console) -> dict:
-    """Ours and VAMP on ``n`` sphere-cage trials (module docstring)."""
+    """Ours (four ways, ``CAGE_VARIANTS``) and VAMP on ``n`` sphere-cage trials (module docstring)."""
     import vamp
 
     from prune_eval.collision import CollisionChecker, World
     from prune_eval.plan.rrtc import RRTCConfig, plan_rrtc
+    from prune_eval.robot import load_robot
 
+    vamp_spheres = vamp_sphere_model(load_robot())
     rows = []
     for k, centres in enumerate(cage_trials(n)):
         caps = np.column_stack([centres, centres, np.full(len(centres), CAGE_RADIUS_M), np.full(len(centres), CAGE_RADIUS_M)])
-        checker = CollisionChecker(World(caps, ground_z_m=0.0), np.eye(4))
+        checkers = {False: CollisionChecker(World(caps, ground_z_m=0.0), np.eye(4)),
+                    True: CollisionChecker(World(caps, ground_z_m=0.0), np.eye(4), spheres=vamp_spheres)}
         env = vamp.Environment()
         for c in centres:
             env.add_sphere(vamp.Sphere(c.tolist(), CAGE_RADIUS_M))
         env.add_cuboid(vamp.Cuboid([0.0, 0.0, -VAMP_GROUND_DROP_M - 0.05], [0.0, 0.0, 0.0], [5.0, 5.0, 0.05]))
-        ours_ok = bool(checker.valid(np.vstack([CAGE_START, CAGE_GOAL])).all())
-        vamp_ok = bool(vamp.panda.validate(CAGE_START.astype(np.float32), env)) and bool(
+        ends = np.vstack([CAGE_START, CAGE_GOAL])
+        ok = {name: bool(checkers[sph].valid(ends).all()) for name, (_, sph) in CAGE_VARIANTS.items()}
+        ok["vamp"] = bool(vamp.panda.validate(CAGE_START.astype(np.float32), env)) and bool(
             vamp.panda.validate(CAGE_GOAL.astype(np.float32), env))
-        row = {"ours_ok": ours_ok, "vamp_ok": vamp_ok, "ours_s": [], "vamp_s": [], "vamp_wall_s": [],
-               "ours_solved": False, "vamp_solved": False}
+        row = {"ok": ok, "s": {m: [] for m in ok}, "vamp_wall_s": [], "solved": dict.fromkeys(ok, False),
+               "iterations": dict.fromkeys(ok, 0)}
         for _ in range(repeats):
-            if ours_ok:
-                res = plan_rrtc(checker, CAGE_START, CAGE_GOAL[None], config=RRTCConfig(timeout_s=timeout_s, seed=k))
-                row["ours_solved"] = res.solved
-                row["ours_s"].append(res.planning_time_s)
-            if vamp_ok:
-                vp = plan_vamp(env, CAGE_START, CAGE_GOAL)
-                row["vamp_solved"] = vp["solved"]
-                row["vamp_s"].append(vp["s"])
+            for name, (search, sph) in CAGE_VARIANTS.items():
+                if ok[name]:
+                    res = plan_rrtc(checkers[sph], CAGE_START, CAGE_GOAL[None],
+                                    config=RRTCConfig(timeout_s=timeout_s, seed=k, **search))
+                    row["solved"][name], row["iterations"][name] = res.solved, res.iterations
+                    row["s"][name].append(res.planning_time_s)
+            if ok["vamp"]:
+                vp = plan_vamp(env, CAGE_START, CAGE_GOAL, stream=k)
+                row["solved"]["vamp"], row["iterations"]["vamp"] = vp["solved"], vp["iterations"]
+                row["s"]["vamp"].append(vp["s"])
                 row["vamp_wall_s"].append(vp["wall_s"])
         rows.append(row)
-    both = [r for r in rows if r["ours_solved"] and r["vamp_solved"]]
-    med = lambda key: [statistics.median(r[key]) for r in both]  # noqa: E731
-    ours, vam, wall = med("ours_s"), med("vamp_s"), med("vamp_wall_s")
-    console.print(f"sphere cage: {len(rows)} trials, {len(both)} solved by both")
-    return {
-        "problems_cage": len(rows),
-        "cage_ends_invalid_ours": sum(not r["ours_ok"] for r in rows),
-        "cage_ends_invalid_vamp": sum(not r["vamp_ok"] for r in rows),
-        "solve_rate_cage_ours": round(float(np.mean([r["ours_solved"] for r in rows if r["ours_ok"]])), 3),
-        "solve_rate_cage_vamp": round(float(np.mean([r["vamp_solved"] for r in rows if r["vamp_ok"]])), 3),
-        "problems_cage_paired": len(both),
-        "median_ms_cage_ours": round(statistics.median(ours) * 1e3, 3) if both else None,
-        "median_ms_cage_vamp": round(statistics.median(vam) * 1e3, 3) if both else None,
-        "median_ms_cage_vamp_python_call": round(statistics.median(wall) * 1e3, 3) if both else None,
-        "ratio_cage_vamp_over_ours": round(statistics.median(np.divide(vam, ours)), 3) if both else None,
-    }
+    out = {"problems_cage": len(rows), "cage_vamp_streams": f"one per trial, {VAMP_STREAM_STRIDE} samples apart"}
+    for name in [*CAGE_VARIANTS, "vamp"]:
+        valid = [r for r in rows if r["ok"][name]]
+        out[f"cage_ends_invalid_{name}"] = len(rows) - len(valid)
+        out[f"solve_rate_cage_{name}"] = round(float(np.mean([r["solved"][name] for r in valid])), 3) if valid else None
+    for name in CAGE_VARIANTS:
+        both = [r for r in rows if r["solved"][name] and r["solved"]["vamp"]]
+        ours = [statistics.median(r["s"][name]) for r in both]
+        vam = [statistics.median(r["s"]["vamp"]) for r in both]
+        out[f"problems_cage_paired_{name}"] = len(both)
+        out[f"median_ms_cage_{name}"] = round(statistics.median(ours) * 1e3, 3) if both else None
+        out[f"median_iterations_cage_{name}"] = int(statistics.median([r["iterations"][name] for r in both])) if both else None
+        out[f"ratio_cage_vamp_over_{name}"] = round(statistics.median(np.divide(vam, ours)), 3) if both else None
+    solved = [r for r in rows if r["solved"]["vamp"]]
+    out["median_ms_cage_vamp"] = round(statistics.median([statistics.median(r["s"]["vamp"]) for r in solved]) * 1e3, 3) if solved else None
+    out["median_ms_cage_vamp_python_call"] = round(statistics.median([statistics.median(r["vamp_wall_s"]) for r in solved]) * 1e3, 3) if solved else None
+    out["median_iterations_cage_vamp"] = int(statistics.median([r["iterations"]["vamp"] for r in solved])) if solved else None
+    console.print(f"sphere cage: {len(rows)} trials")
+    return out
+
+
+def per_state_us(checkers: dict, venv, robot, rng, motions: int = 12, repeats: int = 9) -> dict:
+    """Microseconds per state of a collision-free motion: ours (each checker, by name) and VAMP's.
+
+    Motions of 1-3 rad between random configurations that every checker and VAMP find free, so
+    that no check exits early. Ours: the compiled motion check called from Python, less the same
+    call on a motion of one state (the call's overhead). VAMP: its own clock on an RRT-Connect
+    query whose straight motion is free (``PlanningResult.nanoseconds`` then covers that one motion
+    check; its Python ``validate_motion`` converts the environment on every call, which swamps the
+    check). Each motion is timed ``repeats`` times (the median); gives the median over the motions.
+    """
+    import time
+
+    import vamp
+
+    def timed(fn, *args) -> float:
+        out = []
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            fn(*args)
+            out.append(time.perf_counter() - t0)
+        return statistics.median(out)
+
+    settings = vamp.RRTCSettings()
+    per = {name: [] for name in [*checkers, "vamp"]}
+    for _ in range(4000):
+        if len(per["vamp"]) >= motions:
+            break
+        a, b = robot.sample(2, rng)
+        d = float(np.linalg.norm(b - a))
+        if not 1.0 <= d <= 3.0:
+            continue
+        a32, b32 = a.astype(np.float32), b.astype(np.float32)
+        if not (all(c.valid(np.vstack([a, b])).all() and c.valid_motion(a, b) for c in checkers.values())
+                and vamp.panda.validate_motion(a32, b32, venv)):
+            continue
+        q0, q1, q_near = a[None].copy(), b[None].copy(), (a + 1e-6)[None]
+        for name, c in checkers.items():
+            states = int(np.ceil(d * c.states_per_rad))
+            per[name].append((timed(c.core.motions_valid, q0, q1, c.states_per_rad)
+                              - timed(c.core.motions_valid, q0, q_near, c.states_per_rad)) / (states - 1) * 1e6)
+        runs = [vamp.panda.rrtc(a32, b32, venv, settings, vamp.panda.xorshift()) for _ in range(repeats)]
+        assert all(r.iterations == 0 for r in runs), "VAMP searched although the straight motion is free"
+        per["vamp"].append(statistics.median(r.nanoseconds for r in runs) * 1e-3 / np.ceil(d * vamp.panda.resolution()))
+    return {name: round(statistics.median(v), 3) if v else None for name, v in per.items()}
 
 
 def qsm_trees(data: Path) -> list[tuple[str, np.ndarray, np.ndarray, np.ndarray]]:
@@ -251,7 +371,8 @@ def main() -> None:
     robot = load_robot()
     rng = np.random.default_rng(args.seed)
     console = Console(stderr=True)
-    rows = []
+    vamp_spheres = vamp_sphere_model(robot) if args.vamp else None
+    rows, per_state = [], []
     for name, caps, cut_pos, cut_normal in trees:
         world = World(caps)
         lo, hi = world.aabb_m
@@ -259,6 +380,10 @@ def main() -> None:
         for b, T_world_base in enumerate(bases[:2] if args.quick else bases):
             checker = CollisionChecker(world, T_world_base)
             venv = vamp_environment(caps, T_world_base, world.ground_z_m) if args.vamp else None
+            vchecker = CollisionChecker(world, T_world_base, spheres=vamp_spheres) if args.vamp else None
+            if args.vamp and b == 0:
+                us = per_state_us({"ours": checker, "ours_vamp_spheres": vchecker}, venv, robot, rng)
+                per_state.append({"tree": name, "capsules": len(caps), **us})
             shoulder = T_world_base[:3, 3] + [0, 0, SHOULDER_HEIGHT_M]
             near = np.flatnonzero(np.linalg.norm(cut_pos - shoulder, axis=1) < REACH_M)
             rng.shuffle(near)
@@ -280,36 +405,49 @@ def main() -> None:
                     plan_rrtc(checker, Q_READY_RAD, goal[None], config=cfg)
                     plan_ompl_rrtc(checker, Q_READY_RAD, goal[None], config=cfg)
                     if venv is not None:
-                        plan_vamp(venv, Q_READY_RAD, goal)
+                        plan_vamp(venv, Q_READY_RAD, goal, stream=0)
+                cfg_v = dataclasses.replace(cfg, **VAMP_SEARCH)
                 vec = plan_rrtc(checker, Q_READY_RAD, goal[None], config=cfg)
+                vecv = plan_rrtc(checker, Q_READY_RAD, goal[None], config=cfg_v)
                 omp = plan_ompl_rrtc(checker, Q_READY_RAD, goal[None], config=cfg)
                 omd = plan_ompl_rrtc(checker, Q_READY_RAD, goal[None], config=cfg, direct_first=True)
                 first = {"vec_s_first": vec.planning_time_s, "ompl_s_first": omp.planning_time_s,
                          "ompl_direct_s_first": omd.planning_time_s}
-                times = {"vec_s": [vec.planning_time_s], "ompl_s": [omp.planning_time_s],
-                         "ompl_direct_s": [omd.planning_time_s]}
+                times = {"vec_s": [vec.planning_time_s], "vecv_s": [vecv.planning_time_s],
+                         "ompl_s": [omp.planning_time_s], "ompl_direct_s": [omd.planning_time_s]}
                 vamp_row = {}
                 if venv is not None:
                     import vamp
 
+                    stream = len(rows)
                     ends_ok = bool(vamp.panda.validate(np.asarray(Q_READY_RAD, np.float32), venv)) and bool(
                         vamp.panda.validate(np.asarray(goal, np.float32), venv))
-                    vp = plan_vamp(venv, Q_READY_RAD, goal) if ends_ok else {"solved": False, "s": np.nan, "wall_s": np.nan}
-                    vamp_row = {"vamp_ends_valid": ends_ok, "vamp_solved": vp["solved"]}
+                    none = {"solved": False, "s": np.nan, "wall_s": np.nan, "iterations": 0}
+                    vp = plan_vamp(venv, Q_READY_RAD, goal, stream) if ends_ok else none
+                    ends_ok_s = bool(vchecker.valid(np.vstack([Q_READY_RAD, goal])).all())
+                    vs = plan_rrtc(vchecker, Q_READY_RAD, goal[None], config=cfg_v) if ends_ok_s else None
+                    vamp_row = {"vamp_ends_valid": ends_ok, "vamp_solved": vp["solved"], "vamp_iter": vp["iterations"],
+                                "vecs_ends_valid": ends_ok_s, "vecs_solved": bool(vs and vs.solved),
+                                "vecs_iter": vs.iterations if vs else 0}
                     times["vamp_s"], times["vamp_wall_s"] = [vp["s"]], [vp["wall_s"]]
+                    times["vecs_s"] = [vs.planning_time_s if vs else np.nan]
                 if vec.solved and omp.solved and omd.solved:
                     # the first round runs on cold caches (the checker's grid was just built, IK ran in
                     # between) and in a fixed order; further rounds, interleaved, time each planner warm
                     for _ in range(args.repeats - 1):
                         times["vec_s"].append(plan_rrtc(checker, Q_READY_RAD, goal[None], config=cfg).planning_time_s)
+                        times["vecv_s"].append(plan_rrtc(checker, Q_READY_RAD, goal[None], config=cfg_v).planning_time_s)
                         times["ompl_s"].append(plan_ompl_rrtc(checker, Q_READY_RAD, goal[None],
                                                               config=cfg).planning_time_s)
                         times["ompl_direct_s"].append(plan_ompl_rrtc(checker, Q_READY_RAD, goal[None], config=cfg,
                                                                      direct_first=True).planning_time_s)
                         if vamp_row.get("vamp_solved"):
-                            vp = plan_vamp(venv, Q_READY_RAD, goal)
+                            vp = plan_vamp(venv, Q_READY_RAD, goal, stream)
                             times["vamp_s"].append(vp["s"])
                             times["vamp_wall_s"].append(vp["wall_s"])
+                        if vamp_row.get("vecs_solved"):
+                            times["vecs_s"].append(plan_rrtc(vchecker, Q_READY_RAD, goal[None],
+                                                             config=cfg_v).planning_time_s)
                 pbs_status, converge = None, float("nan")
                 if vec.solved:
                     traj = time_parameterize(vec.path_rad, robot.qd_max_rad_s, QDD_MAX_RAD_S2, dt_s=0.01,
@@ -319,7 +457,7 @@ def main() -> None:
                         ex = execute(scene, traj, T_c, t_c, target_capsules=target)
                     pbs_status, converge = ex.status.value, ex.converge_time_s
                 rows.append({"tree": name, "base": b, "cut": int(c), "direct": vec.iterations == 0, "vec_solved": vec.solved,
-                             "vec_iter": vec.iterations, "ompl_solved": omp.solved, "ompl_vertices": omp.iterations,
+                             "vec_iter": vec.iterations, "vecv_solved": vecv.solved, "ompl_solved": omp.solved, "ompl_vertices": omp.iterations,
                              "ompl_direct_solved": omd.solved, "pbs": pbs_status, "pbs_converge_s": converge,
                              **vamp_row, **first, **{k: statistics.median(v) for k, v in times.items()}})
             console.print(f"{name} base {b}: {made} problems")
@@ -340,6 +478,11 @@ def main() -> None:
     searched = [r for r in rows if not r["direct"]]
     paired = [(r["vec_s"], r["ompl_direct_s"]) for r in searched if r["vec_solved"] and r["ompl_direct_solved"]]
     vamp_pairs = [(r["vec_s"], r["vamp_s"], r["vamp_wall_s"]) for r in searched if r["vec_solved"] and r.get("vamp_solved")]
+    vamp_pairs_v = [(r["vecv_s"], r["vamp_s"]) for r in searched if r["vecv_solved"] and r.get("vamp_solved")]
+    # the same robot geometry: both searched (neither solved it by the straight motion) and solved
+    vamp_pairs_s = [(r["vecs_s"], r["vamp_s"]) for r in rows
+                    if r.get("vecs_solved") and r.get("vamp_solved") and r["vecs_iter"] > 0 and r["vamp_iter"] > 0]
+    paired_v = [(r["vec_s"], r["vecv_s"]) for r in searched if r["vec_solved"] and r["vecv_solved"]]
 
     def ms(values):
         return round(statistics.median(values) * 1e3, 4) if values else None
@@ -379,6 +522,10 @@ def main() -> None:
             [r["ompl_direct_s"] for r in rows if r["ompl_direct_solved"] and not r["direct"]]) * 1e3, 3)
         if any(r["ompl_direct_solved"] and not r["direct"] for r in rows) else None,
         "median_iterations_vec": int(statistics.median([r["vec_iter"] for r in rows])) if rows else None,
+        "solve_rate_vec_vamp_search": round(float(np.mean([r["vecv_solved"] for r in rows])), 3) if rows else None,
+        "median_ms_searched_ours_vamp_search": ms([v for _, v in paired_v]),
+        "ratio_searched_paired_vamp_search_over_ours": round(statistics.median([v / d for d, v in paired_v]), 3)
+        if paired_v else None,
         "median_tree_vertices_ompl": int(statistics.median([r["ompl_vertices"] for r in rows])) if rows else None,
         **({
             "vamp_robot": "VAMP's Panda with the Franka hand (ours: Panda with the pruner)",
@@ -390,6 +537,24 @@ def main() -> None:
             "median_ms_searched_vamp_python_call": ms([w for _, _, w in vamp_pairs]),
             "ratio_searched_paired_vamp_over_ours": round(statistics.median([a / v for v, a, _ in vamp_pairs]), 3)
             if vamp_pairs else None,
+            "vamp_streams": f"one per problem, {VAMP_STREAM_STRIDE} samples apart",
+            "problems_searched_vamp_paired_vamp_search": len(vamp_pairs_v),
+            "median_ms_searched_ours_vamp_search_vamp_paired": ms([v for v, _ in vamp_pairs_v]),
+            "median_ms_searched_vamp_vamp_search_paired": ms([a for _, a in vamp_pairs_v]),
+            "ratio_searched_paired_vamp_over_ours_vamp_search": round(statistics.median([a / v for v, a in vamp_pairs_v]), 3)
+            if vamp_pairs_v else None,
+            "problems_searched_same_robot_paired": len(vamp_pairs_s),
+            "median_ms_searched_ours_vamp_spheres": ms([v for v, _ in vamp_pairs_s]),
+            "median_ms_searched_vamp_same_robot_paired": ms([a for _, a in vamp_pairs_s]),
+            "ratio_searched_same_robot_vamp_over_ours": round(statistics.median([a / v for v, a in vamp_pairs_s]), 3)
+            if vamp_pairs_s else None,
+            "us_per_config_ours": round(statistics.median([t["ours"] for t in per_state if t["ours"] is not None]), 3)
+            if per_state else None,
+            "us_per_config_ours_vamp_spheres": round(statistics.median(
+                [t["ours_vamp_spheres"] for t in per_state if t["ours_vamp_spheres"] is not None]), 3) if per_state else None,
+            "us_per_config_vamp": round(statistics.median([t["vamp"] for t in per_state if t["vamp"] is not None]), 3)
+            if per_state else None,
+            "us_per_config_by_tree": per_state,
         } if args.vamp else {}),
         **(cage_bench(args.cage, args.repeats, timeout, console) if args.cage else {}),
         "pbs_success_rate": round(breakdown["success"] / len(pbs), 3) if pbs else None,
