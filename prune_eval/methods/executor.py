@@ -29,7 +29,6 @@ from prune_eval.methods.common import Cut, Failure, TrialResult, TrialTrace, sub
 from prune_eval.methods.cost import Candidates
 from prune_eval.methods.precheck import EXACT_PRECHECK_STEPS, dry_run, exact_step_free, servo_dry_run
 from prune_eval.plan.result import PlanStatus
-from prune_eval.plan.rrtc import RRTCConfig
 from prune_eval.plan.smooth import time_parameterize
 from prune_eval.robot import QDD_MAX_RAD_S2, load_robot
 from prune_eval.servo import ExecStatus, ServoConfig
@@ -179,8 +178,7 @@ def _execute_reobserving(method, scene, traj, cands: Candidates, chosen: int, cu
                                                       "pieces of wood the model lacked, blocking the approach") if m)
                 if passing:
                     plan = plan_rrtc(checker, q_a, cands.q_rad[passing[0]][None],
-                                     config=RRTCConfig(range_rad=method.planner.range_rad, seed=sub_seed(seed, 78),
-                                                       timeout_s=method.planner.timeout_s))
+                                     config=method.planner.rrtc(seed=sub_seed(seed, 78)))
                     if plan.status is PlanStatus.SOLVED:
                         result.replanned = True
                         trace.message += "; replanned to another approach"

@@ -33,23 +33,46 @@ class PlannerName(enum.Enum):
     OMPL = "ompl"  # OMPL's RRT-Connect through its Python bindings
 
 
+class SearchMode(enum.Enum):
+    """How our RRT-Connect searches (``prune_eval.plan.rrtc.RRTCConfig``)."""
+
+    CONNECT = "connect"  # Kuffner and LaValle's: the trees take turns, the other tree connects
+    VAMP = "vamp"  # VAMP's: dynamic domain, tree balancing, the new node's tree connects
+
+
+SEARCH_SETTINGS = {SearchMode.CONNECT: {},
+                   SearchMode.VAMP: {"dynamic_domain": True, "balance": True, "connect_from_new": True}}
+"""``RRTCConfig`` settings of each search mode (the domain's radii and the ratio are VAMP's defaults)."""
+
+
 @dataclass(frozen=True)
 class PlannerConfig:
     """name: the planner. timeout_s: the trial's whole planning time, IK and cost included (the
     paper's 30 s). fallback: candidates tried in cost order when planning or the pre-check fails.
-    range_rad: RRT-Connect's step."""
+    range_rad: RRT-Connect's step. search: how our planner searches (OMPL's RRTConnect has only
+    ``connect``)."""
 
     name: PlannerName = PlannerName.VAMP
     timeout_s: float = 30.0
     fallback: int = 1
     range_rad: float = 1.0
+    search: SearchMode = SearchMode.CONNECT
 
     def __post_init__(self) -> None:
+        # a setting given by its value ("vamp") before validation makes it the enum
+        if PlannerName(self.name) is PlannerName.OMPL and SearchMode(self.search) is not SearchMode.CONNECT:
+            raise PruneEvalError(f"planner.search={SearchMode(self.search).value} is our planner's; OMPL's "
+                                 f"RRTConnect searches as {SearchMode.CONNECT.value!r}")
         if not (self.timeout_s > 0 and self.range_rad > 0):
             raise PruneEvalError(f"planner.timeout_s and planner.range_rad must be positive, got {self.timeout_s} and "
                                  f"{self.range_rad}")
         if self.fallback < 1:
             raise PruneEvalError(f"planner.fallback must be at least 1, got {self.fallback}")
+
+    def rrtc(self, *, seed: int, timeout_s: float | None = None) -> RRTCConfig:
+        """The planner's ``RRTCConfig`` for one plan."""
+        return RRTCConfig(range_rad=self.range_rad, seed=seed, timeout_s=self.timeout_s if timeout_s is None else timeout_s,
+                          **SEARCH_SETTINGS[self.search])
 
 
 @dataclass
@@ -83,7 +106,7 @@ def plan_first(config: PlannerConfig, order: list[int], q_goals_rad: np.ndarray,
     from prune_eval.plan.rrtc import plan_rrtc
 
     planner = plan_rrtc if config.name is PlannerName.VAMP else plan_ompl_rrtc
-    rrtc_config = RRTCConfig(range_rad=config.range_rad, seed=seed)
+    rrtc_config = config.rrtc(seed=seed)
     out = Planned()
     for idx in order:
         remaining = config.timeout_s - (time.perf_counter() - t0)

@@ -276,6 +276,14 @@ def test_a_method_is_its_stages_and_runs_from_before_the_stages_read_back_as_the
             method_config("holistic", **{setting: value})
     with pytest.raises(PruneEvalError, match="planner.fallback='three' does not fit"):
         method_config("holistic", **{"planner.fallback": "three"})  # --set planner.fallback=three
+    # our planner's search: Kuffner and LaValle's by default, VAMP's on request; OMPL has only the first
+    searching = method_config("holistic", **{"planner.search": "vamp"}).planner  # --set planner.search=vamp
+    rrtc = searching.rrtc(seed=3)
+    assert (rrtc.dynamic_domain, rrtc.balance, rrtc.connect_from_new, rrtc.seed) == (True, True, True, 3)
+    plain = METHODS["holistic"].planner.rrtc(seed=3, timeout_s=2.0)
+    assert not (plain.dynamic_domain or plain.balance or plain.connect_from_new) and plain.timeout_s == 2.0
+    with pytest.raises(PruneEvalError, match="OMPL's RRTConnect searches as 'connect'"):
+        method_config("ompl-rrtc", **{"planner.search": "vamp"})
     with pytest.raises(PruneEvalError, match="needs executor.two_stage"):
         method_config("vamp-rrtc", **{"executor.reobserve": True})
     with pytest.raises(PruneEvalError, match="method config: planner"):
