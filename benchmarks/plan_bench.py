@@ -29,14 +29,14 @@ vectorized planner on the same starts, goals and trees, in its base frame, with 
 Franka hand, not our pruner, so a goal may be invalid for it: counted apart), capsules of the
 larger end radius (VAMP has no round cones) and a ground cuboid 3 cm below the ground (VAMP checks
 its base link against every obstacle). Its times are its own clock (``PlanningResult.nanoseconds``,
-the C++ solve) and the wall time of the Python call; ``*_searched_vamp`` pairs it with ours on the
-searched problems both solved. VAMP's sampler takes no seed: each problem gets its own stretch of
+the C++ solve) and the wall time of the Python call; ``*_searched_vamp*`` pairs it with ours on the
+problems both searched (neither solved it by the straight motion) and solved. VAMP's sampler takes no seed: each problem gets its own stretch of
 its random stream (``VAMP_STREAM_STRIDE`` samples apart), as ours gets its own seed, so that a
 median over problems is a median over searches (one stream for every problem would time one
 search of each, the same draws every time). Beside ours as the evaluator runs it, ours with VAMP's
-search (``VAMP_SEARCH``: dynamic domain, balancing, VAMP's connect step; ``*_vamp_search``) and,
-where robot geometry would otherwise decide, ours with VAMP's own Panda spheres
-(``vamp_sphere_model``; ``*_vamp_spheres``, paired on the problems both searched).
+search (``planner.search=vamp``: dynamic domain, balancing, VAMP's connect step;
+``*_vamp_search``) and, where robot geometry would otherwise decide, ours with VAMP's own Panda
+spheres and VAMP's search (``vamp_sphere_model``; ``*_vamp_spheres``).
 ``us_per_config_*``: microseconds per state of free motions at the first base pose of each tree
 (``per_state_us``), ours and VAMP's, by tree size in ``us_per_config_by_tree``.
 
@@ -135,8 +135,11 @@ def plan_vamp(env, start: np.ndarray, goal: np.ndarray, stream: int) -> dict:
     return {"solved": bool(res.solved), "s": res.nanoseconds * 1e-9, "wall_s": wall, "iterations": int(res.iterations)}
 
 
-VAMP_SEARCH = {"dynamic_domain": True, "balance": True, "connect_from_new": True}
-"""Our planner with VAMP's search (``RRTCConfig``'s defaults for the domain and the ratio are VAMP's)."""
+def vamp_search() -> dict:
+    """``RRTCConfig`` settings of our planner searching as VAMP does (``planner.search=vamp``)."""
+    from prune_eval.methods.planner import SEARCH_SETTINGS, SearchMode
+
+    return SEARCH_SETTINGS[SearchMode.VAMP]
 
 
 def vamp_sphere_model(robot):
@@ -158,9 +161,11 @@ def vamp_sphere_model(robot):
     T = np.array([robot.fk(q)[0] for q in qs])  # (4, F, 4, 4)
     local = np.einsum("cfji,cfsj->cfsi", T[:, :, :3, :3], p[:, None] - T[:, :, None, :3, 3])  # (4, F, S, 3)
     spread = local.std(axis=0).max(axis=-1)  # (F, S): how far a sphere moves in each frame
-    frame = spread.argmin(axis=0)
     if spread.min(axis=0).max() > 1e-5:
         raise SystemExit("VAMP's Panda spheres are not fixed to any frame of ours: the kinematics differ")
+    # the first frame that holds it still: a sphere on a joint's axis stays on the parent link (the
+    # base's spheres on joint 1's axis then stay off the ground check, as VAMP's base link is)
+    frame = spread.argmin(axis=0)
     link7, link8, pruner = (FRAME_NAMES.index(n) for n in ("panda_link7", "panda_link8", "pruner"))
     on_flange = spread[link7] < 1e-5
     beyond = local.mean(axis=0)[link8][:, 2] >= 0
@@ -184,8 +189,8 @@ def cage_trials(n: int, seed: int = 0) -> list[np.ndarray]:
     return [CAGE_CENTRES + rng.uniform(-CAGE_JITTER_M, CAGE_JITTER_M, CAGE_CENTRES.shape) for _ in range(n)]
 
 
-CAGE_VARIANTS = {"ours": ({}, False), "ours_vamp_search": (VAMP_SEARCH, False),
-                 "ours_vamp_spheres": ({}, True), "ours_vamp_spheres_vamp_search": (VAMP_SEARCH, True)}
+CAGE_VARIANTS = {"ours": ({}, False), "ours_vamp_search": (vamp_search(), False),
+                 "ours_vamp_spheres": ({}, True), "ours_vamp_spheres_vamp_search": (vamp_search(), True)}
 """Our planner on the cage: (search settings, with VAMP's Panda spheres instead of the pruner's robot)."""
 
 
@@ -240,6 +245,7 @@ def cage_bench(n: int, repeats: int, timeout_s: float, console) -> dict:
         out[f"median_iterations_cage_{name}"] = int(statistics.median([r["iterations"][name] for r in both])) if both else None
         out[f"ratio_cage_vamp_over_{name}"] = round(statistics.median(np.divide(vam, ours)), 3) if both else None
     solved = [r for r in rows if r["solved"]["vamp"]]
+    # VAMP's own median over every trial it solved (the paired ones are in ratio_cage_vamp_over_*)
     out["median_ms_cage_vamp"] = round(statistics.median([statistics.median(r["s"]["vamp"]) for r in solved]) * 1e3, 3) if solved else None
     out["median_ms_cage_vamp_python_call"] = round(statistics.median([statistics.median(r["vamp_wall_s"]) for r in solved]) * 1e3, 3) if solved else None
     out["median_iterations_cage_vamp"] = int(statistics.median([r["iterations"]["vamp"] for r in solved])) if solved else None
@@ -251,11 +257,13 @@ def per_state_us(checkers: dict, venv, robot, rng, motions: int = 12, repeats: i
     """Microseconds per state of a collision-free motion: ours (each checker, by name) and VAMP's.
 
     Motions of 1-3 rad between random configurations that every checker and VAMP find free, so
-    that no check exits early. Ours: the compiled motion check called from Python, less the same
-    call on a motion of one state (the call's overhead). VAMP: its own clock on an RRT-Connect
-    query whose straight motion is free (``PlanningResult.nanoseconds`` then covers that one motion
-    check; its Python ``validate_motion`` converts the environment on every call, which swamps the
-    check). Each motion is timed ``repeats`` times (the median); gives the median over the motions.
+    that no check exits early; each time is divided by the motion's states (both check eight at a
+    time, the last batch padded). Ours: the compiled motion check called from Python, less the
+    same call on no motion (the call's overhead). VAMP: its own clock on an RRT-Connect query whose
+    straight motion is free (``PlanningResult.nanoseconds`` then covers that one motion check, at
+    its planning resolution; its Python ``validate_motion`` checks at a resolution of 1 and
+    converts the environment on every call). Each motion is timed ``repeats`` times (the median);
+    gives the median over the motions.
     """
     import time
 
@@ -279,17 +287,17 @@ def per_state_us(checkers: dict, venv, robot, rng, motions: int = 12, repeats: i
         if not 1.0 <= d <= 3.0:
             continue
         a32, b32 = a.astype(np.float32), b.astype(np.float32)
-        if not (all(c.valid(np.vstack([a, b])).all() and c.valid_motion(a, b) for c in checkers.values())
-                and vamp.panda.validate_motion(a32, b32, venv)):
+        if not all(c.valid(np.vstack([a, b])).all() and c.valid_motion(a, b) for c in checkers.values()):
             continue
-        q0, q1, q_near = a[None].copy(), b[None].copy(), (a + 1e-6)[None]
-        for name, c in checkers.items():
-            states = int(np.ceil(d * c.states_per_rad))
-            per[name].append((timed(c.core.motions_valid, q0, q1, c.states_per_rad)
-                              - timed(c.core.motions_valid, q0, q_near, c.states_per_rad)) / (states - 1) * 1e6)
         runs = [vamp.panda.rrtc(a32, b32, venv, settings, vamp.panda.xorshift()) for _ in range(repeats)]
-        assert all(r.iterations == 0 for r in runs), "VAMP searched although the straight motion is free"
+        if not all(r.solved and r.iterations == 0 for r in runs):  # VAMP found the straight motion blocked
+            continue
         per["vamp"].append(statistics.median(r.nanoseconds for r in runs) * 1e-3 / np.ceil(d * vamp.panda.resolution()))
+        q0, q1, none = a[None].copy(), b[None].copy(), np.zeros((0, robot.dof))
+        for name, c in checkers.items():
+            per[name].append((timed(c.core.motions_valid, q0, q1, c.states_per_rad)
+                              - timed(c.core.motions_valid, none, none, c.states_per_rad))
+                             / np.ceil(d * c.states_per_rad) * 1e6)
     return {name: round(statistics.median(v), 3) if v else None for name, v in per.items()}
 
 
@@ -372,6 +380,7 @@ def main() -> None:
     rng = np.random.default_rng(args.seed)
     console = Console(stderr=True)
     vamp_spheres = vamp_sphere_model(robot) if args.vamp else None
+    state_rng = np.random.default_rng(args.seed + 1)  # its own draws: the problems stay those of a run without --vamp
     rows, per_state = [], []
     for name, caps, cut_pos, cut_normal in trees:
         world = World(caps)
@@ -382,7 +391,7 @@ def main() -> None:
             venv = vamp_environment(caps, T_world_base, world.ground_z_m) if args.vamp else None
             vchecker = CollisionChecker(world, T_world_base, spheres=vamp_spheres) if args.vamp else None
             if args.vamp and b == 0:
-                us = per_state_us({"ours": checker, "ours_vamp_spheres": vchecker}, venv, robot, rng)
+                us = per_state_us({"ours": checker, "ours_vamp_spheres": vchecker}, venv, robot, state_rng)
                 per_state.append({"tree": name, "capsules": len(caps), **us})
             shoulder = T_world_base[:3, 3] + [0, 0, SHOULDER_HEIGHT_M]
             near = np.flatnonzero(np.linalg.norm(cut_pos - shoulder, axis=1) < REACH_M)
@@ -406,7 +415,7 @@ def main() -> None:
                     plan_ompl_rrtc(checker, Q_READY_RAD, goal[None], config=cfg)
                     if venv is not None:
                         plan_vamp(venv, Q_READY_RAD, goal, stream=0)
-                cfg_v = dataclasses.replace(cfg, **VAMP_SEARCH)
+                cfg_v = dataclasses.replace(cfg, **vamp_search())
                 vec = plan_rrtc(checker, Q_READY_RAD, goal[None], config=cfg)
                 vecv = plan_rrtc(checker, Q_READY_RAD, goal[None], config=cfg_v)
                 omp = plan_ompl_rrtc(checker, Q_READY_RAD, goal[None], config=cfg)
@@ -431,23 +440,27 @@ def main() -> None:
                                 "vecs_iter": vs.iterations if vs else 0}
                     times["vamp_s"], times["vamp_wall_s"] = [vp["s"]], [vp["wall_s"]]
                     times["vecs_s"] = [vs.planning_time_s if vs else np.nan]
-                if vec.solved and omp.solved and omd.solved:
-                    # the first round runs on cold caches (the checker's grid was just built, IK ran in
-                    # between) and in a fixed order; further rounds, interleaved, time each planner warm
-                    for _ in range(args.repeats - 1):
+                # the first round runs on cold caches (the checker's grid was just built, IK ran in
+                # between) and in a fixed order; further rounds, interleaved, time each planner that
+                # solved the problem warm
+                for _ in range(args.repeats - 1):
+                    if vec.solved:
                         times["vec_s"].append(plan_rrtc(checker, Q_READY_RAD, goal[None], config=cfg).planning_time_s)
+                    if vecv.solved:
                         times["vecv_s"].append(plan_rrtc(checker, Q_READY_RAD, goal[None], config=cfg_v).planning_time_s)
+                    if omp.solved:
                         times["ompl_s"].append(plan_ompl_rrtc(checker, Q_READY_RAD, goal[None],
                                                               config=cfg).planning_time_s)
+                    if omd.solved:
                         times["ompl_direct_s"].append(plan_ompl_rrtc(checker, Q_READY_RAD, goal[None], config=cfg,
                                                                      direct_first=True).planning_time_s)
-                        if vamp_row.get("vamp_solved"):
-                            vp = plan_vamp(venv, Q_READY_RAD, goal, stream)
-                            times["vamp_s"].append(vp["s"])
-                            times["vamp_wall_s"].append(vp["wall_s"])
-                        if vamp_row.get("vecs_solved"):
-                            times["vecs_s"].append(plan_rrtc(vchecker, Q_READY_RAD, goal[None],
-                                                             config=cfg_v).planning_time_s)
+                    if vamp_row.get("vamp_solved"):
+                        vp = plan_vamp(venv, Q_READY_RAD, goal, stream)
+                        times["vamp_s"].append(vp["s"])
+                        times["vamp_wall_s"].append(vp["wall_s"])
+                    if vamp_row.get("vecs_solved"):
+                        times["vecs_s"].append(plan_rrtc(vchecker, Q_READY_RAD, goal[None],
+                                                         config=cfg_v).planning_time_s)
                 pbs_status, converge = None, float("nan")
                 if vec.solved:
                     traj = time_parameterize(vec.path_rad, robot.qd_max_rad_s, QDD_MAX_RAD_S2, dt_s=0.01,
@@ -477,12 +490,17 @@ def main() -> None:
     conv = [r["pbs_converge_s"] for r in rows if r["pbs"] == "success"]
     searched = [r for r in rows if not r["direct"]]
     paired = [(r["vec_s"], r["ompl_direct_s"]) for r in searched if r["vec_solved"] and r["ompl_direct_solved"]]
-    vamp_pairs = [(r["vec_s"], r["vamp_s"], r["vamp_wall_s"]) for r in searched if r["vec_solved"] and r.get("vamp_solved")]
-    vamp_pairs_v = [(r["vecv_s"], r["vamp_s"]) for r in searched if r["vecv_solved"] and r.get("vamp_solved")]
-    # the same robot geometry: both searched (neither solved it by the straight motion) and solved
+    # with VAMP: the problems both searched (neither solved it by the straight motion) and solved
+    both_searched = [r for r in searched if r.get("vamp_solved") and r["vamp_iter"] > 0]
+    vamp_pairs = [(r["vec_s"], r["vamp_s"], r["vamp_wall_s"]) for r in both_searched if r["vec_solved"]]
+    vamp_pairs_v = [(r["vecv_s"], r["vamp_s"]) for r in both_searched if r["vecv_solved"]]
     vamp_pairs_s = [(r["vecs_s"], r["vamp_s"]) for r in rows
                     if r.get("vecs_solved") and r.get("vamp_solved") and r["vecs_iter"] > 0 and r["vamp_iter"] > 0]
     paired_v = [(r["vec_s"], r["vecv_s"]) for r in searched if r["vec_solved"] and r["vecv_solved"]]
+
+    def per_config(key):
+        values = [t[key] for t in per_state if t[key] is not None]
+        return round(statistics.median(values), 3) if values else None
 
     def ms(values):
         return round(statistics.median(values) * 1e3, 4) if values else None
@@ -540,20 +558,17 @@ def main() -> None:
             "vamp_streams": f"one per problem, {VAMP_STREAM_STRIDE} samples apart",
             "problems_searched_vamp_paired_vamp_search": len(vamp_pairs_v),
             "median_ms_searched_ours_vamp_search_vamp_paired": ms([v for v, _ in vamp_pairs_v]),
-            "median_ms_searched_vamp_vamp_search_paired": ms([a for _, a in vamp_pairs_v]),
+            "median_ms_searched_vamp_paired_vamp_search": ms([a for _, a in vamp_pairs_v]),
             "ratio_searched_paired_vamp_over_ours_vamp_search": round(statistics.median([a / v for v, a in vamp_pairs_v]), 3)
             if vamp_pairs_v else None,
-            "problems_searched_same_robot_paired": len(vamp_pairs_s),
-            "median_ms_searched_ours_vamp_spheres": ms([v for v, _ in vamp_pairs_s]),
-            "median_ms_searched_vamp_same_robot_paired": ms([a for _, a in vamp_pairs_s]),
-            "ratio_searched_same_robot_vamp_over_ours": round(statistics.median([a / v for v, a in vamp_pairs_s]), 3)
+            "problems_searched_vamp_paired_vamp_spheres": len(vamp_pairs_s),
+            "median_ms_searched_ours_vamp_spheres_vamp_paired": ms([v for v, _ in vamp_pairs_s]),
+            "median_ms_searched_vamp_paired_vamp_spheres": ms([a for _, a in vamp_pairs_s]),
+            "ratio_searched_paired_vamp_over_ours_vamp_spheres": round(statistics.median([a / v for v, a in vamp_pairs_s]), 3)
             if vamp_pairs_s else None,
-            "us_per_config_ours": round(statistics.median([t["ours"] for t in per_state if t["ours"] is not None]), 3)
-            if per_state else None,
-            "us_per_config_ours_vamp_spheres": round(statistics.median(
-                [t["ours_vamp_spheres"] for t in per_state if t["ours_vamp_spheres"] is not None]), 3) if per_state else None,
-            "us_per_config_vamp": round(statistics.median([t["vamp"] for t in per_state if t["vamp"] is not None]), 3)
-            if per_state else None,
+            "us_per_config_ours": per_config("ours"),
+            "us_per_config_ours_vamp_spheres": per_config("ours_vamp_spheres"),
+            "us_per_config_vamp": per_config("vamp"),
             "us_per_config_by_tree": per_state,
         } if args.vamp else {}),
         **(cage_bench(args.cage, args.repeats, timeout, console) if args.cage else {}),

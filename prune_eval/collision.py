@@ -279,6 +279,7 @@ class CollisionChecker:
         except ValueError as exc:  # a shape the compiled checker refuses, or a robot larger than it holds
             raise PruneEvalError(str(exc)) from exc
         self.kernel = kernel
+        self.build = build or LIB  # the module of core's build, whose types core's methods take
 
     def check_ends(self, start: np.ndarray, goals: np.ndarray, *, try_direct: bool) -> tuple[int, np.ndarray]:
         """A query's first step in one compiled call: the start (dof,), the goals (G, dof) and,

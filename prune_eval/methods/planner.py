@@ -59,7 +59,7 @@ class PlannerConfig:
     search: SearchMode = SearchMode.CONNECT
 
     def __post_init__(self) -> None:
-        # a setting given by its value ("vamp") before validation makes it the enum
+        # a setting given by its value ("vamp") is checked here before validation turns it into the enum
         if PlannerName(self.name) is PlannerName.OMPL and SearchMode(self.search) is not SearchMode.CONNECT:
             raise PruneEvalError(f"planner.search={SearchMode(self.search).value} is our planner's; OMPL's "
                                  f"RRTConnect searches as {SearchMode.CONNECT.value!r}")
@@ -72,7 +72,7 @@ class PlannerConfig:
     def rrtc(self, *, seed: int, timeout_s: float | None = None) -> RRTCConfig:
         """The planner's ``RRTCConfig`` for one plan."""
         return RRTCConfig(range_rad=self.range_rad, seed=seed, timeout_s=self.timeout_s if timeout_s is None else timeout_s,
-                          **SEARCH_SETTINGS[self.search])
+                          **SEARCH_SETTINGS[SearchMode(self.search)])
 
 
 @dataclass

@@ -39,9 +39,10 @@ class RRTCConfig:
     ``dynamic_domain`` (Yershova et al. 2005, as VAMP's RRT-Connect has it) drops a sample farther
     from its nearest node than that node's radius: a node's first failed extension sets its radius
     to ``domain_radius_rad``, each further failure shrinks it by a factor ``1 - domain_alpha`` down
-    to ``domain_min_radius_rad``, each success grows it by ``1 + domain_alpha``. ``balance`` extends
-    the smaller tree (the start tree while it has at most ``tree_ratio`` times the goal tree's
-    nodes) instead of the two trees taking turns. ``connect_from_new`` is the connect step VAMP
+    to ``domain_min_radius_rad``, each success grows a finite radius by ``1 + domain_alpha``.
+    With ``balance`` the trees take turns, save that the tree that extended last extends again
+    while the other has at least ``1 + tree_ratio`` times its nodes (VAMP's rule for a ratio of 1
+    or more; below 1, VAMP also lets the larger tree go again). ``connect_from_new`` is the connect step VAMP
     takes: the tree that just grew goes on from its new node to the other tree's nearest node, in
     equal steps of at most ``range_rad``, where Kuffner and LaValle's (and OMPL's) grows the other
     tree towards the new node. Only our planner has these; OMPL's RRTConnect takes the range, the
@@ -72,9 +73,10 @@ class RRTCConfig:
                                  f"0 <= domain_alpha < 1, got {self.domain_min_radius_rad}, {self.domain_radius_rad} "
                                  f"and {self.domain_alpha}")
 
-    def search_settings(self, states_per_rad: float):
-        """The compiled loop's ``SearchSettings`` (named fields, the same names as here)."""
-        out = LIB.SearchSettings()
+    def search_settings(self, states_per_rad: float, build=LIB):
+        """The compiled loop's ``SearchSettings`` (named fields, the same names as here), of the
+        checker's build (``CollisionChecker.build``: each build has its own type)."""
+        out = build.SearchSettings()
         out.states_per_rad = float(states_per_rad)
         for name in ("range_rad", "dynamic_domain", "domain_radius_rad", "domain_alpha", "domain_min_radius_rad",
                      "balance", "tree_ratio", "connect_from_new"):
@@ -138,7 +140,7 @@ def plan_rrtc(checker: CollisionChecker, q_start: np.ndarray, q_goals: np.ndarra
     counts = np.array([1, len(goals), 0], np.int64)
     state = np.zeros(3, np.int64)
     rng = LIB.seed(config.seed)
-    settings = config.search_settings(checker.states_per_rad)
+    settings = config.search_settings(checker.states_per_rad, checker.build)
     status = RUNNING
     while True:
         budget = min(config.chunk_iterations, config.max_iterations - counts[2])

@@ -60,18 +60,30 @@ def test_every_search_setting_gives_valid_paths_to_the_reached_goal(problem, sea
             assert all(checker.valid_motion(a, b) for a, b in zip(path[:-1], path[1:]))
 
 
+def test_a_checker_switched_to_another_build_plans_with_its_settings(problem):
+    """Each build has its own SearchSettings type; a plan takes the checker's build's."""
+    from prune_eval.native import cpu_builds, load_build
+
+    checker, goals = problem
+    other = CollisionChecker(checker.world, checker.T_world_base)
+    other.use_build(load_build(cpu_builds()[-1]))  # the baseline build, unless the CPU runs no better one
+    for search in ({}, SEARCHES["as VAMP"]):
+        mine = plan_rrtc(checker, Q_READY_RAD, goals[:1], config=RRTCConfig(seed=5, **search))
+        theirs = plan_rrtc(other, Q_READY_RAD, goals[:1], config=RRTCConfig(seed=5, **search))
+        assert theirs.solved and theirs.iterations == mine.iterations
+        np.testing.assert_array_equal(theirs.raw_path_rad, mine.raw_path_rad)
+
+
 def _step(checker, search, goals, iterations, start=Q_READY_RAD):
     """Run the compiled loop one iteration at a time; yield (counts before, state before, counts
     after, the trees' radii)."""
-    from prune_eval.collision import LIB
-
     cap, dof = 4096, checker.robot.dof
     nodes = [np.zeros((cap, dof)), np.zeros((cap, dof))]
     parent = [np.full(cap, -1, np.int64), np.full(cap, -1, np.int64)]
     radius = [np.full(cap, np.inf), np.full(cap, np.inf)]
     nodes[0][0], nodes[1][: len(goals)] = start, goals
-    counts, state, rng = np.array([1, len(goals), 0], np.int64), np.zeros(3, np.int64), LIB.seed(4)
-    settings = RRTCConfig(**search).search_settings(checker.states_per_rad)
+    counts, state, rng = np.array([1, len(goals), 0], np.int64), np.zeros(3, np.int64), checker.build.seed(4)
+    settings = RRTCConfig(**search).search_settings(checker.states_per_rad, checker.build)
     for _ in range(iterations):
         before, turn = counts.copy(), int(state[0])
         status = checker.core.rrtc_chunk(nodes[0], parent[0], radius[0], nodes[1], parent[1], radius[1], counts,
