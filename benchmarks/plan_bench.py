@@ -30,10 +30,10 @@ Franka hand, not our pruner, so a goal may be invalid for it: counted apart), ca
 larger end radius (VAMP has no round cones) and a ground cuboid 3 cm below the ground (VAMP checks
 its base link against every obstacle). Its times are its own clock (``PlanningResult.nanoseconds``,
 the C++ solve) and the wall time of the Python call; ``*_searched_vamp*`` pairs it with ours on the
-problems both searched (neither solved it by the straight motion) and solved. VAMP's sampler takes no seed: each problem gets its own stretch of
-its random stream (``VAMP_STREAM_STRIDE`` samples apart), as ours gets its own seed, so that a
-median over problems is a median over searches (one stream for every problem would time one
-search of each, the same draws every time). Beside ours as the evaluator runs it, ours with VAMP's
+problems both searched (neither solved it by the straight motion) and solved. VAMP's sampler takes
+no seed: each problem gets its own stretch of its random stream (``VAMP_STREAM_STRIDE`` samples
+apart), as ours gets its own seed, so that a median over problems is a median over searches (one
+stream for every problem would time one search of each, the same draws every time). Beside ours as the evaluator runs it, ours with VAMP's
 search (``planner.search=vamp``: dynamic domain, balancing, VAMP's connect step;
 ``*_vamp_search``) and, where robot geometry would otherwise decide, ours with VAMP's own Panda
 spheres and VAMP's search (``vamp_sphere_model``; ``*_vamp_spheres``).
@@ -244,10 +244,14 @@ def cage_bench(n: int, repeats: int, timeout_s: float, console) -> dict:
         out[f"median_ms_cage_{name}"] = round(statistics.median(ours) * 1e3, 3) if both else None
         out[f"median_iterations_cage_{name}"] = int(statistics.median([r["iterations"][name] for r in both])) if both else None
         out[f"ratio_cage_vamp_over_{name}"] = round(statistics.median(np.divide(vam, ours)), 3) if both else None
+    # VAMP's own medians over every trial it solved (the paired ones are in ratio_cage_vamp_over_*)
     solved = [r for r in rows if r["solved"]["vamp"]]
-    # VAMP's own median over every trial it solved (the paired ones are in ratio_cage_vamp_over_*)
-    out["median_ms_cage_vamp"] = round(statistics.median([statistics.median(r["s"]["vamp"]) for r in solved]) * 1e3, 3) if solved else None
-    out["median_ms_cage_vamp_python_call"] = round(statistics.median([statistics.median(r["vamp_wall_s"]) for r in solved]) * 1e3, 3) if solved else None
+
+    def ms_median(values):
+        return round(statistics.median(values) * 1e3, 3) if values else None
+
+    out["median_ms_cage_vamp"] = ms_median([statistics.median(r["s"]["vamp"]) for r in solved])
+    out["median_ms_cage_vamp_python_call"] = ms_median([statistics.median(r["vamp_wall_s"]) for r in solved])
     out["median_iterations_cage_vamp"] = int(statistics.median([r["iterations"]["vamp"] for r in solved])) if solved else None
     console.print(f"sphere cage: {len(rows)} trials")
     return out

@@ -6,7 +6,8 @@ its best few) and a ``CollisionChecker``; gives a ``PlanResult``. Sampling, near
 the raked motion checks at the checker's resolution (eight states per SIMD batch) all run in the
 checker's compiled C++ (``Kernel.rrtc_chunk`` in ``prune_eval/_fastcheck.cpp``, with its own seeded
 xoshiro256+ generator); Python only enforces the time limit between chunks of iterations and
-grows the trees' storage.
+grows the trees' storage. It searches as Kuffner and LaValle's RRT-Connect by default, or with
+VAMP's dynamic domain, tree balancing and connect step (``RRTCConfig``; docs/planning.md).
 
 Usage::
 
@@ -42,11 +43,11 @@ class RRTCConfig:
     to ``domain_min_radius_rad``, each success grows a finite radius by ``1 + domain_alpha``.
     With ``balance`` the trees take turns, save that the tree that extended last extends again
     while the other has at least ``1 + tree_ratio`` times its nodes (VAMP's rule for a ratio of 1
-    or more; below 1, VAMP also lets the larger tree go again). ``connect_from_new`` is the connect step VAMP
-    takes: the tree that just grew goes on from its new node to the other tree's nearest node, in
-    equal steps of at most ``range_rad``, where Kuffner and LaValle's (and OMPL's) grows the other
-    tree towards the new node. Only our planner has these; OMPL's RRTConnect takes the range, the
-    time limit and the seed.
+    or more; below 1, VAMP also lets the larger tree go again). ``connect_from_new`` is the
+    connect step VAMP takes: the tree that just grew goes on from its new node to the other
+    tree's nearest node, in equal steps of at most ``range_rad``, where Kuffner and LaValle's (and
+    OMPL's) grows the other tree towards the new node. Only our planner has these; OMPL's
+    RRTConnect takes the range, the time limit and the seed.
     """
 
     range_rad: float = 1.0
