@@ -536,8 +536,14 @@ int64_t rrtc_chunk(const Ctx *c, Tree ts, Tree tg, int64_t cap, int64_t *counts,
     const int64_t dof = c->dof;
     const double inf = std::numeric_limits<double>::infinity();
     double q_rand[MAX_DOF], q_new[MAX_DOF];
+    // the most nodes one iteration adds to a tree: the extension and a connect across the whole
+    // joint box; an iteration starts only with that much room, so that a full store never cuts
+    // one short and a seed plans the same path whatever the storage it started with
+    double diagonal2 = 0.0;
+    for (int64_t j = 0; j < dof; j++) diagonal2 += (c->q_hi[j] - c->q_lo[j]) * (c->q_hi[j] - c->q_lo[j]);
+    const int64_t room = 2 + (int64_t)std::ceil(std::sqrt(diagonal2) / p.range_rad);
     for (int64_t it = 0; it < iterations; it++) {
-        if (counts[0] >= cap - 1 || counts[1] >= cap - 1) return 2;
+        if (counts[0] + room >= cap || counts[1] + room >= cap) return 2;
         counts[2] += 1;
         for (int64_t j = 0; j < dof; j++) q_rand[j] = c->q_lo[j] + next_uniform(rng) * (c->q_hi[j] - c->q_lo[j]);
         int next = (int)state[0];
@@ -573,7 +579,7 @@ int64_t rrtc_chunk(const Ctx *c, Tree ts, Tree tg, int64_t cap, int64_t *counts,
             int64_t prev = ia;
             bool blocked = false;
             for (int64_t k = 1; k <= steps && !blocked; k++) {
-                if (counts[na] >= cap - 1) return 2;
+                if (counts[na] >= cap - 1) return 2;  // the store's bound; `room` keeps it from being met
                 const int64_t jk = counts[na];
                 double *q_next = a.nodes + jk * dof;
                 const double t = (double)k / (double)steps;
@@ -595,7 +601,7 @@ int64_t rrtc_chunk(const Ctx *c, Tree ts, Tree tg, int64_t cap, int64_t *counts,
         // connect: grow the other tree towards the new node until it arrives or is blocked
         int64_t jn = nearest(b.nodes, counts[nb], q_new, dof);
         while (true) {
-            if (counts[nb] >= cap - 1) return 2;
+            if (counts[nb] >= cap - 1) return 2;  // the store's bound; `room` keeps it from being met
             const int64_t jb = counts[nb];
             bool reached = steer(b.nodes + jn * dof, q_new, p.range_rad, b.nodes + jb * dof, dof);
             if (!motion_valid(c, b.nodes + jn * dof, b.nodes + jb * dof, p.states_per_rad, S)) break;

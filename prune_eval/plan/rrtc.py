@@ -93,8 +93,10 @@ def _trace(nodes: np.ndarray, parent: np.ndarray, i: int) -> list[np.ndarray]:
     return out
 
 
-def _grow(a: np.ndarray, fill) -> np.ndarray:
-    out = np.full((2 * a.shape[0],) + a.shape[1:], fill, dtype=a.dtype)
+def _grow(a: np.ndarray) -> np.ndarray:
+    """Twice the storage, the old entries kept (the compiled loop writes every entry it adds
+    before it reads it, so the new ones stay unset)."""
+    out = np.empty((2 * a.shape[0],) + a.shape[1:], dtype=a.dtype)
     out[: a.shape[0]] = a
     return out
 
@@ -134,10 +136,12 @@ def plan_rrtc(checker: CollisionChecker, q_start: np.ndarray, q_goals: np.ndarra
         return done
     cap = max(config.capacity, 2 * len(goals) + 2)
     dof = checker.robot.dof
-    nodes_s, parent_s, radius_s = np.zeros((cap, dof)), np.full(cap, -1, np.int64), np.full(cap, np.inf)
-    nodes_g, parent_g, radius_g = np.zeros((cap, dof)), np.full(cap, -1, np.int64), np.full(cap, np.inf)
-    nodes_s[0] = start
-    nodes_g[: len(goals)] = goals
+    # unset storage (filling it cost as much as a short search): the loop reads only the nodes it
+    # wrote, and the roots are set here, parentless with an unbounded domain
+    nodes_s, parent_s, radius_s = np.empty((cap, dof)), np.empty(cap, np.int64), np.empty(cap)
+    nodes_g, parent_g, radius_g = np.empty((cap, dof)), np.empty(cap, np.int64), np.empty(cap)
+    nodes_s[0], parent_s[0], radius_s[0] = start, -1, np.inf
+    nodes_g[: len(goals)], parent_g[: len(goals)], radius_g[: len(goals)] = goals, -1, np.inf
     counts = np.array([1, len(goals), 0], np.int64)
     state = np.zeros(3, np.int64)
     rng = LIB.seed(config.seed)
@@ -152,8 +156,8 @@ def plan_rrtc(checker: CollisionChecker, q_start: np.ndarray, q_goals: np.ndarra
         if status == SOLVED:
             break
         if status == FULL:
-            nodes_s, parent_s, radius_s = _grow(nodes_s, 0.0), _grow(parent_s, -1), _grow(radius_s, np.inf)
-            nodes_g, parent_g, radius_g = _grow(nodes_g, 0.0), _grow(parent_g, -1), _grow(radius_g, np.inf)
+            nodes_s, parent_s, radius_s = _grow(nodes_s), _grow(parent_s), _grow(radius_s)
+            nodes_g, parent_g, radius_g = _grow(nodes_g), _grow(parent_g), _grow(radius_g)
     t_plan = time.perf_counter() - t0
     if status != SOLVED:
         return PlanResult(PlanStatus.TIMEOUT, iterations=int(counts[2]), planning_time_s=t_plan)

@@ -142,6 +142,18 @@ def test_dynamic_domain_radii_are_set_by_failed_extensions(cage):
     assert np.isclose(finite, 3.0).any()  # a node that failed once has the domain's radius
 
 
+@pytest.mark.parametrize("search", [{}, SEARCHES["as VAMP"]], ids=["connect", "as VAMP"])
+def test_storage_that_grows_gives_the_same_plan(cage, search):
+    """The trees' storage is left unset and doubled when full: the same seed plans the same path
+    whatever the starting capacity."""
+    checker, start, goal = cage
+    goals = np.vstack([goal, goal + 0.05])
+    small, large = (plan_rrtc(checker, start, goals, config=RRTCConfig(seed=3, capacity=cap, **search))
+                    for cap in (8, 4096))
+    assert small.solved and small.iterations == large.iterations and small.goal_index == large.goal_index
+    np.testing.assert_array_equal(small.raw_path_rad, large.raw_path_rad)
+
+
 @pytest.mark.parametrize("search", SEARCHES.values(), ids=SEARCHES.keys())
 def test_every_search_setting_solves_the_cage(cage, search):
     checker, start, goal = cage
