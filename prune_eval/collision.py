@@ -296,11 +296,14 @@ class CollisionChecker:
     def __getstate__(self) -> dict:
         state = self.__dict__.copy()
         del state["core"]  # the compiled view is rebuilt from the arrays
+        # the build by name; the default build is the receiving machine's best, as on this one
+        state["build"] = None if self.build is LIB else self.build.__name__.rsplit("_", 1)[1]
         return state
 
     def __setstate__(self, state: dict) -> None:
+        level = state.pop("build")
         self.__dict__.update(state)
-        self._set_kernel(self.kernel)
+        self._set_kernel(self.kernel, None if level is None else load_build(level))
 
     def valid(self, q_rad: np.ndarray) -> np.ndarray:
         """(N,) bool: inside the joint limits and free of collision (a NaN is outside the limits)."""

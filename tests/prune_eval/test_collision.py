@@ -3,7 +3,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from prune_eval.collision import LIB, CollisionChecker, World, stand_box
+from prune_eval.collision import LIB, CollisionChecker, World, cpu_builds, load_build, stand_box
 from prune_eval.errors import PruneEvalError
 from prune_eval.poses import base_poses
 from prune_eval.robot import Q_READY_RAD, load_robot
@@ -183,6 +183,10 @@ def test_checker_survives_pickling_and_ignoring(world_and_base):
     q = checker.robot.sample(200, np.random.default_rng(8))
     again = pickle.loads(pickle.dumps(checker))
     np.testing.assert_array_equal(again.valid(q), checker.valid(q))
+    assert again.build is checker.build
+    other = CollisionChecker(world, T_world_base)
+    other.use_build(load_build(cpu_builds()[-1]))  # a checker on another build stays on it
+    assert pickle.loads(pickle.dumps(other)).build is other.build
     blind = checker.ignoring(np.ones(len(world.capsules), bool))
     assert blind.valid(q).sum() > checker.valid(q).sum()
     # the original still sees the tree after a copy was made blind to it
