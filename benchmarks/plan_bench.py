@@ -135,11 +135,11 @@ def plan_vamp(env, start: np.ndarray, goal: np.ndarray, stream: int) -> dict:
     return {"solved": bool(res.solved), "s": res.nanoseconds * 1e-9, "wall_s": wall, "iterations": int(res.iterations)}
 
 
-def vamp_search() -> dict:
-    """``RRTCConfig`` settings of our planner searching as VAMP does (``planner.search=vamp``)."""
+def search_settings(mode: str) -> dict:
+    """``RRTCConfig`` settings of our planner searching as ``planner.search=mode`` does."""
     from prune_eval.methods.planner import SEARCH_SETTINGS, SearchMode
 
-    return SEARCH_SETTINGS[SearchMode.VAMP]
+    return SEARCH_SETTINGS[SearchMode(mode)]
 
 
 def vamp_sphere_model(robot):
@@ -189,9 +189,9 @@ def cage_trials(n: int, seed: int = 0) -> list[np.ndarray]:
     return [CAGE_CENTRES + rng.uniform(-CAGE_JITTER_M, CAGE_JITTER_M, CAGE_CENTRES.shape) for _ in range(n)]
 
 
-CAGE_VARIANTS = {"ours": ({}, False), "ours_vamp_search": (vamp_search(), False),
-                 "ours_vamp_spheres": ({}, True), "ours_vamp_spheres_vamp_search": (vamp_search(), True)}
-"""Our planner on the cage: (search settings, with VAMP's Panda spheres instead of the pruner's robot)."""
+CAGE_VARIANTS = {"ours": ("connect", False), "ours_vamp_search": ("vamp", False),
+                 "ours_vamp_spheres": ("connect", True), "ours_vamp_spheres_vamp_search": ("vamp", True)}
+"""Our planner on the cage: (``planner.search``, with VAMP's Panda spheres instead of the pruner's robot)."""
 
 
 def cage_bench(n: int, repeats: int, timeout_s: float, console) -> dict:
@@ -203,6 +203,7 @@ def cage_bench(n: int, repeats: int, timeout_s: float, console) -> dict:
     from prune_eval.robot import load_robot
 
     vamp_spheres = vamp_sphere_model(load_robot())
+    searches = {name: search_settings(mode) for name, (mode, _) in CAGE_VARIANTS.items()}
     rows = []
     for k, centres in enumerate(cage_trials(n)):
         caps = np.column_stack([centres, centres, np.full(len(centres), CAGE_RADIUS_M), np.full(len(centres), CAGE_RADIUS_M)])
@@ -219,10 +220,10 @@ def cage_bench(n: int, repeats: int, timeout_s: float, console) -> dict:
         row = {"ok": ok, "s": {m: [] for m in ok}, "vamp_wall_s": [], "solved": dict.fromkeys(ok, False),
                "iterations": dict.fromkeys(ok, 0)}
         for _ in range(repeats):
-            for name, (search, sph) in CAGE_VARIANTS.items():
+            for name, (_, sph) in CAGE_VARIANTS.items():
                 if ok[name]:
                     res = plan_rrtc(checkers[sph], CAGE_START, CAGE_GOAL[None],
-                                    config=RRTCConfig(timeout_s=timeout_s, seed=k, **search))
+                                    config=RRTCConfig(timeout_s=timeout_s, seed=k, **searches[name]))
                     row["solved"][name], row["iterations"][name] = res.solved, res.iterations
                     row["s"][name].append(res.planning_time_s)
             if ok["vamp"]:
@@ -384,6 +385,7 @@ def main() -> None:
     rng = np.random.default_rng(args.seed)
     console = Console(stderr=True)
     vamp_spheres = vamp_sphere_model(robot) if args.vamp else None
+    vamp_search = search_settings("vamp")
     state_rng = np.random.default_rng(args.seed + 1)  # its own draws: the problems stay those of a run without --vamp
     rows, per_state = [], []
     for name, caps, cut_pos, cut_normal in trees:
@@ -419,7 +421,7 @@ def main() -> None:
                     plan_ompl_rrtc(checker, Q_READY_RAD, goal[None], config=cfg)
                     if venv is not None:
                         plan_vamp(venv, Q_READY_RAD, goal, stream=0)
-                cfg_v = dataclasses.replace(cfg, **vamp_search())
+                cfg_v = dataclasses.replace(cfg, **vamp_search)
                 vec = plan_rrtc(checker, Q_READY_RAD, goal[None], config=cfg)
                 vecv = plan_rrtc(checker, Q_READY_RAD, goal[None], config=cfg_v)
                 omp = plan_ompl_rrtc(checker, Q_READY_RAD, goal[None], config=cfg)

@@ -17,7 +17,7 @@ Usage::
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import numpy as np
 
@@ -79,9 +79,9 @@ class RRTCConfig:
         checker's build (``CollisionChecker.build``: each build has its own type)."""
         out = build.SearchSettings()
         out.states_per_rad = float(states_per_rad)
-        for name in ("range_rad", "dynamic_domain", "domain_radius_rad", "domain_alpha", "domain_min_radius_rad",
-                     "balance", "tree_ratio", "connect_from_new"):
-            setattr(out, name, getattr(self, name))
+        for f in fields(self):
+            if hasattr(out, f.name):  # the compiled loop's settings; the rest is Python's (time, storage)
+                setattr(out, f.name, getattr(self, f.name))
         return out
 
 

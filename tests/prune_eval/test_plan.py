@@ -74,6 +74,16 @@ def test_a_checker_switched_to_another_build_plans_with_its_settings(problem):
         np.testing.assert_array_equal(theirs.raw_path_rad, mine.raw_path_rad)
 
 
+def test_every_compiled_search_setting_is_a_config_field():
+    """RRTCConfig.search_settings copies the fields the compiled type has: none may lack one."""
+    from dataclasses import fields
+
+    from prune_eval.collision import LIB
+
+    compiled = {n for n in dir(LIB.SearchSettings()) if not n.startswith("_")} - {"states_per_rad"}
+    assert compiled and compiled <= {f.name for f in fields(RRTCConfig)}
+
+
 def _step(checker, search, goals, iterations, start=Q_READY_RAD):
     """Run the compiled loop one iteration at a time; yield (counts before, state before, counts
     after, the trees' radii)."""
