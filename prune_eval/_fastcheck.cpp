@@ -15,6 +15,8 @@
 #include <cmath>
 #include <cstdint>
 #include <algorithm>
+#include <chrono>
+#include <memory>
 #include <initializer_list>
 #include <limits>
 #include <stdexcept>
@@ -620,6 +622,141 @@ int64_t rrtc_chunk(const Ctx *c, Tree ts, Tree tg, int64_t cap, int64_t *counts,
 }
 
 
+// A buffer of n values, left unset (a tree's storage: the loop writes every entry before it reads
+// it, and filling thousands of nodes would cost as much as a short search).
+template <class T>
+std::unique_ptr<T[]> unset(int64_t n) {
+    return std::unique_ptr<T[]>(new T[n]);
+}
+
+// One RRT-Connect query's search state: the two trees (storage doubled when full), the counts
+// and turn rrtc_chunk keeps, and the seeded generator. A seed gives the same search whatever the
+// starting capacity (rrtc_chunk starts an iteration only with room for all it may add).
+class Search {
+  public:
+    Search(const Ctx *c, const double *start, const double *goals, int64_t n_goals, const SearchSettings &settings,
+           uint64_t seed, int64_t capacity)
+        : c_(c), settings_(settings), cap_(std::max<int64_t>(capacity, 2 * n_goals + 2)) {
+        for (int t = 0; t < 2; t++) {
+            nodes_[t] = unset<double>(cap_ * c->dof);
+            parent_[t] = unset<int64_t>(cap_);
+            radius_[t] = unset<double>(cap_);
+        }
+        // the roots: parentless, with an unbounded domain
+        const double inf = std::numeric_limits<double>::infinity();
+        std::copy(start, start + c->dof, nodes_[0].get());
+        parent_[0][0] = -1, radius_[0][0] = inf;
+        std::copy(goals, goals + n_goals * c->dof, nodes_[1].get());
+        for (int64_t g = 0; g < n_goals; g++) parent_[1][g] = -1, radius_[1][g] = inf;
+        counts_[0] = 1, counts_[1] = n_goals, counts_[2] = 0;
+        state_[0] = 0, state_[1] = state_[2] = -1;
+        seed_rng(seed, rng_);
+    }
+
+    // Up to `iterations` more iterations, `chunk` at a time with the clock read between chunks, until
+    // the trees meet or timeout_s (from `t0`) has passed: 1 (solved) or 0.
+    int64_t run(int64_t iterations, double timeout_s, int64_t chunk, std::chrono::steady_clock::time_point t0) {
+        const int64_t last = counts_[2] + iterations;
+        while (status_ != 1) {
+            const int64_t budget = std::min(chunk, last - counts_[2]);
+            const std::chrono::duration<double> spent = std::chrono::steady_clock::now() - t0;
+            if (budget <= 0 || spent.count() > timeout_s) break;
+            const Tree ts{nodes_[0].get(), parent_[0].get(), radius_[0].get()};
+            const Tree tg{nodes_[1].get(), parent_[1].get(), radius_[1].get()};
+            status_ = rrtc_chunk(c_, ts, tg, cap_, counts_, state_, budget, settings_, rng_);
+            if (status_ == 2) grow();
+        }
+        return status_ == 1 ? 1 : 0;
+    }
+
+    // The raw path, start to goal (the trees' halves joined), and the goal root it ends at.
+    std::vector<double> path(int64_t *goal) const {
+        const int64_t dof = c_->dof;
+        std::vector<int64_t> half_s, half_g;
+        for (int64_t i = state_[1]; i >= 0; i = parent_[0][i]) half_s.push_back(i);
+        for (int64_t i = state_[2]; i >= 0; i = parent_[1][i]) half_g.push_back(i);
+        std::vector<double> out;
+        out.reserve((half_s.size() + half_g.size()) * dof);
+        for (auto it = half_s.rbegin(); it != half_s.rend(); ++it)
+            out.insert(out.end(), &nodes_[0][*it * dof], &nodes_[0][*it * dof] + dof);
+        for (int64_t i : half_g) out.insert(out.end(), &nodes_[1][i * dof], &nodes_[1][i * dof] + dof);
+        // the last node is a goal root itself (or a copy of one, where the start tree's connect
+        // landed on it): the nearest root
+        const double *end = out.data() + out.size() - dof;
+        *goal = nearest(nodes_[1].get(), n_goals(), end, dof);
+        return out;
+    }
+
+    const int64_t *counts() const { return counts_; }
+    int64_t turn() const { return state_[0]; }
+    const double *radius(int t) const { return radius_[t].get(); }
+
+  private:
+    int64_t n_goals() const {
+        int64_t n = 0;
+        while (n < counts_[1] && parent_[1][n] < 0) n++;  // the roots come first
+        return n;
+    }
+
+    void grow() {
+        const int64_t dof = c_->dof;
+        for (int t = 0; t < 2; t++) {
+            auto nodes = unset<double>(2 * cap_ * dof);
+            auto parent = unset<int64_t>(2 * cap_);
+            auto radius = unset<double>(2 * cap_);
+            std::copy(nodes_[t].get(), nodes_[t].get() + counts_[t] * dof, nodes.get());
+            std::copy(parent_[t].get(), parent_[t].get() + counts_[t], parent.get());
+            std::copy(radius_[t].get(), radius_[t].get() + counts_[t], radius.get());
+            nodes_[t] = std::move(nodes), parent_[t] = std::move(parent), radius_[t] = std::move(radius);
+        }
+        cap_ *= 2;
+    }
+
+    const Ctx *c_;
+    SearchSettings settings_;
+    int64_t cap_;
+    std::unique_ptr<double[]> nodes_[2], radius_[2];
+    std::unique_ptr<int64_t[]> parent_[2];
+    int64_t counts_[3], state_[3];
+    uint64_t rng_[4];
+    int64_t status_ = 0;
+};
+
+// A whole query in one call, as prune_eval.plan.rrtc.plan_rrtc documents: the ends (the straight
+// motion to each valid goal first), then the search among the valid goals.
+struct PlanOutcome {
+    int64_t status;      // 1 solved, 0 out of time or iterations, -3 invalid start, -2 no valid goal
+    int64_t goal_index;  // the goal reached, a row of the goals given (-1 unless solved)
+    int64_t iterations;  // 0 where the straight motion solved it
+    std::vector<double> path;  // the raw path, (nodes, dof) row-major
+    int64_t dof;
+};
+
+PlanOutcome plan(const Ctx *c, const double *start, const double *goals, int64_t n_goals,
+                 const SearchSettings &settings, uint64_t seed, double timeout_s, int64_t max_iterations,
+                 int64_t capacity, int64_t chunk) {
+    const auto t0 = std::chrono::steady_clock::now();
+    const int64_t dof = c->dof;
+    std::vector<uint8_t> ok(n_goals);
+    const int64_t code = check_ends(c, start, goals, n_goals, settings.states_per_rad, true, ok.data());
+    if (code == -3 || code == -2) return {code, -1, 0, {}, dof};
+    if (code >= 0) {
+        std::vector<double> path(start, start + dof);
+        path.insert(path.end(), goals + code * dof, goals + (code + 1) * dof);
+        return {1, code, 0, path, dof};
+    }
+    std::vector<int64_t> ids;
+    std::vector<double> valid;
+    for (int64_t g = 0; g < n_goals; g++)
+        if (ok[g]) ids.push_back(g), valid.insert(valid.end(), goals + g * dof, goals + (g + 1) * dof);
+    Search search(c, start, valid.data(), (int64_t)ids.size(), settings, seed, capacity);
+    const int64_t status = search.run(max_iterations, timeout_s, chunk, t0);
+    if (status != 1) return {0, -1, search.counts()[2], {}, dof};
+    int64_t root;
+    std::vector<double> path = search.path(&root);
+    return {1, ids[root], search.counts()[2], std::move(path), dof};
+}
+
 // ---- Scalar kernels: the one implementation of each, used by the SIMD checks above (capsule
 // distance) and called from Python (kinematics, IK refinement, the grid), so no second copy lives
 // in numba. Plain IEEE arithmetic in a fixed order: every build gives the same answers.
@@ -958,26 +1095,23 @@ class Kernel {
         return {code, as_bool(ok)};
     }
 
-    int64_t rrtc_chunk(py::array nodes_s, py::array parent_s, py::array radius_s, py::array nodes_g,
-                       py::array parent_g, py::array radius_g, py::array counts, py::array state, int64_t iterations,
-                       const SearchSettings &settings, py::array rng) const {
-        const py::ssize_t cap = nodes_s.ndim() == 2 ? nodes_s.shape(0) : 0;
-        auto check = [](bool ok, const char *name) {
-            if (!ok) throw std::invalid_argument(std::string(name) + " has the wrong shape");
-        };
-        check(nodes_s.ndim() == 2 && nodes_s.shape(1) == ctx_.dof, "nodes_s");
-        check(nodes_g.ndim() == 2 && nodes_g.shape(0) == cap && nodes_g.shape(1) == ctx_.dof, "nodes_g");
-        check(parent_s.size() == cap && parent_g.size() == cap, "parent_s/parent_g");
-        check(radius_s.size() == cap && radius_g.size() == cap, "radius_s/radius_g");
-        check(counts.size() == 3 && state.size() == 3 && rng.size() == 4, "counts/state/rng");
-        const Tree ts{in_place<double>(nodes_s, "nodes_s"), in_place<int64_t>(parent_s, "parent_s"),
-                      in_place<double>(radius_s, "radius_s")};
-        const Tree tg{in_place<double>(nodes_g, "nodes_g"), in_place<int64_t>(parent_g, "parent_g"),
-                      in_place<double>(radius_g, "radius_g")};
-        int64_t *cn = in_place<int64_t>(counts, "counts"), *st = in_place<int64_t>(state, "state");
-        uint64_t *r = in_place<uint64_t>(rng, "rng");
+    PlanOutcome plan(const arr<double> &start, const arr<double> &goals, const SearchSettings &settings,
+                     uint64_t seed, double timeout_s, int64_t max_iterations, int64_t capacity,
+                     int64_t chunk_iterations) const {
+        const double *s = field(start, "start", {ctx_.dof});
+        const double *g = field(goals, "goals", {-1, ctx_.dof});
+        if (chunk_iterations < 1) throw std::invalid_argument("chunk_iterations must be at least 1");
         py::gil_scoped_release free;
-        return ::rrtc_chunk(&ctx_, ts, tg, cap, cn, st, iterations, settings, r);
+        return ::plan(&ctx_, s, g, goals.shape(0), settings, seed, timeout_s, max_iterations, capacity,
+                      chunk_iterations);
+    }
+
+    // A search to step from Python (the tests watch it iteration by iteration).
+    Search search(const arr<double> &start, const arr<double> &goals, const SearchSettings &settings, uint64_t seed,
+                  int64_t capacity) const {
+        const double *s = field(start, "start", {ctx_.dof});
+        const double *g = field(goals, "goals", {-1, ctx_.dof});
+        return Search(&ctx_, s, g, goals.shape(0), settings, seed, capacity);
     }
 
   private:
@@ -1007,11 +1141,28 @@ PYBIND11_MODULE(FASTCHECK_MODULE, m) {
         .def_readwrite("balance", &SearchSettings::balance)
         .def_readwrite("tree_ratio", &SearchSettings::tree_ratio)
         .def_readwrite("connect_from_new", &SearchSettings::connect_from_new);
-    m.def("seed", [](uint64_t seed) {
-        py::array_t<uint64_t> rng(4);
-        seed_rng(seed, rng.mutable_data());
-        return rng;
-    }, py::arg("seed"), "The planner's xoshiro256+ state (4,) uint64 for a seed.");
+    py::class_<PlanOutcome>(m, "PlanOutcome", py::module_local(), "One RRT-Connect query's outcome (Kernel.plan).")
+        .def_readonly("status", &PlanOutcome::status, "1 solved, 0 out of time or iterations, -3 invalid start, "
+                                                      "-2 no valid goal")
+        .def_readonly("goal_index", &PlanOutcome::goal_index, "the goal reached, a row of the goals (-1 unless solved)")
+        .def_readonly("iterations", &PlanOutcome::iterations, "0 where the straight motion solved it")
+        .def_property_readonly("path", [](const PlanOutcome &o) {
+            return py::array_t<double>({(py::ssize_t)(o.path.size() / o.dof), (py::ssize_t)o.dof}, o.path.data());
+        }, "(nodes, dof) the raw path, start to goal; no rows unless solved");
+    py::class_<Search>(m, "Search", py::module_local(), "An RRT-Connect search in progress (Kernel.search).")
+        .def("run", [](Search &s, int64_t iterations) {
+            py::gil_scoped_release free;
+            return s.run(iterations, std::numeric_limits<double>::infinity(), iterations > 0 ? iterations : 1,
+                         std::chrono::steady_clock::now());
+        }, py::arg("iterations"), "Up to `iterations` more iterations: 1 once the trees have met, else 0.")
+        .def_property_readonly("counts", [](const Search &s) {
+            return py::array_t<int64_t>(3, s.counts());
+        }, "(3,) the start tree's nodes, the goal tree's, the iterations so far.")
+        .def_property_readonly("turn", &Search::turn, "The tree that extends next (0: the start tree).")
+        .def("radius", [](const Search &s, int tree) {
+            if (tree != 0 && tree != 1) throw std::invalid_argument("tree must be 0 (start) or 1 (goal)");
+            return py::array_t<double>(s.counts()[tree], s.radius(tree));
+        }, py::arg("tree"), "The dynamic-domain radius of each of a tree's nodes (+inf: unbounded).");
     m.def("fk", [](const arr<double> &q, const arr<double> &base34, const arr<double> &step_origin,
                    const arr<int64_t> &step_joint) {
         const py::ssize_t steps = step_origin.ndim() == 3 ? step_origin.shape(0) : 0;
@@ -1109,7 +1260,10 @@ PYBIND11_MODULE(FASTCHECK_MODULE, m) {
         .def("tools_free", &Kernel::tools_free, py::arg("T_world_frame"), py::arg("s0"), py::arg("s1"))
         .def("check_ends", &Kernel::check_ends, py::arg("start"), py::arg("goals"), py::arg("states_per_rad"),
              py::arg("try_direct"))
-        .def("rrtc_chunk", &Kernel::rrtc_chunk, py::arg("nodes_s"), py::arg("parent_s"), py::arg("radius_s"),
-             py::arg("nodes_g"), py::arg("parent_g"), py::arg("radius_g"), py::arg("counts"), py::arg("state"),
-             py::arg("iterations"), py::arg("settings"), py::arg("rng"));
+        .def("plan", &Kernel::plan, py::arg("start"), py::arg("goals"), py::arg("settings"), py::arg("seed"),
+             py::arg("timeout_s"), py::arg("max_iterations"), py::arg("capacity"), py::arg("chunk_iterations"),
+             "A whole RRT-Connect query (the ends, the straight motion, the search): a PlanOutcome.")
+        .def("search", &Kernel::search, py::keep_alive<0, 1>(), py::arg("start"), py::arg("goals"),
+             py::arg("settings"), py::arg("seed"), py::arg("capacity"),
+             "An RRT-Connect search over these ends, to step with Search.run.");
 }

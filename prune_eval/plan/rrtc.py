@@ -4,9 +4,10 @@ Takes a start configuration, one or several goal configurations (the holistic me
 its best few) and a ``CollisionChecker``; gives a ``PlanResult``. Sampling, nearest neighbour
 (a linear scan, which for trees of a few thousand nodes beats any index), extend and connect, and
 the raked motion checks at the checker's resolution (eight states per SIMD batch) all run in the
-checker's compiled C++ (``Kernel.rrtc_chunk`` in ``prune_eval/_fastcheck.cpp``, with its own seeded
-xoshiro256+ generator); Python only enforces the time limit between chunks of iterations and
-grows the trees' storage. It searches as Kuffner and LaValle's RRT-Connect by default, or with
+checker's compiled C++ (``Kernel.plan`` in ``prune_eval/_fastcheck.cpp``, with its own seeded
+xoshiro256+ generator), in one call per query with the ends' checks first: the loop reads the clock
+between chunks of iterations and doubles the trees' storage when full. Python shortcuts the
+path (``prune_eval.plan.smooth``). It searches as Kuffner and LaValle's RRT-Connect by default, or with
 VAMP's dynamic domain, tree balancing and connect step (``RRTCConfig``; docs/planning.md).
 
 Usage::
@@ -16,6 +17,7 @@ Usage::
 
 from __future__ import annotations
 
+import functools
 import time
 from dataclasses import dataclass, fields
 
@@ -26,8 +28,10 @@ from prune_eval.errors import PruneEvalError
 from prune_eval.plan.result import PlanResult, PlanStatus
 from prune_eval.plan.smooth import shortcut
 
-RUNNING, SOLVED, FULL = 0, 1, 2
-"""``Kernel.rrtc_chunk``'s answers: the iterations ran out, the trees met, a tree's storage is full."""
+SOLVED = 1
+"""``Kernel.plan``'s status of a solved query; the others name why it is not."""
+_UNSOLVED = {0: PlanStatus.TIMEOUT, ENDS_INVALID_START: PlanStatus.INVALID_START,
+             ENDS_INVALID_GOAL: PlanStatus.INVALID_GOAL}
 
 
 @dataclass(frozen=True)
@@ -85,20 +89,22 @@ class RRTCConfig:
         return out
 
 
-def _trace(nodes: np.ndarray, parent: np.ndarray, i: int) -> list[np.ndarray]:
-    out = []
-    while i >= 0:
-        out.append(nodes[i].copy())
-        i = int(parent[i])
-    return out
+def query_arrays(checker: CollisionChecker, q_start: np.ndarray, q_goals: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """A query's start (dof,) and goals (G, dof) as contiguous float64, their shapes checked."""
+    start = np.ascontiguousarray(q_start, dtype=np.float64).reshape(-1)
+    goals = np.ascontiguousarray(np.atleast_2d(q_goals), dtype=np.float64)
+    dof = checker.robot.dof
+    if start.shape != (dof,) or goals.ndim != 2 or goals.shape[1] != dof:
+        raise PruneEvalError(f"a plan needs a ({dof},) start and (G, {dof}) goals, got {np.shape(q_start)} "
+                             f"and {np.shape(q_goals)}")
+    return start, goals
 
 
-def _grow(a: np.ndarray) -> np.ndarray:
-    """Twice the storage, the old entries kept (the compiled loop writes every entry it adds
-    before it reads it, so the new ones stay unset)."""
-    out = np.empty((2 * a.shape[0],) + a.shape[1:], dtype=a.dtype)
-    out[: a.shape[0]] = a
-    return out
+@functools.lru_cache(maxsize=64)
+def _settings(config: RRTCConfig, states_per_rad: float, build):
+    """``config.search_settings`` once per (config, resolution, build): building it costs a few µs,
+    as much as a tenth of a short search; the compiled loop only reads it."""
+    return config.search_settings(states_per_rad, build)
 
 
 def validated_ends(checker: CollisionChecker, q_start: np.ndarray, q_goals: np.ndarray, t0: float, *,
@@ -109,12 +115,7 @@ def validated_ends(checker: CollisionChecker, q_start: np.ndarray, q_goals: np.n
     solved straight path when ``try_direct`` and the straight motion to a goal is free (VAMP tries
     it first; OMPL's RRTConnect does not), else None.
     """
-    start = np.ascontiguousarray(q_start, dtype=np.float64).reshape(-1)
-    goals = np.ascontiguousarray(np.atleast_2d(q_goals), dtype=np.float64)
-    dof = checker.robot.dof
-    if start.shape != (dof,) or goals.ndim != 2 or goals.shape[1] != dof:
-        raise PruneEvalError(f"a plan needs a ({dof},) start and (G, {dof}) goals, got {np.shape(q_start)} "
-                             f"and {np.shape(q_goals)}")
+    start, goals = query_arrays(checker, q_start, q_goals)
     code, goal_ok = checker.check_ends(start, goals, try_direct=try_direct)
     if code >= 0:
         path = np.array((start, goals[code]))
@@ -129,43 +130,22 @@ def validated_ends(checker: CollisionChecker, q_start: np.ndarray, q_goals: np.n
 
 def plan_rrtc(checker: CollisionChecker, q_start: np.ndarray, q_goals: np.ndarray, *,
               config: RRTCConfig = RRTCConfig()) -> PlanResult:
-    """Plan from ``q_start`` (7,) to any of ``q_goals`` (G, 7) with RRT-Connect; see ``PlanResult``."""
+    """Plan from ``q_start`` (7,) to any of ``q_goals`` (G, 7) with RRT-Connect; see ``PlanResult``.
+
+    One compiled call (``Kernel.plan``) checks the ends, tries the straight motion to each valid
+    goal and searches, reading the clock every ``chunk_iterations``; Python then shortcuts the path.
+    """
     t0 = time.perf_counter()
-    start, goals, goal_ids, done = validated_ends(checker, q_start, q_goals, t0, try_direct=True)
-    if done is not None:
-        return done
-    cap = max(config.capacity, 2 * len(goals) + 2)
-    dof = checker.robot.dof
-    # unset storage (filling it cost as much as a short search): the loop reads only the nodes it
-    # wrote, and the roots are set here, parentless with an unbounded domain
-    nodes_s, parent_s, radius_s = np.empty((cap, dof)), np.empty(cap, np.int64), np.empty(cap)
-    nodes_g, parent_g, radius_g = np.empty((cap, dof)), np.empty(cap, np.int64), np.empty(cap)
-    nodes_s[0], parent_s[0], radius_s[0] = start, -1, np.inf
-    nodes_g[: len(goals)], parent_g[: len(goals)], radius_g[: len(goals)] = goals, -1, np.inf
-    counts = np.array([1, len(goals), 0], np.int64)
-    state = np.zeros(3, np.int64)
-    rng = LIB.seed(config.seed)
-    settings = config.search_settings(checker.states_per_rad, checker.build)
-    status = RUNNING
-    while True:
-        budget = min(config.chunk_iterations, config.max_iterations - counts[2])
-        if budget <= 0 or time.perf_counter() - t0 > config.timeout_s:
-            break
-        status = checker.core.rrtc_chunk(nodes_s, parent_s, radius_s, nodes_g, parent_g, radius_g, counts, state,
-                                         int(budget), settings, rng)
-        if status == SOLVED:
-            break
-        if status == FULL:
-            nodes_s, parent_s, radius_s = _grow(nodes_s), _grow(parent_s), _grow(radius_s)
-            nodes_g, parent_g, radius_g = _grow(nodes_g), _grow(parent_g), _grow(radius_g)
+    start, goals = query_arrays(checker, q_start, q_goals)
+    out = checker.core.plan(start, goals, _settings(config, checker.states_per_rad, checker.build), config.seed,
+                            config.timeout_s, config.max_iterations, config.capacity, config.chunk_iterations)
     t_plan = time.perf_counter() - t0
-    if status != SOLVED:
-        return PlanResult(PlanStatus.TIMEOUT, iterations=int(counts[2]), planning_time_s=t_plan)
-    half_s = _trace(nodes_s, parent_s, int(state[1]))[::-1]
-    half_g = _trace(nodes_g, parent_g, int(state[2]))
-    raw = np.array(half_s + half_g)
-    goal_here = int(np.argmin(np.linalg.norm(goals - raw[-1], axis=1)))
+    if out.status != SOLVED:
+        return PlanResult(_UNSOLVED[out.status], iterations=out.iterations, planning_time_s=t_plan)
+    raw = out.path
+    if out.iterations == 0:  # the straight motion: nothing to shorten
+        return PlanResult(PlanStatus.SOLVED, raw, raw, out.goal_index, 0, t_plan)
     t1 = time.perf_counter()
     simple = shortcut(checker, raw, attempts=config.shortcut_attempts, seed=config.seed)
-    return PlanResult(PlanStatus.SOLVED, simple, raw, int(goal_ids[goal_here]), int(counts[2]), t_plan,
+    return PlanResult(PlanStatus.SOLVED, simple, raw, out.goal_index, out.iterations, t_plan,
                       time.perf_counter() - t1)

@@ -297,8 +297,9 @@ def test_the_compiled_kernel_checks_its_fields_by_name(world_and_base):
         LIB.Kernel(**{k: v for k, v in checker.kernel.items() if k != "caps"})
     with pytest.raises(ValueError, match="q must have shape"):
         checker.core.configs_valid(np.zeros((3, 6)))
-    nodes = np.zeros((8, 7), np.float32)
-    with pytest.raises(ValueError, match="nodes_s must be a writeable C-contiguous array of float64"):
-        checker.core.rrtc_chunk(nodes, np.zeros(8, np.int64), np.zeros(8), np.zeros((8, 7)), np.zeros(8, np.int64),
-                                np.zeros(8), np.zeros(3, np.int64), np.zeros(3, np.int64), 1, LIB.SearchSettings(),
-                                LIB.seed(0))
+    with pytest.raises(ValueError, match=r"goals must have shape \(N, 7\), got \(2, 6\)"):
+        checker.core.plan(np.zeros(7), np.zeros((2, 6)), LIB.SearchSettings(), 0, 1.0, 10, 8, 1)
+    robot = checker.robot
+    with pytest.raises(ValueError, match="q must be a writeable C-contiguous array of float64"):
+        LIB.refine_dls(np.zeros((1, 7), np.float32), np.eye(4)[None], 1, 1e-2, robot.q_lower_rad, robot.q_upper_rad,
+                       robot.step_origin, robot.step_joint)

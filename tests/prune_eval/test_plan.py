@@ -85,21 +85,15 @@ def test_every_compiled_search_setting_is_a_config_field():
 
 
 def _step(checker, search, goals, iterations, start=Q_READY_RAD):
-    """Run the compiled loop one iteration at a time; yield (counts before, state before, counts
-    after, the trees' radii)."""
-    cap, dof = 4096, checker.robot.dof
-    nodes = [np.zeros((cap, dof)), np.zeros((cap, dof))]
-    parent = [np.full(cap, -1, np.int64), np.full(cap, -1, np.int64)]
-    radius = [np.full(cap, np.inf), np.full(cap, np.inf)]
-    nodes[0][0], nodes[1][: len(goals)] = start, goals
-    counts, state, rng = np.array([1, len(goals), 0], np.int64), np.zeros(3, np.int64), checker.build.seed(4)
+    """Run the compiled search one iteration at a time; yield (counts before, the tree whose turn it
+    was, counts after, the trees' radii)."""
     settings = RRTCConfig(**search).search_settings(checker.states_per_rad, checker.build)
+    run = checker.core.search(np.asarray(start, np.float64), np.asarray(goals, np.float64), settings, 4, 4096)
     for _ in range(iterations):
-        before, turn = counts.copy(), int(state[0])
-        status = checker.core.rrtc_chunk(nodes[0], parent[0], radius[0], nodes[1], parent[1], radius[1], counts,
-                                         state, 1, settings, rng)
-        yield before, turn, counts.copy(), radius
-        if status != 0:
+        before, turn = run.counts, run.turn
+        solved = run.run(1)
+        yield before, turn, run.counts, [run.radius(0), run.radius(1)]
+        if solved:
             return
 
 
@@ -143,10 +137,10 @@ def test_dynamic_domain_radii_are_set_by_failed_extensions(cage):
     checker, start, goal = cage
     plain = list(_step(checker, {}, goal[None], 300, start=start))
     _, _, after, radius = plain[-1]
-    assert np.isinf(radius[0][: after[0]]).all() and np.isinf(radius[1][: after[1]]).all()
+    assert len(radius[0]) == after[0] and np.isinf(radius[0]).all() and np.isinf(radius[1]).all()
     search = {"dynamic_domain": True, "domain_radius_rad": 3.0, "domain_min_radius_rad": 2.0, "domain_alpha": 0.01}
     _, _, after, radius = list(_step(checker, search, goal[None], 300, start=start))[-1]
-    finite = np.concatenate([r[:n][np.isfinite(r[:n])] for r, n in zip(radius, after[:2])])
+    finite = np.concatenate([r[np.isfinite(r)] for r in radius])
     assert len(finite) > 0, "no extension failed"
     assert (finite >= 2.0).all() and (finite <= 3.0 * 1.01 ** 300).all()
     assert np.isclose(finite, 3.0).any()  # a node that failed once has the domain's radius
