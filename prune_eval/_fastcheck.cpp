@@ -38,6 +38,10 @@ constexpr int MAX_FRAMES = 16;
 constexpr int MAX_CLUSTERS = 96;
 constexpr int MAX_SPHERES = 384;
 constexpr int MAX_DOF = 8;
+// A world of at most this many capsules, all of them balls, is checked without the grid
+// (near_a_ball): per state of a free motion it is as fast at 16 balls and slower at 32, and
+// slower at every size where the capsules are round cones (docs/decisions.md).
+constexpr int64_t FEW_BALLS = 16;
 
 typedef double vd __attribute__((vector_size(8 * NL)));
 typedef int64_t vm __attribute__((vector_size(8 * NL)));
@@ -68,6 +72,10 @@ struct Ctx {
     double cell_m, dist_quantum, ground_z;
     const double *stand;
     double dims_m1[3];  // the grid's cells per axis, less one
+    // a world of at most FEW_BALLS balls (capsules whose ends coincide), as near_a_ball tests
+    // it: (x, y, z, radius) each; none in any other world
+    int64_t n_balls;
+    const double *balls;
 };
 
 // The SIMD level this build was compiled for, and the highest the running CPU has:
@@ -188,13 +196,58 @@ inline vd box_distance2(const vd p[3], const double *b) {
     return d2;
 }
 
+inline double root(double x) { return std::sqrt(x); }
+inline vd root(vd x) { return vsqrt(x); }
+
+// The signed distance from p to the round cone k (8 values: both ends' centres, their radii),
+// negative inside: of one point (T = double) or of eight, one per lane (T = vd), by the same
+// operations in the same order, so that both give the same answers.
+template <class T>
+inline T capsule_distance(T px, T py, T pz, const double *k) {
+    const double ax = k[0], ay = k[1], az = k[2];
+    const double ex = k[3] - ax, ey = k[4] - ay, ez = k[5] - az;
+    const double r0 = k[6], r1 = k[7];
+    const T wx = px - ax, wy = py - ay, wz = pz - az;
+    const double L2 = ex * ex + ey * ey + ez * ez;
+    const double dr = r1 - r0;
+    if (L2 < 1e-18 || L2 <= dr * dr) {
+        const T d0 = root(wx * wx + wy * wy + wz * wz) - r0;
+        const T vx = px - k[3], vy = py - k[4], vz = pz - k[5];
+        const T d1 = root(vx * vx + vy * vy + vz * vz) - r1;
+        return d0 < d1 ? d0 : d1;
+    }
+    const T t0 = (wx * ex + wy * ey + wz * ez) / L2;
+    const T hx = wx - t0 * ex, hy = wy - t0 * ey, hz = wz - t0 * ez;
+    const T h = root(hx * hx + hy * hy + hz * hz);
+    const double L = std::sqrt(L2);
+    T t = t0 + dr * h / (L * std::sqrt(L2 - dr * dr));
+    t = t < 0.0 ? 0.0 : (t > 1.0 ? 1.0 : t);
+    const T s = t - t0;
+    return root(L2 * s * s + h * h) - (r0 + dr * t);
+}
+
+// Lanes of `need` where a ball of a world of balls lies within r of p, exactly: every ball tested
+// across the lanes at once by squared distances, as VAMP tests its spheres. Cheaper than the
+// grid's bound, its lookup and the lane-by-lane test of a cell's capsules (for a few balls only).
+inline vm near_a_ball(const Ctx *c, const vd p[3], double r, vm need) {
+    vm hit = vm{};
+    for (int64_t k = 0; k < c->n_balls; k++) {
+        const double *b = c->balls + 4 * k;
+        const vd dx = p[0] - b[0], dy = p[1] - b[1], dz = p[2] - b[2];
+        hit |= dx * dx + dy * dy + dz * dz < (r + b[3]) * (r + b[3]);
+    }
+    return hit & need;
+}
+
 // Lanes of `need` where the point p may lie within r of a capsule: within r of the capsules' box,
 // and the distance from p's grid cell centre to the capsules, less the distance from p to that
 // centre, below r (a lower bound: distances are 1-Lipschitz; cells are clamped to the grid, so
-// the bound holds anywhere). Writes each lane's cell into `cell`.
+// the bound holds anywhere). Writes each lane's cell into `cell`. In a world of balls tested
+// directly (Ctx::n_balls) the answer is exact (near_a_ball) and `cell` is left unset.
 inline vm may_touch_tree(const Ctx *c, const vd p[3], double r, vm need, vi *cell) {
     need &= box_distance2(p, c->tree_box) < r * r;
     if (!any(need)) return need;
+    if (c->n_balls > 0) return near_a_ball(c, p, r, need);
     vd dc2 = splat(0.0), flat = splat(0.0);
     for (int a = 0; a < 3; a++) {
         // clamped first (a NaN goes to 0), so the truncation stays within 32 bits
@@ -212,33 +265,11 @@ inline vm may_touch_tree(const Ctx *c, const vd p[3], double r, vm need, vi *cel
     return need & (g * c->dist_quantum - vsqrt(dc2) < r);
 }
 
-inline double capsule_distance(double px, double py, double pz, const double *k) {
-    double ax = k[0], ay = k[1], az = k[2];
-    double ex = k[3] - ax, ey = k[4] - ay, ez = k[5] - az;
-    double r0 = k[6], r1 = k[7];
-    double wx = px - ax, wy = py - ay, wz = pz - az;
-    double L2 = ex * ex + ey * ey + ez * ez;
-    double dr = r1 - r0;
-    if (L2 < 1e-18 || L2 <= dr * dr) {
-        double d0 = std::sqrt(wx * wx + wy * wy + wz * wz) - r0;
-        double vx = px - k[3], vy = py - k[4], vz = pz - k[5];
-        double d1 = std::sqrt(vx * vx + vy * vy + vz * vz) - r1;
-        return d0 < d1 ? d0 : d1;
-    }
-    double t0 = (wx * ex + wy * ey + wz * ez) / L2;
-    double hx = wx - t0 * ex, hy = wy - t0 * ey, hz = wz - t0 * ez;
-    double h = std::sqrt(hx * hx + hy * hy + hz * hz);
-    double L = std::sqrt(L2);
-    double t = t0 + dr * h / (L * std::sqrt(L2 - dr * dr));
-    t = t < 0.0 ? 0.0 : (t > 1.0 ? 1.0 : t);
-    double s = t - t0;
-    return std::sqrt(L2 * s * s + h * h) - (r0 + dr * t);
-}
-
 // Lanes of `need` where a sphere of radius r at p touches a capsule.
 inline vm sphere_hits_tree(const Ctx *c, const vd p[3], double r, vm need) {
     vi cell;
     need = may_touch_tree(c, p, r, need, &cell);
+    if (c->n_balls > 0) return need;  // exact there
     vm hit = vm{};
     if (!any(need)) return hit;
     for (int l = 0; l < NL; l++) {
@@ -1032,10 +1063,23 @@ class Kernel {
         c.ground_z = ground_z;
         c.first_vs_ground = first_vs_ground;
         c.first_vs_stand = first_vs_stand;
+        // a ball of negative radius (a capsule the checker ignores) keeps the world on the grid
+        bool all_balls = c.n_caps <= FEW_BALLS;
+        for (int64_t k = 0; k < c.n_caps && all_balls; k++) {
+            const double *cap = c.caps + 8 * k;
+            all_balls = cap[0] == cap[3] && cap[1] == cap[4] && cap[2] == cap[5] && cap[6] == cap[7] && cap[6] > 0;
+        }
+        for (int64_t k = 0; k < c.n_caps && all_balls; k++)
+            balls_.insert(balls_.end(), {c.caps[8 * k], c.caps[8 * k + 1], c.caps[8 * k + 2], c.caps[8 * k + 6]});
+        c.n_balls = (int64_t)balls_.size() / 4;
+        c.balls = balls_.data();
         keep_ = {q_lo, q_hi, base34, step_origin, step_joint, sph_c, sph_r, frame_start, bs_c, bs_r, self_pairs,
                  cl_c, cl_r, cl_start, frame_cl_start, caps, tree_box, grid_lo, dims, cell_dist_q, cell_start,
                  cell_items, stand};
     }
+
+    Kernel(const Kernel &) = delete;  // ctx_ points into the kernel's own arrays
+    Kernel &operator=(const Kernel &) = delete;
 
     int64_t dof() const { return ctx_.dof; }
 
@@ -1117,6 +1161,7 @@ class Kernel {
   private:
     Ctx ctx_{};
     std::vector<py::array> keep_;
+    std::vector<double> balls_;
 };
 
 }  // namespace
@@ -1129,6 +1174,7 @@ PYBIND11_MODULE(FASTCHECK_MODULE, m) {
     m.doc() = "The compiled collision checker and RRT-Connect loop of prune_eval (one SIMD build).";
     m.def("simd_level", &simd_level, "The SIMD level this build was compiled for (4, 3 or 1).");
     m.def("cpu_level", &cpu_level, "The highest SIMD level the running CPU has (4, 3 or 1).");
+    m.attr("FEW_BALLS") = FEW_BALLS;
     py::class_<SearchSettings>(m, "SearchSettings", py::module_local(),
                                "RRT-Connect's settings (prune_eval.plan.rrtc.RRTCConfig's fields of the same names).")
         .def(py::init<>())

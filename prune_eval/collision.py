@@ -44,6 +44,9 @@ DISTANCE_BLOCK = 256
 """Points per call of the compiled capsule distance in ``World.distances_m``."""
 ENDS_INVALID_START, ENDS_INVALID_GOAL, ENDS_NO_STRAIGHT_MOTION = -3, -2, -1
 """``CollisionChecker.check_ends``'s answers other than the index of the goal a straight motion reaches."""
+FEW_BALLS = LIB.FEW_BALLS
+"""A world of at most this many capsules, all of them balls, is checked without the grid: every
+ball across the eight lanes at once by squared distances, as VAMP tests its spheres."""
 GRID_CELL_M = 0.04
 CLUSTER_SIZE = 5
 DIST_QUANTUM_M = 0.002

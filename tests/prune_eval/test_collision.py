@@ -106,6 +106,25 @@ def test_compiled_checker_answers_as_every_sphere_against_everything(world_and_b
     assert all(checker.valid(q[k])[0] == got[k] for k in range(0, len(q), 7))
 
 
+def test_a_world_of_few_balls_answers_as_every_sphere_against_everything():
+    """A world of a few balls is checked without the grid: the same answers, and a ball the
+    checker ignores (its radius made negative, which puts the world back on the grid) touches nothing."""
+    from prune_eval.collision import FEW_BALLS
+
+    rng = np.random.default_rng(11)
+    centres = rng.uniform([-0.8, -0.8, 0.0], [0.8, 0.8, 1.2], (200, 3))
+    centres = centres[np.linalg.norm(centres[:, :2], axis=1) > 0.35][:FEW_BALLS]  # clear of the base
+    balls = np.column_stack([centres, centres, np.full((len(centres), 2), 0.12)])
+    checker = CollisionChecker(World(balls, ground_z_m=-0.5), np.eye(4))
+    q = np.vstack([checker.robot.sample(600, rng), Q_READY_RAD + rng.normal(0, 0.3, (300, 7))])
+    got, want = checker.valid(q), _brute_valid(checker, q)
+    assert want.sum() > 100 and (~want).sum() > 100
+    np.testing.assert_array_equal(got, want)
+    blind = checker.ignoring(np.arange(len(balls)) >= 4)
+    np.testing.assert_array_equal(blind.valid(q), _brute_valid(CollisionChecker(World(balls[:4], ground_z_m=-0.5),
+                                                                                np.eye(4)), q))
+
+
 def test_motion_checks_every_state(world_and_base):
     world, T_world_base = world_and_base
     checker = CollisionChecker(world, T_world_base)
