@@ -196,34 +196,29 @@ inline vd box_distance2(const vd p[3], const double *b) {
     return d2;
 }
 
-inline double root(double x) { return std::sqrt(x); }
-inline vd root(vd x) { return vsqrt(x); }
-
 // The signed distance from p to the round cone k (8 values: both ends' centres, their radii),
-// negative inside: of one point (T = double) or of eight, one per lane (T = vd), by the same
-// operations in the same order, so that both give the same answers.
-template <class T>
-inline T capsule_distance(T px, T py, T pz, const double *k) {
-    const double ax = k[0], ay = k[1], az = k[2];
-    const double ex = k[3] - ax, ey = k[4] - ay, ez = k[5] - az;
-    const double r0 = k[6], r1 = k[7];
-    const T wx = px - ax, wy = py - ay, wz = pz - az;
-    const double L2 = ex * ex + ey * ey + ez * ez;
-    const double dr = r1 - r0;
+// negative inside.
+inline double capsule_distance(double px, double py, double pz, const double *k) {
+    double ax = k[0], ay = k[1], az = k[2];
+    double ex = k[3] - ax, ey = k[4] - ay, ez = k[5] - az;
+    double r0 = k[6], r1 = k[7];
+    double wx = px - ax, wy = py - ay, wz = pz - az;
+    double L2 = ex * ex + ey * ey + ez * ez;
+    double dr = r1 - r0;
     if (L2 < 1e-18 || L2 <= dr * dr) {
-        const T d0 = root(wx * wx + wy * wy + wz * wz) - r0;
-        const T vx = px - k[3], vy = py - k[4], vz = pz - k[5];
-        const T d1 = root(vx * vx + vy * vy + vz * vz) - r1;
+        double d0 = std::sqrt(wx * wx + wy * wy + wz * wz) - r0;
+        double vx = px - k[3], vy = py - k[4], vz = pz - k[5];
+        double d1 = std::sqrt(vx * vx + vy * vy + vz * vz) - r1;
         return d0 < d1 ? d0 : d1;
     }
-    const T t0 = (wx * ex + wy * ey + wz * ez) / L2;
-    const T hx = wx - t0 * ex, hy = wy - t0 * ey, hz = wz - t0 * ez;
-    const T h = root(hx * hx + hy * hy + hz * hz);
-    const double L = std::sqrt(L2);
-    T t = t0 + dr * h / (L * std::sqrt(L2 - dr * dr));
+    double t0 = (wx * ex + wy * ey + wz * ez) / L2;
+    double hx = wx - t0 * ex, hy = wy - t0 * ey, hz = wz - t0 * ez;
+    double h = std::sqrt(hx * hx + hy * hy + hz * hz);
+    double L = std::sqrt(L2);
+    double t = t0 + dr * h / (L * std::sqrt(L2 - dr * dr));
     t = t < 0.0 ? 0.0 : (t > 1.0 ? 1.0 : t);
-    const T s = t - t0;
-    return root(L2 * s * s + h * h) - (r0 + dr * t);
+    double s = t - t0;
+    return std::sqrt(L2 * s * s + h * h) - (r0 + dr * t);
 }
 
 // Lanes of `need` where a ball of a world of balls lies within r of p, exactly: every ball tested

@@ -66,8 +66,11 @@ METHODS: dict[str, MethodConfig] = {
     "ae1": MethodConfig("ae1", _FACING),
     "ae2": MethodConfig("ae2", ik=_TRACIK),
     "holistic": MethodConfig("holistic"),
+    # holistic-plus solves IK analytically: the same success as with the flow at a fifteenth of its
+    # IK time (docs/results.md); the paper's methods keep IKFlow
     "holistic-plus": MethodConfig(
-        "holistic-plus", PoseSamplerConfig(widen=True, tilt_deg=15.0), cost=CostConfig(leftovers=True, soft_diameter_m=0.012),
+        "holistic-plus", PoseSamplerConfig(widen=True, tilt_deg=15.0), IKConfig(IKMode.ANALYTIC),
+        cost=CostConfig(leftovers=True, soft_diameter_m=0.012),
         precheck=PreCheckConfig(PreCheckMode.EXACT, servo=True), planner=PlannerConfig(fallback=5),
         executor=ExecutorConfig(reobserve=True)),
 }

@@ -236,12 +236,13 @@ def test_the_in_hand_camera_sees_a_twig_the_model_lacks_and_the_robot_goes_anoth
 
 def test_a_method_is_its_stages_and_runs_from_before_the_stages_read_back_as_they_ran():
     import json
+    from dataclasses import replace
     from pathlib import Path
 
     import pytest
 
     from prune_eval.errors import PruneEvalError
-    from prune_eval.methods import STAGES, method_config, method_from_dict
+    from prune_eval.methods import PAPER_METHODS, STAGES, method_config, method_from_dict
     from prune_eval.methods.ik_stage import IKConfig, IKMode
     from prune_eval.methods.precheck import PreCheckConfig, PreCheckMode
     from prune_eval.runner import _method_dict
@@ -250,11 +251,14 @@ def test_a_method_is_its_stages_and_runs_from_before_the_stages_read_back_as_the
     flat = json.loads((Path(__file__).parents[1] / "data" / "methods_before_stages.json").read_text())
     assert set(flat) == set(METHODS)
     for name, stored in flat.items():
-        assert method_from_dict(stored) == METHODS[name], name
+        # a stored run reads back as it ran: holistic-plus solved IK with the flow then
+        ran = replace(METHODS[name], ik=IKConfig()) if name == "holistic-plus" else METHODS[name]
+        assert method_from_dict(stored) == ran, name
         assert method_from_dict(_method_dict(METHODS[name])) == METHODS[name]  # and today's layout round-trips
     assert STAGES == ("poses", "ik", "cost", "precheck", "planner", "executor", "contact")
     plus = METHODS["holistic-plus"]
     assert plus.precheck == PreCheckConfig(PreCheckMode.EXACT, servo=True) and plus.cost.leftovers
+    assert plus.ik.mode is IKMode.ANALYTIC and all(METHODS[m].ik.mode is not IKMode.ANALYTIC for m in PAPER_METHODS)
     assert not METHODS["vamp-rrtc"].two_stage and METHODS["vamp-rrtc-pbs"].two_stage
     # overrides: a whole stage, or one setting as stage.setting
     mine = method_config("holistic", ik=IKConfig(IKMode.ANALYTIC), **{"planner.timeout_s": 5.0, "poses.n_theta": 8})
