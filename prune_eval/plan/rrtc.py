@@ -80,13 +80,27 @@ class RRTCConfig:
 
     def search_settings(self, states_per_rad: float, build=LIB):
         """The compiled loop's ``SearchSettings`` (named fields, the same names as here), of the
-        checker's build (``CollisionChecker.build``: each build has its own type)."""
-        out = build.SearchSettings()
-        out.states_per_rad = float(states_per_rad)
-        for f in fields(self):
-            if hasattr(out, f.name):  # the compiled loop's settings; the rest is Python's (time, storage)
-                setattr(out, f.name, getattr(self, f.name))
-        return out
+        checker's build (``CollisionChecker.build``: each build has its own type). Made once per
+        search (the settings the compiled type has), resolution and build: a plan's time limit
+        and seed do not enter it, and making one costs a few µs, a tenth of a short search."""
+        names = _compiled_names(build)
+        return _compiled_settings(names, tuple(getattr(self, n) for n in names), float(states_per_rad), build)
+
+
+@functools.lru_cache(maxsize=8)
+def _compiled_names(build) -> tuple[str, ...]:
+    """The ``RRTCConfig`` fields a build's compiled ``SearchSettings`` has; the rest is Python's (time, storage)."""
+    compiled = set(dir(build.SearchSettings()))
+    return tuple(f.name for f in fields(RRTCConfig) if f.name in compiled)
+
+
+@functools.lru_cache(maxsize=64)
+def _compiled_settings(names: tuple[str, ...], values: tuple, states_per_rad: float, build):
+    out = build.SearchSettings()
+    out.states_per_rad = states_per_rad
+    for name, value in zip(names, values, strict=True):
+        setattr(out, name, value)
+    return out
 
 
 def query_arrays(checker: CollisionChecker, q_start: np.ndarray, q_goals: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -98,13 +112,6 @@ def query_arrays(checker: CollisionChecker, q_start: np.ndarray, q_goals: np.nda
         raise PruneEvalError(f"a plan needs a ({dof},) start and (G, {dof}) goals, got {np.shape(q_start)} "
                              f"and {np.shape(q_goals)}")
     return start, goals
-
-
-@functools.lru_cache(maxsize=64)
-def _settings(config: RRTCConfig, states_per_rad: float, build):
-    """``config.search_settings`` once per (config, resolution, build): building it costs a few µs,
-    as much as a tenth of a short search; the compiled loop only reads it."""
-    return config.search_settings(states_per_rad, build)
 
 
 def validated_ends(checker: CollisionChecker, q_start: np.ndarray, q_goals: np.ndarray, t0: float, *,
@@ -137,7 +144,7 @@ def plan_rrtc(checker: CollisionChecker, q_start: np.ndarray, q_goals: np.ndarra
     """
     t0 = time.perf_counter()
     start, goals = query_arrays(checker, q_start, q_goals)
-    out = checker.core.plan(start, goals, _settings(config, checker.states_per_rad, checker.build), config.seed,
+    out = checker.core.plan(start, goals, config.search_settings(checker.states_per_rad, checker.build), config.seed,
                             config.timeout_s, config.max_iterations, config.capacity, config.chunk_iterations)
     t_plan = time.perf_counter() - t0
     if out.status != SOLVED:
