@@ -76,6 +76,12 @@ struct Ctx {
     // it: (x, y, z, radius) each; none in any other world
     int64_t n_balls;
     const double *balls;
+    // self-pair tables (collision.py's self_pair_tables): per pair, its table or -1; per table,
+    // its two joints, their lower limits and cells per radian, its cells per joint, where its
+    // cells start in table_free, and per cell whether the pair is clear throughout
+    const int64_t *pair_table, *table_joint, *table_dims, *table_start;
+    const double *table_lo, *table_inv_step;
+    const uint8_t *table_free;
 };
 
 // The SIMD level this build was compiled for, and the highest the running CPU has:
@@ -288,6 +294,24 @@ void place_spheres(const Frame &F, const double *centres, int64_t s0, int64_t s1
     for (int64_t s = s0; s < s1; s++) to_world(F, centres + 3 * s, out[s]);
 }
 
+// Lanes of `need` whose two joint angles fall in a cell of table t where its pair is clear.
+inline vm table_clears(const Ctx *c, int64_t t, const vd *q, vm need) {
+    vd flat = splat(0.0);
+    for (int k = 0; k < 2; k++) {
+        const int64_t j = c->table_joint[2 * t + k];
+        const double top = (double)(c->table_dims[2 * t + k] - 1);
+        vd x = (q[j] - c->table_lo[2 * t + k]) * c->table_inv_step[2 * t + k];
+        x = x > 0.0 ? x : 0.0;  // within the joint limits already; the clamps keep the index in the table
+        vd i = trunc_double(x < top ? x : top);
+        flat = k == 0 ? i : flat * (top + 1.0) + i;
+    }
+    const vi idx = trunc_int(flat);
+    const uint8_t *free = c->table_free + c->table_start[t];
+    vm out = vm{};
+    for (int l = 0; l < NL; l++) out[l] = need[l] && free[idx[l]] ? -1 : 0;
+    return out;
+}
+
 // The lanes (of `live`) where configuration q collides or leaves the joint limits. With
 // `stop_at_any`, returns as soon as one lane is found invalid (a motion check needs no more).
 vm check(const Ctx *c, const vd *q, vm live, bool stop_at_any, Scratch &S) {
@@ -340,6 +364,10 @@ vm check(const Ctx *c, const vd *q, vm live, bool stop_at_any, Scratch &S) {
         vm open = live & ~bad;
         vm near = overlap(S.bs[a], S.bs[b], c->bs_r[a] + c->bs_r[b]) & open;
         if (!any(near)) continue;
+        if (c->pair_table[p] >= 0) {
+            near &= ~table_clears(c, c->pair_table[p], q, near);
+            if (!any(near)) continue;
+        }
         for (int64_t fa : {a, b})
             if (!S.frame_cl_placed[fa]) {
                 place_spheres(S.fr[fa], c->cl_c, c->frame_cl_start[fa], c->frame_cl_start[fa + 1], S.cl);
@@ -1013,7 +1041,8 @@ class Kernel {
            arr<int64_t> self_pairs, arr<double> cl_c, arr<double> cl_r, arr<int64_t> cl_start,
            arr<int64_t> frame_cl_start, arr<double> caps, arr<double> tree_box, arr<double> grid_lo, arr<int64_t> dims,
            arr<uint8_t> cell_dist_q, arr<int32_t> cell_start, arr<int32_t> cell_items, arr<double> stand,
-           double cell_m, double dist_quantum, double ground_z, int64_t first_vs_ground, int64_t first_vs_stand) {
+           arr<int64_t> pair_table, arr<int64_t> table_joint, arr<double> table_lo, arr<double> table_inv_step,
+           arr<int64_t> table_dims, arr<int64_t> table_start, arr<uint8_t> table_free, double cell_m, double dist_quantum, double ground_z, int64_t first_vs_ground, int64_t first_vs_stand) {
         Ctx &c = ctx_;
         c.dof = q_lo.size();
         c.n_steps = step_origin.ndim() == 3 ? step_origin.shape(0) : 0;
@@ -1051,6 +1080,25 @@ class Kernel {
         c.cell_start = field(cell_start, "cell_start", {cells + 1});
         c.cell_items = field(cell_items, "cell_items", {-1});
         c.stand = field(stand, "stand", {6});
+        c.pair_table = field(pair_table, "pair_table", {c.n_pairs});
+        const py::ssize_t tables = table_joint.ndim() == 2 ? table_joint.shape(0) : 0;
+        c.table_joint = field(table_joint, "table_joint", {tables, 2});
+        c.table_lo = field(table_lo, "table_lo", {tables, 2});
+        c.table_inv_step = field(table_inv_step, "table_inv_step", {tables, 2});
+        c.table_dims = field(table_dims, "table_dims", {tables, 2});
+        c.table_start = field(table_start, "table_start", {tables + 1});
+        c.table_free = field(table_free, "table_free", {tables ? c.table_start[tables] : 0});
+        for (int64_t p = 0; p < c.n_pairs; p++)
+            if (c.pair_table[p] < -1 || c.pair_table[p] >= tables)
+                throw std::invalid_argument("pair_table names a table that is not there");
+        for (py::ssize_t t = 0; t < tables; t++) {
+            for (int k = 0; k < 2; k++)
+                if (c.table_joint[2 * t + k] < 0 || c.table_joint[2 * t + k] >= dof || c.table_dims[2 * t + k] < 1)
+                    throw std::invalid_argument("a self-pair table's joints or cells are out of range");
+            if ((t == 0 && c.table_start[0] != 0) ||
+                c.table_start[t + 1] - c.table_start[t] != c.table_dims[2 * t] * c.table_dims[2 * t + 1])
+                throw std::invalid_argument("a self-pair table's cells do not match its dims");
+        }
         for (int a = 0; a < 3; a++) c.dims_m1[a] = (double)(d[a] - 1);
         c.inv_cell = 1.0 / cell_m;
         c.cell_m = cell_m;
@@ -1070,7 +1118,8 @@ class Kernel {
         c.balls = balls_.data();
         keep_ = {q_lo, q_hi, base34, step_origin, step_joint, sph_c, sph_r, frame_start, bs_c, bs_r, self_pairs,
                  cl_c, cl_r, cl_start, frame_cl_start, caps, tree_box, grid_lo, dims, cell_dist_q, cell_start,
-                 cell_items, stand};
+                 cell_items, stand, pair_table, table_joint, table_lo, table_inv_step, table_dims, table_start,
+                 table_free};
     }
 
     Kernel(const Kernel &) = delete;  // ctx_ points into the kernel's own arrays
@@ -1286,12 +1335,15 @@ PYBIND11_MODULE(FASTCHECK_MODULE, m) {
         .def(py::init<arr<double>, arr<double>, arr<double>, arr<double>, arr<int64_t>, arr<double>, arr<double>,
                       arr<int64_t>, arr<double>, arr<double>, arr<int64_t>, arr<double>, arr<double>, arr<int64_t>,
                       arr<int64_t>, arr<double>, arr<double>, arr<double>, arr<int64_t>, arr<uint8_t>, arr<int32_t>,
-                      arr<int32_t>, arr<double>, double, double, double, int64_t, int64_t>(),
+                      arr<int32_t>, arr<double>, arr<int64_t>, arr<int64_t>, arr<double>, arr<double>, arr<int64_t>,
+                      arr<int64_t>, arr<uint8_t>, double, double, double, int64_t, int64_t>(),
              py::kw_only(), py::arg("q_lo"), py::arg("q_hi"), py::arg("base34"), py::arg("step_origin"),
              py::arg("step_joint"), py::arg("sph_c"), py::arg("sph_r"), py::arg("frame_start"), py::arg("bs_c"),
              py::arg("bs_r"), py::arg("self_pairs"), py::arg("cl_c"), py::arg("cl_r"), py::arg("cl_start"),
              py::arg("frame_cl_start"), py::arg("caps"), py::arg("tree_box"), py::arg("grid_lo"), py::arg("dims"),
              py::arg("cell_dist_q"), py::arg("cell_start"), py::arg("cell_items"), py::arg("stand"),
+             py::arg("pair_table"), py::arg("table_joint"), py::arg("table_lo"), py::arg("table_inv_step"),
+             py::arg("table_dims"), py::arg("table_start"), py::arg("table_free"),
              py::arg("cell_m"), py::arg("dist_quantum"), py::arg("ground_z"), py::arg("first_vs_ground"),
              py::arg("first_vs_stand"))
         .def_property_readonly("dof", &Kernel::dof)

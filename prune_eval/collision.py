@@ -48,6 +48,9 @@ FEW_BALLS = LIB.FEW_BALLS
 """A world of at most this many capsules, all of them balls, is checked without the grid: every
 ball across the eight lanes at once by squared distances, as VAMP tests its spheres."""
 GRID_CELL_M = 0.04
+PAIR_TABLE_STEP_RAD = 0.02
+"""Cells of a self-pair table (``self_pair_tables``) per joint, in radians: about 200 x 300 cells for
+the pruner against link 5, each a byte; a cell's bound gives up about 5 mm to the joints' motion."""
 CLUSTER_SIZE = 5
 DIST_QUANTUM_M = 0.002
 STAND_HALF_WIDTH_M = 0.12
@@ -257,11 +260,13 @@ class CollisionChecker:
             tree_box = np.array([np.inf, np.inf, np.inf, -np.inf, -np.inf, -np.inf])
         # one byte per cell keeps the distance grid in cache; rounding down keeps it a lower bound
         cell_dist_q = np.floor(np.clip(cell_dist, 0.0, 255 * DIST_QUANTUM_M) / DIST_QUANTUM_M).astype(np.uint8)
+        pairs = np.asarray(sp.self_pairs, np.int64).reshape(-1, 2)
+        tables = self_pair_tables(self.robot, sph_c, sph_r, frame_start, cl_start, frame_cl_start, pairs)
         return {
             "q_lo": self.robot.q_lower_rad, "q_hi": self.robot.q_upper_rad, "base34": self.T_world_base[:3],
             "step_origin": self.robot.step_origin, "step_joint": self.robot.step_joint, "sph_c": sph_c, "sph_r": sph_r,
             "frame_start": frame_start, "bs_c": bs_c, "bs_r": bs_r,
-            "self_pairs": np.asarray(sp.self_pairs, np.int64).reshape(-1, 2), "cl_c": cl_c, "cl_r": cl_r,
+            "self_pairs": pairs, "cl_c": cl_c, "cl_r": cl_r, **tables,
             "cl_start": cl_start, "frame_cl_start": frame_cl_start, "caps": np.asarray(caps).reshape(-1, 8),
             "tree_box": tree_box, "grid_lo": grid_lo, "dims": dims, "cell_dist_q": cell_dist_q.reshape(-1),
             "cell_start": cell_start.astype(np.int32), "cell_items": cell_items.astype(np.int32),
@@ -355,6 +360,85 @@ class CollisionChecker:
         if a.shape != b.shape or a.shape[1] != self.robot.dof:
             raise PruneEvalError(f"motion ends must be alike, (N, {self.robot.dof}): got {a.shape} and {b.shape}")
         return self.core.motions_valid(a, b, self.states_per_rad)
+
+
+_PAIR_TABLES: dict[bytes, dict] = {}
+
+
+def self_pair_tables(robot: Robot, sph_c: np.ndarray, sph_r: np.ndarray, frame_start: np.ndarray,
+                     cl_start: np.ndarray, frame_cl_start: np.ndarray, pairs: np.ndarray,
+                     step_rad: float = PAIR_TABLE_STEP_RAD) -> dict:
+    """Tables that clear a self-collision pair by two joint angles: the compiled checker's arrays.
+
+    Where the pose of frame b relative to frame a depends on two joints only (the pruner against
+    link 5: joints 6 and 7), whether their spheres keep clear of each other is a function of
+    those two angles. Over cells of ``step_rad`` a side, a cell is *free* when the spheres keep
+    apart at its centre by more than the joints' motion within the cell can take away: a sphere of
+    b moves at most its distance from each joint's origin times the angle, so by R_0 h_0 + R_1 h_1
+    for the half-cell h (R_0 bounded through joint 1's origin by the triangle inequality). The
+    centres are checked by the compiled checker itself, b's spheres grown by that slack and the
+    pair the only test. A lane in a free cell skips the pair's sphere tests. Arrays by name:
+    ``pair_table`` (per pair, its table or -1), ``table_joint``, ``table_lo``, ``table_inv_step``,
+    ``table_dims`` (per table, per joint), ``table_start`` and ``table_free`` (per cell, 0 or 1).
+    Made once per robot and sphere model per process.
+    """
+    key = b"".join(np.ascontiguousarray(v).tobytes() for v in (robot.step_origin, robot.step_joint, robot.q_lower_rad,
+                                                                 robot.q_upper_rad, sph_c, sph_r, frame_start, pairs))
+    key += repr(step_rad).encode()
+    if key not in _PAIR_TABLES:
+        _PAIR_TABLES[key] = _build_pair_tables(robot, sph_c, sph_r, frame_start, cl_start, frame_cl_start, pairs,
+                                               step_rad)
+    return _PAIR_TABLES[key]
+
+
+def _build_pair_tables(robot, sph_c, sph_r, frame_start, cl_start, frame_cl_start, pairs, step_rad) -> dict:
+    no_tables = {"table_joint": np.zeros((0, 2), np.int64), "table_lo": np.zeros((0, 2)),
+                 "table_inv_step": np.zeros((0, 2)), "table_dims": np.zeros((0, 2), np.int64),
+                 "table_start": np.zeros(1, np.int64), "table_free": np.zeros(0, np.uint8)}
+    mid = (robot.q_lower_rad + robot.q_upper_rad) / 2  # the other joints anywhere: mid-range, inside the limits
+    frames_mid = robot.fk(mid)[0]
+    pair_table, joint, lo, dims, free = [], [], [], [], []
+    for a, b in pairs:
+        moving = [int(j) for j in robot.step_joint[a:b] if j >= 0]  # steps a..b-1 lead from frame a to b
+        if len(moving) != 2:
+            pair_table.append(-1)
+            continue
+        # each joint's origin: the frame its step leads to lies on its axis
+        origin = [frames_mid[1 + int(np.flatnonzero(robot.step_joint == j)[0]), :3, 3] for j in moving]
+        ib = np.arange(frame_start[b], frame_start[b + 1])
+        cb = frames_mid[b, :3, :3] @ sph_c[ib].T + frames_mid[b, :3, 3:4]
+        reach_1 = float(np.linalg.norm(cb - origin[1][:, None], axis=0).max())
+        reach_0 = float(np.linalg.norm(origin[0] - origin[1])) + reach_1
+        slack = (reach_0 + reach_1) * step_rad / 2
+        lo_ab, hi_ab = robot.q_lower_rad[moving], robot.q_upper_rad[moving]
+        n = np.ceil((hi_ab - lo_ab) / step_rad).astype(np.int64)
+        q = np.tile(mid, (int(n[0] * n[1]), 1))
+        q[:, moving[0]] = np.repeat(lo_ab[0] + (np.arange(n[0]) + 0.5) * step_rad, n[1])
+        q[:, moving[1]] = np.tile(lo_ab[1] + (np.arange(n[1]) + 0.5) * step_rad, n[0])
+        grown = sph_r.copy()
+        grown[ib] += slack
+        bs_c, bs_r = bounding_spheres(sph_c, grown, frame_start)
+        cl_c, cl_r = bounding_spheres(sph_c, grown, cl_start)
+        kernel = LIB.Kernel(
+            q_lo=robot.q_lower_rad, q_hi=robot.q_upper_rad, base34=np.eye(4)[:3], step_origin=robot.step_origin,
+            step_joint=robot.step_joint, sph_c=sph_c, sph_r=grown, frame_start=frame_start, bs_c=bs_c, bs_r=bs_r,
+            self_pairs=np.array([[a, b]], np.int64), cl_c=cl_c, cl_r=cl_r, cl_start=cl_start,
+            frame_cl_start=frame_cl_start, caps=np.zeros((0, 8)),
+            tree_box=np.array([np.inf, np.inf, np.inf, -np.inf, -np.inf, -np.inf]), grid_lo=np.zeros(3),
+            dims=np.ones(3, np.int64), cell_dist_q=np.zeros(1, np.uint8), cell_start=np.zeros(2, np.int32),
+            cell_items=np.zeros(0, np.int32), stand=np.zeros(6), pair_table=np.full(1, -1, np.int64), **no_tables,
+            cell_m=1.0, dist_quantum=DIST_QUANTUM_M, ground_z=-np.inf, first_vs_ground=0, first_vs_stand=0)
+        pair_table.append(len(joint))
+        joint.append(moving)
+        lo.append(lo_ab)
+        dims.append(n)
+        free.append(kernel.configs_valid(q).astype(np.uint8))
+    if not joint:
+        return {"pair_table": np.asarray(pair_table, np.int64), **no_tables}
+    return {"pair_table": np.asarray(pair_table, np.int64), "table_joint": np.asarray(joint, np.int64),
+            "table_lo": np.asarray(lo, np.float64), "table_inv_step": np.full((len(joint), 2), 1.0 / step_rad),
+            "table_dims": np.asarray(dims, np.int64), "table_start": np.cumsum([0] + [len(f) for f in free]),
+            "table_free": np.concatenate(free)}
 
 
 def sphere_clusters(center: np.ndarray, frame: np.ndarray, n_frames: int, *, size: int = CLUSTER_SIZE):

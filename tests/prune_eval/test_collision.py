@@ -125,6 +125,31 @@ def test_a_world_of_few_balls_answers_as_every_sphere_against_everything():
                                                                                 np.eye(4)), q))
 
 
+def test_a_self_pair_table_never_clears_a_collision():
+    """The pruner's pose relative to link 5 depends on joints 6 and 7 alone, so a table over those
+    two angles clears the pair's sphere tests where the spheres keep apart: on configurations
+    crowded where the two collide, the pair checked with its table and without it (every sphere
+    tested) gives the same answers, and the table clears most cells."""
+    from prune_eval.robot import FRAME_NAMES
+
+    checker = CollisionChecker(World(np.zeros((0, 8))), np.eye(4))
+    k = checker.kernel
+    pair = [i for i, (a, b) in enumerate(k["self_pairs"]) if (FRAME_NAMES[a], FRAME_NAMES[b]) == ("panda_link5", "pruner")]
+    assert len(pair) == 1 and k["pair_table"][pair[0]] == 0 and (k["pair_table"] >= 0).sum() == 1
+    assert k["table_joint"].tolist() == [[5, 6]] and 0.5 < k["table_free"].mean() < 1.0
+    alone = {**k, "self_pairs": k["self_pairs"][pair], "stand": np.zeros(6), "ground_z": -np.inf}
+    with_table = LIB.Kernel(**{**alone, "pair_table": np.zeros(1, np.int64)})
+    without = LIB.Kernel(**{**alone, "pair_table": np.full(1, -1, np.int64)})
+    rng = np.random.default_rng(12)
+    q = checker.robot.sample(20000, rng)
+    q[:10000, 5] = rng.uniform(checker.robot.q_lower_rad[5], 0.6, 10000)  # where the pruner folds onto link 5
+    want = without.configs_valid(q)
+    assert 1000 < (~want).sum() < 15000
+    np.testing.assert_array_equal(with_table.configs_valid(q), want)
+    with pytest.raises(ValueError, match="pair_table names a table that is not there"):
+        LIB.Kernel(**{**alone, "pair_table": np.ones(1, np.int64)})
+
+
 def test_motion_checks_every_state(world_and_base):
     world, T_world_base = world_and_base
     checker = CollisionChecker(world, T_world_base)
