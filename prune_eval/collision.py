@@ -50,7 +50,7 @@ ball across the eight lanes at once by squared distances, as VAMP tests its sphe
 GRID_CELL_M = 0.04
 PAIR_TABLE_STEP_RAD = 0.02
 """Cells of a self-pair table (``self_pair_tables``) per joint, in radians: about 200 x 300 cells for
-the pruner against link 5, each a byte; a cell's bound gives up about 5 mm to the joints' motion."""
+the pruner against link 5, each a byte; a cell gives up 6.6 mm to the joints' motion within it."""
 CLUSTER_SIZE = 5
 DIST_QUANTUM_M = 0.002
 STAND_HALF_WIDTH_M = 0.12
