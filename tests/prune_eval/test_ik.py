@@ -223,7 +223,8 @@ def test_train_ik_command(tmp_path):
 def test_analytic_solutions_are_exact_diverse_and_cover_the_numerical_sweep(robot, pose):
     """frankik's closed form through our frames: every solution reaches the pruner's TCP pose to
     far below the tolerances and stays in our limits; the solutions spread over the self-motion
-    (they cover the numerical q7 sweep, and their own dense sweep); two seeds give other sets."""
+    (they cover the numerical q7 sweep, and their own dense sweep); two seeds give other sets, one
+    seed the same set again."""
     from prune_eval.ik.analytic import AnalyticSolver
 
     q_true, T = pose
@@ -242,6 +243,7 @@ def test_analytic_solutions_are_exact_diverse_and_cover_the_numerical_sweep(robo
     assert coverage(reference_set(T, seed=0), res.q_rad, within_rad=0.1) > 0.6
     other = solver.solve(T, 400, seed=1)
     assert not np.array_equal(other.q_rad, res.q_rad)
+    np.testing.assert_array_equal(solver.solve(T, 400, seed=0).q_rad, res.q_rad)  # a seed repeats its set
     assert len(solver.solve(T, 0)) == 0
 
 
