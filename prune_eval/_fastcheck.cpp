@@ -202,31 +202,6 @@ inline vd box_distance2(const vd p[3], const double *b) {
     return d2;
 }
 
-// The signed distance from p to the round cone k (8 values: both ends' centres, their radii),
-// negative inside.
-inline double capsule_distance(double px, double py, double pz, const double *k) {
-    double ax = k[0], ay = k[1], az = k[2];
-    double ex = k[3] - ax, ey = k[4] - ay, ez = k[5] - az;
-    double r0 = k[6], r1 = k[7];
-    double wx = px - ax, wy = py - ay, wz = pz - az;
-    double L2 = ex * ex + ey * ey + ez * ez;
-    double dr = r1 - r0;
-    if (L2 < 1e-18 || L2 <= dr * dr) {
-        double d0 = std::sqrt(wx * wx + wy * wy + wz * wz) - r0;
-        double vx = px - k[3], vy = py - k[4], vz = pz - k[5];
-        double d1 = std::sqrt(vx * vx + vy * vy + vz * vz) - r1;
-        return d0 < d1 ? d0 : d1;
-    }
-    double t0 = (wx * ex + wy * ey + wz * ez) / L2;
-    double hx = wx - t0 * ex, hy = wy - t0 * ey, hz = wz - t0 * ez;
-    double h = std::sqrt(hx * hx + hy * hy + hz * hz);
-    double L = std::sqrt(L2);
-    double t = t0 + dr * h / (L * std::sqrt(L2 - dr * dr));
-    t = t < 0.0 ? 0.0 : (t > 1.0 ? 1.0 : t);
-    double s = t - t0;
-    return std::sqrt(L2 * s * s + h * h) - (r0 + dr * t);
-}
-
 // Lanes of `need` where a ball of a world of balls lies within r of p, exactly: every ball tested
 // across the lanes at once by squared distances, as VAMP tests its spheres. Cheaper than the
 // grid's bound, its lookup and the lane-by-lane test of a cell's capsules (for a few balls only).
@@ -264,6 +239,29 @@ inline vm may_touch_tree(const Ctx *c, const vd p[3], double r, vm need, vi *cel
     for (int l = 0; l < NL; l++) g[l] = c->cell_dist_q[idx[l]];
     *cell = idx;
     return need & (g * c->dist_quantum - vsqrt(dc2) < r);
+}
+
+inline double capsule_distance(double px, double py, double pz, const double *k) {
+    double ax = k[0], ay = k[1], az = k[2];
+    double ex = k[3] - ax, ey = k[4] - ay, ez = k[5] - az;
+    double r0 = k[6], r1 = k[7];
+    double wx = px - ax, wy = py - ay, wz = pz - az;
+    double L2 = ex * ex + ey * ey + ez * ez;
+    double dr = r1 - r0;
+    if (L2 < 1e-18 || L2 <= dr * dr) {
+        double d0 = std::sqrt(wx * wx + wy * wy + wz * wz) - r0;
+        double vx = px - k[3], vy = py - k[4], vz = pz - k[5];
+        double d1 = std::sqrt(vx * vx + vy * vy + vz * vz) - r1;
+        return d0 < d1 ? d0 : d1;
+    }
+    double t0 = (wx * ex + wy * ey + wz * ez) / L2;
+    double hx = wx - t0 * ex, hy = wy - t0 * ey, hz = wz - t0 * ez;
+    double h = std::sqrt(hx * hx + hy * hy + hz * hz);
+    double L = std::sqrt(L2);
+    double t = t0 + dr * h / (L * std::sqrt(L2 - dr * dr));
+    t = t < 0.0 ? 0.0 : (t > 1.0 ? 1.0 : t);
+    double s = t - t0;
+    return std::sqrt(L2 * s * s + h * h) - (r0 + dr * t);
 }
 
 // Lanes of `need` where a sphere of radius r at p touches a capsule.
@@ -690,7 +688,7 @@ class Search {
   public:
     Search(const Ctx *c, const double *start, const double *goals, int64_t n_goals, const SearchSettings &settings,
            uint64_t seed, int64_t capacity)
-        : c_(c), settings_(settings), cap_(std::max<int64_t>(capacity, 2 * n_goals + 2)) {
+        : c_(c), settings_(settings), n_goals_(n_goals), cap_(std::max<int64_t>(capacity, 2 * n_goals + 2)) {
         for (int t = 0; t < 2; t++) {
             nodes_[t] = unset<double>(cap_ * c->dof);
             parent_[t] = unset<int64_t>(cap_);
@@ -737,7 +735,7 @@ class Search {
         // the last node is a goal root itself (or a copy of one, where the start tree's connect
         // landed on it): the nearest root
         const double *end = out.data() + out.size() - dof;
-        *goal = nearest(nodes_[1].get(), n_goals(), end, dof);
+        *goal = nearest(nodes_[1].get(), n_goals_, end, dof);
         return out;
     }
 
@@ -746,12 +744,6 @@ class Search {
     const double *radius(int t) const { return radius_[t].get(); }
 
   private:
-    int64_t n_goals() const {
-        int64_t n = 0;
-        while (n < counts_[1] && parent_[1][n] < 0) n++;  // the roots come first
-        return n;
-    }
-
     void grow() {
         const int64_t dof = c_->dof;
         for (int t = 0; t < 2; t++) {
@@ -768,6 +760,7 @@ class Search {
 
     const Ctx *c_;
     SearchSettings settings_;
+    int64_t n_goals_;  // the goal tree's roots, its first nodes
     int64_t cap_;
     std::unique_ptr<double[]> nodes_[2], radius_[2];
     std::unique_ptr<int64_t[]> parent_[2];
@@ -1042,7 +1035,8 @@ class Kernel {
            arr<int64_t> frame_cl_start, arr<double> caps, arr<double> tree_box, arr<double> grid_lo, arr<int64_t> dims,
            arr<uint8_t> cell_dist_q, arr<int32_t> cell_start, arr<int32_t> cell_items, arr<double> stand,
            arr<int64_t> pair_table, arr<int64_t> table_joint, arr<double> table_lo, arr<double> table_inv_step,
-           arr<int64_t> table_dims, arr<int64_t> table_start, arr<uint8_t> table_free, double cell_m, double dist_quantum, double ground_z, int64_t first_vs_ground, int64_t first_vs_stand) {
+           arr<int64_t> table_dims, arr<int64_t> table_start, arr<uint8_t> table_free, double cell_m,
+           double dist_quantum, double ground_z, int64_t first_vs_ground, int64_t first_vs_stand) {
         Ctx &c = ctx_;
         c.dof = q_lo.size();
         c.n_steps = step_origin.ndim() == 3 ? step_origin.shape(0) : 0;

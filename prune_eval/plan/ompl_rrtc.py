@@ -20,11 +20,32 @@ import time
 
 import numpy as np
 
-from prune_eval.collision import CollisionChecker
+from prune_eval.collision import ENDS_INVALID_GOAL, ENDS_INVALID_START, CollisionChecker
 from prune_eval.plan.result import PlanResult, PlanStatus
-from prune_eval.plan.rrtc import RRTCConfig, validated_ends
+from prune_eval.plan.rrtc import RRTCConfig, query_arrays
 from prune_eval.plan.smooth import shortcut
 
+
+def validated_ends(checker: CollisionChecker, q_start: np.ndarray, q_goals: np.ndarray, t0: float, *,
+                   try_direct: bool):
+    """OMPL's first step: (start, valid goals, their indices in q_goals, result), in one compiled
+    call (``CollisionChecker.check_ends``; ours does the same inside ``Kernel.plan``).
+
+    The result is ``INVALID_START`` or ``INVALID_GOAL`` when the query cannot be planned, the
+    solved straight path when ``try_direct`` and the straight motion to a goal is free (VAMP tries
+    it first; OMPL's RRTConnect does not), else None.
+    """
+    start, goals = query_arrays(checker, q_start, q_goals)
+    code, goal_ok = checker.check_ends(start, goals, try_direct=try_direct)
+    if code >= 0:
+        path = np.array((start, goals[code]))
+        return start, goals, None, PlanResult(PlanStatus.SOLVED, path, path, code, 0, time.perf_counter() - t0)
+    if code == ENDS_INVALID_START:
+        return start, goals, None, PlanResult(PlanStatus.INVALID_START, planning_time_s=time.perf_counter() - t0)
+    if code == ENDS_INVALID_GOAL:
+        return start, goals, None, PlanResult(PlanStatus.INVALID_GOAL, planning_time_s=time.perf_counter() - t0)
+    goal_ids = np.flatnonzero(goal_ok)
+    return start, goals[goal_ids], goal_ids, None
 
 
 def plan_ompl_rrtc(checker: CollisionChecker, q_start: np.ndarray, q_goals: np.ndarray, *,

@@ -114,27 +114,6 @@ def query_arrays(checker: CollisionChecker, q_start: np.ndarray, q_goals: np.nda
     return start, goals
 
 
-def validated_ends(checker: CollisionChecker, q_start: np.ndarray, q_goals: np.ndarray, t0: float, *,
-                   try_direct: bool):
-    """The first step of both planners: (start, valid goals, their indices in q_goals, result).
-
-    The result is ``INVALID_START`` or ``INVALID_GOAL`` when the query cannot be planned, the
-    solved straight path when ``try_direct`` and the straight motion to a goal is free (VAMP tries
-    it first; OMPL's RRTConnect does not), else None.
-    """
-    start, goals = query_arrays(checker, q_start, q_goals)
-    code, goal_ok = checker.check_ends(start, goals, try_direct=try_direct)
-    if code >= 0:
-        path = np.array((start, goals[code]))
-        return start, goals, None, PlanResult(PlanStatus.SOLVED, path, path, code, 0, time.perf_counter() - t0)
-    if code == ENDS_INVALID_START:
-        return start, goals, None, PlanResult(PlanStatus.INVALID_START, planning_time_s=time.perf_counter() - t0)
-    if code == ENDS_INVALID_GOAL:
-        return start, goals, None, PlanResult(PlanStatus.INVALID_GOAL, planning_time_s=time.perf_counter() - t0)
-    goal_ids = np.flatnonzero(goal_ok)
-    return start, goals[goal_ids], goal_ids, None
-
-
 def plan_rrtc(checker: CollisionChecker, q_start: np.ndarray, q_goals: np.ndarray, *,
               config: RRTCConfig = RRTCConfig()) -> PlanResult:
     """Plan from ``q_start`` (7,) to any of ``q_goals`` (G, 7) with RRT-Connect; see ``PlanResult``.
