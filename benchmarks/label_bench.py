@@ -15,8 +15,9 @@ georeferenced coordinates), written as LAZ files and labelled through
   and their ratio, ``ratio_to_bare_from_true_transform``;
 - with ``--orchard DIR`` (repeatable) instead: every tree of ``prune-data synth`` orchards, F1 of
   ``region``, ``radius`` and ``m3c2`` over all wood (the target tree and the parts of its neighbours
-  in the file) and over the target tree alone, and the share of missed removed points within 1 cm
-  of kept wood; procedural trees and real-geometry trees (``synth --models``) are reported apart,
+  in the file) and over the target tree alone, the share of missed removed points within 1 cm
+  of kept wood and the share that segmentation left out of the tree (label 255), and the points
+  of no wood (wires, poles, ground) labelled removed; procedural trees and real-geometry trees (``synth --models``) are reported apart,
   the second's JSON keys ending in ``_real_geometry``;
 - with ``--data ../shared/data``: the real TLS scans in ``real_scans/`` as before clouds, read from
   their own files, with a synthetic after cloud made from each by removing three 20 cm balls of
@@ -182,6 +183,11 @@ def orchard_pairs(orchards: list[Path], work: Path, console: Console) -> list[di
                 row.update(rot_err_deg=rot, trans_err_m=trans, fitness=result.registration.fitness,
                            seconds=result.timings_s["total"])
                 row["missed_within_1cm_of_kept"] = _missed_near_kept(tree_dir, result.labels, truth)
+                # where the misses and the false removals lie: wood segmentation left out of the tree
+                # (the neighbours' crowns at the file's edge) and clutter (wires, poles) called removed
+                missed = (truth == 1) & (result.labels != 1)
+                row["missed_segmented_away"] = float((result.labels[missed] == 255).mean()) if missed.any() else float("nan")
+                row["not_wood_labelled_removed"] = int(((result.labels == 1) & (truth == 255)).sum())
         rows.append(row)
         console.log(f"{tree_dir.name}: " + (row.get("error") or "F1 " + ", ".join(f"{m.value} {row[f'{m.value}_f1']:.3f}" for m in ChangeMethod)))
     return rows
@@ -214,7 +220,7 @@ def orchard_main(orchards: list[Path], console: Console) -> None:
         table = Table(title=f"labelling the simulated orchard, {geometry.replace('_', ' ')} trees (label 1 = removed; "
                             "F1 over all wood in the file, and over the target tree)")
         for col in ["tree", "structure", "points", "cuts", *(f"{m} P/R" for m in methods), *(f"{m} F1" for m in methods),
-                    "region F1 target", "missed near kept", "rot err deg", "trans err mm", "s"]:
+                    "region F1 target", "missed near kept", "missed not tree", "not wood as removed", "rot err deg", "trans err mm", "s"]:
             table.add_column(col, justify="right")
         for r in mine:
             if "error" in r:
@@ -224,6 +230,7 @@ def orchard_main(orchards: list[Path], console: Console) -> None:
                 r["tree"], r["structure"], f"{r['points']:,}", str(r["cuts"]),
                 *(f"{r[f'{m}_precision']:.3f}/{r[f'{m}_recall']:.3f}" for m in methods), *(f"{r[f'{m}_f1']:.3f}" for m in methods),
                 f"{r['region_f1_target']:.3f}", f"{r['missed_within_1cm_of_kept']:.2f}",
+                f"{r['missed_segmented_away']:.2f}", str(r["not_wood_labelled_removed"]),
                 f"{r['rot_err_deg']:.3f}", f"{r['trans_err_m'] * 1000:.1f}", f"{r['seconds']:.1f}",
             )
         Console(width=240).print(table)
@@ -238,6 +245,8 @@ def orchard_main(orchards: list[Path], console: Console) -> None:
             # the issue's bar: the default never below the paper's rule on any tree
             f"trees_below_radius{sfx}": sum(r["region_f1"] < r["radius_f1"] for r in ok),
             f"missed_within_1cm_of_kept_median{sfx}": float(np.nanmedian([r["missed_within_1cm_of_kept"] for r in ok])),
+            f"missed_segmented_away_median{sfx}": float(np.nanmedian([r["missed_segmented_away"] for r in ok])),
+            f"not_wood_labelled_removed{sfx}": sum(r["not_wood_labelled_removed"] for r in ok),
             f"rot_err_deg_max{sfx}": max(r["rot_err_deg"] for r in ok), f"seconds_median{sfx}": med("seconds"),
         })
     print(json.dumps({**headline, "machine": machine(), "quick": False}))

@@ -75,6 +75,7 @@ def build_label_config(
     crop: str | None = None,
     cluster_eps: float | None = None,
     no_outliers: bool = False,
+    no_wires: bool = False,
     max_yaw: float | None = None,
     min_fitness: float | None = None,
     max_rmse: float | None = None,
@@ -92,6 +93,8 @@ def build_label_config(
         seg_kw["cluster_eps_m"] = cluster_eps
     if no_outliers:
         seg_kw["outlier_neighbors"] = 0
+    if no_wires:
+        seg_kw["wires"] = False
     reg_kw = {k: v for k, v in {"max_yaw_deg": max_yaw, "min_fitness": min_fitness, "max_rmse_m": max_rmse}.items() if v is not None}
     chg_kw = {k: v for k, v in {"method": method, "radius_m": radius}.items() if v is not None}
     return dataclasses.replace(
@@ -147,6 +150,7 @@ def label(
     crop: Optional[str] = typer.Option(None, "--crop", help="Keep only xmin,ymin,zmin,xmax,ymax,zmax (world frame, metres)."),
     cluster_eps: Optional[float] = typer.Option(None, "--cluster-eps", help=f"Euclidean clustering link distance in metres; 0 turns it off [default: {_D.segment.cluster_eps_m}]."),
     no_outliers: bool = typer.Option(False, "--no-outliers", help="Skip statistical outlier removal."),
+    no_wires: bool = typer.Option(False, "--no-wires", help="Keep straight level runs (trellis wires) in the tree."),
     max_yaw: Optional[float] = typer.Option(None, "--max-yaw", help=f"Largest expected yaw between scans in degrees [default: {_D.register.max_yaw_deg}]."),
     min_fitness: Optional[float] = typer.Option(None, "--min-fitness", help=f"Stop if the share of after points within {_D.register.eval_distance_m} m of the before scan is below this [default: {_D.register.min_fitness}]."),
     max_rmse: Optional[float] = typer.Option(None, "--max-rmse", help=f"Stop if the ICP inlier RMSE exceeds this many metres [default: {_D.register.max_rmse_m}]."),
@@ -169,7 +173,7 @@ def label(
         base = load_config(LabelConfig, config) if config is not None else LabelConfig()
         cfg = build_label_config(
             base, method=method, radius=radius, ground=ground, crop=crop, cluster_eps=cluster_eps,
-            no_outliers=no_outliers, max_yaw=max_yaw, min_fitness=min_fitness, max_rmse=max_rmse,
+            no_outliers=no_outliers, no_wires=no_wires, max_yaw=max_yaw, min_fitness=min_fitness, max_rmse=max_rmse,
             force=force, seed=seed,
         )
         commit = None

@@ -3,11 +3,16 @@
 Takes (N, 3) float64 local points (and their origin, for a world-frame crop box)
 and gives a boolean tree mask plus the number of points each stage removed, in
 this order: crop box, ground removal (RANSAC plane or height threshold),
-Euclidean clustering keeping the largest cluster, and statistical outlier
-removal. Clustering comes before outlier removal because sparse real scans hang
-together through isolated points: removing them first splits off real branches
-(the AdTree sample tree7 loses 2,500 of its 15,130 points to clustering that
-way, 524 this way). The paper uses "Euclidean clustering and axis-aligned
+Euclidean clustering keeping the largest cluster, statistical outlier removal and
+trellis wires (straight level runs). A trellis wire is hit only in stretches (it
+is a few millimetres thick), so a stretch the after scan missed would read as
+removed wood. Wires are found among all the points above the ground, where they
+are whole, and taken out last: the parts of a tree that occlusion left apart from
+its crown hang on through them for the clustering, and the outlier statistics stay
+those of the points with them. Clustering comes before outlier
+removal because sparse real scans hang together through isolated points: removing
+them first splits off real branches (the AdTree sample tree7 loses 2,500 of its
+15,130 points to clustering that way, 524 this way). The paper uses "Euclidean clustering and axis-aligned
 bounding box"; the ground and outlier stages make raw TLS rows usable.
 
 Usage::
@@ -50,6 +55,12 @@ class SegmentConfig:
         Largest angle between the ground plane's normal and +z.
     ground_min_share
         A plane holding fewer than this share of the (voxelized) points is not ground.
+    wires
+        Remove trellis wires: straight level runs covering ``wire_cover`` of a
+        ``wire_window_m`` stretch (:func:`wire_voxels`, on ``wire_voxel_m`` voxels, along
+        the direction where level runs line up best, :func:`level_run_axis`), and of their
+        points those on a thin line (:func:`thin_lines`) and on the wire's own line
+        (:func:`on_wire_line`), not the wood trained along it.
     cluster_eps_m
         Euclidean clustering link distance; ``0`` turns clustering off.
     outlier_neighbors, outlier_std_ratio
@@ -65,6 +76,10 @@ class SegmentConfig:
     ground_max_tilt_deg: float = 15.0
     ground_min_share: float = 0.02
     ground_iterations: int = 500
+    wires: bool = True
+    wire_voxel_m: float = 0.02
+    wire_window_m: float = 2.0
+    wire_cover: float = 0.6
     cluster_eps_m: float = 0.25
     outlier_neighbors: int = 16
     outlier_std_ratio: float = 3.0
@@ -79,7 +94,9 @@ class SegmentConfig:
                 raise ConfigError(f"crop box must be 3 minimum values below 3 maximum values, got {lo.tolist()} and {hi.tolist()}")
             object.__setattr__(self, "crop_min_world", tuple(float(v) for v in lo))
             object.__setattr__(self, "crop_max_world", tuple(float(v) for v in hi))
-        for name in ("ground_distance_m", "ground_height_m", "outlier_std_ratio"):
+        if not 0 < self.wire_cover <= 1:
+            raise ConfigError(f"wire_cover must lie in (0, 1], got {self.wire_cover}")
+        for name in ("ground_distance_m", "ground_height_m", "outlier_std_ratio", "wire_voxel_m", "wire_window_m"):
             if not getattr(self, name) > 0:
                 raise ConfigError(f"{name} must be positive, got {getattr(self, name)}")
         if self.cluster_eps_m < 0 or self.outlier_neighbors < 0:
@@ -90,7 +107,7 @@ class SegmentConfig:
 class SegmentResult:
     """Tree mask and what each stage removed.
 
-    ``removed`` maps stage name (crop, ground, cluster, outliers) to the number of
+    ``removed`` maps stage name (crop, ground, cluster, outliers, wires) to the number of
     points that stage removed; ``ground_plane`` is (a, b, c, d) with a x + b y + c z + d = 0
     in the local frame and c > 0, or None.
     """
@@ -149,8 +166,145 @@ def statistical_outliers(points: np.ndarray, *, neighbors: int, std_ratio: float
     return mean > mean.mean() + std_ratio * mean.std()
 
 
+LEVEL_RUN_STEPS_DEG = (2.0, 0.25)
+"""Steps of the direction sweep of :func:`level_run_axis`: the half turn at the first, then the
+first step around its best at the second (a 3 m run drifts 1.3 cm across at half the second)."""
+
+
+def level_run_axis(centroid: np.ndarray, voxel_m: float) -> np.ndarray | None:
+    """The horizontal direction along which the cloud's level runs line up best: (2,) unit or None.
+
+    A direction bins the voxel centroids by (across, height) in cells of two voxels and scores the
+    voxels of its fullest cell: a straight level run (a trellis wire, a drip line) falls into one
+    cell along its whole length, while a trunk spreads over the heights and wood at any other angle
+    over the cells. The sweep covers the half turn every ``LEVEL_RUN_STEPS_DEG[0]``, then the
+    neighbourhood of the best every ``LEVEL_RUN_STEPS_DEG[1]``. None for fewer than two voxels.
+    """
+    check_shape(centroid, (None, 3), "voxel centroids")
+    if len(centroid) < 2:
+        return None
+    xy = centroid[:, :2] - centroid[:, :2].min(axis=0)
+    z = np.floor((centroid[:, 2] - centroid[:, 2].min()) / (2 * voxel_m)).astype(np.int64)
+    n_z = int(z.max()) + 1
+
+    def fullest(a: float) -> int:
+        across = np.floor((xy @ np.array([-np.sin(a), np.cos(a)])) / (2 * voxel_m)).astype(np.int64)
+        return int(np.bincount((across - across.min()) * n_z + z).max())
+
+    coarse, fine = LEVEL_RUN_STEPS_DEG
+    best = max(np.radians(np.arange(0.0, 180.0, coarse)), key=fullest)
+    best = max(best + np.radians(np.arange(-coarse, coarse + fine / 2, fine)), key=fullest)
+    return np.array([np.cos(best), np.sin(best)])
+
+
+def wire_voxels(centroid: np.ndarray, axis: np.ndarray, *, voxel_m: float, window_m: float, cover: float) -> np.ndarray:
+    """Voxels on a trellis wire: straight, level runs along ``axis``, (M,) bool.
+
+    In each ``window_m`` stretch along ``axis`` (a horizontal unit (2,) vector), voxels are binned by
+    (across, height) in cells of two voxels (on four grids shifted by a voxel, so a wire on a cell
+    border is found); a cell whose voxels cover ``cover`` of the stretch's length (the last stretch,
+    up to twice as long, ends where the cloud does) is a wire, save where wood goes on above and
+    below it (a trunk or a branch through the wire). A cloud shorter than ``cover`` of a stretch has
+    no wire.
+    """
+    check_shape(centroid, (None, 3), "voxel centroids")
+    check_shape(axis, (2,), "row axis")
+    v = voxel_m
+    wire = np.zeros(len(centroid), bool)
+    if len(centroid) == 0:
+        return wire
+    along = centroid[:, :2] @ axis - float((centroid[:, :2] @ axis).min())
+    across = centroid[:, :2] @ np.array([-axis[1], axis[0]])
+    # stretches of window_m; the last one, up to twice as long, ends where the cloud does
+    n_win = max(1, int(along.max() // window_m))
+    win = np.minimum(np.floor(along / window_m).astype(np.int64), n_win - 1)
+    step = np.floor((along - win * window_m) / v).astype(np.int64)
+    steps = int(step.max()) + 1
+    length = np.full(n_win, window_m)
+    length[-1] = max(window_m, along.max() - (n_win - 1) * window_m)
+    need = cover * length / v
+    for shift_c in (0.0, v):
+        for shift_z in (0.0, v):
+            c = np.floor((across + shift_c) / (2 * v)).astype(np.int64)
+            z = np.floor((centroid[:, 2] + shift_z) / (2 * v)).astype(np.int64)
+            _, cell = np.unique(np.column_stack([win, c, z]), axis=0, return_inverse=True)
+            cell = cell.reshape(-1)
+            runs = np.unique(cell * steps + step)
+            covered = np.bincount(runs // steps, minlength=int(cell.max()) + 1)
+            wire |= covered[cell] >= need[win]
+    if wire.any():
+        # wood through a wire (a trunk, a branch crossing it) goes on above and below it: not wire.
+        # Any voxel counts, marked or not: wood beside the wire is marked too within a cell's
+        # height, while nothing of a wire lies that far above or below it.
+        every = kdtree(centroid)
+        idx = np.flatnonzero(wire)
+        up = every.query(centroid[idx] + [0.0, 0.0, 2.5 * v], k=1, distance_upper_bound=1.5 * v)[0]
+        down = every.query(centroid[idx] - [0.0, 0.0, 2.5 * v], k=1, distance_upper_bound=1.5 * v)[0]
+        wire[idx[np.isfinite(up) & np.isfinite(down)]] = False
+    return wire
+
+
+WIRE_SPREAD = 0.2
+"""Largest spread across a wire's neighbourhood, in wire voxels: 4 mm at 2 cm, where a 3 mm wire with
+scan noise spreads 1.5-2 mm and a branch's bark lying along the wire 5 mm and more."""
+
+
+def thin_lines(points: np.ndarray, candidates: np.ndarray, *, radius_m: float, max_spread_m: float) -> np.ndarray:
+    """Which ``candidates`` (indices into ``points``) lie on a thin line: (K,) bool.
+
+    A point's neighbours within ``radius_m`` spread along one direction only: the second principal
+    axis of their scatter is at most ``max_spread_m`` (standard deviation). A wire voxel also holds
+    the bark of a branch trained along the wire; that surface spreads across, the wire does not.
+    """
+    check_shape(points, (None, 3), "points")
+    out = np.zeros(len(candidates), dtype=bool)
+    if len(candidates) == 0:
+        return out
+    tree = kdtree(points)
+    lists = tree.query_ball_point(points[candidates], radius_m, workers=-1)
+    lengths = np.fromiter((len(l) for l in lists), dtype=np.int64, count=len(lists))
+    owner = np.repeat(np.arange(len(candidates)), lengths)
+    flat = np.concatenate([np.asarray(l, dtype=np.int64) for l in lists])
+    counts = np.maximum(lengths, 1)[:, None]
+    mean = np.column_stack([np.bincount(owner, weights=points[flat, k], minlength=len(candidates)) for k in range(3)]) / counts
+    d = points[flat] - mean[owner]
+    cov = np.stack([np.bincount(owner, weights=d[:, i] * d[:, j], minlength=len(candidates)) for i in range(3) for j in range(3)],
+                   axis=1).reshape(-1, 3, 3) / counts[:, :, None]
+    second = np.linalg.eigvalsh(cov)[:, 1]
+    return (lengths >= 3) & (second <= max_spread_m**2)
+
+
+def on_wire_line(points: np.ndarray, axis: np.ndarray, *, voxel_m: float, window_m: float) -> np.ndarray:
+    """Which of a wire's thin points lie on its line: (K,) bool.
+
+    The points are grouped by ``window_m`` stretch along ``axis`` and by (across, height) cell of
+    two voxels; a group's line is its densest spot in (across, height) (bins of a tenth of a
+    voxel), where a wire runs the whole stretch while a shoot trained along it lies beside it for
+    part of the way. A point within 0.4 voxel (8 mm at 2 cm: the wire's radius and the scans' noise)
+    of its group's line is on it.
+    """
+    check_shape(points, (None, 3), "points")
+    out = np.zeros(len(points), dtype=bool)
+    if len(points) == 0:
+        return out
+    along = points[:, :2] @ axis
+    across = points[:, :2] @ np.array([-axis[1], axis[0]])
+    group = np.column_stack([np.floor((along - along.min()) / window_m), np.floor(across / (2 * voxel_m)),
+                             np.floor(points[:, 2] / (2 * voxel_m))]).astype(np.int64)
+    _, group = np.unique(group, axis=0, return_inverse=True)
+    group = group.reshape(-1)
+    fine = 0.1 * voxel_m
+    spot = np.column_stack([np.floor(across / fine), np.floor(points[:, 2] / fine)]).astype(np.int64)
+    for g in range(int(group.max()) + 1):
+        mine = np.flatnonzero(group == g)
+        bins, count = np.unique(spot[mine], axis=0, return_counts=True)
+        centre = (bins[np.argmax(count)] + 0.5) * fine
+        out[mine] = np.hypot(across[mine] - centre[0], points[mine, 2] - centre[1]) <= 0.4 * voxel_m
+    return out
+
+
 def segment_tree(points_local: np.ndarray, origin: np.ndarray, config: SegmentConfig, *, seed: int) -> SegmentResult:
-    """Run crop, ground removal, clustering and outlier removal; see :class:`SegmentConfig`."""
+    """Run crop, ground removal, clustering, outlier removal and wire removal; see :class:`SegmentConfig`."""
     check_shape(points_local, (None, 3), "points")
     rng = np.random.default_rng(seed)
     keep = np.ones(points_local.shape[0], dtype=bool)
@@ -174,6 +328,20 @@ def segment_tree(points_local: np.ndarray, origin: np.ndarray, config: SegmentCo
         removed["ground"] = int(ground.sum())
         keep[idx[ground]] = False
 
+    wire = np.zeros(points_local.shape[0], dtype=bool)
+    if config.wires and keep.any():
+        # found among all the points above the ground, where the wires are whole, and taken out last
+        idx = np.flatnonzero(keep)
+        centroid, voxel = voxel_downsample(points_local[idx], config.wire_voxel_m)
+        axis = level_run_axis(centroid, config.wire_voxel_m)
+        if axis is not None:
+            in_wire = np.flatnonzero(wire_voxels(centroid, axis, voxel_m=config.wire_voxel_m, window_m=config.wire_window_m,
+                                                 cover=config.wire_cover)[voxel])
+            thin = in_wire[thin_lines(points_local[idx], in_wire, radius_m=config.wire_voxel_m,
+                                      max_spread_m=WIRE_SPREAD * config.wire_voxel_m)]
+            wire[idx[thin[on_wire_line(points_local[idx[thin]], axis, voxel_m=config.wire_voxel_m,
+                                       window_m=config.wire_window_m)]]] = True
+
     if config.cluster_eps_m > 0 and keep.any():
         idx = np.flatnonzero(keep)
         labels = radius_components(points_local[idx], config.cluster_eps_m, voxel_m=config.cluster_eps_m / 3.0)
@@ -187,6 +355,10 @@ def segment_tree(points_local: np.ndarray, origin: np.ndarray, config: SegmentCo
         out = statistical_outliers(points_local[idx], neighbors=config.outlier_neighbors, std_ratio=config.outlier_std_ratio)
         removed["outliers"] = int(out.sum())
         keep[idx[out]] = False
+
+    if config.wires:
+        removed["wires"] = int((keep & wire).sum())
+        keep &= ~wire
 
     return SegmentResult(
         tree_mask=keep,

@@ -66,6 +66,7 @@ from prune_data.config import config_to_dict, file_sha256
 from prune_data.errors import ConfigError, InputError, PruneDataError, RegistrationError, SplitError
 from prune_data.frames import transform_points
 from prune_data.outputs import Kind, staged_dir
+from prune_data.segment import wire_voxels
 from prune_data.workers import Executor, WorkerDiedError, ordered_map
 
 SOURCE_INDEX = "source_index"
@@ -494,48 +495,6 @@ def _own(points: np.ndarray, trunks: list[Trunk], config: SplitConfig, *, voxel_
     return owner
 
 
-def _wires(centroid: np.ndarray, axis: np.ndarray, config: SplitConfig) -> np.ndarray:
-    """Voxels on a trellis wire: straight, level runs along the row.
-
-    In each ``wire_window_m`` stretch of the row, voxels are binned by (across, height) in
-    cells of two voxels (on four grids shifted by a voxel, so a wire on a cell border is
-    found); a cell whose voxels cover ``wire_cover`` of the stretch's length (the last stretch,
-    up to twice as long, ends where the row does) is a wire, save where wood goes on above and
-    below it (a trunk or a branch through the wire). A row shorter than a stretch has no wire.
-    """
-    v = config.voxel_m
-    along = centroid[:, :2] @ axis - float((centroid[:, :2] @ axis).min())
-    across = centroid[:, :2] @ np.array([-axis[1], axis[0]])
-    # stretches of wire_window_m; the last one, up to twice as long, ends where the row does
-    n_win = max(1, int(along.max() // config.wire_window_m))
-    win = np.minimum(np.floor(along / config.wire_window_m).astype(np.int64), n_win - 1)
-    step = np.floor((along - win * config.wire_window_m) / v).astype(np.int64)
-    steps = int(step.max()) + 1
-    length = np.full(n_win, config.wire_window_m)
-    length[-1] = max(config.wire_window_m, along.max() - (n_win - 1) * config.wire_window_m)
-    need = config.wire_cover * length / v
-    wire = np.zeros(len(centroid), bool)
-    for shift_c in (0.0, v):
-        for shift_z in (0.0, v):
-            c = np.floor((across + shift_c) / (2 * v)).astype(np.int64)
-            z = np.floor((centroid[:, 2] + shift_z) / (2 * v)).astype(np.int64)
-            _, cell = np.unique(np.column_stack([win, c, z]), axis=0, return_inverse=True)
-            cell = cell.reshape(-1)
-            runs = np.unique(cell * steps + step)
-            cover = np.bincount(runs // steps, minlength=int(cell.max()) + 1)
-            wire |= cover[cell] >= need[win]
-    if wire.any() and (~wire).any():
-        # wood through a wire (a trunk, a branch crossing it) goes on above and below it: not wire
-        from scipy.spatial import cKDTree
-
-        rest = cKDTree(centroid[~wire])
-        idx = np.flatnonzero(wire)
-        up = rest.query(centroid[idx] + [0.0, 0.0, 2.5 * v], k=1, distance_upper_bound=1.5 * v)[0]
-        down = rest.query(centroid[idx] - [0.0, 0.0, 2.5 * v], k=1, distance_upper_bound=1.5 * v)[0]
-        wire[idx[np.isfinite(up) & np.isfinite(down)]] = False
-    return wire
-
-
 def _find_posts(scan: _Scan, trunks: list[Trunk], wire: np.ndarray, config: SplitConfig) -> tuple[list[Trunk], list[Trunk]]:
     """Trees and posts, by ownership on a coarse grid: a post's wood stays by its axis, a crown spreads."""
     from prune_data.geometry import voxel_downsample
@@ -668,7 +627,7 @@ def split_rows(before: Path, after: Path | None, out_dir: Path, config: SplitCon
                                      f"{config.trunk_slice_m[0]}-{config.trunk_slice_m[1]} m above the ground "
                                      "(is it a scan of a tree row, with the ground in it?)")
         axis = _main_axis(np.array([t.xy for t in candidates]))
-        wire_b = _wires(scan_b.centroid, axis, config)
+        wire_b = wire_voxels(scan_b.centroid, axis, voxel_m=config.voxel_m, window_m=config.wire_window_m, cover=config.wire_cover)
         trees, posts = _find_posts(scan_b, candidates, wire_b, config)
         if not trees:
             raise SplitError(before, f"no tree found: the {len(posts)} stems standing on the ground carry no crown "
@@ -688,7 +647,8 @@ def split_rows(before: Path, after: Path | None, out_dir: Path, config: SplitCon
             T, registration = _register_rows(scan_b, scan_a, seed)
             moved = transform_points(scan_a.centroid, T)
             owner_a = _own(moved, trees, config, voxel_m=config.voxel_m, link_m=config.link_m,
-                           blocked=_wires(moved, axis, config), exclude=posts)
+                           blocked=wire_voxels(moved, axis, voxel_m=config.voxel_m, window_m=config.wire_window_m,
+                                                   cover=config.wire_cover), exclude=posts)
             seconds["after"] = time.perf_counter() - t1
         t1 = time.perf_counter()
         n_b = _write_pass(scan_b, owner_b, trees, origin, stage, "before.laz", config, None, progress)

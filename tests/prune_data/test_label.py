@@ -1,3 +1,4 @@
+import dataclasses
 import json
 
 import laspy
@@ -132,3 +133,30 @@ def test_labels_are_reproducible(make_small_pair):
     a = label_pair(cloud_of(pair.before_world), cloud_of(pair.after_world), LabelConfig())
     b = label_pair(cloud_of(pair.before_world), cloud_of(pair.after_world), LabelConfig())
     np.testing.assert_array_equal(a.labels, b.labels)
+
+
+def test_a_wire_stretch_the_after_scan_missed_is_not_removed_wood(make_small_pair):
+    """A trellis wire is hit in stretches; one the after scan missed once read as removed wood."""
+    from tests.prune_data.test_segment import _wire
+
+    pair = make_small_pair(0, pole_distance_m=1.5)
+    rng = np.random.default_rng(5)
+    tree = pair.before_world[pair.labels_before != 255]
+    centre = np.r_[np.median(tree[:, :2], axis=0), np.percentile(tree[:, 2], 60)]
+    yaw = 0.4
+    along = np.array([np.cos(yaw), np.sin(yaw), 0.0])
+    wire_b = _wire(rng, centre - 1.5 * along, yaw, 3.0)
+    wire_a = _wire(rng, centre - 1.5 * along, yaw, 3.0)
+    t_a = (wire_a - centre) @ along
+    wire_a = wire_a[(t_a < 0.2) | (t_a > 0.6)]  # 40 cm the after scan did not hit
+    T_after_before = np.linalg.inv(pair.T_before_after)
+    wire_a = wire_a @ T_after_before[:3, :3].T + T_after_before[:3, 3]
+    before = cloud_of(np.concatenate([pair.before_world, wire_b]))
+    after = cloud_of(np.concatenate([pair.after_world, wire_a]))
+    on_wire = np.r_[np.zeros(len(pair.before_world), bool), np.ones(len(wire_b), bool)]
+    for wires, removed_on_wire in ((False, True), (True, False)):
+        config = LabelConfig(segment=dataclasses.replace(LabelConfig().segment, wires=wires))
+        result = label_pair(before, after, config)
+        assert (result.labels[on_wire] == 1).any() == removed_on_wire
+    # and, wires removed, the tree is labelled as well as ever
+    assert f1_removed(result.labels[~on_wire], pair.labels_before) > 0.9

@@ -1,3 +1,5 @@
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -14,7 +16,7 @@ def test_segmentation_separates_tree_from_ground_and_pole(make_small_pair):
     assert not (result.tree_mask & clutter).any()
     # the tree loses only its base (within the ground band) and a few outliers
     assert (result.tree_mask[~clutter]).mean() > 0.97
-    assert set(result.removed) == {"ground", "cluster", "outliers"}
+    assert set(result.removed) == {"ground", "cluster", "outliers", "wires"}
     assert sum(result.removed.values()) == int((~result.tree_mask).sum())
     assert result.ground_plane is not None and result.ground_plane[2] > 0.99
 
@@ -70,3 +72,58 @@ def test_default_clustering_keeps_fragments_of_a_sparse_tree():
     pts = np.concatenate([trunk, fragment, far_pole])
     result = segment_tree(pts - pts.min(axis=0), np.zeros(3), SegmentConfig(ground=GroundMethod.NONE, outlier_neighbors=0), seed=0)
     assert result.tree_mask[:3500].all() and not result.tree_mask[3500:].any()
+
+
+def _wire(rng, start, yaw_rad, length_m, step_m=0.004):
+    """Points of a level trellis wire (1.5 mm radius, 1 mm noise) from ``start`` along ``yaw_rad``."""
+    t = np.arange(0.0, length_m, step_m)
+    axis = np.array([np.cos(yaw_rad), np.sin(yaw_rad), 0.0])
+    ring = rng.normal(0.0, 1.0, (len(t), 3))
+    ring -= np.outer(ring @ axis, axis)
+    ring *= 0.0015 / np.linalg.norm(ring, axis=1, keepdims=True)
+    return np.asarray(start) + np.outer(t, axis) + ring + rng.normal(0.0, 0.001, (len(t), 3))
+
+
+def _rod(rng, a, b, radius_m, n):
+    """Points on the surface of a straight rod from ``a`` to ``b``."""
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    axis = (b - a) / np.linalg.norm(b - a)
+    u = np.cross(axis, [1.0, 0.0, 0.0] if abs(axis[0]) < 0.9 else [0.0, 1.0, 0.0])
+    u /= np.linalg.norm(u)
+    v = np.cross(axis, u)
+    t, phi = rng.uniform(0, 1, n), rng.uniform(0, 2 * np.pi, n)
+    return a + np.outer(t, b - a) + radius_m * (np.outer(np.cos(phi), u) + np.outer(np.sin(phi), v))
+
+
+@pytest.mark.parametrize("yaw_deg", [0.0, 33.0, 121.0])
+def test_trellis_wires_are_not_tree_but_wood_through_them_is(yaw_deg):
+    rng = np.random.default_rng(int(yaw_deg))
+    yaw = np.radians(yaw_deg)
+    across = np.array([-np.sin(yaw), np.cos(yaw), 0.0])
+    trunk = _rod(rng, [0, 0, 0.0], [0, 0, 2.4], 0.04, 30000)
+    # a lateral crossing the middle wire from below to above, and one level along the row 5 cm beside it
+    # (thick wood: its surface spreads over the cells a wire falls into)
+    along = np.array([np.cos(yaw), np.sin(yaw), 0.0])
+    laterals = np.concatenate([
+        _rod(rng, [0, 0, 1.2], 0.6 * along + [0, 0, 2.0], 0.012, 6000),
+        _rod(rng, [0, 0, 1.0], -0.9 * along + 0.05 * across + [0, 0, 1.0], 0.015, 6000),
+    ])
+    start = -1.6 * along
+    wires = np.concatenate([_wire(rng, start + 0.07 * across + [0, 0, z], yaw, 3.2) for z in (0.9, 1.6, 2.2)])
+    pts = np.concatenate([trunk, laterals, wires]) + [5.0, 5.0, 0.0]
+    is_wire = np.r_[np.zeros(len(trunk) + len(laterals), bool), np.ones(len(wires), bool)]
+    # the wire stage alone: a sparse line would also fall to the outlier stage beside dense bark
+    config = SegmentConfig(ground=GroundMethod.NONE, outlier_neighbors=0)
+    result = segment_tree(pts, np.zeros(3), config, seed=0)
+    assert result.tree_mask[is_wire].mean() < 0.1  # a few centimetres at a wire's ends may stay
+    assert result.tree_mask[~is_wire].mean() > 0.995
+    assert result.removed["wires"] == int((~result.tree_mask).sum())
+    without = segment_tree(pts, np.zeros(3), dataclasses.replace(config, wires=False), seed=0)
+    assert without.tree_mask.all()
+
+
+def test_a_cloud_without_wires_loses_nothing_to_the_wire_stage(make_small_pair):
+    pair = make_small_pair(2)
+    pts = pair.before_world - pair.before_world.min(axis=0)
+    result = segment_tree(pts, np.zeros(3), SegmentConfig(), seed=0)
+    assert result.removed["wires"] == 0
