@@ -32,6 +32,13 @@ Three methods:
        point, so that surface the after scan saw only sparsely is not a candidate. A connected region of candidates (linked within
        ``connect_m``) that holds a seed is removed as a whole, so the parts of a
        removed branch that pass within 5 cm of a branch that stays are recovered.
+       A region without a seed is removed too when it is a whole thin shoot: a removed
+       shoot lying along kept wood stays within the seed distance all its length, but the
+       before scan saw it from all round, as a thin round cylinder, while kept bark the after
+       scan missed is a strip seen from one side. Its points' spread across (second
+       principal axis, standard deviation) is at most ``shoot_spread_m``, three times less
+       than along it, the third axis at least ``shoot_round`` of the second, and it holds
+       twice ``min_region_points``.
     3. Boundary: near the cut the after scan ends at the cut plane, so removed
        points there lie closer than the weak threshold to the stub. For points
        within ``boundary_m`` of a removed region, compare the centroid of the after
@@ -77,6 +84,7 @@ class ChangeMethod(str, enum.Enum):
 class ChangeConfig:
     """Parameters of :func:`detect_changes` (metres).
 
+    ``shoots`` turns the whole-shoot rule of step 2 on or off.
     ``connect_m`` of ``None`` means five times the median spacing of the before points;
     ``boundary_m`` of ``None`` means twice the weak threshold; ``boundary_passes = 0``
     turns the boundary refinement off.
@@ -91,6 +99,9 @@ class ChangeConfig:
     weak_min_m: float = 0.005
     connect_m: float | None = None
     min_region_points: int = 10
+    shoots: bool = True
+    shoot_spread_m: float = 0.008
+    shoot_round: float = 0.65
     boundary_m: float | None = None
     boundary_shift: float = 0.4
     boundary_passes: int = 3
@@ -109,6 +120,8 @@ class ChangeConfig:
             raise ConfigError(f"boundary_m must be positive, got {self.boundary_m}")
         if self.min_region_points < 0 or self.boundary_passes < 0:
             raise ConfigError("min_region_points and boundary_passes must be >= 0")
+        if not (self.shoot_spread_m > 0 and 0 < self.shoot_round <= 1):
+            raise ConfigError("shoot_spread_m must be positive and shoot_round lie in (0, 1]")
         if not 0 < self.boundary_shift < 1:
             raise ConfigError(f"boundary_shift must lie in (0, 1), got {self.boundary_shift}")
         if not (self.m3c2_normal_m > 0 and self.m3c2_cylinder_m > 0):
@@ -148,6 +161,35 @@ def _valid_seeds(before: np.ndarray, seeds: np.ndarray, link_m: float, min_point
         comp = radius_components(before[idx], link_m, voxel_m=link_m / 3.0)
         valid[idx] = (np.bincount(comp) >= min_points)[comp]
     return valid
+
+
+SHOOT_ELONGATION = 3.0
+"""A whole shoot spreads at least this many times more along its axis than across it."""
+
+
+def _whole_shoots(points: np.ndarray, comp: np.ndarray, spread_m: float, round_share: float, min_points: int) -> np.ndarray:
+    """Which components (labels ``comp`` of ``points``) are whole thin shoots: (C,) bool.
+
+    The principal spreads (standard deviations) s0 >= s1 >= s2 of a component's points: s1 at most
+    ``spread_m``, s0 at least ``SHOOT_ELONGATION`` times s1, s2 at least ``round_share`` of s1 (a
+    cylinder seen from all round; a strip of bark is flat), and ``min_points`` points at least.
+    """
+    n = int(comp.max()) + 1
+    size = np.bincount(comp, minlength=n)
+    out = np.zeros(n, dtype=bool)
+    big = size >= max(min_points, 3)
+    if not big.any():
+        return out
+    mine = big[comp]
+    c, p = comp[mine], points[mine]
+    counts = size[:, None].astype(np.float64)
+    mean = np.column_stack([np.bincount(c, weights=p[:, k], minlength=n) for k in range(3)]) / np.maximum(counts, 1)
+    d = p - mean[c]
+    cov = np.stack([np.bincount(c, weights=d[:, i] * d[:, j], minlength=n) for i in range(3) for j in range(3)],
+                   axis=1).reshape(n, 3, 3)[big] / counts[big, :, None]
+    s2, s1, s0 = np.sqrt(np.maximum(np.linalg.eigvalsh(cov), 0.0)).T
+    out[np.flatnonzero(big)] = (s1 <= spread_m) & (s0 >= SHOOT_ELONGATION * s1) & (s2 >= round_share * s1)
+    return out
 
 
 def _refine_boundary(
@@ -235,6 +277,9 @@ def detect_changes(
     if candidates.size:
         comp = radius_components(before[candidates], connect_m)
         has_seed = np.bincount(comp, weights=seeds[candidates], minlength=int(comp.max()) + 1) > 0
+        if config.shoots:
+            has_seed |= _whole_shoots(before[candidates], comp, config.shoot_spread_m, config.shoot_round,
+                                      2 * config.min_region_points)
         removed[candidates] = has_seed[comp]
     boundary_m = config.boundary_m if config.boundary_m is not None else 2.0 * weak_m
     if after is not None and config.boundary_passes > 0 and removed.any():

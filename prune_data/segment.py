@@ -178,7 +178,8 @@ def level_run_axis(centroid: np.ndarray, voxel_m: float) -> np.ndarray | None:
     voxels of its fullest cell: a straight level run (a trellis wire, a drip line) falls into one
     cell along its whole length, while a trunk spreads over the heights and wood at any other angle
     over the cells. The sweep covers the half turn every ``LEVEL_RUN_STEPS_DEG[0]``, then the
-    neighbourhood of the best every ``LEVEL_RUN_STEPS_DEG[1]``. None for fewer than two voxels.
+    neighbourhood of the best every ``LEVEL_RUN_STEPS_DEG[1]``; the direction returned is the
+    principal axis of the best direction's fullest cell. None for fewer than two voxels.
     """
     check_shape(centroid, (None, 3), "voxel centroids")
     if len(centroid) < 2:
@@ -187,14 +188,25 @@ def level_run_axis(centroid: np.ndarray, voxel_m: float) -> np.ndarray | None:
     z = np.floor((centroid[:, 2] - centroid[:, 2].min()) / (2 * voxel_m)).astype(np.int64)
     n_z = int(z.max()) + 1
 
-    def fullest(a: float) -> int:
+    def cells(a: float) -> np.ndarray:
         across = np.floor((xy @ np.array([-np.sin(a), np.cos(a)])) / (2 * voxel_m)).astype(np.int64)
-        return int(np.bincount((across - across.min()) * n_z + z).max())
+        return (across - across.min()) * n_z + z
+
+    def fullest(a: float) -> int:
+        return int(np.bincount(cells(a)).max())
 
     coarse, fine = LEVEL_RUN_STEPS_DEG
     best = max(np.radians(np.arange(0.0, 180.0, coarse)), key=fullest)
     best = max(best + np.radians(np.arange(-coarse, coarse + fine / 2, fine)), key=fullest)
-    return np.array([np.cos(best), np.sin(best)])
+    # the sweep's cells are 4 cm wide, so neighbouring angles tie: the run's own direction is the
+    # principal axis of the voxels in the fullest cell
+    cell = cells(best)
+    run = xy[cell == np.argmax(np.bincount(cell))]
+    direction = np.array([np.cos(best), np.sin(best)])
+    if len(run) >= 2:
+        principal = np.linalg.svd(run - run.mean(axis=0), full_matrices=False)[2][0]
+        direction = principal * np.sign(principal @ direction)
+    return direction
 
 
 def wire_voxels(centroid: np.ndarray, axis: np.ndarray, *, voxel_m: float, window_m: float, cover: float) -> np.ndarray:
@@ -274,14 +286,15 @@ def thin_lines(points: np.ndarray, candidates: np.ndarray, *, radius_m: float, m
     return (lengths >= 3) & (second <= max_spread_m**2)
 
 
-def on_wire_line(points: np.ndarray, axis: np.ndarray, *, voxel_m: float, window_m: float) -> np.ndarray:
+def on_wire_line(points: np.ndarray, axis: np.ndarray, *, voxel_m: float, window_m: float, cover: float) -> np.ndarray:
     """Which of a wire's thin points lie on its line: (K,) bool.
 
-    The points are grouped by ``window_m`` stretch along ``axis`` and by (across, height) cell of
-    two voxels; a group's line is its densest spot in (across, height) (bins of a tenth of a
-    voxel), where a wire runs the whole stretch while a shoot trained along it lies beside it for
-    part of the way. A point within 0.4 voxel (8 mm at 2 cm: the wire's radius and the scans' noise)
-    of its group's line is on it.
+    In each ``window_m`` stretch along ``axis``, the points are linked in (across, height) within half a
+    voxel: a wire is one such group along the whole stretch, with the wood trained along it beside it
+    for part of the way. A group's line is its densest spot in (across, height) (bins of a tenth of a
+    voxel); a point within 0.4 voxel of it (8 mm at 2 cm: the wire's radius and the scans' noise) is
+    on it, where the points on the line cover half of ``cover`` of the stretch in voxel steps (a wire
+    the scan hit in stretches still does; a shoot beside it, its own group, does not).
     """
     check_shape(points, (None, 3), "points")
     out = np.zeros(len(points), dtype=bool)
@@ -289,19 +302,19 @@ def on_wire_line(points: np.ndarray, axis: np.ndarray, *, voxel_m: float, window
         return out
     along = points[:, :2] @ axis
     across = points[:, :2] @ np.array([-axis[1], axis[0]])
-    group = np.column_stack([np.floor((along - along.min()) / window_m), np.floor(across / (2 * voxel_m)),
-                             np.floor(points[:, 2] / (2 * voxel_m))]).astype(np.int64)
-    _, group = np.unique(group, axis=0, return_inverse=True)
-    group = group.reshape(-1)
+    window = np.floor((along - along.min()) / window_m).astype(np.int64)
+    plane = np.column_stack([across, points[:, 2], window * 10.0 * window_m])  # stretches kept apart
+    group = radius_components(plane, 0.5 * voxel_m)
     fine = 0.1 * voxel_m
     spot = np.column_stack([np.floor(across / fine), np.floor(points[:, 2] / fine)]).astype(np.int64)
     for g in range(int(group.max()) + 1):
         mine = np.flatnonzero(group == g)
         bins, count = np.unique(spot[mine], axis=0, return_counts=True)
         centre = (bins[np.argmax(count)] + 0.5) * fine
-        out[mine] = np.hypot(across[mine] - centre[0], points[mine, 2] - centre[1]) <= 0.4 * voxel_m
+        on = mine[np.hypot(across[mine] - centre[0], points[mine, 2] - centre[1]) <= 0.4 * voxel_m]
+        if np.unique(np.floor(along[on] / voxel_m)).size * voxel_m >= 0.5 * cover * window_m:
+            out[on] = True
     return out
-
 
 def segment_tree(points_local: np.ndarray, origin: np.ndarray, config: SegmentConfig, *, seed: int) -> SegmentResult:
     """Run crop, ground removal, clustering, outlier removal and wire removal; see :class:`SegmentConfig`."""
@@ -340,7 +353,7 @@ def segment_tree(points_local: np.ndarray, origin: np.ndarray, config: SegmentCo
             thin = in_wire[thin_lines(points_local[idx], in_wire, radius_m=config.wire_voxel_m,
                                       max_spread_m=WIRE_SPREAD * config.wire_voxel_m)]
             wire[idx[thin[on_wire_line(points_local[idx[thin]], axis, voxel_m=config.wire_voxel_m,
-                                       window_m=config.wire_window_m)]]] = True
+                                       window_m=config.wire_window_m, cover=config.wire_cover)]]] = True
 
     if config.cluster_eps_m > 0 and keep.any():
         idx = np.flatnonzero(keep)

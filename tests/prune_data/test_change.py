@@ -59,12 +59,43 @@ def test_isolated_far_points_are_not_seeds():
     assert not result.removed[-5:].any()
 
 
+def _lying_shoot_scene(seed):
+    """A kept branch (2 cm radius) with a removed shoot lying along it 1.2 cm off its bark, and a strip
+    of the kept bark, as wide as the shoot is long, that the after scan missed."""
+    rng = np.random.default_rng(seed)
+
+    def sample():
+        kept = _cylinder(rng, [0, 0, 0], [0.6, 0, 0], 0.02, 30000)
+        shoot = _cylinder(rng, [0.1, 0.036, 0], [0.2, 0.036, 0.0], 0.004, 400)
+        return kept + rng.normal(0, 0.001, kept.shape), shoot + rng.normal(0, 0.001, shoot.shape)
+
+    kept_b, shoot_b = sample()
+    kept_a, _ = sample()
+    # the strip: the far side of the branch, 0.35-0.5 m along, 2.5 cm round the bark
+    strip = lambda p: (p[:, 0] > 0.35) & (p[:, 0] < 0.5) & (p[:, 1] < -0.012)  # noqa: E731
+    before = np.concatenate([kept_b, shoot_b])
+    truth = np.r_[np.zeros(len(kept_b), bool), np.ones(len(shoot_b), bool)]
+    return before, kept_a[~strip(kept_a)], truth, strip(before)
+
+
+def test_a_whole_shoot_lying_along_kept_wood_is_removed_and_a_strip_of_bark_is_not():
+    before, after, truth, strip = _lying_shoot_scene(3)
+    d = distances_to(before, after)
+    assert d[truth].max() < 0.025 and d[strip].max() > 0.008  # no seed on the shoot; the strip is a candidate
+    without = detect_changes(before, d, ChangeConfig(shoots=False), after=after)
+    assert without.removed[truth].mean() < 0.1
+    result = detect_changes(before, d, ChangeConfig(), after=after)
+    assert result.removed[truth].mean() > 0.9
+    assert not result.removed[strip].any() and result.removed[~truth].mean() < 0.01
+
+
 def test_distance_is_capped():
     d = distances_to(np.array([[0.0, 0, 0], [10.0, 0, 0]]), np.array([[0.0, 0, 0.01]]))
     np.testing.assert_allclose(d, [0.01, 1.0])
 
 
-@pytest.mark.parametrize("kwargs", [{"radius_m": 0}, {"boundary_shift": 1.5}, {"connect_m": -1.0}, {"min_region_points": -1}])
+@pytest.mark.parametrize("kwargs", [{"radius_m": 0}, {"boundary_shift": 1.5}, {"connect_m": -1.0}, {"min_region_points": -1},
+                                    {"shoot_round": 0}, {"shoot_spread_m": 0}])
 def test_bad_change_config(kwargs):
     with pytest.raises(ConfigError):
         ChangeConfig(**kwargs)

@@ -115,7 +115,7 @@ def test_trellis_wires_are_not_tree_but_wood_through_them_is(yaw_deg):
     # the wire stage alone: a sparse line would also fall to the outlier stage beside dense bark
     config = SegmentConfig(ground=GroundMethod.NONE, outlier_neighbors=0)
     result = segment_tree(pts, np.zeros(3), config, seed=0)
-    assert result.tree_mask[is_wire].mean() < 0.1  # a few centimetres at a wire's ends may stay
+    assert result.tree_mask[is_wire].mean() < 0.02
     assert result.tree_mask[~is_wire].mean() > 0.995
     assert result.removed["wires"] == int((~result.tree_mask).sum())
     without = segment_tree(pts, np.zeros(3), dataclasses.replace(config, wires=False), seed=0)
