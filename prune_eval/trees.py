@@ -8,7 +8,7 @@ dataset, ``example_dataset()`` makes a small one with the simulator on first use
 
 Usage::
 
-    ref = example_dataset()                       # ~/.cache/prune-toolchain/example-v2/dataset
+    ref = example_dataset()                       # ~/.cache/prune-toolchain/example-v3/dataset
     trees = load_trees(ref, tree_ids=None)        # list[TreeModel]
 """
 
@@ -24,7 +24,7 @@ from prune_eval.errors import PlanningSetupError
 from prune_eval.methods import Cut, TreeModel
 
 EXAMPLE_TREES = 2
-EXAMPLE_VERSION = "example-v2"  # bump when the simulator, labelling or reconstruction changes what it holds
+EXAMPLE_VERSION = "example-v3"  # bump when the simulator, labelling or reconstruction changes what it holds
 LEFTOVER_M = 0.015
 LEFTOVER_VOXEL_M = 0.02
 LEFTOVER_MIN_POINTS = 8
