@@ -17,8 +17,8 @@ georeferenced coordinates), written as LAZ files and labelled through
   ``region``, ``radius`` and ``m3c2`` over all wood (the target tree and the parts of its neighbours
   in the file) and over the target tree alone, the share of missed removed points within 1 cm
   of kept wood and the share that segmentation left out of the tree (label 255), and the points
-  of no wood (wires, poles, ground) labelled removed; procedural trees and real-geometry trees (``synth --models``) are reported apart,
-  the second's JSON keys ending in ``_real_geometry``;
+  of no wood (wires, poles, ground) labelled removed; procedural trees and real-geometry trees
+  (``synth --models``) are reported apart, the second's JSON keys ending in ``_real_geometry``;
 - with ``--data ../shared/data``: the real TLS scans in ``real_scans/`` as before clouds, read from
   their own files, with a synthetic after cloud made from each by removing three 20 cm balls of
   crown, keeping 70% of the rest with 2 mm of fresh noise, and moving it like a re-scan

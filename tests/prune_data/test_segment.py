@@ -6,6 +6,7 @@ import pytest
 from prune_data.errors import ConfigError
 from prune_data.segment import GroundMethod, SegmentConfig, segment_tree
 from prune_data.synth.pairs import LABEL_CLUTTER
+from tests.prune_data.test_change import _cylinder
 
 
 def test_segmentation_separates_tree_from_ground_and_pole(make_small_pair):
@@ -84,29 +85,20 @@ def _wire(rng, start, yaw_rad, length_m, step_m=0.004):
     return np.asarray(start) + np.outer(t, axis) + ring + rng.normal(0.0, 0.001, (len(t), 3))
 
 
-def _rod(rng, a, b, radius_m, n):
-    """Points on the surface of a straight rod from ``a`` to ``b``."""
-    a, b = np.asarray(a, float), np.asarray(b, float)
-    axis = (b - a) / np.linalg.norm(b - a)
-    u = np.cross(axis, [1.0, 0.0, 0.0] if abs(axis[0]) < 0.9 else [0.0, 1.0, 0.0])
-    u /= np.linalg.norm(u)
-    v = np.cross(axis, u)
-    t, phi = rng.uniform(0, 1, n), rng.uniform(0, 2 * np.pi, n)
-    return a + np.outer(t, b - a) + radius_m * (np.outer(np.cos(phi), u) + np.outer(np.sin(phi), v))
-
-
 @pytest.mark.parametrize("yaw_deg", [0.0, 33.0, 121.0])
 def test_trellis_wires_are_not_tree_but_wood_through_them_is(yaw_deg):
     rng = np.random.default_rng(int(yaw_deg))
     yaw = np.radians(yaw_deg)
     across = np.array([-np.sin(yaw), np.cos(yaw), 0.0])
-    trunk = _rod(rng, [0, 0, 0.0], [0, 0, 2.4], 0.04, 30000)
-    # a lateral crossing the middle wire from below to above, and one level along the row 5 cm beside it
-    # (thick wood: its surface spreads over the cells a wire falls into)
+    trunk = _cylinder(rng, [0, 0, 0.0], [0, 0, 2.4], 0.04, 30000)
+    # a lateral crossing the middle wire from below to above, one level along the row 5 cm beside the
+    # lowest (thick wood: its surface spreads over the cells a wire falls into), and a thin shoot
+    # trained along the top wire 2 cm above it (in the wire's cells, as thin as a wire)
     along = np.array([np.cos(yaw), np.sin(yaw), 0.0])
     laterals = np.concatenate([
-        _rod(rng, [0, 0, 1.2], 0.6 * along + [0, 0, 2.0], 0.012, 6000),
-        _rod(rng, [0, 0, 1.0], -0.9 * along + 0.05 * across + [0, 0, 1.0], 0.015, 6000),
+        _cylinder(rng, [0, 0, 1.2], 0.6 * along + [0, 0, 2.0], 0.012, 6000),
+        _cylinder(rng, [0, 0, 1.0], -0.9 * along + 0.05 * across + [0, 0, 1.0], 0.015, 6000),
+        _cylinder(rng, 0.3 * along + 0.07 * across + [0, 0, 2.22], 0.6 * along + 0.07 * across + [0, 0, 2.22], 0.002, 600),
     ])
     start = -1.6 * along
     wires = np.concatenate([_wire(rng, start + 0.07 * across + [0, 0, z], yaw, 3.2) for z in (0.9, 1.6, 2.2)])
@@ -115,7 +107,7 @@ def test_trellis_wires_are_not_tree_but_wood_through_them_is(yaw_deg):
     # the wire stage alone: a sparse line would also fall to the outlier stage beside dense bark
     config = SegmentConfig(ground=GroundMethod.NONE, outlier_neighbors=0)
     result = segment_tree(pts, np.zeros(3), config, seed=0)
-    assert result.tree_mask[is_wire].mean() < 0.02
+    assert result.tree_mask[is_wire].mean() < 0.05  # within 2 cm of wood a wire's neighbourhood is no thin line
     assert result.tree_mask[~is_wire].mean() > 0.995
     assert result.removed["wires"] == int((~result.tree_mask).sum())
     without = segment_tree(pts, np.zeros(3), dataclasses.replace(config, wires=False), seed=0)
