@@ -17,15 +17,19 @@ def _cylinder(rng, start, end, radius, n):
     return start + t[:, None] * axis + radius * (np.cos(phi)[:, None] * u + np.sin(phi)[:, None] * v)
 
 
+def _two_scans(rng, kept, removed):
+    """Before and after samplings, 1 mm noise, of a kept and a removed cylinder (start, end, radius, points)."""
+    def sample():
+        k, r = _cylinder(rng, *kept), _cylinder(rng, *removed)
+        return k + rng.normal(0, 0.001, k.shape), r + rng.normal(0, 0.001, r.shape)
+    return sample(), sample()
+
+
 def _scene(seed):
     """A kept branch and a removed branch that starts 3.5 cm beside it and rises away; both scans sampled afresh."""
     rng = np.random.default_rng(seed)
-    def sample():
-        kept = _cylinder(rng, [0, 0, 0], [1.0, 0, 0], 0.01, 6000)
-        removed = _cylinder(rng, [0.2, 0.035, 0], [1.0, 0.035, 0.25], 0.008, 4000)
-        return kept + rng.normal(0, 0.001, kept.shape), removed + rng.normal(0, 0.001, removed.shape)
-    kept_b, removed_b = sample()
-    kept_a, _ = sample()
+    (kept_b, removed_b), (kept_a, _) = _two_scans(rng, ([0, 0, 0], [1.0, 0, 0], 0.01, 6000),
+                                                  ([0.2, 0.035, 0], [1.0, 0.035, 0.25], 0.008, 4000))
     before = np.concatenate([kept_b, removed_b])
     truth = np.r_[np.zeros(len(kept_b), bool), np.ones(len(removed_b), bool)]
     return before, kept_a, truth
@@ -63,14 +67,8 @@ def _lying_shoot_scene(seed):
     """A kept branch (2 cm radius) with a removed shoot lying along it 1.2 cm off its bark, and a strip
     of the kept bark, as wide as the shoot is long, that the after scan missed."""
     rng = np.random.default_rng(seed)
-
-    def sample():
-        kept = _cylinder(rng, [0, 0, 0], [0.6, 0, 0], 0.02, 30000)
-        shoot = _cylinder(rng, [0.1, 0.036, 0], [0.2, 0.036, 0.0], 0.004, 400)
-        return kept + rng.normal(0, 0.001, kept.shape), shoot + rng.normal(0, 0.001, shoot.shape)
-
-    kept_b, shoot_b = sample()
-    kept_a, _ = sample()
+    (kept_b, shoot_b), (kept_a, _) = _two_scans(rng, ([0, 0, 0], [0.6, 0, 0], 0.02, 30000),
+                                                ([0.1, 0.036, 0], [0.2, 0.036, 0.0], 0.004, 400))
     # the strip: the far side of the branch, 0.35-0.5 m along, 2.5 cm round the bark
     strip = lambda p: (p[:, 0] > 0.35) & (p[:, 0] < 0.5) & (p[:, 1] < -0.012)  # noqa: E731
     before = np.concatenate([kept_b, shoot_b])
