@@ -67,7 +67,9 @@ from scipy.spatial import cKDTree
 from prune_data.config import enum_value
 from prune_data.errors import ConfigError
 from prune_data.extras import require
-from prune_data.geometry import check_shape, kdtree, median_spacing, radius_components, voxel_downsample
+from prune_data.geometry import (
+    ball_members, check_shape, group_spreads, kdtree, median_spacing, radius_components, voxel_downsample,
+)
 
 DISTANCE_CAP_M = 1.0
 BOUNDARY_CELLS = 6
@@ -174,22 +176,10 @@ def _whole_shoots(points: np.ndarray, comp: np.ndarray, spread_m: float, round_s
     ``spread_m``, s0 at least ``SHOOT_ELONGATION`` times s1, s2 at least ``round_share`` of s1 (a
     cylinder seen from all round; a strip of bark is flat), and ``min_points`` points at least.
     """
-    n = int(comp.max()) + 1
-    size = np.bincount(comp, minlength=n)
-    out = np.zeros(n, dtype=bool)
-    big = size >= max(min_points, 3)
-    if not big.any():
-        return out
-    mine = big[comp]
-    c, p = comp[mine], points[mine]
-    counts = size[:, None].astype(np.float64)
-    mean = np.column_stack([np.bincount(c, weights=p[:, k], minlength=n) for k in range(3)]) / np.maximum(counts, 1)
-    d = p - mean[c]
-    cov = np.stack([np.bincount(c, weights=d[:, i] * d[:, j], minlength=n) for i in range(3) for j in range(3)],
-                   axis=1).reshape(n, 3, 3)[big] / counts[big, :, None]
-    s2, s1, s0 = np.sqrt(np.maximum(np.linalg.eigvalsh(cov), 0.0)).T
-    out[np.flatnonzero(big)] = (s1 <= spread_m) & (s0 >= SHOOT_ELONGATION * s1) & (s2 >= round_share * s1)
-    return out
+    size, spreads = group_spreads(points, comp, int(comp.max()) + 1)
+    s2, s1, s0 = spreads.T
+    return ((size >= max(min_points, 3)) & (s1 <= spread_m) & (s0 >= SHOOT_ELONGATION * s1)
+            & (s2 >= round_share * s1))
 
 
 def _refine_boundary(
@@ -221,15 +211,13 @@ def _refine_boundary(
 def _ball_centroids(tree: cKDTree, query: np.ndarray, radius_m: float) -> np.ndarray:
     """Centroid of the tree's points within ``radius_m`` of each query point; NaN rows where there are none."""
     points = tree.data
-    lists = tree.query_ball_point(query, radius_m, workers=-1)
-    lengths = np.fromiter((len(l) for l in lists), dtype=np.int64, count=len(lists))
-    out = np.full((len(lists), 3), np.nan)
-    has = lengths > 0
+    owner, member = ball_members(tree, query, radius_m)
+    counts = np.bincount(owner, minlength=len(query))
+    out = np.full((len(query), 3), np.nan)
+    has = counts > 0
     if has.any():
-        flat = np.concatenate([np.asarray(l, dtype=np.int64) for l, h in zip(lists, has) if h])
-        owner = np.repeat(np.flatnonzero(has), lengths[has])
-        sums = np.column_stack([np.bincount(owner, weights=points[flat, k], minlength=len(lists)) for k in range(3)])
-        out[has] = sums[has] / lengths[has, None]
+        sums = np.column_stack([np.bincount(owner, weights=points[member, k], minlength=len(query)) for k in range(3)])
+        out[has] = sums[has] / counts[has, None]
     return out
 
 

@@ -1,11 +1,14 @@
-"""Small geometric helpers shared by the stages: voxel grids and connected components.
+"""Small geometric helpers shared by the stages: voxel grids, connected components, neighbourhoods
+and the spread of groups of points.
 
-Takes (N, 3) float64 points and gives voxel assignments or component labels.
+Takes (N, 3) float64 points and gives voxel assignments, component labels, ball members or
+principal spreads.
 
 Usage::
 
     centers, inverse = voxel_downsample(points_local, 0.02)
     labels = radius_components(centers, 0.05)
+    spreads = group_spreads(points_local, labels, int(labels.max()) + 1)
 """
 
 from __future__ import annotations
@@ -87,3 +90,26 @@ def median_spacing(points: np.ndarray, *, sample: int = 20000, seed: int = 0) ->
     idx = rng.choice(points.shape[0], size=min(sample, points.shape[0]), replace=False)
     dist, _ = kdtree(points).query(points[idx], k=2, workers=-1)
     return float(np.median(dist[:, 1]))
+
+
+def ball_members(tree: cKDTree, query: np.ndarray, radius_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """The tree's points within ``radius_m`` of each query point, flattened: (owner, member), both (K,)
+    int64, ``member`` indexing the tree's points and ``owner`` the query point it is near."""
+    lists = tree.query_ball_point(query, radius_m, workers=-1)
+    lengths = np.fromiter((len(l) for l in lists), dtype=np.int64, count=len(lists))
+    owner = np.repeat(np.arange(len(lists)), lengths)
+    member = np.concatenate([np.asarray(l, dtype=np.int64) for l in lists]) if lengths.any() else np.zeros(0, np.int64)
+    return owner, member
+
+
+def group_spreads(points: np.ndarray, group: np.ndarray, n_groups: int) -> tuple[np.ndarray, np.ndarray]:
+    """Each group's point count (G,) and principal spreads (G, 3): the standard deviations along the
+    principal axes of its points' scatter, smallest first; zeros for an empty group."""
+    check_shape(points, (None, 3), "points")
+    counts = np.bincount(group, minlength=n_groups)
+    safe = np.maximum(counts, 1)[:, None].astype(np.float64)
+    mean = np.column_stack([np.bincount(group, weights=points[:, k], minlength=n_groups) for k in range(3)]) / safe
+    d = points - mean[group]
+    cov = np.stack([np.bincount(group, weights=d[:, i] * d[:, j], minlength=n_groups) for i in range(3) for j in range(3)],
+                   axis=1).reshape(n_groups, 3, 3) / safe[:, :, None]
+    return counts, np.sqrt(np.maximum(np.linalg.eigvalsh(cov), 0.0))

@@ -31,7 +31,7 @@ import numpy as np
 
 from prune_data.config import enum_value
 from prune_data.errors import ConfigError
-from prune_data.geometry import check_shape, kdtree, radius_components, voxel_downsample
+from prune_data.geometry import ball_members, check_shape, group_spreads, kdtree, radius_components, voxel_downsample
 
 
 class GroundMethod(str, enum.Enum):
@@ -270,21 +270,11 @@ def thin_lines(points: np.ndarray, candidates: np.ndarray, *, radius_m: float, m
     the bark of a branch trained along the wire; that surface spreads across, the wire does not.
     """
     check_shape(points, (None, 3), "points")
-    out = np.zeros(len(candidates), dtype=bool)
     if len(candidates) == 0:
-        return out
-    tree = kdtree(points)
-    lists = tree.query_ball_point(points[candidates], radius_m, workers=-1)
-    lengths = np.fromiter((len(l) for l in lists), dtype=np.int64, count=len(lists))
-    owner = np.repeat(np.arange(len(candidates)), lengths)
-    flat = np.concatenate([np.asarray(l, dtype=np.int64) for l in lists])
-    counts = np.maximum(lengths, 1)[:, None]
-    mean = np.column_stack([np.bincount(owner, weights=points[flat, k], minlength=len(candidates)) for k in range(3)]) / counts
-    d = points[flat] - mean[owner]
-    cov = np.stack([np.bincount(owner, weights=d[:, i] * d[:, j], minlength=len(candidates)) for i in range(3) for j in range(3)],
-                   axis=1).reshape(-1, 3, 3) / counts[:, :, None]
-    second = np.linalg.eigvalsh(cov)[:, 1]
-    return (lengths >= 3) & (second <= max_spread_m**2)
+        return np.zeros(0, dtype=bool)
+    owner, member = ball_members(kdtree(points), points[candidates], radius_m)
+    counts, spreads = group_spreads(points[member], owner, len(candidates))
+    return (counts >= 3) & (spreads[:, 1] <= max_spread_m)
 
 
 def on_wire_line(points: np.ndarray, axis: np.ndarray, *, voxel_m: float, window_m: float, cover: float) -> np.ndarray:
@@ -298,24 +288,26 @@ def on_wire_line(points: np.ndarray, axis: np.ndarray, *, voxel_m: float, window
     the scan hit in stretches still does; a shoot beside it, its own group, does not).
     """
     check_shape(points, (None, 3), "points")
-    out = np.zeros(len(points), dtype=bool)
     if len(points) == 0:
-        return out
+        return np.zeros(0, dtype=bool)
     along = points[:, :2] @ axis
     across = points[:, :2] @ np.array([-axis[1], axis[0]])
     window = np.floor((along - along.min()) / window_m).astype(np.int64)
     plane = np.column_stack([across, points[:, 2], window * 10.0 * window_m])  # stretches kept apart
     group = radius_components(plane, 0.5 * voxel_m)
     fine = 0.1 * voxel_m
-    spot = np.column_stack([np.floor(across / fine), np.floor(points[:, 2] / fine)]).astype(np.int64)
-    for g in range(int(group.max()) + 1):
-        mine = np.flatnonzero(group == g)
-        bins, count = np.unique(spot[mine], axis=0, return_counts=True)
-        centre = (bins[np.argmax(count)] + 0.5) * fine
-        on = mine[np.hypot(across[mine] - centre[0], points[mine, 2] - centre[1]) <= 0.4 * voxel_m]
-        if np.unique(np.floor(along[on] / voxel_m)).size * voxel_m >= 0.5 * cover * window_m:
-            out[on] = True
-    return out
+    spot = np.column_stack([group, np.floor(across / fine), np.floor(points[:, 2] / fine)]).astype(np.int64)
+    bins, count = np.unique(spot, axis=0, return_counts=True)
+    # each group's densest spot: its first bin once sorted by group, then count downwards
+    order = np.lexsort((-count, bins[:, 0]))
+    first = order[np.r_[True, bins[order, 0][1:] != bins[order, 0][:-1]]]
+    centre = np.zeros((int(group.max()) + 1, 2))
+    centre[bins[first, 0]] = (bins[first, 1:] + 0.5) * fine
+    on = np.hypot(across - centre[group, 0], points[:, 2] - centre[group, 1]) <= 0.4 * voxel_m
+    steps = np.unique(np.column_stack([group[on], np.floor(along[on] / voxel_m).astype(np.int64)]), axis=0)
+    covered = np.bincount(steps[:, 0], minlength=len(centre)) * voxel_m
+    return on & (covered[group] >= 0.5 * cover * window_m)
+
 
 def segment_tree(points_local: np.ndarray, origin: np.ndarray, config: SegmentConfig, *, seed: int) -> SegmentResult:
     """Run crop, ground removal, clustering, outlier removal and wire removal; see :class:`SegmentConfig`."""
