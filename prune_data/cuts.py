@@ -10,24 +10,24 @@ Takes a :class:`~prune_data.treegraph.Skeleton` and labelled points (1 removed, 
 ``refined``
     from the points, not the skeleton: each connected piece of removed points (linked
     within 4 point spacings, at least 10 points: twice a cylinder's five parameters) is one
-    removed branch; candidate cuts lie at the large patches where it meets the kept points
-    (at least half the size of its largest: the ring around a stub), each at the quarter of
-    the patch closest to the kept points (a shoot leaving its parent at a slant stays within
-    the contact distance for centimetres, and the cut is where it meets the parent), unless
-    removed points lie on both sides of a patch
-    (a brush past another branch, not the end of the piece), with the normal along the
-    piece's principal axis there and the radius as the points' median distance from that
-    axis. The piece's cut is the thickest candidate (a tip resting on another branch is an
-    end too, but a thin one); a piece with no candidate is searched again with a three
-    times wider contact distance (a junction the scan saw only from afar), and gets no cut
-    if it still has none. A piece whose cut has another removed piece on its branch
-    within 8 cm behind it (walking back along the cut's axis inside the branch's cylinder,
-    before the axis enters other wood) is a fragment beyond a label gap and gets no cut of
-    its own. Two removed branches that touch each other make one piece and
-    get one cut: the price of not cutting at every brush. A skeleton
-    built from sparse points often joins a thin shoot to its parent centimetres from
-    where it grows, which would move the cut there; the skeleton vertex just past each
-    cut is still reported.
+    removed branch, and its cut is at one of its ends. An end is a point that no point within
+    2 cm goes past, measured along the piece (shortest paths through its own points, from one
+    end of its longest path); a branched piece has several, a straight one two. Of the ends
+    that touch the kept points (within 3 point spacings), the cut is at the one whose
+    thickness times its share of touching points is largest: a shoot's base is its thickest
+    part and sits wholly against the stub, while a tip resting on another branch is thin and
+    touches on one side, and a shoot lying along other wood touches all along but only its
+    base end is its start. The cut sits on the piece's axis (the principal axis of the piece
+    within 4 cm of the end) where its points end, with the normal along that axis and the
+    radius as the points' median distance from it. A piece with no end touching kept wood is
+    searched again with a three times wider contact distance (a junction the scan saw only
+    from afar), and gets no cut if it still has none. A piece whose cut has another removed piece on its
+    branch within 8 cm behind it (walking back along the cut's axis inside the branch's
+    cylinder, before the axis enters other wood) is a fragment beyond a label gap and gets
+    no cut of its own. Two removed branches that touch each other make one piece and get
+    one cut: the price of not cutting at every brush. A skeleton built from sparse points
+    often joins a thin shoot to its parent centimetres from where it grows, which would move
+    the cut there; the skeleton vertex just past each cut is still reported.
 
 Usage::
 
@@ -40,36 +40,34 @@ import enum
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import dijkstra
 from scipy.spatial import cKDTree
 
 from prune_data.errors import ReconstructionError
-from prune_data.geometry import check_shape, median_spacing, radius_components
+from prune_data.geometry import ball_members, check_shape, median_spacing, radius_components
 from prune_data.treegraph import Skeleton
 
 LOCAL_M = 0.04
-"""Removed points within this of the boundary give the cut's normal and radius."""
+"""Removed points within this of a piece's end (along the piece) give the cut's normal and radius."""
 LINK_SPACINGS = 4.0
 """Removed points closer than this many point spacings belong to one removed piece."""
 CONTACT_SPACINGS = 3.0
-"""Removed points this close (in spacings) to a kept point are where the piece was cut."""
+"""An end with removed points this close (in spacings) to a kept point touches the kept wood."""
 MIN_PIECE_POINTS = 10
 """A removed piece needs twice as many points as a cylinder has parameters (axis direction 2,
 axis position 2, radius 1) to give a cut's normal and radius; a smaller one is a speck."""
-CORE_SHARE = 0.25
-"""The quarter of a contact patch closest to the kept points marks where the piece meets them."""
 FRAGMENT_GAP_M = 0.08
 """How far behind a cut another removed piece on the same branch makes it a fragment: twice the
 local window, longer than the label gaps inside removed branches of the real-geometry orchard."""
-BEHIND_M = 0.01
-MAX_BEHIND_SHARE = 0.25
-"""A contact with more than this share of the nearby removed points 1 cm behind it is a
-brush past another branch, not a cut."""
+END_REACH_M = 0.02
+"""A point is an end of its piece when no point within this goes farther along the piece: half
+the local window, so a bump on a branch's surface is no end."""
+END_M = 0.01
+"""The points within this of an end (along the piece) are that end: two point spacings and more."""
 OCCLUDED_CONTACT_SHARE = 3.0
-"""A piece with no ending contact is searched again with this many times the contact distance
-(the junction was occluded); a piece that still has none gets no cut."""
-MIN_PATCH_POINTS = 5
-PATCH_SHARE = 0.5
-"""Besides the largest, a contact patch this share of it (and 5 points) is a junction of its own."""
+"""A piece with no end touching kept wood is searched again with this many times the contact
+distance (the junction was seen only from afar); a piece that still has none gets no cut."""
 
 
 class CutMethod(str, enum.Enum):
@@ -126,7 +124,7 @@ def _point_cuts(points: np.ndarray, labels: np.ndarray, *, source: str) -> list[
     spacing = median_spacing(points[removed])
     link = max(LINK_SPACINGS * spacing, 0.01)
     comp = radius_components(points[removed], link, voxel_m=link / 3.0)
-    gap, near = cKDTree(points[kept]).query(points[removed], k=1, workers=-1)
+    gap, _ = cKDTree(points[kept]).query(points[removed], k=1, workers=-1)
     contact_m = max(CONTACT_SPACINGS * spacing, 0.005)
     used = np.flatnonzero((labels == 0) | (labels == 1))
     used_tree = cKDTree(points[used])
@@ -139,17 +137,55 @@ def _point_cuts(points: np.ndarray, labels: np.ndarray, *, source: str) -> list[
         mine = np.flatnonzero(comp == k)
         if mine.size < MIN_PIECE_POINTS:
             continue
-        # a junction the scan did not see up close leaves a gap: look wider before giving up
+        # a junction the scan saw only from afar leaves a gap: look wider before giving up
         for reach_m in (contact_m, OCCLUDED_CONTACT_SHARE * contact_m):
-            ends = _piece_ends(points, removed, kept, mine, gap, near, reach_m, link, source)
-            if ends:
-                # a shoot whose tip rests on another branch ends there too, but with its thin
-                # tip; its junction shows its base
-                cut = max(ends, key=lambda c: c.radius_m)
-                if not _is_fragment(used_points, used_tree, comp_of, k, cut, spacing):
-                    out.append(cut)
+            cut = _piece_cut(points[removed[mine]], gap[mine] < reach_m, link, source)
+            if cut is not None:
                 break
+        if cut is not None and not _is_fragment(used_points, used_tree, comp_of, k, cut, spacing):
+            out.append(cut)
     return out
+
+
+def _piece_cut(piece: np.ndarray, touching: np.ndarray, link: float, source: str) -> DefinedCut | None:
+    """The cut of one removed piece (P, 3) at the end that most looks like its base, from which of
+    its points touch kept wood (``touching``, (P,) bool); ``None`` when no end touches."""
+    n = len(piece)
+    # the piece links within ``link`` through voxels: allow a voxel diagonal more between points
+    pairs = cKDTree(piece).query_pairs(1.6 * link, output_type="ndarray")
+    length = np.linalg.norm(piece[pairs[:, 0]] - piece[pairs[:, 1]], axis=1)
+    graph = coo_matrix((length, (pairs[:, 0], pairs[:, 1])), shape=(n, n)).tocsr()
+    from_any = dijkstra(graph, directed=False, indices=0)
+    first = int(np.argmax(np.where(np.isfinite(from_any), from_any, -1.0)))
+    along = dijkstra(graph, directed=False, indices=first)
+    along = np.where(np.isfinite(along), along, -1.0)
+    # an end: no point near it goes farther from the first end (an end itself)
+    owner, member = ball_members(cKDTree(piece), piece, END_REACH_M)
+    farthest = np.full(n, -1.0)
+    np.maximum.at(farthest, owner, along[member])
+    tips = np.union1d(np.flatnonzero(along >= farthest), [first])
+    groups = radius_components(piece[tips], END_REACH_M)
+    best, best_score = None, 0.0
+    for g in np.unique(groups):
+        members = tips[groups == g]
+        end = first if first in members else int(members[np.argmax(along[members])])
+        from_end = dijkstra(graph, directed=False, indices=end, limit=LOCAL_M)
+        share = float(touching[from_end < END_M].mean())
+        local = piece[from_end < LOCAL_M]
+        if share == 0.0 or len(local) < 5:
+            continue
+        centre = local.mean(axis=0)
+        axis = np.linalg.svd(local - centre, full_matrices=False)[2][0]
+        if axis @ (centre - piece[end]) < 0:
+            axis = -axis
+        centred = local - centre
+        offset = centred @ axis
+        radius_m = max(float(np.median(np.linalg.norm(centred - np.outer(offset, axis), axis=1))), 0.001)
+        if radius_m * share > best_score:
+            # on the axis where the piece's points end
+            best = DefinedCut(centre + offset.min() * axis, axis, radius_m, -1, source)
+            best_score = radius_m * share
+    return best
 
 
 def _is_fragment(points, tree, comp_of, piece, cut, spacing) -> bool:
@@ -176,37 +212,6 @@ def _is_fragment(points, tree, comp_of, piece, cut, spacing) -> bool:
         if (radial < 0.5 * r).any():  # the axis enters other wood: the junction, not a gap
             return False
     return False
-
-
-def _piece_ends(points, removed, kept, mine, gap, near, contact_m, link, source) -> list[DefinedCut]:
-    """The candidate cuts of one removed piece: its contact patches with the kept points that end it."""
-    touching = mine[gap[mine] < contact_m]
-    if touching.size == 0:
-        return []
-    # a junction is a large patch of contact (a ring around the stub); a brush past another
-    # branch is a small one
-    patches = radius_components(points[removed[touching]], 2 * link)
-    sizes = np.bincount(patches)
-    big = np.flatnonzero((sizes >= max(MIN_PATCH_POINTS, PATCH_SHARE * sizes.max())) | (sizes == sizes.max()))
-    ends = []
-    for patch in big:
-        ring = touching[patches == patch]
-        # a shoot leaving its parent at a slant lies within the contact distance for
-        # centimetres; the cut is where it meets the kept wood: the patch's closest points
-        ring = ring[gap[ring] <= np.quantile(gap[ring], CORE_SHARE)]
-        start = 0.5 * (points[removed[ring]].mean(axis=0) + points[kept[near[ring]]].mean(axis=0))
-        local = points[removed[mine]][np.linalg.norm(points[removed[mine]] - start, axis=1) < LOCAL_M]
-        if len(local) < 5:
-            continue
-        centred = local - local.mean(axis=0)
-        axis = np.linalg.svd(centred, full_matrices=False)[2][0]
-        if axis @ (local.mean(axis=0) - start) < 0:
-            axis = -axis
-        radial = np.linalg.norm(centred - np.outer(centred @ axis, axis), axis=1)
-        # a cut ends the removed piece: its points lie beyond the patch, not on both sides of it
-        if float(((local - start) @ axis < -BEHIND_M).mean()) <= MAX_BEHIND_SHARE:
-            ends.append(DefinedCut(start, axis, max(float(np.median(radial)), 0.001), -1, source))
-    return ends
 
 
 def _unit(v: np.ndarray) -> np.ndarray:

@@ -193,3 +193,24 @@ def test_a_junction_seen_only_from_afar_is_still_found():
     skel, pts, labels = _shoot_resting_on_a_branch(np.random.default_rng(1), junction_gap_m=0.012, tip_rests=False)
     (cut,) = define_cuts(skel, pts, labels)
     assert abs(cut.position_m[0] - 0.035) < 0.02 and cut.normal[0] > 0.95, cut.position_m
+
+
+def test_a_shoot_lying_along_a_kept_branch_is_cut_at_its_base():
+    """A removed shoot (r 5 mm to 2 mm) lying against a kept branch (r 1 cm) its whole length:
+    every contact has removed points on both sides, but the shoot's base end, against its stub,
+    is its cut."""
+    rng = np.random.default_rng(2)
+    leader = _cylinder_points([0, 0, 0.5], [0, 0, 1.5], 0.02, 0.02, 0.003, rng)
+    branch = _cylinder_points([0.0, 0.0, 1.0], [0.5, 0.0, 1.0], 0.01, 0.01, 0.003, rng)
+    stub = _cylinder_points([0.015, 0.015, 1.0], [0.035, 0.015, 1.0], 0.005, 0.005, 0.003, rng)
+    shoot = _cylinder_points([0.035, 0.015, 1.0], [0.30, 0.015, 1.0], 0.005, 0.002, 0.003, rng)
+    kept = np.vstack([leader, branch, stub])
+    kept = kept[np.linalg.norm(kept[:, :2], axis=1) > 0.019]  # no points inside the leader
+    pts = np.vstack([kept, shoot])
+    labels = np.r_[np.zeros(len(kept), np.uint8), np.ones(len(shoot), np.uint8)]
+    skel = Skeleton(np.array([[0, 0, 0.5], [0, 0, 1.0], [0.5, 0, 1.0], [0.035, 0.015, 1.0], [0.3, 0.015, 1.0]]),
+                    np.array([-1, 0, 1, 1, 3]), np.array([0.02, 0.02, 0.01, 0.005, 0.002]))
+    (cut,) = define_cuts(skel, pts, labels)
+    assert np.linalg.norm(cut.position_m - [0.035, 0.015, 1.0]) < 0.01, cut.position_m
+    assert cut.normal[0] > 0.95
+    assert 0.003 < cut.radius_m < 0.007
