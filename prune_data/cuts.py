@@ -11,23 +11,25 @@ Takes a :class:`~prune_data.treegraph.Skeleton` and labelled points (1 removed, 
     from the points, not the skeleton: each connected piece of removed points (linked
     within 4 point spacings, at least 10 points: twice a cylinder's five parameters) is one
     removed branch, and its cut is at one of its ends. An end is a point that no point within
-    2 cm goes past, measured along the piece (shortest paths through its own points, from one
-    end of its longest path); a branched piece has several, a straight one two. Of the ends
-    that touch the kept points (within 3 point spacings), the cut is at the one whose
-    thickness times its share of touching points is largest: a shoot's base is its thickest
-    part and sits wholly against the stub, while a tip resting on another branch is thin and
-    touches on one side, and a shoot lying along other wood touches all along but only its
-    base end is its start. The cut sits on the piece's axis (the principal axis of the piece
-    within 4 cm of the end) where its points end, with the normal along that axis and the
-    radius as the points' median distance from it. A piece with no end touching kept wood is
-    searched again with a three times wider contact distance (a junction the scan saw only
-    from afar), and gets no cut if it still has none. A piece whose cut has another removed piece on its
-    branch within 8 cm behind it (walking back along the cut's axis inside the branch's
-    cylinder, before the axis enters other wood) is a fragment beyond a label gap and gets
-    no cut of its own. Two removed branches that touch each other make one piece and get
-    one cut: the price of not cutting at every brush. A skeleton built from sparse points
-    often joins a thin shoot to its parent centimetres from where it grows, which would move
-    the cut there; the skeleton vertex just past each cut is still reported.
+    2 cm goes past, measured along the piece (shortest paths through its voxels of 3.3 mm, from
+    one end of its longest path); a branched piece has several, a straight one two. Of the ends
+    that touch the kept points (within 3 point spacings), the cut is at the one whose thickness
+    times its share of touching points is largest: a shoot's base is its thickest part and sits
+    wholly against the stub, while a tip resting on another branch is thin and touches on one
+    side, and a shoot lying along other wood touches all along but only its base end is its
+    start. The cut sits on the piece's axis (the principal axis of the piece within 4 cm of the
+    end) where its points end, with the normal along that axis and the radius as the points'
+    median distance from it. A piece with no end touching kept wood is searched again with a
+    three times wider contact distance (a junction the scan saw only from afar), and gets no
+    cut if it still has none. A piece whose cut has another removed piece on its branch within
+    8 cm behind it (walking back along the cut's axis inside the branch's cylinder, before the
+    axis enters other wood) is a fragment beyond a label gap and gets no cut of its own. Two
+    removed branches that touch each other make one piece and get one cut: the price of not
+    cutting at every brush. A limb much thicker than the 2 cm end reach (radius 2.5 cm) ends
+    in a ring whose farthest points lie apart: its cut is found at one of them, on the limb's
+    side rather than its axis. A skeleton built from sparse points often joins a thin shoot to
+    its parent centimetres from where it grows, which would move the cut there; the skeleton
+    vertex just past each cut is still reported.
 
 Usage::
 
@@ -45,7 +47,7 @@ from scipy.sparse.csgraph import dijkstra
 from scipy.spatial import cKDTree
 
 from prune_data.errors import ReconstructionError
-from prune_data.geometry import ball_members, check_shape, median_spacing, radius_components
+from prune_data.geometry import ball_members, check_shape, median_spacing, radius_components, voxel_downsample
 from prune_data.treegraph import Skeleton
 
 LOCAL_M = 0.04
@@ -149,34 +151,38 @@ def _point_cuts(points: np.ndarray, labels: np.ndarray, *, source: str) -> list[
 
 def _piece_cut(piece: np.ndarray, touching: np.ndarray, link: float, source: str) -> DefinedCut | None:
     """The cut of one removed piece (P, 3) at the end that most looks like its base, from which of
-    its points touch kept wood (``touching``, (P,) bool); ``None`` when no end touches."""
-    n = len(piece)
-    # the piece links within ``link`` through voxels: allow a voxel diagonal more between points
-    pairs = cKDTree(piece).query_pairs(1.6 * link, output_type="ndarray")
-    length = np.linalg.norm(piece[pairs[:, 0]] - piece[pairs[:, 1]], axis=1)
+    its points touch kept wood (``touching``, (P,) bool); ``None`` when no end touches.
+
+    The paths along the piece run through its voxels, a third of an end's length (``END_M``) so
+    that an end spans three: the work follows the piece's size, not the scan's density."""
+    voxels, inverse = voxel_downsample(piece, END_M / 3.0)
+    n = len(voxels)
+    # the piece's points were linked within ``link`` (through voxels of a third of it): its voxel
+    # centres lie within that and a voxel diagonal more
+    pairs = cKDTree(voxels).query_pairs(1.6 * link, output_type="ndarray")
+    length = np.linalg.norm(voxels[pairs[:, 0]] - voxels[pairs[:, 1]], axis=1)
     graph = coo_matrix((length, (pairs[:, 0], pairs[:, 1])), shape=(n, n)).tocsr()
     from_any = dijkstra(graph, directed=False, indices=0)
     first = int(np.argmax(np.where(np.isfinite(from_any), from_any, -1.0)))
     along = dijkstra(graph, directed=False, indices=first)
     along = np.where(np.isfinite(along), along, -1.0)
-    # an end: no point near it goes farther from the first end (an end itself)
-    owner, member = ball_members(cKDTree(piece), piece, END_REACH_M)
+    # an end: no voxel near it goes farther from the first end (an end itself)
+    owner, member = ball_members(cKDTree(voxels), voxels, END_REACH_M)
     farthest = np.full(n, -1.0)
     np.maximum.at(farthest, owner, along[member])
     tips = np.union1d(np.flatnonzero(along >= farthest), [first])
-    groups = radius_components(piece[tips], END_REACH_M)
+    groups = radius_components(voxels[tips], END_REACH_M)
     best, best_score = None, 0.0
     for g in np.unique(groups):
-        members = tips[groups == g]
-        end = first if first in members else int(members[np.argmax(along[members])])
-        from_end = dijkstra(graph, directed=False, indices=end, limit=LOCAL_M)
-        share = float(touching[from_end < END_M].mean())
+        end = tips[groups == g]
+        from_end = dijkstra(graph, directed=False, indices=end, limit=LOCAL_M, min_only=True)[inverse]
+        share = float(touching[from_end < END_M].mean()) if (from_end < END_M).any() else 0.0
         local = piece[from_end < LOCAL_M]
         if share == 0.0 or len(local) < 5:
             continue
         centre = local.mean(axis=0)
         axis = np.linalg.svd(local - centre, full_matrices=False)[2][0]
-        if axis @ (centre - piece[end]) < 0:
+        if axis @ (centre - voxels[end].mean(axis=0)) < 0:
             axis = -axis
         centred = local - centre
         offset = centred @ axis
