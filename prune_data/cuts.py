@@ -157,8 +157,8 @@ def _piece_cut(piece: np.ndarray, touching: np.ndarray, link: float, source: str
     that an end spans three: the work follows the piece's size, not the scan's density."""
     voxels, inverse = voxel_downsample(piece, END_M / 3.0)
     n = len(voxels)
-    # the piece's points were linked within ``link`` (through voxels of a third of it): its voxel
-    # centres lie within that and a voxel diagonal more
+    # the piece was linked within ``link`` through voxels of a third of it, so its points lie
+    # within 1.6 ``link`` of a neighbour; a voxel this graph cannot reach is no end
     pairs = cKDTree(voxels).query_pairs(1.6 * link, output_type="ndarray")
     length = np.linalg.norm(voxels[pairs[:, 0]] - voxels[pairs[:, 1]], axis=1)
     graph = coo_matrix((length, (pairs[:, 0], pairs[:, 1])), shape=(n, n)).tocsr()
@@ -170,13 +170,13 @@ def _piece_cut(piece: np.ndarray, touching: np.ndarray, link: float, source: str
     owner, member = ball_members(cKDTree(voxels), voxels, END_REACH_M)
     farthest = np.full(n, -1.0)
     np.maximum.at(farthest, owner, along[member])
-    tips = np.union1d(np.flatnonzero(along >= farthest), [first])
+    tips = np.union1d(np.flatnonzero((along >= farthest) & (along >= 0.0)), [first])
     groups = radius_components(voxels[tips], END_REACH_M)
     best, best_score = None, 0.0
     for g in np.unique(groups):
         end = tips[groups == g]
         from_end = dijkstra(graph, directed=False, indices=end, limit=LOCAL_M, min_only=True)[inverse]
-        share = float(touching[from_end < END_M].mean()) if (from_end < END_M).any() else 0.0
+        share = float(touching[from_end < END_M].mean())  # the end's own voxels are at 0
         local = piece[from_end < LOCAL_M]
         if share == 0.0 or len(local) < 5:
             continue
