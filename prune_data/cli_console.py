@@ -31,8 +31,10 @@ from rich.markup import escape
 
 from prune_data.errors import PruneError
 
-out = Console()
-err = Console(stderr=True)
+# a message is one line whatever the terminal's width: scripts read it, and rich would wrap a long
+# path onto the next line (tables still fit the width)
+out = Console(soft_wrap=True)
+err = Console(stderr=True, soft_wrap=True)
 
 # typer raises the exceptions of the click it runs on (its own copy in recent versions)
 _clicks = sys.modules[typer.BadParameter.__module__]

@@ -108,3 +108,19 @@ def test_make_example_refuses_existing_files(tmp_path):
 def test_help_shows_examples():
     r = runner.invoke(app, ["label", "--help"])
     assert r.exit_code == 0 and "prune-data label before.laz after.laz" in r.output
+
+
+def test_a_message_with_a_long_path_is_one_line(tmp_path):
+    """Rich wraps at the terminal's width (80 columns without one): a message naming a long path
+    broke onto a second line, and a caller reading the line lost the rest of it."""
+    from prune_data.synth.tree import VARIETIES, make_tree
+    from prune_data.treegraph import write_skeleton_parquet
+
+    deep = tmp_path / ("a_folder_with_a_long_name_" * 4)
+    deep.mkdir()
+    write_skeleton_parquet(make_tree(np.random.default_rng(2), "spindle", VARIETIES["elshof"]), deep / "s.parquet")
+    out = deep / "proposed_cuts.parquet"
+    r = runner.invoke(app, ["propose-cuts", str(deep / "s.parquet"), "--structure", "spindle", "-o", str(out)], env={"COLUMNS": "80"})
+    assert r.exit_code == 0, r.output
+    (line,) = [l for l in r.output.splitlines() if "cuts proposed" in l]
+    assert line.endswith(f"written to {out}")
