@@ -53,7 +53,7 @@ def state_dir() -> Path:
 def _say(prefix: str, text: str) -> None:
     # one line: a message from a foreign library may hold newlines
     line = escape(" ".join(str(text).split()))
-    err.print(f"[bold red]{prefix}[/] {line}", highlight=False, soft_wrap=True)
+    err.print(f"[bold red]{prefix}[/] {line}", highlight=False)
 
 
 def fail(exc: Exception | str) -> None:

@@ -139,27 +139,32 @@ def _point_cuts(points: np.ndarray, labels: np.ndarray, *, source: str) -> list[
         mine = np.flatnonzero(comp == k)
         if mine.size < MIN_PIECE_POINTS:
             continue
+        ends = _piece_ends(points[removed[mine]], link, source)
+        cut = None
         # a junction the scan saw only from afar leaves a gap: look wider before giving up
         for reach_m in (contact_m, OCCLUDED_CONTACT_SHARE * contact_m):
-            cut = _piece_cut(points[removed[mine]], gap[mine] < reach_m, link, source)
-            if cut is not None:
+            # a base is thick and sits wholly against its stub; a resting tip is thin and touches on one side
+            score = [end.radius_m * float((gap[mine][at_end] < reach_m).mean()) for end, at_end in ends]
+            if score and max(score) > 0.0:
+                cut = ends[int(np.argmax(score))][0]
                 break
         if cut is not None and not _is_fragment(used_points, used_tree, comp_of, k, cut, spacing):
             out.append(cut)
     return out
 
 
-def _piece_cut(piece: np.ndarray, touching: np.ndarray, link: float, source: str) -> DefinedCut | None:
-    """The cut of one removed piece (P, 3) at the end that most looks like its base, from which of
-    its points touch kept wood (``touching``, (P,) bool); ``None`` when no end touches.
+def _piece_ends(piece: np.ndarray, link: float, source: str) -> list[tuple[DefinedCut, np.ndarray]]:
+    """The ends of one removed piece (P, 3): for each, the cut it would be and which of the piece's
+    points are that end ((P,) bool, within ``END_M`` of it along the piece).
 
     The paths along the piece run through its voxels, a third of an end's length (``END_M``) so
     that an end spans three: the work follows the piece's size, not the scan's density."""
     voxels, inverse = voxel_downsample(piece, END_M / 3.0)
     n = len(voxels)
+    tree = cKDTree(voxels)
     # the piece was linked within ``link`` through voxels of a third of it, so its points lie
     # within 1.6 ``link`` of a neighbour; a voxel this graph cannot reach is no end
-    pairs = cKDTree(voxels).query_pairs(1.6 * link, output_type="ndarray")
+    pairs = tree.query_pairs(1.6 * link, output_type="ndarray")
     length = np.linalg.norm(voxels[pairs[:, 0]] - voxels[pairs[:, 1]], axis=1)
     graph = coo_matrix((length, (pairs[:, 0], pairs[:, 1])), shape=(n, n)).tocsr()
     from_any = dijkstra(graph, directed=False, indices=0)
@@ -167,18 +172,17 @@ def _piece_cut(piece: np.ndarray, touching: np.ndarray, link: float, source: str
     along = dijkstra(graph, directed=False, indices=first)
     along = np.where(np.isfinite(along), along, -1.0)
     # an end: no voxel near it goes farther from the first end (an end itself)
-    owner, member = ball_members(cKDTree(voxels), voxels, END_REACH_M)
+    owner, member = ball_members(tree, voxels, END_REACH_M)
     farthest = np.full(n, -1.0)
     np.maximum.at(farthest, owner, along[member])
     tips = np.union1d(np.flatnonzero((along >= farthest) & (along >= 0.0)), [first])
     groups = radius_components(voxels[tips], END_REACH_M)
-    best, best_score = None, 0.0
+    ends = []
     for g in np.unique(groups):
         end = tips[groups == g]
         from_end = dijkstra(graph, directed=False, indices=end, limit=LOCAL_M, min_only=True)[inverse]
-        share = float(touching[from_end < END_M].mean())  # the end's own voxels are at 0
         local = piece[from_end < LOCAL_M]
-        if share == 0.0 or len(local) < 5:
+        if len(local) < 5:
             continue
         centre = local.mean(axis=0)
         axis = np.linalg.svd(local - centre, full_matrices=False)[2][0]
@@ -187,11 +191,9 @@ def _piece_cut(piece: np.ndarray, touching: np.ndarray, link: float, source: str
         centred = local - centre
         offset = centred @ axis
         radius_m = max(float(np.median(np.linalg.norm(centred - np.outer(offset, axis), axis=1))), 0.001)
-        if radius_m * share > best_score:
-            # on the axis where the piece's points end
-            best = DefinedCut(centre + offset.min() * axis, axis, radius_m, -1, source)
-            best_score = radius_m * share
-    return best
+        # on the axis where the piece's points end
+        ends.append((DefinedCut(centre + offset.min() * axis, axis, radius_m, -1, source), from_end < END_M))
+    return ends
 
 
 def _is_fragment(points, tree, comp_of, piece, cut, spacing) -> bool:
