@@ -17,7 +17,9 @@ georeferenced coordinates), written as LAZ files and labelled through
   ``region``, ``radius`` and ``m3c2`` over all wood (the target tree and the parts of its neighbours
   in the file) and over the target tree alone, the share of missed removed points within 1 cm
   of kept wood and the share that segmentation left out of the tree (label 255), and the points
-  of no wood (wires, poles, ground) labelled removed; procedural trees and real-geometry trees
+  of no wood (wires, poles, ground) labelled removed, and, where the after scan carries its rays
+  (``.scanners.json`` and ``point_source_id``), ``region`` without them (``*_no_rays``, the same
+  pairs); procedural trees and real-geometry trees
   (``synth --models``) are reported apart, the second's JSON keys ending in ``_real_geometry``;
 - with ``--data ../shared/data``: the real TLS scans in ``real_scans/`` as before clouds, read from
   their own files, with a synthetic after cloud made from each by removing three 20 cm balls of
@@ -188,6 +190,13 @@ def orchard_pairs(orchards: list[Path], work: Path, console: Console) -> list[di
                 missed = (truth == 1) & (result.labels != 1)
                 row["missed_segmented_away"] = float((result.labels[missed] == 255).mean()) if missed.any() else float("nan")
                 row["not_wood_labelled_removed"] = int(((result.labels == 1) & (truth == 255)).sum())
+                row["after_scan_positions"] = result.rays_positions
+                if result.rays_positions:
+                    # the same pair without the after scan's rays: what they add
+                    plain, _ = label_files(tree_dir / "before.laz", tree_dir / "after.laz", work / f"{tree_dir.name}_norays.laz",
+                                           LabelConfig(change=ChangeConfig(rays=False)), overwrite=True)
+                    row["region_no_rays_f1"] = scores(plain.labels, truth)["f1"]
+                    row["region_no_rays_f1_target"] = scores(plain.labels[on_tree], truth[on_tree])["f1"]
         rows.append(row)
         console.log(f"{tree_dir.name}: " + (row.get("error") or "F1 " + ", ".join(f"{m.value} {row[f'{m.value}_f1']:.3f}" for m in ChangeMethod)))
     return rows
@@ -220,7 +229,7 @@ def orchard_main(orchards: list[Path], console: Console) -> None:
         table = Table(title=f"labelling the simulated orchard, {geometry.replace('_', ' ')} trees (label 1 = removed; "
                             "F1 over all wood in the file, and over the target tree)")
         for col in ["tree", "structure", "points", "cuts", *(f"{m} P/R" for m in methods), *(f"{m} F1" for m in methods),
-                    "region F1 target", "missed near kept", "missed not tree", "not wood as removed", "rot err deg", "trans err mm", "s"]:
+                    "region F1 target", "F1 / target without rays", "missed near kept", "missed not tree", "not wood as removed", "rot err deg", "trans err mm", "s"]:
             table.add_column(col, justify="right")
         for r in mine:
             if "error" in r:
@@ -229,7 +238,9 @@ def orchard_main(orchards: list[Path], console: Console) -> None:
             table.add_row(
                 r["tree"], r["structure"], f"{r['points']:,}", str(r["cuts"]),
                 *(f"{r[f'{m}_precision']:.3f}/{r[f'{m}_recall']:.3f}" for m in methods), *(f"{r[f'{m}_f1']:.3f}" for m in methods),
-                f"{r['region_f1_target']:.3f}", f"{r['missed_within_1cm_of_kept']:.2f}",
+                f"{r['region_f1_target']:.3f}",
+                f"{r['region_no_rays_f1']:.3f} / {r['region_no_rays_f1_target']:.3f}" if r["after_scan_positions"] else "no rays",
+                f"{r['missed_within_1cm_of_kept']:.2f}",
                 f"{r['missed_segmented_away']:.2f}", str(r["not_wood_labelled_removed"]),
                 f"{r['rot_err_deg']:.3f}", f"{r['trans_err_m'] * 1000:.1f}", f"{r['seconds']:.1f}",
             )
@@ -248,7 +259,16 @@ def orchard_main(orchards: list[Path], console: Console) -> None:
             f"missed_segmented_away_median{sfx}": float(np.nanmedian([r["missed_segmented_away"] for r in ok])),
             f"not_wood_labelled_removed{sfx}": sum(r["not_wood_labelled_removed"] for r in ok),
             f"rot_err_deg_max{sfx}": max(r["rot_err_deg"] for r in ok), f"seconds_median{sfx}": med("seconds"),
+            f"trees_with_rays{sfx}": sum(r["after_scan_positions"] > 0 for r in ok),
         })
+        rayed = [r for r in ok if r["after_scan_positions"] > 0]
+        if rayed:
+            headline.update({
+                f"f1_min_no_rays{sfx}": min(r["region_no_rays_f1"] for r in rayed),
+                f"f1_median_no_rays{sfx}": statistics.median(r["region_no_rays_f1"] for r in rayed),
+                f"f1_target_min_no_rays{sfx}": min(r["region_no_rays_f1_target"] for r in rayed),
+                f"f1_target_median_no_rays{sfx}": statistics.median(r["region_no_rays_f1_target"] for r in rayed),
+            })
     print(json.dumps({**headline, "machine": machine(), "quick": False}))
 
 

@@ -39,6 +39,15 @@ Three methods:
        principal axis, standard deviation) is at most ``shoot_spread_m``, three times less
        than along it, the third axis at least ``shoot_round`` of the second, and it holds
        twice ``min_region_points``.
+       Where the after scan carries its rays (its scan positions, and the position each point
+       was measured from: :mod:`prune_data.visibility`), they add regions and take them away. A
+       region without a seed is removed when more than ``through_share`` of its points lie where
+       a beam of the after scan passed and returned from beyond: a shoot lying along kept wood,
+       through which the after scan saw that wood. A region with a seed is kept when at least
+       ``hidden_share`` of its points were hidden from every after position that returned
+       anything near their direction, and passed through by none: kept bark on the far side of a
+       limb, more than 2.5 cm from what the after scan saw. (A removed branch that no after
+       position could see is kept too; nothing in the scans tells the two apart.)
     3. Boundary: near the cut the after scan ends at the cut plane, so removed
        points there lie closer than the weak threshold to the stub. For points
        within ``boundary_m`` of a removed region, compare the centroid of the after
@@ -70,6 +79,7 @@ from prune_data.extras import require
 from prune_data.geometry import (
     ball_members, check_shape, group_spreads, kdtree, median_spacing, radius_components, voxel_downsample,
 )
+from prune_data.visibility import RayScan, Sight, sight
 
 DISTANCE_CAP_M = 1.0
 BOUNDARY_CELLS = 6
@@ -86,7 +96,9 @@ class ChangeMethod(str, enum.Enum):
 class ChangeConfig:
     """Parameters of :func:`detect_changes` (metres).
 
-    ``shoots`` turns the whole-shoot rule of step 2 on or off.
+    ``shoots`` turns the whole-shoot rule of step 2 on or off, ``rays`` the use of the after scan's
+    rays where it carries them; ``through_share`` and ``hidden_share`` are the shares of a region's
+    points the rays must have passed through, or found hidden, to decide it (step 2).
     ``connect_m`` of ``None`` means five times the median spacing of the before points;
     ``boundary_m`` of ``None`` means twice the weak threshold; ``boundary_passes = 0``
     turns the boundary refinement off.
@@ -104,6 +116,9 @@ class ChangeConfig:
     shoots: bool = True
     shoot_spread_m: float = 0.008
     shoot_round: float = 0.65
+    rays: bool = True
+    through_share: float = 0.5
+    hidden_share: float = 0.95
     boundary_m: float | None = None
     boundary_shift: float = 0.4
     boundary_passes: int = 3
@@ -124,6 +139,8 @@ class ChangeConfig:
             raise ConfigError("min_region_points and boundary_passes must be >= 0")
         if not (self.shoot_spread_m > 0 and 0 < self.shoot_round <= 1):
             raise ConfigError("shoot_spread_m must be positive and shoot_round lie in (0, 1]")
+        if not (0 <= self.through_share < 1 and 0 < self.hidden_share <= 1):
+            raise ConfigError("through_share must lie in [0, 1) and hidden_share in (0, 1]")
         if not 0 < self.boundary_shift < 1:
             raise ConfigError(f"boundary_shift must lie in (0, 1), got {self.boundary_shift}")
         if not (self.m3c2_normal_m > 0 and self.m3c2_cylinder_m > 0):
@@ -182,6 +199,26 @@ def _whole_shoots(points: np.ndarray, comp: np.ndarray, spread_m: float, round_s
             & (s2 >= round_share * s1))
 
 
+def _ray_verdicts(
+    points: np.ndarray, comp: np.ndarray, n_comp: int, rays: RayScan, margin_m: float, config: ChangeConfig,
+) -> tuple[np.ndarray, np.ndarray]:
+    """What the after scan's rays say of each candidate region (labels ``comp`` of ``points``): (C,) bool each.
+
+    ``seen_through``: more than ``config.through_share`` of its points were passed through by a beam
+    of some position (:data:`Sight.THROUGH`). ``hidden``: at least ``config.hidden_share`` of its
+    points were hidden from every position that returned anything near their direction, and passed
+    through by none. ``margin_m`` is the range within which a return is the point itself.
+    """
+    codes = sight(points, rays, margin_m=margin_m)
+    size = np.maximum(np.bincount(comp, minlength=n_comp), 1)
+
+    def share(per_point: np.ndarray) -> np.ndarray:
+        return np.bincount(comp, weights=per_point, minlength=n_comp) / size
+
+    hidden = ((codes == Sight.HIDDEN) | (codes == Sight.NONE)).all(axis=1) & (codes == Sight.HIDDEN).any(axis=1)
+    return share((codes == Sight.THROUGH).any(axis=1)) > config.through_share, share(hidden) >= config.hidden_share
+
+
 def _refine_boundary(
     before: np.ndarray, removed: np.ndarray, before_cells: cKDTree, after_cells: cKDTree, boundary_m: float, shift: float,
 ) -> np.ndarray:
@@ -222,7 +259,8 @@ def _ball_centroids(tree: cKDTree, query: np.ndarray, radius_m: float) -> np.nda
 
 
 def detect_changes(
-    before: np.ndarray, distance_m: np.ndarray, config: ChangeConfig, *, after: np.ndarray | None = None, seed: int = 0
+    before: np.ndarray, distance_m: np.ndarray, config: ChangeConfig, *, after: np.ndarray | None = None,
+    rays: RayScan | None = None, seed: int = 0,
 ) -> ChangeResult:
     """Label each before point removed or kept; see the module docstring.
 
@@ -234,6 +272,8 @@ def detect_changes(
         Their distances to the aligned after scan (:func:`distances_to`).
     after : (M, 3) float64, optional
         The aligned after scan; needed for the region method's boundary refinement.
+    rays : RayScan, optional
+        The after scan as rays, aligned like ``after`` (its points may be a subset of ``after``'s).
     """
     check_shape(before, (None, 3), "before points")
     check_shape(distance_m, (before.shape[0],), "change distances")
@@ -264,11 +304,17 @@ def detect_changes(
     removed = np.zeros(before.shape[0], dtype=bool)
     if candidates.size:
         comp = radius_components(before[candidates], connect_m)
-        has_seed = np.bincount(comp, weights=seeds[candidates], minlength=int(comp.max()) + 1) > 0
+        n_comp = int(comp.max()) + 1
+        has_seed = np.bincount(comp, weights=seeds[candidates], minlength=n_comp) > 0
+        take = has_seed.copy()
         if config.shoots:
-            has_seed |= _whole_shoots(before[candidates], comp, config.shoot_spread_m, config.shoot_round,
-                                      2 * config.min_region_points)
-        removed[candidates] = has_seed[comp]
+            take |= _whole_shoots(before[candidates], comp, config.shoot_spread_m, config.shoot_round,
+                                  2 * config.min_region_points)
+        if rays is not None and config.rays:
+            seen_through, hidden = _ray_verdicts(before[candidates], comp, n_comp, rays, weak_m, config)
+            take |= seen_through & (np.bincount(comp, minlength=n_comp) >= config.min_region_points)
+            take &= ~(has_seed & hidden)
+        removed[candidates] = take[comp]
     boundary_m = config.boundary_m if config.boundary_m is not None else 2.0 * weak_m
     if after is not None and config.boundary_passes > 0 and removed.any():
         cell_m = boundary_m / BOUNDARY_CELLS

@@ -15,6 +15,7 @@ Usage::
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -178,7 +179,10 @@ def apply_transform(cloud: PointCloud, T_target_source: np.ndarray) -> PointClou
     lo = (cloud.points_local @ R.T).min(axis=0) + origin_moved
     new_origin = local_origin(lo[None, :])
     points_local = cloud.points_local @ R.T + (origin_moved - new_origin)
-    return cloud.with_points(points_local, new_origin)
+    moved = cloud.with_points(points_local, new_origin)
+    if cloud.scan_positions_local is not None:
+        moved = replace(moved, scan_positions_local=cloud.scan_positions_local @ R.T + (origin_moved - new_origin))
+    return moved
 
 
 def transform_points(points: np.ndarray, T: np.ndarray) -> np.ndarray:

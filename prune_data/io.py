@@ -54,12 +54,19 @@ class PointCloud:
     las : laspy.LasData or None
         The LAS record it was read from, kept so that outputs keep every
         dimension, the point format, scales and offsets of the input.
+    scan_positions_local : (S, 3) float64 or None
+        Where the scanner stood, relative to ``origin`` (:func:`with_scan_rays`).
+    scan_source : (N,) int64 or None
+        Per point, the index into ``scan_positions_local`` of the position that measured it;
+        -1 where the file does not say.
     """
 
     points_local: np.ndarray
     origin: np.ndarray
     path: Path
     las: Any = field(default=None, repr=False)
+    scan_positions_local: np.ndarray | None = field(default=None, repr=False)
+    scan_source: np.ndarray | None = field(default=None, repr=False)
 
     def __post_init__(self) -> None:
         p, o = self.points_local, self.origin
@@ -87,12 +94,63 @@ class PointCloud:
 
 SCANNERS_SUFFIX = ".scanners.json"
 """The sidecar beside a scan that names where the sensor stood: ``{"positions_m": [[x, y, z], ...]}``
-in the scan file's own coordinates (``before.laz`` -> ``before.scanners.json``)."""
+in the scan file's own coordinates (``before.laz`` -> ``before.scanners.json``). A LAS point whose
+``point_source_id`` is k >= 1 was measured from position k - 1; 0 means unknown."""
 
 
 def write_scanners(path: str | Path, positions_m: np.ndarray) -> None:
     """Write a ``.scanners.json`` sidecar (positions in the scan's coordinates)."""
     write_json(path, {"positions_m": np.asarray(positions_m, dtype=np.float64).reshape(-1, 3).tolist()}, overwrite=True)
+
+
+def scanners_path(scan_path: str | Path) -> Path:
+    """The ``.scanners.json`` sidecar's path beside a scan file."""
+    scan_path = Path(scan_path)
+    return scan_path.with_name(scan_path.stem + SCANNERS_SUFFIX)
+
+
+def read_scanners(path: str | Path) -> np.ndarray:
+    """The scan positions of a ``.scanners.json`` sidecar, (S, 3) float64 in the scan's coordinates.
+
+    Raises
+    ------
+    InputError
+        Not JSON, no ``positions_m`` list of [x, y, z], none, or a NaN/infinite coordinate.
+    """
+    path = Path(path)
+    try:
+        positions = np.asarray(json.loads(path.read_text())["positions_m"], dtype=np.float64)
+    except (OSError, UnicodeDecodeError, ValueError, KeyError, TypeError) as exc:
+        raise InputError(path, f"is not a scanners sidecar ({type(exc).__name__}: {exc}); expected "
+                               '{"positions_m": [[x, y, z], ...]}') from exc
+    if positions.ndim != 2 or positions.shape[1] != 3 or len(positions) == 0:
+        raise InputError(path, f"positions_m must be a non-empty list of [x, y, z], got shape {positions.shape}")
+    if not np.isfinite(positions).all():
+        raise InputError(path, "positions_m holds NaN or infinite coordinates")
+    return positions
+
+
+def with_scan_rays(cloud: PointCloud) -> PointCloud:
+    """``cloud`` with its scan positions and each point's position index, where a LAS/LAZ file has a
+    ``.scanners.json`` sidecar (:data:`SCANNERS_SUFFIX`) and ``point_source_id`` names its
+    positions; else ``cloud`` unchanged.
+
+    Raises
+    ------
+    InputError
+        The sidecar is bad (:func:`read_scanners`), or a ``point_source_id`` names no position of it.
+    """
+    sidecar = scanners_path(cloud.path)
+    if cloud.las is None or not sidecar.is_file():
+        return cloud
+    positions = read_scanners(sidecar)
+    source = np.asarray(cloud.las.point_source_id).astype(np.int64) - 1
+    if not (source >= 0).any():
+        return cloud
+    if source.max() >= len(positions):
+        raise InputError(cloud.path, f"point_source_id {int(source.max()) + 1} names no scan position of {sidecar.name} "
+                                     f"({len(positions)} positions)")
+    return replace(cloud, scan_positions_local=positions - cloud.origin, scan_source=source)
 
 
 def local_origin(points_world: np.ndarray) -> np.ndarray:
@@ -507,10 +565,12 @@ def write_labelled_laz(
 
 def write_points_las(
     path: str | Path, points_world: np.ndarray, *, overwrite: bool = False, intensity: np.ndarray | None = None,
-    extra: dict[str, np.ndarray] | None = None,
+    source: np.ndarray | None = None, extra: dict[str, np.ndarray] | None = None,
 ) -> None:
     """Write bare points (and optional uint16 intensity) as a new LAS/LAZ (point format 6, 0.0001 m scale), atomically.
 
+    ``source`` (N,) is each point's scan position, 0-based in the scan's ``.scanners.json``; it is
+    written as LAS ``point_source_id`` one higher (0 there means unknown, :data:`SCANNERS_SUFFIX`).
     ``extra`` adds extra dimensions, one (N,) array each, named by its key and typed by its dtype.
     """
     import laspy
@@ -530,6 +590,9 @@ def write_points_las(
     if intensity is not None:
         check_shape(intensity, (points_world.shape[0],), "intensity")
         las.intensity = intensity.astype(np.uint16)
+    if source is not None:
+        check_shape(source, (points_world.shape[0],), "source")
+        las.point_source_id = np.asarray(source, dtype=np.uint16) + 1
     write_las(path, las, overwrite=overwrite)
 
 

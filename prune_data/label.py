@@ -31,10 +31,11 @@ from prune_data.change import ChangeConfig, ChangeMethod, detect_changes, distan
 from prune_data.config import config_hash, config_to_dict, file_sha256
 from prune_data.errors import ConfigError, InputError, RegistrationError
 from prune_data.frames import apply_transform, load_transform, transform_points
-from prune_data.io import TOF_SUFFIXES, PointCloud, json_text, labelled_las, read_cloud, write_las_to
+from prune_data.io import TOF_SUFFIXES, PointCloud, json_text, labelled_las, read_cloud, with_scan_rays, write_las_to
 from prune_data.outputs import Kind, atomic_path, check_file_output
 from prune_data.register import RegisterConfig, RegistrationResult, register
 from prune_data.segment import SegmentConfig, SegmentResult, segment_tree
+from prune_data.visibility import RayScan
 
 LABEL_KEPT, LABEL_REMOVED, LABEL_NOT_TREE = 0, 1, 255
 
@@ -66,6 +67,9 @@ class LabelResult:
         Moves after points onto before points, in the before file's (world) frame.
     registration : RegistrationResult
         In the before cloud's local frame; ``registration_ok`` says whether it passed the gate.
+    rays_positions : int
+        The after scan's positions whose rays change detection used (0: the after file carries no
+        rays, :func:`prune_data.io.with_scan_rays`).
     """
 
     labels: np.ndarray
@@ -77,6 +81,7 @@ class LabelResult:
     segment_after: SegmentResult
     thresholds: dict[str, float | None]
     timings_s: dict[str, float]
+    rays_positions: int = 0
 
     @property
     def counts(self) -> dict[str, Any]:
@@ -145,7 +150,13 @@ def label_pair(before: PointCloud, after: PointCloud, config: LabelConfig, *, pr
     say("detecting changes")
     after_aligned = transform_points(after_in_b, reg.T_before_after)
     distance_m = distances_to(before.points_local, after_aligned)
-    change = detect_changes(tree_b, distance_m[seg_b.tree_mask], config.change, after=after_aligned, seed=config.seed)
+    rays = None
+    if after.scan_source is not None:
+        known = after.scan_source >= 0
+        positions = transform_points(after.scan_positions_local + (after.origin - before.origin), reg.T_before_after)
+        rays = RayScan(after_aligned[known], after.scan_source[known], positions)
+    change = detect_changes(tree_b, distance_m[seg_b.tree_mask], config.change, after=after_aligned, rays=rays,
+                            seed=config.seed)
     labels = np.full(before.n_points, LABEL_NOT_TREE, dtype=np.uint8)
     labels[seg_b.tree_mask] = np.where(change.removed, LABEL_REMOVED, LABEL_KEPT)
     lap("change")
@@ -162,6 +173,7 @@ def label_pair(before: PointCloud, after: PointCloud, config: LabelConfig, *, pr
             "radius_m": config.change.radius_m, "weak_m": change.weak_m,
             "connect_m": change.connect_m, "boundary_m": change.boundary_m,
         },
+        rays_positions=0 if rays is None else len(rays.positions_m),
         timings_s=timings,
     )
 
@@ -191,7 +203,7 @@ def load_input(path: str | Path, *, transform: str | Path | None, intrinsics: st
         raise ConfigError(f"{path}: a depth frame's points are in the camera frame (z forward, y down), and labelling "
                           "needs the world frame (z up); give --transform T_world_camera (--transform-after for the "
                           "after frame)")
-    cloud = read_cloud(path, intrinsics=intrinsics)
+    cloud = with_scan_rays(read_cloud(path, intrinsics=intrinsics))
     if transform is not None:
         cloud = apply_transform(cloud, load_transform(transform))
     return cloud
@@ -321,7 +333,8 @@ def label_files(
                 "global_candidate": reg.chosen,
                 "candidates": reg.candidates,
             },
-            "change": {"method": ChangeMethod(config.change.method).value, **result.thresholds},
+            "change": {"method": ChangeMethod(config.change.method).value, **result.thresholds,
+                       "after_scan_positions": result.rays_positions},
             "counts": result.counts,
             "timings_s": timings,
         }))

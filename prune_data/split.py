@@ -3,7 +3,9 @@
 Takes a row scan before pruning (LAS/LAZ, COPC included, of any size) and optionally the same
 row after pruning; gives ``OUT/<tree_id>/before.laz`` (and ``after.laz``, moved into the before
 scan's frame), a ``meta.json`` per tree and ``split.json`` (config, trunks, the row's
-``T_before_after``, counts, timings), ready for ``prune-data dataset build``.
+``T_before_after``, counts, timings), ready for ``prune-data dataset build``. Where a row scan has
+a ``.scanners.json`` sidecar, each tree gets it too (the after scan's moved with its points), so
+that labelling can use the after scan's rays.
 
 Every pass streams the file in chunks of ``chunk_points``; what stays in memory is the ground
 grid and the 2 cm voxels of the points above the ground (a centroid and a count each), about
@@ -65,6 +67,7 @@ from prune_data import __version__
 from prune_data.config import config_to_dict, file_sha256
 from prune_data.errors import ConfigError, InputError, PruneDataError, RegistrationError, SplitError
 from prune_data.frames import transform_points
+from prune_data.io import SCANNERS_SUFFIX, read_scanners, scanners_path, write_scanners
 from prune_data.outputs import Kind, staged_dir
 from prune_data.segment import wire_voxels
 from prune_data.workers import Executor, WorkerDiedError, ordered_map
@@ -675,6 +678,12 @@ def split_rows(before: Path, after: Path | None, out_dir: Path, config: SplitCon
             if T_world is not None:
                 meta["after_moved_by"] = T_world
             (folder / "meta.json").write_text(json.dumps(meta, indent=1) + "\n")
+            for scan, name, moved_by in ((before, "before", None), (after, "after", T)):
+                if scan is not None and scanners_path(scan).is_file():
+                    positions = read_scanners(scanners_path(scan))
+                    if moved_by is not None:
+                        positions = transform_points(positions - origin, moved_by) + origin
+                    write_scanners(folder / f"{name}{SCANNERS_SUFFIX}", positions)
         counts = {"points_before": scan_b.n_points, "points_after": scan_a.n_points if scan_a else 0,
                   "assigned_before": int(n_b.sum()), "assigned_after": int(n_a.sum()),
                   "voxels_before": int(len(scan_b.keys)), "voxels_unowned_before": int((owner_b < 0).sum())}

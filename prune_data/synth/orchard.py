@@ -286,10 +286,10 @@ def synth_tree(config: SynthConfig, spec: TreeSpec, near: tuple[TreeSpec, TreeSp
             hits, scanners = _tls_campaign(scene, config, rng, me.base_xyz, lo, hi, spec)
             m = config.crop_margin_m
             inside = ((hits.points[:, :2] >= lo[:2] - m) & (hits.points[:, :2] <= hi[:2] + m)).all(axis=1)
-            hits = Hits(hits.points[inside], hits.part[inside], hits.mesh[inside], hits.triangle[inside],
-                        None if hits.intensity is None else hits.intensity[inside])
+            hits = hits.select(inside)
             pts = hits.points if phase == "before" else _apply(T_after_true, hits.points)
-            write_points_las(tree_dir / f"{phase}.laz", pts + origin, intensity=hits.intensity, overwrite=True)
+            write_points_las(tree_dir / f"{phase}.laz", pts + origin, intensity=hits.intensity, source=hits.source,
+                             overwrite=True)
             # where the scanner stood, moved with its campaign's points (a registered TLS project knows this)
             write_scanners(tree_dir / f"{phase}{SCANNERS_SUFFIX}",
                            (scanners if phase == "before" else _apply(T_after_true, scanners)) + origin)
@@ -394,7 +394,8 @@ def synth_row(config: SynthConfig, rows: list[list[TreeSpec]], r: int, out_dir: 
             counts["removed"] = int((label == 1).sum())
             counts["tree"] = int(on_tree.sum())
         pts = hits.points if phase == "before" else _apply(T_after_true, hits.points)
-        write_points_las(row_dir / f"{phase}.laz", pts + origin, intensity=hits.intensity, extra=extra, overwrite=True)
+        write_points_las(row_dir / f"{phase}.laz", pts + origin, intensity=hits.intensity, source=hits.source, extra=extra,
+                         overwrite=True)
         write_scanners(row_dir / f"{phase}{SCANNERS_SUFFIX}",
                        (scanners if phase == "before" else _apply(T_after_true, scanners)) + origin)
         counts[phase] = int(len(pts))

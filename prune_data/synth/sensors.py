@@ -58,21 +58,31 @@ class ToFConfig:
 @dataclass(frozen=True)
 class Hits:
     """Ray hits: ``points`` (N, 3) float64, ``part`` (N,) uint8, ``mesh`` (N,) index into the
-    scene's meshes, ``triangle`` (N,) triangle index within that mesh, ``intensity`` (N,) uint16 or None."""
+    scene's meshes, ``triangle`` (N,) triangle index within that mesh, ``intensity`` (N,) uint16 or None,
+    ``source`` (N,) uint16 (which scan position of a campaign made the hit, 0-based) or None."""
 
     points: np.ndarray
     part: np.ndarray
     mesh: np.ndarray
     triangle: np.ndarray
     intensity: np.ndarray | None = None
+    source: np.ndarray | None = None
 
     @staticmethod
     def concat(items: list["Hits"]) -> "Hits":
+        """The hits of several scans in turn; ``source`` numbers the scans 0, 1, ... in the list's order."""
         return Hits(
             np.concatenate([h.points for h in items]), np.concatenate([h.part for h in items]),
             np.concatenate([h.mesh for h in items]), np.concatenate([h.triangle for h in items]),
             None if any(h.intensity is None for h in items) else np.concatenate([h.intensity for h in items]),
+            np.concatenate([np.full(len(h.points), k, dtype=np.uint16) for k, h in enumerate(items)]),
         )
+
+    def select(self, mask: np.ndarray) -> "Hits":
+        """The hits where ``mask`` (N,) bool is true."""
+        return Hits(self.points[mask], self.part[mask], self.mesh[mask], self.triangle[mask],
+                    None if self.intensity is None else self.intensity[mask],
+                    None if self.source is None else self.source[mask])
 
 
 class Scene:

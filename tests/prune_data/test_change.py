@@ -3,6 +3,7 @@ import pytest
 
 from prune_data.change import ChangeConfig, ChangeMethod, detect_changes, distances_to
 from prune_data.errors import ConfigError
+from prune_data.visibility import RayScan
 
 
 def _cylinder(rng, start, end, radius, n):
@@ -93,7 +94,7 @@ def test_distance_is_capped():
 
 
 @pytest.mark.parametrize("kwargs", [{"radius_m": 0}, {"boundary_shift": 1.5}, {"connect_m": -1.0}, {"min_region_points": -1},
-                                    {"shoot_round": 0}, {"shoot_spread_m": 0}])
+                                    {"shoot_round": 0}, {"shoot_spread_m": 0}, {"through_share": 1.0}, {"hidden_share": 0}])
 def test_bad_change_config(kwargs):
     with pytest.raises(ConfigError):
         ChangeConfig(**kwargs)
@@ -111,3 +112,41 @@ def test_m3c2_labels_the_branch_the_after_scan_lacks(tmp_path, monkeypatch, caps
         detect_changes(before, d, ChangeConfig(method=ChangeMethod.M3C2))
     # py4dgeo's own log file and INFO lines stay out of the working folder and stdout
     assert list(tmp_path.iterdir()) == [] and capsys.readouterr().out == ""
+
+
+def _scanned_pair(seed):
+    """A kept branch (2 cm radius, along x) and a stubby removed shoot (2.5 cm long, 6 mm radius) lying
+    1 cm off its front, scanned by the simulator's TLS from front and back. In the after campaign a
+    post stands behind the branch (a neighbour's limb), hiding a stretch of its back from the back
+    position; the front positions cannot see the back either."""
+    from prune_data.synth.mesh import rod_mesh
+    from prune_data.synth.sensors import Hits, Scene, TLSConfig, tls_scan
+
+    rng = np.random.default_rng(seed)
+    branch = rod_mesh([0.0, 0, 1.5], [0.6, 0, 1.5], 0.02, sides=24)
+    shoot = rod_mesh([0.28, -0.036, 1.5], [0.305, -0.036, 1.5], 0.006, sides=16)
+    post = rod_mesh([0.45, 0.5, 1.3], [0.45, 0.5, 1.7], 0.08, sides=24)
+    tls = TLSConfig(angular_step_deg=0.05, range_noise_m=0.001, intensity=False)
+    lo, hi = np.array([-0.05, -0.1, 1.4]), np.array([0.65, 0.1, 1.6])
+    positions = np.array([[0.1, -2.5, 1.6], [0.5, -2.5, 1.4], [0.3, 2.5, 1.6]])
+
+    def campaign(meshes):
+        scene = Scene([(m, 0) for m in meshes])
+        return Hits.concat([tls_scan(scene, p, lo, hi, tls, rng) for p in positions])
+
+    before, after = campaign([branch, shoot]), campaign([branch, post])
+    truth = before.mesh == 1
+    return before.points, truth, RayScan(after.points, after.source.astype(np.int64), positions)
+
+
+def test_the_after_scans_rays_find_a_lying_shoot_and_keep_bark_they_could_not_see():
+    before, truth, rays = _scanned_pair(4)
+    d = distances_to(before, rays.points)
+    back = (before[:, 1] > 0.012) & ~truth
+    # no seed on the shoot, which is too stubby for the whole-shoot rule; seeds on the branch's back
+    assert d[truth].max() < 0.025 and d[back].max() > 0.025
+    without = detect_changes(before, d, ChangeConfig(), after=rays.points)
+    assert without.removed[truth].mean() < 0.1 and without.removed[back].mean() > 0.2
+    result = detect_changes(before, d, ChangeConfig(), after=rays.points, rays=rays)
+    assert result.removed[truth].mean() > 0.9
+    assert result.removed[~truth].mean() < 0.01

@@ -48,6 +48,13 @@ def test_invalid_choice_lists_the_valid_ones(tmp_path):
     assert "region" in r.output and "radius" in r.output
 
 
+def test_a_bad_scanners_sidecar_is_one_line(tmp_path):
+    runner.invoke(app, ["make-example", str(tmp_path), "--density", "15000", "--seed", "3"])
+    (tmp_path / "after.scanners.json").write_text("{not json")
+    r = runner.invoke(app, ["label", str(tmp_path / "before.laz"), str(tmp_path / "after.laz")])
+    _one_red_line(r, "after.scanners.json", "not a scanners sidecar")
+
+
 def _one_red_line(result, *needles):
     assert result.exit_code == 1, result.output
     lines = [ln for ln in result.output.strip().splitlines() if ln.strip()]

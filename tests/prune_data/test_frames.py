@@ -84,3 +84,16 @@ def test_apply_transform_keeps_precision_far_from_origin():
 
 def test_check_rigid_accepts_identity():
     np.testing.assert_array_equal(check_rigid(np.eye(4)), np.eye(4))
+
+
+def test_scan_positions_move_with_their_cloud():
+    import dataclasses
+
+    points = np.random.default_rng(0).uniform(0, 2, (50, 3)) + [300.0, 400.0, 0.0]
+    positions = np.array([[301.0, 395.0, 1.5], [299.0, 405.0, 1.6]])
+    cloud = cloud_of(points)
+    cloud = dataclasses.replace(cloud, scan_positions_local=positions - cloud.origin, scan_source=np.zeros(50, dtype=np.int64))
+    T = _T()
+    moved = apply_transform(cloud, T)
+    np.testing.assert_allclose(moved.scan_positions_local + moved.origin, transform_points(positions, T), atol=1e-9)
+    np.testing.assert_allclose(moved.points_world, transform_points(points, T), atol=1e-9)

@@ -204,3 +204,50 @@ def test_depth_to_points_shape_is_checked():
     intr = Intrinsics(fx=1, fy=1, cx=0, cy=0, width=4, height=3)
     with pytest.raises(ValueError, match="intrinsics say"):
         depth_to_points(np.ones((4, 4)), intr)
+
+
+def _scan_with_sources(tmp_path, sources, positions):
+    from prune_data.io import write_scanners
+
+    points = _points(len(sources), offset=(155000.0, 463000.0, 0.0))
+    path = tmp_path / "after.laz"
+    write_points_las(path, points, source=np.asarray(sources))
+    if positions is not None:
+        write_scanners(tmp_path / "after.scanners.json", positions)
+    return path, points
+
+
+def test_a_scan_with_positions_knows_where_each_point_was_measured_from(tmp_path):
+    from prune_data.io import with_scan_rays
+
+    positions = np.array([[155001.0, 462990.0, 1.5], [155001.0, 463010.0, 1.5]])
+    path, _ = _scan_with_sources(tmp_path, [0, 1, 1, 0] * 25, positions)
+    cloud = with_scan_rays(read_cloud(path))
+    np.testing.assert_array_equal(cloud.scan_source, [0, 1, 1, 0] * 25)
+    np.testing.assert_allclose(cloud.scan_positions_local + cloud.origin, positions)
+    # no sidecar: no rays
+    (tmp_path / "after.scanners.json").unlink()
+    assert with_scan_rays(read_cloud(path)).scan_source is None
+
+
+@pytest.mark.parametrize("sidecar, message", [
+    ("not json", "is not a scanners sidecar"),
+    ('{"positions_m": [[1, 2]]}', "non-empty list of [x, y, z]"),
+    ('{"positions_m": [[1, 2, NaN]]}', "NaN or infinite"),
+])
+def test_a_bad_scanners_sidecar_is_named(tmp_path, sidecar, message):
+    from prune_data.io import with_scan_rays
+
+    path, _ = _scan_with_sources(tmp_path, [0] * 10, None)
+    (tmp_path / "after.scanners.json").write_text(sidecar)
+    with pytest.raises(InputError, match="after.scanners.json") as err:
+        with_scan_rays(read_cloud(path))
+    assert message in str(err.value)
+
+
+def test_a_point_source_naming_no_position_is_refused(tmp_path):
+    from prune_data.io import with_scan_rays
+
+    path, _ = _scan_with_sources(tmp_path, [0, 2], np.array([[0.0, 0, 0], [1.0, 0, 0]]))
+    with pytest.raises(InputError, match="point_source_id 3 names no scan position"):
+        with_scan_rays(read_cloud(path))

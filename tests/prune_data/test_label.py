@@ -160,3 +160,28 @@ def test_a_wire_stretch_the_after_scan_missed_is_not_removed_wood(make_small_pai
         assert (result.labels[on_wire] == 1).any() == removed_on_wire
     # and, wires removed, the tree is labelled as well as ever
     assert f1_removed(result.labels[~on_wire], pair.labels_before) > 0.9
+
+
+def _give_rays(after_path, positions_m, source_id=1):
+    """Mark every point of the after file as measured from scan position ``source_id`` - 1 and write its sidecar."""
+    from prune_data.io import write_scanners
+
+    las = laspy.read(after_path)
+    las.point_source_id = np.full(len(las.points), source_id, dtype=np.uint16)
+    las.write(after_path)
+    write_scanners(after_path.with_name(after_path.stem + ".scanners.json"), positions_m)
+
+
+def test_the_after_scans_positions_reach_change_detection(pair_files):
+    paths = pair_files(5)
+    plain, out = label_files(paths["before"], paths["after"], None, LabelConfig())
+    assert plain.rays_positions == 0
+    after = laspy.read(paths["after"])
+    centre = np.asarray(after.xyz).mean(axis=0)
+    _give_rays(paths["after"], [centre + [0.0, -4.0, 0.0]])
+    result, out = label_files(paths["before"], paths["after"], None, LabelConfig(), overwrite=True)
+    assert result.rays_positions == 1
+    assert json.loads(sidecar_path(out).read_text())["change"]["after_scan_positions"] == 1
+    off, _ = label_files(paths["before"], paths["after"], None,
+                         LabelConfig(change=ChangeConfig(rays=False)), overwrite=True)
+    np.testing.assert_array_equal(off.labels, plain.labels)

@@ -84,6 +84,24 @@ def test_split_after_in_the_before_frame_with_the_same_ids(tmp_path):
     assert meta["source"] == "split row scan" and "after_moved_by" in meta
 
 
+def test_each_tree_gets_the_rows_scan_positions_moved_with_its_points(tmp_path):
+    from prune_data.io import write_scanners
+
+    positions = np.asarray(ORIGIN) + np.array([[0.5, -3.0, 1.5], [0.5, 3.0, 1.5]])
+    write_scanners(tmp_path / "before.scanners.json", positions)
+    # the after campaign stands where the before one stood, and its file is shifted like its points
+    write_scanners(tmp_path / "after.scanners.json", positions + [0.2, 0.1, 0.0])
+    summary, *_ = _split(tmp_path)
+    T = np.asarray(summary.T_before_after)
+    for tid in ("t000", "t001"):
+        folder = tmp_path / "trees" / tid
+        before = json.loads((folder / "before.scanners.json").read_text())["positions_m"]
+        after = np.asarray(json.loads((folder / "after.scanners.json").read_text())["positions_m"])
+        np.testing.assert_allclose(before, positions)
+        np.testing.assert_allclose(after, (positions + [0.2, 0.1, 0.0]) @ T[:3, :3].T + T[:3, 3], atol=1e-9)
+        assert np.abs(after - positions).max() < 0.02
+
+
 def test_split_streams_the_same_as_one_chunk(tmp_path):
     (tmp_path / "a").mkdir()
     a, *_ = _split(tmp_path / "a")

@@ -149,6 +149,24 @@ def test_scan_positions_move_with_their_campaign(orchard):
     assert not np.allclose(before, after)
 
 
+def test_each_point_names_the_scan_position_that_measured_it(orchard):
+    out, manifest = orchard
+    tree_dir = out / manifest["trees"][0]["tree_id"]
+    las = laspy.read(tree_dir / "before.laz")
+    positions = np.asarray(json.loads((tree_dir / "before.scanners.json").read_text())["positions_m"])
+    source = np.asarray(las.point_source_id).astype(int) - 1
+    assert set(np.unique(source)) == set(range(len(positions)))
+    step = np.radians(COARSE.angular_step_deg)
+    points = np.column_stack([las.x, las.y, las.z])
+    for k, position in enumerate(positions):
+        # a point's azimuth from its own position lies on that position's beam grid (the range noise
+        # moves it along its beam only)
+        v = points[source == k] - position
+        grid = np.arctan2(v[:, 1], v[:, 0]) / step
+        off = (grid - grid[0] + 0.5) % 1.0 - 0.5
+        assert np.abs(off).max() < 0.05
+
+
 def test_same_seed_same_files(orchard, tmp_path):
     out, manifest = orchard
     again = synthesize(SynthConfig(trees=2, seed=1, tls=COARSE, workers=2), tmp_path / "again")
