@@ -81,6 +81,7 @@ def build_label_config(
     max_rmse: float | None = None,
     force: bool = False,
     seed: int | None = None,
+    no_rays: bool = False,
 ) -> LabelConfig:
     """Apply the options a user gave on top of ``base`` (defaults or ``--config``)."""
     seg, reg, chg = base.segment, base.register, base.change
@@ -97,6 +98,8 @@ def build_label_config(
         seg_kw["wires"] = False
     reg_kw = {k: v for k, v in {"max_yaw_deg": max_yaw, "min_fitness": min_fitness, "max_rmse_m": max_rmse}.items() if v is not None}
     chg_kw = {k: v for k, v in {"method": method, "radius_m": radius}.items() if v is not None}
+    if no_rays:
+        chg_kw["rays"] = False
     return dataclasses.replace(
         base,
         segment=dataclasses.replace(seg, **seg_kw),
@@ -122,6 +125,7 @@ def summary_table(result: LabelResult, out_path: Path) -> Table:
     table.add_row("not tree (255)", f"{c['not_tree']:,}  " + ", ".join(f"{k} {v:,}" for k, v in c["segmentation_before"].items()))
     status = "ok" if result.registration_ok else "[red]POOR (--force)[/]"
     table.add_row("registration", f"fitness {reg.fitness:.3f}, RMSE {reg.rmse_m * 1000:.1f} mm, {status}, from {reg.chosen}")
+    table.add_row("after scan's rays", f"from {result.rays_positions} scan positions" if result.rays_positions else "none in the file")
     table.add_row("time", ", ".join(f"{k} {v:.2f} s" for k, v in result.timings_s.items()))
     return table
 
@@ -151,6 +155,7 @@ def label(
     cluster_eps: Optional[float] = typer.Option(None, "--cluster-eps", help=f"Euclidean clustering link distance in metres; 0 turns it off [default: {_D.segment.cluster_eps_m}]."),
     no_outliers: bool = typer.Option(False, "--no-outliers", help="Skip statistical outlier removal."),
     no_wires: bool = typer.Option(False, "--no-wires", help="Keep straight level runs (trellis wires) in the tree."),
+    no_rays: bool = typer.Option(False, "--no-rays", help="Do not use the after scan's rays (its AFTER-STEM.scanners.json positions and LAS point_source_id) where it has them."),
     max_yaw: Optional[float] = typer.Option(None, "--max-yaw", help=f"Largest expected yaw between scans in degrees [default: {_D.register.max_yaw_deg}]."),
     min_fitness: Optional[float] = typer.Option(None, "--min-fitness", help=f"Stop if the share of after points within {_D.register.eval_distance_m} m of the before scan is below this [default: {_D.register.min_fitness}]."),
     max_rmse: Optional[float] = typer.Option(None, "--max-rmse", help=f"Stop if the ICP inlier RMSE exceeds this many metres [default: {_D.register.max_rmse_m}]."),
@@ -165,7 +170,9 @@ def label(
 
     Reads both scans, moves them by `--transform`, segments the tree (ground, crop
     box, Euclidean clustering, outliers), aligns AFTER onto BEFORE (global search +
-    robust ICP), and labels by kd-tree change detection. Writes a LAZ 1.4 with the
+    robust ICP), and labels by kd-tree change detection, with the after scan's rays where
+    it says where each point was measured from (`AFTER-STEM.scanners.json` and LAS
+    `point_source_id`, as `prune-data synth` writes them). Writes a LAZ 1.4 with the
     extra dimensions `prune_label` and `change_distance`, and `OUTPUT.json` with the
     config, the transform, fitness, RMSE, counts and timings.
     """
@@ -174,7 +181,7 @@ def label(
         cfg = build_label_config(
             base, method=method, radius=radius, ground=ground, crop=crop, cluster_eps=cluster_eps,
             no_outliers=no_outliers, no_wires=no_wires, max_yaw=max_yaw, min_fitness=min_fitness, max_rmse=max_rmse,
-            force=force, seed=seed,
+            force=force, seed=seed, no_rays=no_rays,
         )
         commit = None
         if dataset is not None:

@@ -29,10 +29,11 @@ def test_label_options_and_config_reuse(tmp_path):
     runner.invoke(app, ["make-example", str(tmp_path), "--density", "15000", "--seed", "3", "--format", "ply"])
     out = tmp_path / "r.laz"
     r = runner.invoke(app, ["label", str(tmp_path / "before.ply"), str(tmp_path / "after.ply"), "-o", str(out),
-                            "--method", "radius", "--radius", "0.04", "--seed", "2", "--json"])
+                            "--method", "radius", "--radius", "0.04", "--seed", "2", "--no-rays", "--json"])
     assert r.exit_code == 0, r.output
     side = json.loads(r.output)
     assert side["config"]["change"]["method"] == "radius" and side["config"]["change"]["radius_m"] == 0.04
+    assert side["config"]["change"]["rays"] is False and side["change"]["after_scan_positions"] == 0
     assert side["config"]["seed"] == 2
     # the sidecar is a config: the same run again, with one option changed
     r = runner.invoke(app, ["label", str(tmp_path / "before.ply"), str(tmp_path / "after.ply"), "-o", str(tmp_path / "r2.laz"),
