@@ -41,12 +41,12 @@ Three methods:
        twice ``min_region_points``.
        Where the after scan carries its rays (its scan positions, and the position each point
        was measured from: :mod:`prune_data.visibility`), they add regions and take them away. A
-       region without a seed is removed when more than ``through_share`` of its points lie where
-       a beam of the after scan passed and returned from beyond: a shoot lying along kept wood,
-       through which the after scan saw that wood. A region with a seed is kept when at least
-       ``hidden_share`` of its points were hidden from every after position that returned
-       anything near their direction, and passed through by none: kept bark on the far side of a
-       limb, more than 2.5 cm from what the after scan saw. (A removed branch that no after
+       region without a seed, of ``min_region_points`` or more, is removed when more than
+       ``through_share`` of its points lie where a beam of the after scan passed and returned
+       from beyond: a shoot lying along kept wood, through which the after scan saw that wood. A
+       region with a seed is kept when at least ``hidden_share`` of its points were hidden from
+       every after position that returned anything near their direction, and passed through by
+       none: kept bark on the far side of a limb, more than 2.5 cm from what the after scan saw. (A removed branch that no after
        position could see is kept too; nothing in the scans tells the two apart.)
     3. Boundary: near the cut the after scan ends at the cut plane, so removed
        points there lie closer than the weak threshold to the stub. For points
