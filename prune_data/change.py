@@ -46,8 +46,9 @@ Three methods:
        from beyond: a shoot lying along kept wood, through which the after scan saw that wood. A
        region with a seed is kept when at least ``hidden_share`` of its points were hidden from
        every after position that returned anything near their direction, and passed through by
-       none: kept bark on the far side of a limb, more than 2.5 cm from what the after scan saw. (A removed branch that no after
-       position could see is kept too; nothing in the scans tells the two apart.)
+       none: kept bark on the far side of a limb, more than 2.5 cm from what the after scan saw.
+       (A removed branch that no after position could see is kept too; nothing in the scans
+       tells the two apart.)
     3. Boundary: near the cut the after scan ends at the cut plane, so removed
        points there lie closer than the weak threshold to the stub. For points
        within ``boundary_m`` of a removed region, compare the centroid of the after
