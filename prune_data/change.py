@@ -205,19 +205,20 @@ def _ray_verdicts(
 ) -> tuple[np.ndarray, np.ndarray]:
     """What the after scan's rays say of each candidate region (labels ``comp`` of ``points``): (C,) bool each.
 
-    ``seen_through``: more than ``config.through_share`` of its points were passed through by a beam
-    of some position (:data:`Sight.THROUGH`). ``hidden``: at least ``config.hidden_share`` of its
+    ``seen_through``: it holds ``config.min_region_points`` and more than ``config.through_share`` of
+    its points were passed through by a beam of some position (:data:`Sight.THROUGH`). ``hidden``: at least ``config.hidden_share`` of its
     points were hidden from every position that returned anything near their direction, and passed
     through by none. ``margin_m`` is the range within which a return is the point itself.
     """
     codes = sight(points, rays, margin_m=margin_m)
-    size = np.maximum(np.bincount(comp, minlength=n_comp), 1)
+    size = np.bincount(comp, minlength=n_comp)
 
     def share(per_point: np.ndarray) -> np.ndarray:
-        return np.bincount(comp, weights=per_point, minlength=n_comp) / size
+        return np.bincount(comp, weights=per_point, minlength=n_comp) / np.maximum(size, 1)
 
     hidden = ((codes == Sight.HIDDEN) | (codes == Sight.NONE)).all(axis=1) & (codes == Sight.HIDDEN).any(axis=1)
-    return share((codes == Sight.THROUGH).any(axis=1)) > config.through_share, share(hidden) >= config.hidden_share
+    seen_through = (size >= config.min_region_points) & (share((codes == Sight.THROUGH).any(axis=1)) > config.through_share)
+    return seen_through, share(hidden) >= config.hidden_share
 
 
 def _refine_boundary(
@@ -313,7 +314,7 @@ def detect_changes(
                                   2 * config.min_region_points)
         if rays is not None and config.rays:
             seen_through, hidden = _ray_verdicts(before[candidates], comp, n_comp, rays, weak_m, config)
-            take |= seen_through & (np.bincount(comp, minlength=n_comp) >= config.min_region_points)
+            take |= seen_through
             take &= ~(has_seed & hidden)
         removed[candidates] = take[comp]
     boundary_m = config.boundary_m if config.boundary_m is not None else 2.0 * weak_m

@@ -179,10 +179,10 @@ def apply_transform(cloud: PointCloud, T_target_source: np.ndarray) -> PointClou
     lo = (cloud.points_local @ R.T).min(axis=0) + origin_moved
     new_origin = local_origin(lo[None, :])
     points_local = cloud.points_local @ R.T + (origin_moved - new_origin)
-    moved = cloud.with_points(points_local, new_origin)
-    if cloud.scan_positions_local is not None:
-        moved = replace(moved, scan_positions_local=cloud.scan_positions_local @ R.T + (origin_moved - new_origin))
-    return moved
+    positions = cloud.scan_positions_local
+    if positions is not None:
+        positions = positions @ R.T + (origin_moved - new_origin)
+    return replace(cloud.with_points(points_local, new_origin), scan_positions_local=positions)
 
 
 def transform_points(points: np.ndarray, T: np.ndarray) -> np.ndarray:

@@ -614,6 +614,9 @@ def split_rows(before: Path, after: Path | None, out_dir: Path, config: SplitCon
     before = Path(before)
     after = Path(after) if after is not None else None
     inputs = [before] + ([after] if after else [])
+    # read before any work, so that a bad sidecar stops the split at once
+    scan_positions = {name: read_scanners(scanners_path(scan)) for scan, name in ((before, "before"), (after, "after"))
+                      if scan is not None and scanners_path(scan).is_file()}
     seconds: dict[str, float] = {}
     t0 = time.perf_counter()
     with staged_dir(out_dir, Kind.SPLIT, overwrite=overwrite, inputs=inputs) as stage:
@@ -653,6 +656,9 @@ def split_rows(before: Path, after: Path | None, out_dir: Path, config: SplitCon
                            blocked=wire_voxels(moved, axis, voxel_m=config.voxel_m, window_m=config.wire_window_m,
                                                    cover=config.wire_cover), exclude=posts)
             seconds["after"] = time.perf_counter() - t1
+            if "after" in scan_positions:
+                # the after scan's positions move with its points
+                scan_positions["after"] = transform_points(scan_positions["after"] - origin, T) + origin
         t1 = time.perf_counter()
         n_b = _write_pass(scan_b, owner_b, trees, origin, stage, "before.laz", config, None, progress)
         n_a = (_write_pass(scan_a, owner_a, trees, origin, stage, "after.laz", config, T, progress)
@@ -678,12 +684,8 @@ def split_rows(before: Path, after: Path | None, out_dir: Path, config: SplitCon
             if T_world is not None:
                 meta["after_moved_by"] = T_world
             (folder / "meta.json").write_text(json.dumps(meta, indent=1) + "\n")
-            for scan, name, moved_by in ((before, "before", None), (after, "after", T)):
-                if scan is not None and scanners_path(scan).is_file():
-                    positions = read_scanners(scanners_path(scan))
-                    if moved_by is not None:
-                        positions = transform_points(positions - origin, moved_by) + origin
-                    write_scanners(folder / f"{name}{SCANNERS_SUFFIX}", positions)
+            for name, positions in scan_positions.items():
+                write_scanners(folder / f"{name}{SCANNERS_SUFFIX}", positions)
         counts = {"points_before": scan_b.n_points, "points_after": scan_a.n_points if scan_a else 0,
                   "assigned_before": int(n_b.sum()), "assigned_after": int(n_a.sum()),
                   "voxels_before": int(len(scan_b.keys)), "voxels_unowned_before": int((owner_b < 0).sum())}

@@ -98,11 +98,13 @@ def sight(query: np.ndarray, rays: RayScan, *, margin_m: float) -> np.ndarray:
     """
     check_shape(query, (None, 3), "query points")
     out = np.full((query.shape[0], len(rays.positions_m)), Sight.NONE, dtype=np.uint8)
+    if not len(query):
+        return out
     for k, position in enumerate(rays.positions_m):
         own = rays.points[rays.source == k] - position
         own_range = np.linalg.norm(own, axis=1)
         own, own_range = own[own_range > 0], own_range[own_range > 0]
-        if len(own) < 5 or not len(query):
+        if len(own) < 5:
             continue
         beams = kdtree(own / own_range[:, None])
         q = query - position
