@@ -43,7 +43,11 @@ Three methods:
        was measured from: :mod:`prune_data.visibility`), they add regions and take them away. A
        region without a seed, of ``min_region_points`` or more, is removed when more than
        ``through_share`` of its points lie where a beam of the after scan passed and returned
-       from beyond: a shoot lying along kept wood, through which the after scan saw that wood. A
+       from beyond: a shoot lying along kept wood, through which the after scan saw that wood.
+       It is removed too when more than ``through_share`` of its points were left clear by most
+       after positions (their beams there returned from beyond or not at all: a shoot with the
+       sky or the file's edge behind it), unless it is flat (a strip of a pole or a wire the
+       after scan's beams fell beside) or reaches outside the after file's footprint. A
        region with a seed is kept when at least ``hidden_share`` of its points were hidden from
        every after position that returned anything near their direction, and passed through by
        none: kept bark on the far side of a limb, more than 2.5 cm from what the after scan saw.
@@ -80,7 +84,7 @@ from prune_data.extras import require
 from prune_data.geometry import (
     ball_members, check_shape, group_spreads, kdtree, median_spacing, radius_components, voxel_downsample,
 )
-from prune_data.visibility import RayScan, Sight, sight
+from prune_data.visibility import RayScan, Sight, in_footprint, sight
 
 DISTANCE_CAP_M = 1.0
 BOUNDARY_CELLS = 6
@@ -200,13 +204,22 @@ def _whole_shoots(points: np.ndarray, comp: np.ndarray, spread_m: float, round_s
             & (s2 >= round_share * s1))
 
 
+FLAT = 0.25
+"""A region whose thinnest principal spread is below this share of the middle one is a surface seen
+from one side (a strip of a pole, a wire or bark): range noise is all its thickness."""
+
+
 def _ray_verdicts(
     points: np.ndarray, comp: np.ndarray, n_comp: int, rays: RayScan, margin_m: float, config: ChangeConfig,
 ) -> tuple[np.ndarray, np.ndarray]:
     """What the after scan's rays say of each candidate region (labels ``comp`` of ``points``): (C,) bool each.
 
-    ``seen_through``: it holds ``config.min_region_points`` and more than ``config.through_share`` of
-    its points were passed through by a beam of some position (:data:`Sight.THROUGH`). ``hidden``: at least ``config.hidden_share`` of its
+    ``gone``: it holds ``config.min_region_points`` and more than ``config.through_share`` of its
+    points were passed through by a beam of some position (:data:`Sight.THROUGH`), or left clear
+    by most positions: their beams there passed beyond the point or returned nothing within the
+    file (THROUGH or NONE from more than half of the positions), where the region is not flat
+    (:data:`FLAT`) and lies within the after file's footprint (:func:`in_footprint`; outside it,
+    a beam's return may have been cropped away). ``hidden``: at least ``config.hidden_share`` of its
     points were hidden from every position that returned anything near their direction, and passed
     through by none. ``margin_m`` is the range within which a return is the point itself.
     """
@@ -217,8 +230,15 @@ def _ray_verdicts(
         return np.bincount(comp, weights=per_point, minlength=n_comp) / np.maximum(size, 1)
 
     hidden = ((codes == Sight.HIDDEN) | (codes == Sight.NONE)).all(axis=1) & (codes == Sight.HIDDEN).any(axis=1)
-    seen_through = (size >= config.min_region_points) & (share((codes == Sight.THROUGH).any(axis=1)) > config.through_share)
-    return seen_through, share(hidden) >= config.hidden_share
+    big = size >= config.min_region_points
+    gone = big & (share((codes == Sight.THROUGH).any(axis=1)) > config.through_share)
+    left_clear = 2 * ((codes == Sight.THROUGH) | (codes == Sight.NONE)).sum(axis=1) > codes.shape[1]
+    clear = big & ~gone & (share(left_clear) > config.through_share)
+    if clear.any():
+        _, spreads = group_spreads(points, comp, n_comp)
+        clear &= spreads[:, 0] >= FLAT * spreads[:, 1]
+        clear &= np.bincount(comp, weights=~in_footprint(points, rays), minlength=n_comp) == 0
+    return gone | clear, share(hidden) >= config.hidden_share
 
 
 def _refine_boundary(
@@ -313,8 +333,8 @@ def detect_changes(
             take |= _whole_shoots(before[candidates], comp, config.shoot_spread_m, config.shoot_round,
                                   2 * config.min_region_points)
         if rays is not None and config.rays:
-            seen_through, hidden = _ray_verdicts(before[candidates], comp, n_comp, rays, weak_m, config)
-            take |= seen_through
+            gone, hidden = _ray_verdicts(before[candidates], comp, n_comp, rays, weak_m, config)
+            take |= gone
             take &= ~(has_seed & hidden)
         removed[candidates] = take[comp]
     boundary_m = config.boundary_m if config.boundary_m is not None else 2.0 * weak_m

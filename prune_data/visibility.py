@@ -26,7 +26,7 @@ import enum
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial import cKDTree
+from scipy.spatial import ConvexHull, cKDTree
 
 from prune_data.errors import ConfigError
 from prune_data.geometry import check_shape, kdtree
@@ -117,4 +117,22 @@ def sight(query: np.ndarray, rays: RayScan, *, margin_m: float) -> np.ndarray:
     return out
 
 
-__all__ = ["BEAM_TOLERANCE", "RayScan", "Sight", "angular_step", "sight"]
+FOOTPRINT_SAMPLE = 100_000
+"""At most this many of a scan's points, evenly strided, give its footprint's hull: a hull of a
+subset lies inside the whole one, so a point it holds is inside the file."""
+
+
+def in_footprint(query: np.ndarray, rays: RayScan) -> np.ndarray:
+    """Whether each query point lies over the scan's footprint: inside the convex hull, in x and y, of
+    the scan's points (a file cropped by a box in its own frame covers that box, ground included).
+    (N,) bool. A position's beam that returns nothing within the file says the space before the
+    file's edge was empty only for points the file reaches."""
+    check_shape(query, (None, 3), "query points")
+    xy = rays.points[:: max(1, len(rays.points) // FOOTPRINT_SAMPLE), :2]
+    if len(query) == 0 or len(xy) < 3 or np.linalg.matrix_rank(xy - xy.mean(axis=0)) < 2:
+        return np.zeros(len(query), dtype=bool)
+    hull = ConvexHull(xy)
+    return (query[:, :2] @ hull.equations[:, :2].T + hull.equations[:, 2] <= 0).all(axis=1)
+
+
+__all__ = ["BEAM_TOLERANCE", "FOOTPRINT_SAMPLE", "RayScan", "Sight", "angular_step", "in_footprint", "sight"]

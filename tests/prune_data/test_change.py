@@ -3,7 +3,7 @@ import pytest
 
 from prune_data.change import ChangeConfig, ChangeMethod, detect_changes, distances_to
 from prune_data.errors import ConfigError
-from prune_data.visibility import RayScan
+from prune_data.visibility import RayScan, Sight, in_footprint, sight
 
 
 def _cylinder(rng, start, end, radius, n):
@@ -150,3 +150,43 @@ def test_the_after_scans_rays_find_a_lying_shoot_and_keep_bark_they_could_not_se
     result = detect_changes(before, d, ChangeConfig(), after=rays.points, rays=rays)
     assert result.removed[truth].mean() > 0.9
     assert result.removed[~truth].mean() < 0.01
+
+
+def test_a_shoot_with_nothing_behind_it_is_removed_where_the_after_beams_returned_nothing():
+    # a stubby shoot 3.6 cm above a kept branch's axis, with the sky behind it from every position: no
+    # after beam near it returned, so none passed "through" it, yet every position looked that way.
+    # A strip of a tie (a flat plate) the after scan's beams fell beside is left clear alike, and stays
+    from prune_data.synth.mesh import TriMesh, rod_mesh
+    from prune_data.synth.sensors import Hits, Scene, TLSConfig, tls_scan
+
+    rng = np.random.default_rng(5)
+    branch = rod_mesh([0.0, 0, 1.5], [0.6, 0, 1.5], 0.02, sides=24)
+    shoot = rod_mesh([0.28, 0, 1.536], [0.305, 0, 1.536], 0.006, sides=16)
+    x0, x1, z0, z1 = 0.08, 0.13, 1.528, 1.543
+    plate = TriMesh(np.array([[x0, 0.0, z0], [x1, 0.0, z0], [x1, 0.0, z1], [x0, 0.0, z1]]),
+                    np.array([[0, 1, 2], [0, 2, 3]]), np.full(2, -1))
+    tls = TLSConfig(angular_step_deg=0.05, range_noise_m=0.001, intensity=False)
+    lo, hi = np.array([-0.05, -0.1, 1.4]), np.array([0.65, 0.1, 1.6])
+    positions = np.array([[0.1, -2.5, 1.6], [0.5, -2.5, 1.4], [0.3, 2.5, 1.6]])
+
+    def campaign(meshes):
+        scene = Scene([(m, 0) for m in meshes])
+        return Hits.concat([tls_scan(scene, p, lo, hi, tls, rng) for p in positions])
+
+    before, after = campaign([branch, shoot, plate]), campaign([branch])
+    rays = RayScan(after.points, after.source.astype(np.int64), positions)
+    on_shoot, on_plate = before.mesh == 1, before.mesh == 2
+    d = distances_to(before.points, after.points)
+    assert d[on_shoot | on_plate].max() < 0.025                    # no seed on either
+    codes = sight(before.points[on_shoot], rays, margin_m=0.005)
+    assert (codes == Sight.THROUGH).mean() < 0.1                   # the beams went on into the sky
+    assert detect_changes(before.points, d, ChangeConfig(), after=after.points).removed[on_shoot].mean() < 0.1
+    result = detect_changes(before.points, d, ChangeConfig(), after=after.points, rays=rays)
+    assert result.removed[on_shoot].mean() > 0.9
+    assert not result.removed[on_plate].any() and not result.removed[~on_shoot & ~on_plate].any()
+    # outside the after file's footprint the same silence says nothing: the return may lie beyond its crop
+    inside = in_footprint(before.points, rays)
+    assert inside[on_shoot].all()
+    cropped = RayScan(after.points[after.points[:, 0] < 0.25], after.source[after.points[:, 0] < 0.25].astype(np.int64),
+                      positions)
+    assert not in_footprint(before.points[on_shoot], cropped).any()

@@ -3,7 +3,7 @@ import pytest
 
 from prune_data.errors import ConfigError
 from prune_data.geometry import kdtree
-from prune_data.visibility import RayScan, Sight, angular_step, sight
+from prune_data.visibility import RayScan, Sight, angular_step, in_footprint, sight
 
 
 def _grid(az_deg, el_deg, step_deg):
@@ -53,3 +53,13 @@ def test_the_angular_step_is_the_grids_larger_step():
 def test_a_ray_scan_names_its_positions():
     with pytest.raises(ConfigError, match="2 scan positions"):
         RayScan(np.zeros((3, 3)), np.array([0, 1, 2]), np.zeros((2, 3)))
+
+
+def test_the_footprint_is_the_hull_of_the_scans_points_in_x_and_y():
+    floor = np.array([[0.0, 0, 0], [1.0, 0, 0], [1.0, 1, 0], [0.0, 1, 0]])
+    rays = RayScan(floor, np.zeros(4, dtype=np.int64), np.zeros((1, 3)))
+    query = np.array([[0.5, 0.5, 3.0], [1.2, 0.5, 0.0], [0.99, 0.01, -1.0]])
+    assert in_footprint(query, rays).tolist() == [True, False, True]
+    # a scan along one line covers no area
+    line = RayScan(floor[:2], np.zeros(2, dtype=np.int64), np.zeros((1, 3)))
+    assert not in_footprint(query, line).any()
