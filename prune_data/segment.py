@@ -58,7 +58,8 @@ class SegmentConfig:
         A plane holding fewer than this share of the (voxelized) points is not ground.
     wires
         Remove trellis wires: straight level runs covering ``wire_cover`` of a
-        ``wire_window_m`` stretch (:func:`wire_voxels`, on ``wire_voxel_m`` voxels, along
+        ``wire_window_m`` stretch (or of the cloud's length, where it is shorter, down to half a
+        stretch: :func:`wire_window`) (:func:`wire_voxels`, on ``wire_voxel_m`` voxels, along
         the direction where level runs line up best, :func:`level_run_axis`), and of their
         points those on a thin line (:func:`thin_lines`) and on the wire's own line
         (:func:`on_wire_line`), not the wood trained along it.
@@ -257,6 +258,16 @@ def wire_voxels(centroid: np.ndarray, axis: np.ndarray, *, voxel_m: float, windo
     return wire
 
 
+def wire_window(centroid: np.ndarray, axis: np.ndarray, window_m: float) -> float:
+    """The stretch (m) over which a wire must run: ``window_m``, or the cloud's length along ``axis``
+    where that is shorter, down to half of ``window_m``. A per-tree file of a narrow tree (a spindle
+    cropped to 1.7 m) is shorter than a 2 m stretch, and no run in it could cover ``cover`` of one;
+    below half a stretch a wire's run is too short to tell from a level shoot."""
+    along = centroid[:, :2] @ axis
+    length = float(along.max() - along.min()) if len(along) else 0.0
+    return min(window_m, max(length, 0.5 * window_m))
+
+
 WIRE_SPREAD = 0.2
 """Largest spread across a wire's neighbourhood, in wire voxels: 4 mm at 2 cm, where a 3 mm wire with
 scan noise spreads 1.5-2 mm and a branch's bark lying along the wire 5 mm and more."""
@@ -341,12 +352,13 @@ def segment_tree(points_local: np.ndarray, origin: np.ndarray, config: SegmentCo
         centroid, voxel = voxel_downsample(points_local[idx], config.wire_voxel_m)
         axis = level_run_axis(centroid, config.wire_voxel_m)
         if axis is not None:
-            in_wire = np.flatnonzero(wire_voxels(centroid, axis, voxel_m=config.wire_voxel_m, window_m=config.wire_window_m,
+            window_m = wire_window(centroid, axis, config.wire_window_m)
+            in_wire = np.flatnonzero(wire_voxels(centroid, axis, voxel_m=config.wire_voxel_m, window_m=window_m,
                                                  cover=config.wire_cover)[voxel])
             thin = in_wire[thin_lines(points_local[idx], in_wire, radius_m=config.wire_voxel_m,
                                       max_spread_m=WIRE_SPREAD * config.wire_voxel_m)]
             wire[idx[thin[on_wire_line(points_local[idx[thin]], axis, voxel_m=config.wire_voxel_m,
-                                       window_m=config.wire_window_m, cover=config.wire_cover)]]] = True
+                                       window_m=window_m, cover=config.wire_cover)]]] = True
 
     if config.cluster_eps_m > 0 and keep.any():
         idx = np.flatnonzero(keep)

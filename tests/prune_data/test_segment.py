@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from prune_data.errors import ConfigError
-from prune_data.segment import GroundMethod, SegmentConfig, segment_tree
+from prune_data.segment import GroundMethod, SegmentConfig, segment_tree, wire_window
 from prune_data.synth.pairs import LABEL_CLUTTER
 from tests.prune_data.test_change import _cylinder
 
@@ -112,6 +112,29 @@ def test_trellis_wires_are_not_tree_but_wood_through_them_is(yaw_deg):
     assert result.removed["wires"] == int((~result.tree_mask).sum())
     without = segment_tree(pts, np.zeros(3), dataclasses.replace(config, wires=False), seed=0)
     assert without.tree_mask.all()
+
+
+def test_the_wires_of_a_file_shorter_than_a_stretch_are_found():
+    # a narrow tree's file: 1.4 m along the row, its wires hit in stretches (a quarter of each missed);
+    # no run can cover 60 % of a 2 m stretch, so the stretch is the file's length
+    rng = np.random.default_rng(3)
+    trunk = _cylinder(rng, [0, 0, 0.0], [0, 0, 2.4], 0.04, 30000)
+    lateral = _cylinder(rng, [0, 0, 1.2], [0.5, 0, 1.9], 0.012, 6000)
+    wires = np.concatenate([_wire(rng, [-0.7, 0.07, z], 0.0, 1.4) for z in (0.9, 1.6, 2.2)])
+    wires = wires[(np.floor((wires[:, 0] + 0.7) / 0.1) % 4) != 1]
+    pts = np.concatenate([trunk, lateral, wires]) + [5.0, 5.0, 0.0]
+    is_wire = np.r_[np.zeros(len(trunk) + len(lateral), bool), np.ones(len(wires), bool)]
+    result = segment_tree(pts, np.zeros(3), SegmentConfig(ground=GroundMethod.NONE, outlier_neighbors=0), seed=0)
+    assert result.tree_mask[is_wire].mean() < 0.05
+    assert result.tree_mask[~is_wire].mean() > 0.995
+
+
+def test_the_wire_stretch_shrinks_to_the_cloud_down_to_half_its_length():
+    x = np.array([1.0, 0.0])
+    line = lambda length: np.column_stack([np.linspace(0, length, 50), np.zeros(50), np.zeros(50)])
+    assert wire_window(line(5.0), x, 2.0) == 2.0
+    assert wire_window(line(1.6), x, 2.0) == pytest.approx(1.6)
+    assert wire_window(line(0.4), x, 2.0) == 1.0
 
 
 def test_a_cloud_without_wires_loses_nothing_to_the_wire_stage(make_small_pair):
