@@ -103,7 +103,7 @@ class ChangeConfig:
 
     ``shoots`` turns the whole-shoot rule of step 2 on or off, ``rays`` the use of the after scan's
     rays where it carries them; ``through_share`` and ``hidden_share`` are the shares of a region's
-    points the rays must have passed through, or found hidden, to decide it (step 2).
+    points the rays must have passed through (or left clear), or found hidden, to decide it (step 2).
     ``connect_m`` of ``None`` means five times the median spacing of the before points;
     ``boundary_m`` of ``None`` means twice the weak threshold; ``boundary_passes = 0``
     turns the boundary refinement off.
