@@ -114,29 +114,44 @@ def test_m3c2_labels_the_branch_the_after_scan_lacks(tmp_path, monkeypatch, caps
     assert list(tmp_path.iterdir()) == [] and capsys.readouterr().out == ""
 
 
+POSITIONS = np.array([[0.1, -2.5, 1.6], [0.5, -2.5, 1.4], [0.3, 2.5, 1.6]])
+"""Two TLS positions in front of the test scenes (y < 0) and one behind."""
+
+
+def _campaigns(before_meshes, after_meshes, seed):
+    """Both campaigns of a scene, scanned by the simulator's TLS from :data:`POSITIONS` over the box
+    around a branch along x at 1.5 m: the before and after hits, and the after scan as rays."""
+    from prune_data.synth.sensors import Hits, Scene, TLSConfig, tls_scan
+
+    rng = np.random.default_rng(seed)
+    tls = TLSConfig(angular_step_deg=0.05, range_noise_m=0.001, intensity=False)
+    lo, hi = np.array([-0.05, -0.1, 1.4]), np.array([0.65, 0.1, 1.6])
+
+    def campaign(meshes):
+        scene = Scene([(m, 0) for m in meshes])
+        return Hits.concat([tls_scan(scene, p, lo, hi, tls, rng) for p in POSITIONS])
+
+    before, after = campaign(before_meshes), campaign(after_meshes)
+    return before, after, RayScan(after.points, after.source.astype(np.int64), POSITIONS)
+
+
+def _branch():
+    from prune_data.synth.mesh import rod_mesh
+
+    return rod_mesh([0.0, 0, 1.5], [0.6, 0, 1.5], 0.02, sides=24)
+
+
 def _scanned_pair(seed):
     """A kept branch (2 cm radius, along x) and a stubby removed shoot (2.5 cm long, 6 mm radius) lying
     1 cm off its front, scanned by the simulator's TLS from front and back. In the after campaign a
     post stands behind the branch (a neighbour's limb), hiding a stretch of its back from the back
     position; the front positions cannot see the back either."""
     from prune_data.synth.mesh import rod_mesh
-    from prune_data.synth.sensors import Hits, Scene, TLSConfig, tls_scan
 
-    rng = np.random.default_rng(seed)
-    branch = rod_mesh([0.0, 0, 1.5], [0.6, 0, 1.5], 0.02, sides=24)
     shoot = rod_mesh([0.28, -0.036, 1.5], [0.305, -0.036, 1.5], 0.006, sides=16)
     post = rod_mesh([0.45, 0.5, 1.3], [0.45, 0.5, 1.7], 0.08, sides=24)
-    tls = TLSConfig(angular_step_deg=0.05, range_noise_m=0.001, intensity=False)
-    lo, hi = np.array([-0.05, -0.1, 1.4]), np.array([0.65, 0.1, 1.6])
-    positions = np.array([[0.1, -2.5, 1.6], [0.5, -2.5, 1.4], [0.3, 2.5, 1.6]])
-
-    def campaign(meshes):
-        scene = Scene([(m, 0) for m in meshes])
-        return Hits.concat([tls_scan(scene, p, lo, hi, tls, rng) for p in positions])
-
-    before, after = campaign([branch, shoot]), campaign([branch, post])
-    truth = before.mesh == 1
-    return before.points, truth, RayScan(after.points, after.source.astype(np.int64), positions)
+    before, _, rays = _campaigns([_branch(), shoot], [_branch(), post], seed)
+    return before.points, before.mesh == 1, rays
 
 
 def test_the_after_scans_rays_find_a_lying_shoot_and_keep_bark_they_could_not_see():
@@ -157,24 +172,12 @@ def test_a_shoot_with_nothing_behind_it_is_removed_where_the_after_beams_returne
     # after beam near it returned, so none passed "through" it, yet every position looked that way.
     # A strip of a tie (a flat plate) the after scan's beams fell beside is left clear alike, and stays
     from prune_data.synth.mesh import TriMesh, rod_mesh
-    from prune_data.synth.sensors import Hits, Scene, TLSConfig, tls_scan
 
-    rng = np.random.default_rng(5)
-    branch = rod_mesh([0.0, 0, 1.5], [0.6, 0, 1.5], 0.02, sides=24)
     shoot = rod_mesh([0.28, 0, 1.536], [0.305, 0, 1.536], 0.006, sides=16)
     x0, x1, z0, z1 = 0.08, 0.13, 1.528, 1.543
     plate = TriMesh(np.array([[x0, 0.0, z0], [x1, 0.0, z0], [x1, 0.0, z1], [x0, 0.0, z1]]),
                     np.array([[0, 1, 2], [0, 2, 3]]), np.full(2, -1))
-    tls = TLSConfig(angular_step_deg=0.05, range_noise_m=0.001, intensity=False)
-    lo, hi = np.array([-0.05, -0.1, 1.4]), np.array([0.65, 0.1, 1.6])
-    positions = np.array([[0.1, -2.5, 1.6], [0.5, -2.5, 1.4], [0.3, 2.5, 1.6]])
-
-    def campaign(meshes):
-        scene = Scene([(m, 0) for m in meshes])
-        return Hits.concat([tls_scan(scene, p, lo, hi, tls, rng) for p in positions])
-
-    before, after = campaign([branch, shoot, plate]), campaign([branch])
-    rays = RayScan(after.points, after.source.astype(np.int64), positions)
+    before, after, rays = _campaigns([_branch(), shoot, plate], [_branch()], 5)
     on_shoot, on_plate = before.mesh == 1, before.mesh == 2
     d = distances_to(before.points, after.points)
     assert d[on_shoot | on_plate].max() < 0.025                    # no seed on either
@@ -187,6 +190,6 @@ def test_a_shoot_with_nothing_behind_it_is_removed_where_the_after_beams_returne
     # outside the after file's footprint the same silence says nothing: the return may lie beyond its crop
     inside = in_footprint(before.points, rays)
     assert inside[on_shoot].all()
-    cropped = RayScan(after.points[after.points[:, 0] < 0.25], after.source[after.points[:, 0] < 0.25].astype(np.int64),
-                      positions)
+    near = after.points[:, 0] < 0.25
+    cropped = RayScan(after.points[near], after.source[near].astype(np.int64), POSITIONS)
     assert not in_footprint(before.points[on_shoot], cropped).any()
