@@ -118,8 +118,8 @@ def sight(query: np.ndarray, rays: RayScan, *, margin_m: float) -> np.ndarray:
 
 
 FOOTPRINT_SAMPLE = 100_000
-"""At most this many of a scan's points, evenly strided, give its footprint's hull: a hull of a
-subset lies inside the whole one, so a point it holds is inside the file."""
+"""About this many of a scan's points (at most twice as many), evenly strided, give its footprint's
+hull: a hull of a subset lies inside the whole one, so a point it holds is inside the file."""
 
 
 def in_footprint(query: np.ndarray, rays: RayScan) -> np.ndarray:
