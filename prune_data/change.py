@@ -237,7 +237,7 @@ def _ray_verdicts(
     if clear.any():
         _, spreads = group_spreads(points, comp, n_comp)
         clear &= spreads[:, 0] >= FLAT * spreads[:, 1]
-        clear &= np.bincount(comp, weights=~in_footprint(points, rays), minlength=n_comp) == 0
+        clear[comp[~in_footprint(points, rays)]] = False
     return gone | clear, share(hidden) >= config.hidden_share
 
 
