@@ -43,7 +43,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import dijkstra
+from scipy.sparse.csgraph import connected_components, dijkstra
 from scipy.spatial import cKDTree
 
 from prune_data.errors import ReconstructionError
@@ -134,6 +134,8 @@ def _point_cuts(points: np.ndarray, labels: np.ndarray, *, source: str) -> list[
     comp_of = np.full(len(used), -1)
     comp_of[np.searchsorted(used, removed)] = np.where(np.bincount(comp)[comp] >= MIN_PIECE_POINTS, comp, -1)
     used_points = points[used]
+    wood = _RootPaths(used_points, link)
+    removed_voxel = wood.voxel[np.searchsorted(used, removed)]
     out = []
     for k in np.unique(comp):
         mine = np.flatnonzero(comp == k)
@@ -144,13 +146,53 @@ def _point_cuts(points: np.ndarray, labels: np.ndarray, *, source: str) -> list[
         # a junction the scan saw only from afar leaves a gap: look wider before giving up
         for reach_m in (contact_m, OCCLUDED_CONTACT_SHARE * contact_m):
             # a base is thick and sits wholly against its stub; a resting tip is thin and touches on one side
-            score = [end.radius_m * float((gap[mine][at_end] < reach_m).mean()) for end, at_end in ends]
-            if score and max(score) > 0.0:
-                cut = ends[int(np.argmax(score))][0]
-                break
+            score = np.array([end.radius_m * float((gap[mine][at_end] < reach_m).mean()) for end, at_end in ends])
+            if not (score > 0.0).any():
+                continue
+            touching = np.flatnonzero(score > 0.0)
+            entries = wood.entries(removed_voxel[mine], [ends[e][1] for e in touching])
+            cut = ends[touching[entries[np.argmax(score[touching][entries])]]][0]
+            break
         if cut is not None and not _is_fragment(used_points, used_tree, comp_of, k, cut, spacing):
             out.append(cut)
     return out
+
+
+class _RootPaths:
+    """Shortest paths from the tree's root through its wood: the lowest voxel of the largest
+    connected part (the skeleton's root rule), over voxels of ``END_M`` of the labelled points
+    (N, 3), linked within ``link`` (the removed pieces' link) plus a voxel diagonal, so that what
+    holds a piece together is connected here too."""
+
+    def __init__(self, points: np.ndarray, link: float):
+        voxels, self.voxel = voxel_downsample(points, END_M)
+        n = len(voxels)
+        pairs = cKDTree(voxels).query_pairs(link + np.sqrt(3.0) * END_M, output_type="ndarray")
+        length = np.linalg.norm(voxels[pairs[:, 0]] - voxels[pairs[:, 1]], axis=1)
+        self.graph = coo_matrix((length, (pairs[:, 0], pairs[:, 1])), shape=(n, n)).tocsr()
+        _, part = connected_components(self.graph, directed=False)
+        main = np.flatnonzero(part == np.argmax(np.bincount(part)))
+        self.depth = dijkstra(self.graph, directed=False, indices=int(main[np.argmin(voxels[main, 2])]))
+
+    def entries(self, piece_voxel: np.ndarray, ends: list[np.ndarray]) -> np.ndarray:
+        """Which of a piece's ends (each a (P,) bool over the piece's points, whose voxels are
+        ``piece_voxel``) the root's paths enter the piece by: indices into ``ends``.
+
+        The end nearest the root is one. Another end is a tip of it when its shortest path from the
+        root runs through the piece from that end (its depth is the nearest end's depth plus the
+        distance between them within the piece's voxels); otherwise the wood reaches it from outside
+        too, and it is an entry as well. Where the root reaches none of them, all are entries."""
+        depth = np.array([self.depth[piece_voxel[at]].min() for at in ends])
+        if not np.isfinite(depth).any():
+            return np.arange(len(ends))
+        first = int(np.argmin(depth))
+        inside = np.unique(piece_voxel)
+        within = self.graph[inside][:, inside]
+        local = np.searchsorted(inside, piece_voxel)
+        from_first = dijkstra(within, directed=False, indices=np.unique(local[ends[first]]), min_only=True)
+        through = np.array([depth[first] + from_first[local[at]].min() for at in ends])
+        # float sums along different paths: a millimetre's millionth is no shorter route
+        return np.flatnonzero((np.arange(len(ends)) == first) | (depth < through - 1e-9))
 
 
 def _piece_ends(piece: np.ndarray, link: float, source: str) -> list[tuple[DefinedCut, np.ndarray]]:

@@ -214,3 +214,24 @@ def test_a_shoot_lying_along_a_kept_branch_is_cut_at_its_base():
     assert np.linalg.norm(cut.position_m - [0.035, 0.015, 1.0]) < 0.01, cut.position_m
     assert cut.normal[0] > 0.95
     assert 0.003 < cut.radius_m < 0.007
+
+
+def test_a_shoot_whose_resting_tip_looks_thicker_is_cut_where_the_wood_from_the_root_enters_it():
+    """A removed shoot widening from 3 mm at its stub to 6 mm at a tip pressed against a thick kept
+    limb (r 3 cm), which the leader carries from 40 cm higher: both ends touch kept wood and the tip
+    looks the thicker, but the tree's wood reaches the tip only through the shoot (its way round by
+    the limb is longer), so the base is where the shoot leaves the tree."""
+    rng = np.random.default_rng(3)
+    leader = _cylinder_points([0, 0, 0.5], [0, 0, 1.5], 0.02, 0.02, 0.003, rng)
+    stub = _cylinder_points([0.02, 0, 1.0], [0.035, 0, 1.0], 0.003, 0.003, 0.003, rng)
+    upper = _cylinder_points([0.0, 0, 1.4], [0.33, 0, 1.4], 0.01, 0.01, 0.003, rng)
+    hanging = _cylinder_points([0.33, 0, 1.4], [0.33, 0, 0.9], 0.03, 0.03, 0.003, rng)
+    shoot = _cylinder_points([0.035, 0, 1.0], [0.30, 0, 1.0], 0.003, 0.006, 0.003, rng)
+    kept = np.vstack([leader, stub, upper, hanging])
+    pts = np.vstack([kept, shoot])
+    labels = np.r_[np.zeros(len(kept), np.uint8), np.ones(len(shoot), np.uint8)]
+    skel = Skeleton(np.array([[0, 0, 0.5], [0, 0, 1.0], [0.035, 0, 1.0], [0.3, 0, 1.0]]), np.array([-1, 0, 1, 2]),
+                    np.array([0.02, 0.02, 0.003, 0.006]))
+    (cut,) = define_cuts(skel, pts, labels)
+    assert abs(cut.position_m[0] - 0.035) < 0.01 and abs(cut.position_m[2] - 1.0) < 0.01, cut.position_m
+    assert cut.normal[0] > 0.95
