@@ -13,11 +13,15 @@ Takes a :class:`~prune_data.treegraph.Skeleton` and labelled points (1 removed, 
     removed branch, and its cut is at one of its ends. An end is a point that no point within
     2 cm goes past, measured along the piece (shortest paths through its voxels of 3.3 mm, from
     one end of its longest path); a branched piece has several, a straight one two. Of the ends
-    that touch the kept points (within 3 point spacings), the cut is at the one whose thickness
-    times its share of touching points is largest: a shoot's base is its thickest part and sits
-    wholly against the stub, while a tip resting on another branch is thin and touches on one
-    side, and a shoot lying along other wood touches all along but only its base end is its
-    start. The cut sits on the piece's axis (the principal axis of the piece within 4 cm of the
+    that touch the kept points (within 3 point spacings), the cut is at one the tree's wood enters
+    the piece by: the shortest paths from the root (the lowest point of the labelled wood's
+    largest connected part, through its voxels of 1 cm) reach the end nearest the root first, and
+    an end whose shortest path runs through the piece from that one is a tip. Where the wood
+    reaches more touching ends than one from outside the piece, the cut is at the one of them
+    whose thickness times its share of touching points is largest: a shoot's base is its thickest
+    part and sits wholly against the stub, while a tip resting on another branch is thin and
+    touches on one side, and a shoot lying along other wood touches all along but only its base
+    end is its start. The cut sits on the piece's axis (the principal axis of the piece within 4 cm of the
     end) where its points end, with the normal along that axis and the radius as the points'
     median distance from it. A piece with no end touching kept wood is searched again with a
     three times wider contact distance (a junction the scan saw only from afar), and gets no
