@@ -21,10 +21,10 @@ Takes a :class:`~prune_data.treegraph.Skeleton` and labelled points (1 removed, 
     whose thickness times its share of touching points is largest: a shoot's base is its thickest
     part and sits wholly against the stub, while a tip resting on another branch is thin and
     touches on one side, and a shoot lying along other wood touches all along but only its base
-    end is its start. The cut sits on the piece's axis (the principal axis of the piece within 4 cm of the
-    end) where its points end, with the normal along that axis and the radius as the points'
-    median distance from it. A piece with no end touching kept wood is searched again with a
-    three times wider contact distance (a junction the scan saw only from afar), and gets no
+    end is its start. The cut sits on the piece's axis (the principal axis of the piece within
+    4 cm of the end) where its points end, with the normal along that axis and the radius as the
+    points' median distance from it. A piece with no end touching kept wood is searched again
+    with a three times wider contact distance (a junction the scan saw only from afar), and gets no
     cut if it still has none. A piece whose cut has another removed piece on its branch within
     8 cm behind it (walking back along the cut's axis inside the branch's cylinder, before the
     axis enters other wood) is a fragment beyond a label gap and gets no cut of its own. Two
