@@ -46,12 +46,13 @@ import enum
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components, dijkstra
 from scipy.spatial import cKDTree
 
 from prune_data.errors import ReconstructionError
-from prune_data.geometry import ball_members, check_shape, median_spacing, radius_components, voxel_downsample
+from prune_data.geometry import (
+    ball_members, check_shape, distance_graph, median_spacing, radius_components, voxel_downsample,
+)
 from prune_data.treegraph import Skeleton
 
 LOCAL_M = 0.04
@@ -134,12 +135,12 @@ def _point_cuts(points: np.ndarray, labels: np.ndarray, *, source: str) -> list[
     contact_m = max(CONTACT_SPACINGS * spacing, 0.005)
     used = np.flatnonzero((labels == 0) | (labels == 1))
     used_tree = cKDTree(points[used])
+    removed_used = np.searchsorted(used, removed)
     # each used point's removed piece, -1 for kept points and for specks (too small to be a piece)
     comp_of = np.full(len(used), -1)
-    comp_of[np.searchsorted(used, removed)] = np.where(np.bincount(comp)[comp] >= MIN_PIECE_POINTS, comp, -1)
+    comp_of[removed_used] = np.where(np.bincount(comp)[comp] >= MIN_PIECE_POINTS, comp, -1)
     used_points = points[used]
-    wood = _RootPaths(used_points, link)
-    removed_voxel = wood.voxel[np.searchsorted(used, removed)]
+    wood = None  # the root's paths, built for the first piece with more touching ends than one
     out = []
     for k in np.unique(comp):
         mine = np.flatnonzero(comp == k)
@@ -151,11 +152,14 @@ def _point_cuts(points: np.ndarray, labels: np.ndarray, *, source: str) -> list[
         for reach_m in (contact_m, OCCLUDED_CONTACT_SHARE * contact_m):
             # a base is thick and sits wholly against its stub; a resting tip is thin and touches on one side
             score = np.array([end.radius_m * float((gap[mine][at_end] < reach_m).mean()) for end, at_end in ends])
-            if not (score > 0.0).any():
-                continue
             touching = np.flatnonzero(score > 0.0)
-            entries = wood.entries(removed_voxel[mine], [ends[e][1] for e in touching])
-            cut = ends[touching[entries[np.argmax(score[touching][entries])]]][0]
+            if touching.size == 0:
+                continue
+            if touching.size > 1:
+                if wood is None:
+                    wood = _RootPaths(used_points, link)
+                touching = touching[wood.entries(wood.voxel[removed_used[mine]], [ends[e][1] for e in touching])]
+            cut = ends[touching[np.argmax(score[touching])]][0]
             break
         if cut is not None and not _is_fragment(used_points, used_tree, comp_of, k, cut, spacing):
             out.append(cut)
@@ -170,10 +174,7 @@ class _RootPaths:
 
     def __init__(self, points: np.ndarray, link: float):
         voxels, self.voxel = voxel_downsample(points, END_M)
-        n = len(voxels)
-        pairs = cKDTree(voxels).query_pairs(link + np.sqrt(3.0) * END_M, output_type="ndarray")
-        length = np.linalg.norm(voxels[pairs[:, 0]] - voxels[pairs[:, 1]], axis=1)
-        self.graph = coo_matrix((length, (pairs[:, 0], pairs[:, 1])), shape=(n, n)).tocsr()
+        self.graph = distance_graph(voxels, link + np.sqrt(3.0) * END_M)
         _, part = connected_components(self.graph, directed=False)
         main = np.flatnonzero(part == np.argmax(np.bincount(part)))
         self.depth = dijkstra(self.graph, directed=False, indices=int(main[np.argmin(voxels[main, 2])]))
@@ -210,9 +211,7 @@ def _piece_ends(piece: np.ndarray, link: float, source: str) -> list[tuple[Defin
     tree = cKDTree(voxels)
     # the piece was linked within ``link`` through voxels of a third of it, so its points lie
     # within 1.6 ``link`` of a neighbour; a voxel this graph cannot reach is no end
-    pairs = tree.query_pairs(1.6 * link, output_type="ndarray")
-    length = np.linalg.norm(voxels[pairs[:, 0]] - voxels[pairs[:, 1]], axis=1)
-    graph = coo_matrix((length, (pairs[:, 0], pairs[:, 1])), shape=(n, n)).tocsr()
+    graph = distance_graph(voxels, 1.6 * link)
     from_any = dijkstra(graph, directed=False, indices=0)
     first = int(np.argmax(np.where(np.isfinite(from_any), from_any, -1.0)))
     along = dijkstra(graph, directed=False, indices=first)

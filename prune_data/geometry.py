@@ -84,6 +84,15 @@ def radius_components(points: np.ndarray, radius_m: float, *, voxel_m: float | N
     return labels.astype(np.int64)
 
 
+def distance_graph(points: np.ndarray, radius_m: float):
+    """The graph linking points (N, 3) closer than ``radius_m``, each edge weighted by its length in
+    metres: an (N, N) CSR matrix holding each pair once, for scipy's undirected graph routines."""
+    n = points.shape[0]
+    pairs = kdtree(points).query_pairs(radius_m, output_type="ndarray")
+    length = np.linalg.norm(points[pairs[:, 0]] - points[pairs[:, 1]], axis=1)
+    return coo_matrix((length, (pairs[:, 0], pairs[:, 1])), shape=(n, n)).tocsr()
+
+
 def median_spacing(points: np.ndarray, *, sample: int = 20000, seed: int = 0) -> float:
     """Median nearest-neighbour distance of a random sample of ``points``, metres."""
     rng = np.random.default_rng(seed)

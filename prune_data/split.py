@@ -425,19 +425,18 @@ def _owners_in_graph(points: np.ndarray, seed_of: np.ndarray, config: SplitConfi
     branches touch, a branch going on past the contact goes to the tree whose wood reaches the
     contact first: the limit of ownership by distance along the wood.
     """
-    from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import dijkstra
     from scipy.spatial import cKDTree
+
+    from prune_data.geometry import distance_graph
 
     n = len(points)
     owner = np.full(n, -1, np.int64)
     seeds = np.flatnonzero(seed_of >= 0)
     if n == 0 or len(seeds) == 0:
         return owner
-    tree = cKDTree(points)
-    pairs = tree.query_pairs(link_m, output_type="ndarray")
-    w = np.linalg.norm(points[pairs[:, 0]] - points[pairs[:, 1]], axis=1) + 1e-9
-    graph = coo_matrix((w, (pairs[:, 0], pairs[:, 1])), shape=(n, n)).tocsr()
+    graph = distance_graph(points, link_m)
+    graph.data += 1e-9  # two points at one place stay linked: a zero weight is no edge
     dist, _, source = dijkstra(graph, directed=False, indices=seeds, min_only=True, return_predecessors=True)
     reached = np.isfinite(dist)
     owner[reached] = seed_of[source[reached]]
