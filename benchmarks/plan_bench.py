@@ -37,6 +37,11 @@ stream for every problem would time one search of each, the same draws every tim
 search (``planner.search=vamp``: dynamic domain, balancing, VAMP's connect step;
 ``*_vamp_search``) and, where robot geometry would otherwise decide, ours with VAMP's own Panda
 spheres and VAMP's search (``vamp_sphere_model``; ``*_vamp_spheres``).
+Two clocks for ours beside VAMP: ``*_vamp_paired`` and ``ratio_*`` time our Python call
+(``PlanResult.planning_time_s``: the call's conversions, then the compiled search), against VAMP's own
+clock; ``*_own_clock`` time ours by its own clock too (``PlanResult.search_time_s``, read inside the
+compiled call: the ends' checks, the search and the raw path), the span VAMP's clock covers, so that
+only those compare like for like.
 ``us_per_config_*``: microseconds per state of free motions at the first base pose of each tree
 (``per_state_us``), ours and VAMP's, by tree size in ``us_per_config_by_tree``.
 
@@ -47,7 +52,8 @@ VAMP 3 cm lower). Ours plans four ways (``CAGE_VARIANTS``: with the pruner or wi
 spheres, our search or VAMP's), VAMP with its Panda and hand; a trial whose ends are invalid for
 a robot is counted apart. Each trial is planned ``--repeats`` times by each, interleaved;
 ``median_ms_cage_*`` are medians over the trials of each one's median, paired with VAMP
-(``ratio_cage_vamp_over_*``), with the median iterations beside.
+(``ratio_cage_vamp_over_*``; ``*_own_clock`` on both planners' own clocks), with the median
+iterations beside.
 
 Usage::
 
@@ -217,7 +223,8 @@ def cage_bench(n: int, repeats: int, timeout_s: float, console) -> dict:
         ok = {name: bool(checkers[sph].valid(ends).all()) for name, (_, sph) in CAGE_VARIANTS.items()}
         ok["vamp"] = bool(vamp.panda.validate(CAGE_START.astype(np.float32), env)) and bool(
             vamp.panda.validate(CAGE_GOAL.astype(np.float32), env))
-        row = {"ok": ok, "s": {m: [] for m in ok}, "vamp_wall_s": [], "solved": dict.fromkeys(ok, False),
+        row = {"ok": ok, "s": {m: [] for m in ok}, "own_s": {m: [] for m in CAGE_VARIANTS}, "vamp_wall_s": [],
+               "solved": dict.fromkeys(ok, False),
                "iterations": dict.fromkeys(ok, 0)}
         for _ in range(repeats):
             for name, (_, sph) in CAGE_VARIANTS.items():
@@ -226,6 +233,7 @@ def cage_bench(n: int, repeats: int, timeout_s: float, console) -> dict:
                                     config=RRTCConfig(timeout_s=timeout_s, seed=k, **searches[name]))
                     row["solved"][name], row["iterations"][name] = res.solved, res.iterations
                     row["s"][name].append(res.planning_time_s)
+                    row["own_s"][name].append(res.search_time_s)
             if ok["vamp"]:
                 vp = plan_vamp(env, CAGE_START, CAGE_GOAL, stream=k)
                 row["solved"]["vamp"], row["iterations"]["vamp"] = vp["solved"], vp["iterations"]
@@ -245,6 +253,10 @@ def cage_bench(n: int, repeats: int, timeout_s: float, console) -> dict:
         out[f"median_ms_cage_{name}"] = round(statistics.median(ours) * 1e3, 3) if both else None
         out[f"median_iterations_cage_{name}"] = int(statistics.median([r["iterations"][name] for r in both])) if both else None
         out[f"ratio_cage_vamp_over_{name}"] = round(statistics.median(np.divide(vam, ours)), 3) if both else None
+        # like for like: both planners' own clocks (ours from inside its compiled call, as VAMP's)
+        own = [statistics.median(r["own_s"][name]) for r in both]
+        out[f"median_ms_cage_{name}_own_clock"] = round(statistics.median(own) * 1e3, 3) if both else None
+        out[f"ratio_cage_vamp_over_{name}_own_clock"] = round(statistics.median(np.divide(vam, own)), 3) if both else None
     # VAMP's own medians over every trial it solved (the paired ones are in ratio_cage_vamp_over_*)
     solved = [r for r in rows if r["solved"]["vamp"]]
 
@@ -429,7 +441,8 @@ def main() -> None:
                 first = {"vec_s_first": vec.planning_time_s, "ompl_s_first": omp.planning_time_s,
                          "ompl_direct_s_first": omd.planning_time_s}
                 times = {"vec_s": [vec.planning_time_s], "vecv_s": [vecv.planning_time_s],
-                         "ompl_s": [omp.planning_time_s], "ompl_direct_s": [omd.planning_time_s]}
+                         "ompl_s": [omp.planning_time_s], "ompl_direct_s": [omd.planning_time_s],
+                         "vec_own_s": [vec.search_time_s], "vecv_own_s": [vecv.search_time_s]}
                 vamp_row = {}
                 if venv is not None:
                     import vamp
@@ -446,14 +459,19 @@ def main() -> None:
                                 "vecs_iter": vs.iterations if vs else 0}
                     times["vamp_s"], times["vamp_wall_s"] = [vp["s"]], [vp["wall_s"]]
                     times["vecs_s"] = [vs.planning_time_s if vs else np.nan]
+                    times["vecs_own_s"] = [vs.search_time_s if vs else np.nan]
                 # the first round runs on cold caches (the checker's grid was just built, IK ran in
                 # between) and in a fixed order; further rounds, interleaved, time each planner that
                 # solved the problem warm
                 for _ in range(args.repeats - 1):
                     if vec.solved:
-                        times["vec_s"].append(plan_rrtc(checker, Q_READY_RAD, goal[None], config=cfg).planning_time_s)
+                        again = plan_rrtc(checker, Q_READY_RAD, goal[None], config=cfg)
+                        times["vec_s"].append(again.planning_time_s)
+                        times["vec_own_s"].append(again.search_time_s)
                     if vecv.solved:
-                        times["vecv_s"].append(plan_rrtc(checker, Q_READY_RAD, goal[None], config=cfg_v).planning_time_s)
+                        again = plan_rrtc(checker, Q_READY_RAD, goal[None], config=cfg_v)
+                        times["vecv_s"].append(again.planning_time_s)
+                        times["vecv_own_s"].append(again.search_time_s)
                     if omp.solved:
                         times["ompl_s"].append(plan_ompl_rrtc(checker, Q_READY_RAD, goal[None],
                                                               config=cfg).planning_time_s)
@@ -465,8 +483,9 @@ def main() -> None:
                         times["vamp_s"].append(vp["s"])
                         times["vamp_wall_s"].append(vp["wall_s"])
                     if vamp_row.get("vecs_solved"):
-                        times["vecs_s"].append(plan_rrtc(vchecker, Q_READY_RAD, goal[None],
-                                                         config=cfg_v).planning_time_s)
+                        again = plan_rrtc(vchecker, Q_READY_RAD, goal[None], config=cfg_v)
+                        times["vecs_s"].append(again.planning_time_s)
+                        times["vecs_own_s"].append(again.search_time_s)
                 pbs_status, converge = None, float("nan")
                 if vec.solved:
                     traj = time_parameterize(vec.path_rad, robot.qd_max_rad_s, QDD_MAX_RAD_S2, dt_s=0.01,
@@ -500,8 +519,13 @@ def main() -> None:
     both_searched = [r for r in searched if r.get("vamp_solved") and r["vamp_iter"] > 0]
     vamp_pairs = [(r["vec_s"], r["vamp_s"], r["vamp_wall_s"]) for r in both_searched if r["vec_solved"]]
     vamp_pairs_v = [(r["vecv_s"], r["vamp_s"]) for r in both_searched if r["vecv_solved"]]
-    vamp_pairs_s = [(r["vecs_s"], r["vamp_s"]) for r in rows
-                    if r.get("vecs_solved") and r.get("vamp_solved") and r["vecs_iter"] > 0 and r["vamp_iter"] > 0]
+    spheres_searched = [r for r in rows
+                        if r.get("vecs_solved") and r.get("vamp_solved") and r["vecs_iter"] > 0 and r["vamp_iter"] > 0]
+    vamp_pairs_s = [(r["vecs_s"], r["vamp_s"]) for r in spheres_searched]
+    # like for like: our planner's own clock (inside its compiled call) against VAMP's own clock
+    vamp_own = {"": [(r["vec_own_s"], r["vamp_s"]) for r in both_searched if r["vec_solved"]],
+                "_vamp_search": [(r["vecv_own_s"], r["vamp_s"]) for r in both_searched if r["vecv_solved"]],
+                "_vamp_spheres": [(r["vecs_own_s"], r["vamp_s"]) for r in spheres_searched]}
     paired_v = [(r["vec_s"], r["vecv_s"]) for r in searched if r["vec_solved"] and r["vecv_solved"]]
 
     def per_config(key):
@@ -572,6 +596,10 @@ def main() -> None:
             "median_ms_searched_vamp_paired_vamp_spheres": ms([a for _, a in vamp_pairs_s]),
             "ratio_searched_paired_vamp_over_ours_vamp_spheres": round(statistics.median([a / v for v, a in vamp_pairs_s]), 3)
             if vamp_pairs_s else None,
+            **{key: value for variant, pairs in vamp_own.items() for key, value in (
+                (f"median_ms_searched_ours{variant}_vamp_paired_own_clock", ms([v for v, _ in pairs])),
+                (f"ratio_searched_paired_vamp_over_ours{variant}_own_clock",
+                 round(statistics.median([a / v for v, a in pairs]), 3) if pairs else None))},
             "us_per_config_ours": per_config("ours"),
             "us_per_config_ours_vamp_spheres": per_config("ours_vamp_spheres"),
             "us_per_config_vamp": per_config("vamp"),

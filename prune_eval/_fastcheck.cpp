@@ -777,12 +777,12 @@ struct PlanOutcome {
     int64_t iterations;  // 0 where the straight motion solved it
     std::vector<double> path;  // the raw path, (nodes, dof) row-major
     int64_t dof;
+    double seconds = 0.0;  // this call's own clock, from its start to its outcome (VAMP's nanoseconds' span)
 };
 
-PlanOutcome plan(const Ctx *c, const double *start, const double *goals, int64_t n_goals,
-                 const SearchSettings &settings, uint64_t seed, double timeout_s, int64_t max_iterations,
-                 int64_t capacity, int64_t chunk) {
-    const auto t0 = std::chrono::steady_clock::now();
+PlanOutcome search_query(const Ctx *c, const double *start, const double *goals, int64_t n_goals,
+                         const SearchSettings &settings, uint64_t seed, double timeout_s, int64_t max_iterations,
+                         int64_t capacity, int64_t chunk, std::chrono::steady_clock::time_point t0) {
     const int64_t dof = c->dof;
     std::vector<uint8_t> ok(n_goals);
     const int64_t code = check_ends(c, start, goals, n_goals, settings.states_per_rad, true, ok.data());
@@ -802,6 +802,16 @@ PlanOutcome plan(const Ctx *c, const double *start, const double *goals, int64_t
     int64_t root;
     std::vector<double> path = search.path(&root);
     return {1, ids[root], search.counts()[2], std::move(path), dof};
+}
+
+PlanOutcome plan(const Ctx *c, const double *start, const double *goals, int64_t n_goals,
+                 const SearchSettings &settings, uint64_t seed, double timeout_s, int64_t max_iterations,
+                 int64_t capacity, int64_t chunk) {
+    const auto t0 = std::chrono::steady_clock::now();
+    PlanOutcome out = search_query(c, start, goals, n_goals, settings, seed, timeout_s, max_iterations, capacity,
+                                   chunk, t0);
+    out.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+    return out;
 }
 
 // ---- Scalar kernels: the one implementation of each, used by the SIMD checks above (capsule
@@ -1230,6 +1240,8 @@ PYBIND11_MODULE(FASTCHECK_MODULE, m) {
                                                       "-2 no valid goal")
         .def_readonly("goal_index", &PlanOutcome::goal_index, "the goal reached, a row of the goals (-1 unless solved)")
         .def_readonly("iterations", &PlanOutcome::iterations, "0 where the straight motion solved it")
+        .def_readonly("seconds", &PlanOutcome::seconds, "the call's own clock: the ends' checks, the search and the "
+                                                        "raw path, from inside the compiled code (s)")
         .def_property_readonly("path", [](const PlanOutcome &o) {
             return py::array_t<double>({(py::ssize_t)(o.path.size() / o.dof), (py::ssize_t)o.dof}, o.path.data());
         }, "(nodes, dof) the raw path, start to goal; no rows unless solved");

@@ -36,8 +36,12 @@ class PlanResult:
         Which of the given goals was reached (-1 unless solved).
     iterations : int
     planning_time_s : float
-        Wall time of the search alone.
+        Wall time of the search alone, as the caller sees it (the Python call, without the shortcutting).
     simplify_time_s : float
+    search_time_s : float
+        The planner's own clock of the same search, from inside its compiled code: the ends' checks,
+        the search and the raw path, without the call's conversions (the span VAMP's
+        ``PlanningResult.nanoseconds`` times). NaN for a planner without one (OMPL through Python).
     """
 
     status: PlanStatus
@@ -47,6 +51,7 @@ class PlanResult:
     iterations: int = 0
     planning_time_s: float = 0.0
     simplify_time_s: float = 0.0
+    search_time_s: float = float("nan")
 
     @property
     def solved(self) -> bool:

@@ -120,6 +120,8 @@ def plan_rrtc(checker: CollisionChecker, q_start: np.ndarray, q_goals: np.ndarra
 
     One compiled call (``Kernel.plan``) checks the ends, tries the straight motion to each valid
     goal and searches, reading the clock every ``chunk_iterations``; Python then shortcuts the path.
+    ``planning_time_s`` is this function's wall time up to the shortcutting, ``search_time_s`` the
+    compiled call's own clock.
     """
     t0 = time.perf_counter()
     start, goals = query_arrays(checker, q_start, q_goals)
@@ -127,11 +129,12 @@ def plan_rrtc(checker: CollisionChecker, q_start: np.ndarray, q_goals: np.ndarra
                             config.timeout_s, config.max_iterations, config.capacity, config.chunk_iterations)
     t_plan = time.perf_counter() - t0
     if out.status != SOLVED:
-        return PlanResult(_UNSOLVED[out.status], iterations=out.iterations, planning_time_s=t_plan)
+        return PlanResult(_UNSOLVED[out.status], iterations=out.iterations, planning_time_s=t_plan,
+                          search_time_s=out.seconds)
     raw = out.path
     if out.iterations == 0:  # the straight motion: nothing to shorten
-        return PlanResult(PlanStatus.SOLVED, raw, raw, out.goal_index, 0, t_plan)
+        return PlanResult(PlanStatus.SOLVED, raw, raw, out.goal_index, 0, t_plan, search_time_s=out.seconds)
     t1 = time.perf_counter()
     simple = shortcut(checker, raw, attempts=config.shortcut_attempts, seed=config.seed)
     return PlanResult(PlanStatus.SOLVED, simple, raw, out.goal_index, out.iterations, t_plan,
-                      time.perf_counter() - t1)
+                      time.perf_counter() - t1, out.seconds)

@@ -223,6 +223,19 @@ def test_ompl_tries_the_straight_motion_only_when_asked(problem):
     np.testing.assert_allclose(shipped.path_rad[-1], goal)
 
 
+def test_the_search_own_clock_lies_inside_the_call_and_ompl_has_none(problem):
+    checker, goals = problem
+    bad = checker.robot.q_upper_rad + 0.1
+    searched = plan_rrtc(checker, Q_READY_RAD, goals[:1], config=RRTCConfig(seed=0))
+    straight = plan_rrtc(checker, Q_READY_RAD, Q_READY_RAD[None] + 0.01)
+    invalid = plan_rrtc(checker, bad, goals[:1])
+    assert searched.iterations > 0 and straight.iterations == 0 and invalid.status is PlanStatus.INVALID_START
+    for res in (searched, straight, invalid):
+        # the compiled call's clock: without the call's conversions, so within its wall time
+        assert 0.0 < res.search_time_s <= res.planning_time_s
+    assert np.isnan(plan_ompl_rrtc(checker, Q_READY_RAD, goals[:1]).search_time_s)
+
+
 def test_timeout_is_reported(problem):
     checker, goals = problem
     res = plan_rrtc(checker, Q_READY_RAD, goals[:1], config=RRTCConfig(timeout_s=0.0, seed=0))
