@@ -70,6 +70,8 @@ class RRTCConfig:
     connect_from_new: bool = False
 
     def __post_init__(self) -> None:
+        # the compiled settings by (resolution, build), made on first use (search_settings)
+        object.__setattr__(self, "_compiled", {})
         if not (self.range_rad > 0 and self.tree_ratio > 0 and self.timeout_s >= 0):
             raise PruneEvalError(f"range_rad and tree_ratio must be positive and timeout_s at least 0, got "
                                  f"{self.range_rad}, {self.tree_ratio} and {self.timeout_s}")
@@ -81,10 +83,23 @@ class RRTCConfig:
     def search_settings(self, states_per_rad: float, build=LIB):
         """The compiled loop's ``SearchSettings`` (named fields, the same names as here), of the
         checker's build (``CollisionChecker.build``: each build has its own type). Made once per
-        search (the settings the compiled type has), resolution and build: a plan's time limit
-        and seed do not enter it, and making one costs a few µs, a tenth of a short search."""
-        names = _compiled_names(build)
-        return _compiled_settings(names, tuple(getattr(self, n) for n in names), float(states_per_rad), build)
+        search (the settings the compiled type has), resolution and build, and kept by this config:
+        a plan's time limit and seed do not enter it, and making one costs a few µs (tens after
+        other work has left the caches), a tenth of a short search."""
+        key = (states_per_rad, build)
+        settings = self._compiled.get(key)
+        if settings is None:
+            names = _compiled_names(build)
+            settings = _compiled_settings(names, tuple(getattr(self, n) for n in names), float(states_per_rad), build)
+            self._compiled[key] = settings
+        return settings
+
+    def __getstate__(self) -> dict:
+        # the compiled settings do not pickle (a Ray worker makes its own)
+        return {k: v for k, v in self.__dict__.items() if k != "_compiled"}
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state, _compiled={})
 
 
 @functools.lru_cache(maxsize=8)
@@ -124,9 +139,14 @@ def plan_rrtc(checker: CollisionChecker, q_start: np.ndarray, q_goals: np.ndarra
     compiled call's own clock.
     """
     t0 = time.perf_counter()
-    start, goals = query_arrays(checker, q_start, q_goals)
-    out = checker.core.plan(start, goals, config.search_settings(checker.states_per_rad, checker.build), config.seed,
-                            config.timeout_s, config.max_iterations, config.capacity, config.chunk_iterations)
+    settings = config.search_settings(checker.states_per_rad, checker.build)
+    args = (settings, config.seed, config.timeout_s, config.max_iterations, config.capacity, config.chunk_iterations)
+    try:
+        # the compiled call converts the arrays and checks their shapes itself; converting them in
+        # Python first costs tens of µs after other work has left the caches, a tenth of a search
+        out = checker.core.plan(q_start, q_goals, *args)
+    except ValueError:
+        out = checker.core.plan(*query_arrays(checker, q_start, q_goals), *args)  # (7,) goals, or the shapes' error
     t_plan = time.perf_counter() - t0
     if out.status != SOLVED:
         return PlanResult(_UNSOLVED[out.status], iterations=out.iterations, planning_time_s=t_plan,

@@ -1,3 +1,5 @@
+import pickle
+
 import numpy as np
 import pytest
 
@@ -234,6 +236,18 @@ def test_the_search_own_clock_lies_inside_the_call_and_ompl_has_none(problem):
         # the compiled call's clock: without the call's conversions, so within its wall time
         assert 0.0 < res.search_time_s <= res.planning_time_s
     assert np.isnan(plan_ompl_rrtc(checker, Q_READY_RAD, goals[:1]).search_time_s)
+
+
+def test_a_config_that_has_planned_pickles_and_plans_alike_and_a_single_goal_may_be_one_row(problem):
+    checker, goals = problem
+    config = RRTCConfig(seed=4)
+    first = plan_rrtc(checker, Q_READY_RAD, goals[:1], config=config)  # the config now keeps compiled settings
+    again = pickle.loads(pickle.dumps(config))  # as a Ray worker gets it
+    assert again == config
+    np.testing.assert_array_equal(plan_rrtc(checker, Q_READY_RAD, goals[:1], config=again).raw_path_rad,
+                                  first.raw_path_rad)
+    np.testing.assert_array_equal(plan_rrtc(checker, list(Q_READY_RAD), goals[0], config=config).raw_path_rad,
+                                  first.raw_path_rad)
 
 
 def test_timeout_is_reported(problem):
