@@ -318,6 +318,13 @@ def per_state_us(checkers: dict, venv, robot, rng, motions: int = 12, repeats: i
     return {name: round(statistics.median(v), 3) if v else None for name, v in per.items()}
 
 
+def keep(times: dict, key: str, res) -> None:
+    """Our plan ``res`` (a ``PlanResult``, None where it was not planned) on both clocks: the Python
+    call under ``<key>_s``, its own clock under ``<key>_own_s``."""
+    times[f"{key}_s"].append(res.planning_time_s if res else np.nan)
+    times[f"{key}_own_s"].append(res.search_time_s if res else np.nan)
+
+
 def qsm_trees(data: Path) -> list[tuple[str, np.ndarray, np.ndarray, np.ndarray]]:
     from prune_data.dataset_io import read_cylinders
     from prune_eval.collision import World
@@ -440,9 +447,10 @@ def main() -> None:
                 omd = plan_ompl_rrtc(checker, Q_READY_RAD, goal[None], config=cfg, direct_first=True)
                 first = {"vec_s_first": vec.planning_time_s, "ompl_s_first": omp.planning_time_s,
                          "ompl_direct_s_first": omd.planning_time_s}
-                times = {"vec_s": [vec.planning_time_s], "vecv_s": [vecv.planning_time_s],
-                         "ompl_s": [omp.planning_time_s], "ompl_direct_s": [omd.planning_time_s],
-                         "vec_own_s": [vec.search_time_s], "vecv_own_s": [vecv.search_time_s]}
+                times = collections.defaultdict(list, {"ompl_s": [omp.planning_time_s],
+                                                       "ompl_direct_s": [omd.planning_time_s]})
+                keep(times, "vec", vec)
+                keep(times, "vecv", vecv)
                 vamp_row = {}
                 if venv is not None:
                     import vamp
@@ -458,20 +466,15 @@ def main() -> None:
                                 "vecs_ends_valid": ends_ok_s, "vecs_solved": bool(vs and vs.solved),
                                 "vecs_iter": vs.iterations if vs else 0}
                     times["vamp_s"], times["vamp_wall_s"] = [vp["s"]], [vp["wall_s"]]
-                    times["vecs_s"] = [vs.planning_time_s if vs else np.nan]
-                    times["vecs_own_s"] = [vs.search_time_s if vs else np.nan]
+                    keep(times, "vecs", vs)
                 # the first round runs on cold caches (the checker's grid was just built, IK ran in
                 # between) and in a fixed order; further rounds, interleaved, time each planner that
                 # solved the problem warm
                 for _ in range(args.repeats - 1):
                     if vec.solved:
-                        again = plan_rrtc(checker, Q_READY_RAD, goal[None], config=cfg)
-                        times["vec_s"].append(again.planning_time_s)
-                        times["vec_own_s"].append(again.search_time_s)
+                        keep(times, "vec", plan_rrtc(checker, Q_READY_RAD, goal[None], config=cfg))
                     if vecv.solved:
-                        again = plan_rrtc(checker, Q_READY_RAD, goal[None], config=cfg_v)
-                        times["vecv_s"].append(again.planning_time_s)
-                        times["vecv_own_s"].append(again.search_time_s)
+                        keep(times, "vecv", plan_rrtc(checker, Q_READY_RAD, goal[None], config=cfg_v))
                     if omp.solved:
                         times["ompl_s"].append(plan_ompl_rrtc(checker, Q_READY_RAD, goal[None],
                                                               config=cfg).planning_time_s)
@@ -483,9 +486,7 @@ def main() -> None:
                         times["vamp_s"].append(vp["s"])
                         times["vamp_wall_s"].append(vp["wall_s"])
                     if vamp_row.get("vecs_solved"):
-                        again = plan_rrtc(vchecker, Q_READY_RAD, goal[None], config=cfg_v)
-                        times["vecs_s"].append(again.planning_time_s)
-                        times["vecs_own_s"].append(again.search_time_s)
+                        keep(times, "vecs", plan_rrtc(vchecker, Q_READY_RAD, goal[None], config=cfg_v))
                 pbs_status, converge = None, float("nan")
                 if vec.solved:
                     traj = time_parameterize(vec.path_rad, robot.qd_max_rad_s, QDD_MAX_RAD_S2, dt_s=0.01,

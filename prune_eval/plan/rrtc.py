@@ -89,8 +89,10 @@ class RRTCConfig:
         key = (states_per_rad, build)
         settings = self._compiled.get(key)
         if settings is None:
-            names = _compiled_names(build)
-            settings = _compiled_settings(names, tuple(getattr(self, n) for n in names), float(states_per_rad), build)
+            settings = build.SearchSettings()
+            settings.states_per_rad = float(states_per_rad)
+            for name in _compiled_names(build):
+                setattr(settings, name, getattr(self, name))
             self._compiled[key] = settings
         return settings
 
@@ -107,15 +109,6 @@ def _compiled_names(build) -> tuple[str, ...]:
     """The ``RRTCConfig`` fields a build's compiled ``SearchSettings`` has; the rest is Python's (time, storage)."""
     compiled = set(dir(build.SearchSettings()))
     return tuple(f.name for f in fields(RRTCConfig) if f.name in compiled)
-
-
-@functools.lru_cache(maxsize=64)
-def _compiled_settings(names: tuple[str, ...], values: tuple, states_per_rad: float, build):
-    out = build.SearchSettings()
-    out.states_per_rad = states_per_rad
-    for name, value in zip(names, values, strict=True):
-        setattr(out, name, value)
-    return out
 
 
 def query_arrays(checker: CollisionChecker, q_start: np.ndarray, q_goals: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
