@@ -10,9 +10,9 @@ the cuts a winter pruner makes on it:
   inward and crossing shoots up to 1.5 cm in radius; see :mod:`prune_data.synth.rules`);
 - whole subtrees removed at random (``Rule.RANDOM``): a branch of order 1 or more, between
   ``min_removed_m`` and ``max_removed_share`` of the tree's wood long, up to the hand
-  pruner's radius, not inside or above another cut. Random removals make the truth hold
-  cuts no rule of ours would choose, so that labelling and cut defining are not measured
-  only on what the engine favours.
+  pruner's radius, reaching past its collar cut, not inside or above another cut. Random
+  removals make the truth hold cuts no rule of ours would choose, so that labelling and cut
+  defining are not measured only on what the engine favours.
 
 Usage::
 
@@ -27,7 +27,7 @@ import dataclasses
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from prune_data.synth.rules import Cut, Rule, RuleConfig, place_cut, propose_cuts
+from prune_data.synth.rules import Cut, Rule, RuleConfig, cuttable, place_cut, propose_cuts
 from prune_data.synth.tree import KINDS
 from prune_data.treegraph import Skeleton
 
@@ -70,7 +70,7 @@ def prune_model(skel: Skeleton, rng: np.random.Generator, *, max_cuts: int, rand
     total_m = float(skel.subtree_length_m[0])
     candidates = [b for b in branches if b.order >= 1
                   and MIN_REMOVED_M <= skel.subtree_length_m[b.vertices[0]] <= MAX_REMOVED_SHARE * total_m
-                  and skel.radius_m[b.vertices[0]] <= config.max_branch_radius_m]
+                  and skel.radius_m[b.vertices[0]] <= config.max_branch_radius_m and cuttable(skel, b, config)]
     for i in rng.permutation(len(candidates)):
         if len(cuts) >= max_cuts or sum(c.rule is Rule.RANDOM for c in cuts) >= random_cuts:
             break

@@ -21,7 +21,9 @@ of precedence (a branch removed by one rule is not judged again):
     of two branches whose surfaces come within ``crossing_clearance_m``, the thinner.
 
 Each cut lies on the removed branch just outside its collar: ``collar_m`` beyond the
-parent's surface, with the normal along the branch.
+parent's surface, with the normal along the branch. A branch that does not reach past that
+cut by at least its own base radius (a piece no longer than it is thick is the collar's
+stub, not a shoot) has no wood to remove outside its collar, and no rule takes it.
 
 ``rules`` names the rules that apply; ``max_branch_radius_m`` leaves thicker branches to
 the saw. The ``model`` structure (a tree read from a cylinder model, of any training) applies
@@ -120,6 +122,16 @@ def _direction(skel: Skeleton, br: Branch, length_m: float = 0.15) -> np.ndarray
     return d / n if n > 0 else np.array([0.0, 0.0, 1.0])
 
 
+def cuttable(skel: Skeleton, br: Branch, config: RuleConfig) -> bool:
+    """Whether ``br`` reaches past its collar cut (parent radius + ``collar_m`` from the
+    junction, along the branch) by at least its base radius, so that the cut removes wood."""
+    if br.junction < 0:
+        return False
+    chain = skel.xyz_m[np.concatenate([[br.junction], br.vertices])]
+    reach_m = skel.radius_m[br.junction] + config.collar_m + skel.radius_m[br.vertices[0]]
+    return float(np.linalg.norm(np.diff(chain, axis=0), axis=1).sum()) >= reach_m
+
+
 def place_cut(skel: Skeleton, br: Branch, rule: Rule, config: RuleConfig) -> Cut:
     """Cut ``br`` just outside its collar: parent radius + ``collar_m`` from the junction."""
     j = br.junction
@@ -163,7 +175,8 @@ def propose_cuts(skel: Skeleton, config: RuleConfig) -> list[Cut]:
         return False
 
     def take(b: Branch, rule: Rule) -> None:
-        if rule in config.rules and skel.radius_m[b.vertices[0]] <= config.max_branch_radius_m and not is_removed(b):
+        if (rule in config.rules and skel.radius_m[b.vertices[0]] <= config.max_branch_radius_m and not is_removed(b)
+                and cuttable(skel, b, config)):
             removed_branch[b.index] = True
             chosen.append((b, rule))
 

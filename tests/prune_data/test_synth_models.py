@@ -12,7 +12,7 @@ from prune_data.dataset_io import read_model
 from prune_data.errors import InputError
 from prune_data.synth.models import kinds_by_order, posed_model, prune_model
 from prune_data.synth.orchard import SynthConfig, layout, synthesize, trees_of
-from prune_data.synth.rules import Rule
+from prune_data.synth.rules import Rule, RuleConfig, propose_cuts
 from prune_data.synth.sensors import TLSConfig
 from prune_data.treegraph import read_skeleton_parquet
 from tests.prune_data.model_data import model_cylinders, write_model
@@ -186,3 +186,25 @@ def test_a_tof_frame_of_a_wide_model_is_taken_from_outside_its_crown(tmp_path):
     skel = read_skeleton_parquet(tree / "truth" / "skeleton.parquet")
     cam = np.asarray(json.loads((tree / "before_T_world_camera.json").read_text())["matrix"])[:3, 3]
     assert cam[1] < skel.xyz_m[:, 1].min() - 1.0
+
+
+def test_no_rule_cuts_a_shoot_that_ends_inside_its_collar(tmp_path):
+    rows = model_cylinders()
+    lateral = rows[3]  # the first lateral's first piece: start, axis (0.4 m), radius
+    back = -lateral[3:5] / np.linalg.norm(lateral[3:5])
+    # a 1.5 cm shoot halfway along it, growing back towards the stem: inward, but it ends within
+    # the lateral's radius plus the collar, so a cut outside its collar would remove no wood
+    short = [*(lateral[:3] + 0.5 * lateral[3:6]), *(0.015 * back), 0.0, 0.005]
+    skel = posed_model(read_model(write_model(tmp_path / "m.txt", np.vstack([rows, short]))),
+                       yaw_deg=0.0, tilt_deg=0.0, tilt_azimuth_deg=0.0)
+    branches = skel.branches()
+    tips = np.array([skel.xyz_m[b.vertices[-1]] for b in branches])
+    short_branch = int(np.argmin(np.linalg.norm(tips - (np.array(short[:3]) + np.array(short[3:6])), axis=1)))
+    cuts = propose_cuts(skel, RuleConfig.for_structure("model", max_cuts=10**6))
+    assert cuts
+    assert short_branch not in [c.branch for c in cuts]
+    for c in cuts:  # every cut has wood beyond it on its branch
+        assert np.linalg.norm(c.position_m - tips[c.branch]) > 1e-3, c
+    for seed in range(5):
+        for c in prune_model(skel, np.random.default_rng(seed), max_cuts=20, random_cuts=3):
+            assert c.branch != short_branch and np.linalg.norm(c.position_m - tips[c.branch]) > 1e-3, c
