@@ -110,7 +110,23 @@ def build_label_config(
     )
 
 
-def summary_table(result: LabelResult, out_path: Path) -> Table:
+def _rays_row(result: LabelResult, after: Path, config: LabelConfig) -> str:
+    """What the summary says of the after scan's rays: used, switched off, or why the file has none."""
+    from prune_data.io import scanners_path
+
+    if result.rays_positions:
+        return f"from {result.rays_positions} scan positions"
+    if not config.change.rays or config.change.method is not ChangeMethod.REGION:
+        return "not used (--no-rays, or a method other than region)"
+    sidecar = scanners_path(after)
+    if sidecar.is_file():
+        # a sidecar without point_source_id (a file written before synth wrote them, or by a tool
+        # that drops them) would otherwise pass for a scan without rays
+        return f"none: {sidecar.name} is there, but no point's point_source_id names one of its positions"
+    return "none in the file"
+
+
+def summary_table(result: LabelResult, out_path: Path, after: Path, config: LabelConfig) -> Table:
     """The summary a user sees after labelling."""
     c = result.counts
     reg = result.registration
@@ -125,7 +141,7 @@ def summary_table(result: LabelResult, out_path: Path) -> Table:
     table.add_row("not tree (255)", f"{c['not_tree']:,}  " + ", ".join(f"{k} {v:,}" for k, v in c["segmentation_before"].items()))
     status = "ok" if result.registration_ok else "[red]POOR (--force)[/]"
     table.add_row("registration", f"fitness {reg.fitness:.3f}, RMSE {reg.rmse_m * 1000:.1f} mm, {status}, from {reg.chosen}")
-    table.add_row("after scan's rays", f"from {result.rays_positions} scan positions" if result.rays_positions else "none in the file")
+    table.add_row("after scan's rays", _rays_row(result, after, config))
     table.add_row("time", ", ".join(f"{k} {v:.2f} s" for k, v in result.timings_s.items()))
     return table
 
@@ -210,7 +226,7 @@ def label(
     if as_json:
         out.print_json(sidecar_path(out_path).read_text())
     else:
-        out.print(summary_table(result, out_path))
+        out.print(summary_table(result, out_path, after, cfg))
 
 
 def _label_into_dataset(dataset: Path, tree_id: str, before: Path, after: Path, pair: ScanPair, result: LabelResult,

@@ -56,6 +56,24 @@ def test_a_bad_scanners_sidecar_is_one_line(tmp_path):
     _one_red_line(r, "after.scanners.json", "not a scanners sidecar")
 
 
+def test_the_summary_says_why_a_sidecar_gave_no_rays(tmp_path):
+    from prune_data.io import write_scanners
+
+    runner.invoke(app, ["make-example", str(tmp_path), "--density", "15000", "--seed", "3"])
+    r = runner.invoke(app, ["label", str(tmp_path / "before.laz"), str(tmp_path / "after.laz")])
+    assert r.exit_code == 0, r.output
+    assert "none in the file" in r.output
+    # positions, but points that name none of them (point_source_id 0): labelled without the rays,
+    # and the summary says which file lacks what
+    write_scanners(tmp_path / "after.scanners.json", np.array([[0.0, -2.0, 1.5]]))
+    r = runner.invoke(app, ["label", str(tmp_path / "before.laz"), str(tmp_path / "after.laz"), "--overwrite"])
+    assert r.exit_code == 0, r.output
+    text = " ".join(r.output.split())
+    assert "after.scanners.json is there" in text and "point_source_id" in text
+    r = runner.invoke(app, ["label", str(tmp_path / "before.laz"), str(tmp_path / "after.laz"), "--overwrite", "--no-rays"])
+    assert r.exit_code == 0 and "not used" in r.output
+
+
 def _one_red_line(result, *needles):
     assert result.exit_code == 1, result.output
     lines = [ln for ln in result.output.strip().splitlines() if ln.strip()]
