@@ -130,6 +130,12 @@ class ChangeConfig:
     m3c2_normal_m: float = 0.02
     m3c2_cylinder_m: float = 0.01
 
+    @property
+    def uses_rays(self) -> bool:
+        """Whether labelling takes the after scan's rays where it carries them: only the region
+        method does, with ``rays`` on."""
+        return self.rays and self.method is ChangeMethod.REGION
+
     def __post_init__(self) -> None:
         object.__setattr__(self, "method", enum_value(ChangeMethod, self.method, "method"))
         if not self.radius_m > 0:

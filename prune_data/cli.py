@@ -28,6 +28,7 @@ from prune_data.change import ChangeMethod
 from prune_data.cli_console import OneLineErrors, err, fail, out
 from prune_data.config import load_config
 from prune_data.errors import ConfigError, InputError, PruneDataError
+from prune_data.io import scanners_path
 from prune_data.label import LabelConfig, LabelResult, ScanPair, label_files, sidecar_path
 from prune_data.segment import GroundMethod
 from prune_data.workers import Executor
@@ -112,11 +113,9 @@ def build_label_config(
 
 def _rays_row(result: LabelResult, after: Path, config: LabelConfig) -> str:
     """What the summary says of the after scan's rays: used, switched off, or why the file has none."""
-    from prune_data.io import scanners_path
-
     if result.rays_positions:
         return f"from {result.rays_positions} scan positions"
-    if not config.change.rays or config.change.method is not ChangeMethod.REGION:
+    if not config.change.uses_rays:
         return "not used (--no-rays, or a method other than region)"
     sidecar = scanners_path(after)
     if sidecar.is_file():

@@ -151,7 +151,7 @@ def label_pair(before: PointCloud, after: PointCloud, config: LabelConfig, *, pr
     after_aligned = transform_points(after_in_b, reg.T_before_after)
     distance_m = distances_to(before.points_local, after_aligned)
     rays = None
-    if after.scan_source is not None and config.change.rays and config.change.method is ChangeMethod.REGION:
+    if after.scan_source is not None and config.change.uses_rays:
         known = after.scan_source >= 0
         positions = transform_points(after.scan_positions_local + (after.origin - before.origin), reg.T_before_after)
         rays = RayScan(after_aligned[known], after.scan_source[known], positions)

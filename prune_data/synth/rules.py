@@ -128,14 +128,19 @@ def cuttable(skel: Skeleton, br: Branch, config: RuleConfig) -> bool:
     if br.junction < 0:
         return False
     chain = skel.xyz_m[np.concatenate([[br.junction], br.vertices])]
-    reach_m = skel.radius_m[br.junction] + config.collar_m + skel.radius_m[br.vertices[0]]
+    reach_m = _cut_offset_m(skel, br, config) + skel.radius_m[br.vertices[0]]
     return float(np.linalg.norm(np.diff(chain, axis=0), axis=1).sum()) >= reach_m
+
+
+def _cut_offset_m(skel: Skeleton, br: Branch, config: RuleConfig) -> float:
+    """How far along ``br`` from its junction its cut lies: the parent's radius plus ``collar_m``."""
+    return float(skel.radius_m[br.junction]) + config.collar_m
 
 
 def place_cut(skel: Skeleton, br: Branch, rule: Rule, config: RuleConfig) -> Cut:
     """Cut ``br`` just outside its collar: parent radius + ``collar_m`` from the junction."""
     j = br.junction
-    want = skel.radius_m[j] + config.collar_m
+    want = _cut_offset_m(skel, br, config)
     prev = skel.xyz_m[j]
     travelled = 0.0
     for k, v in enumerate(br.vertices):
