@@ -26,8 +26,10 @@ Takes a :class:`~prune_data.treegraph.Skeleton` and labelled points (1 removed, 
     points' median distance from it. A piece with no end touching kept wood is searched again
     with a three times wider contact distance (a junction the scan saw only from afar), and gets no
     cut if it still has none. A piece whose cut has another removed piece on its branch within
-    8 cm behind it (walking back along the cut's axis inside the branch's cylinder, before the
-    axis enters other wood) is a fragment beyond a label gap and gets no cut of its own. Two
+    8 cm behind it (walking back along the cut's axis inside the branch's cylinder: any of its
+    points before the axis enters other wood, or, once it has, as many in one slab of the walk as
+    kept points, since a label gap is wood labelled kept on the branch's own axis) is a fragment
+    beyond a label gap and gets no cut of its own. Two
     removed branches that touch each other make one piece and get one cut: the price of not
     cutting at every brush. A limb much thicker than the 2 cm end reach (radius 2.5 cm) ends
     in a ring whose farthest points lie apart: its cut is found at one of them, on the limb's
@@ -244,10 +246,14 @@ def _piece_ends(piece: np.ndarray, link: float, source: str) -> list[tuple[Defin
 def _is_fragment(points, tree, comp_of, piece, cut, spacing) -> bool:
     """Whether another removed piece lies on this cut's branch just behind it: walking back along
     the cut's axis for ``FRAGMENT_GAP_M`` inside the branch's cylinder, removed points of another
-    piece come before the axis enters other wood. Labels with a gap inside one removed branch
-    split it in two; the piece beyond the gap is a fragment and its boundary no cut."""
+    piece come before the axis enters other wood, or, once it has, fill a slab of the walk at least
+    as much as the points of no piece do. Labels with a gap inside one removed branch split it in
+    two, and the gap is wood labelled kept on the branch's own axis; the piece beyond the gap is a
+    fragment and its boundary no cut. At a junction the axis runs on into the parent, where another
+    removed branch shows at most a point or two of its surface beside the axis."""
     r = cut.radius_m
     step = max(spacing, 0.002)
+    entered = False
     for t in np.arange(step, FRAGMENT_GAP_M, step):
         c = cut.position_m - t * cut.normal
         idx = np.asarray(tree.query_ball_point(c, r + 1.5 * spacing), dtype=np.int64)
@@ -259,11 +265,11 @@ def _is_fragment(points, tree, comp_of, piece, cut, spacing) -> bool:
         if not slab.any():
             continue
         ids = idx[slab]
-        if ((comp_of[ids] >= 0) & (comp_of[ids] != piece)).any():
+        other = (comp_of[ids] >= 0) & (comp_of[ids] != piece)
+        if other.any() and (not entered or other.sum() >= (comp_of[ids] < 0).sum()):
             return True
         radial = np.linalg.norm(v[slab] - np.outer(along[slab], cut.normal), axis=1)
-        if (radial < 0.5 * r).any():  # the axis enters other wood: the junction, not a gap
-            return False
+        entered |= bool((radial < 0.5 * r).any())
     return False
 
 

@@ -65,18 +65,34 @@ def test_a_shoot_leaving_its_parent_at_a_slant_is_cut_where_it_meets_the_parent(
     assert cut.normal @ d > 0.9
 
 
-def test_a_label_gap_inside_a_removed_branch_makes_no_second_cut():
-    # a shoot removed 1.5 cm outside its parent's surface, with 2.5 cm of its wood labelled kept
-    # half way out (a label gap): one cut at the junction, none at the gap
+@pytest.mark.parametrize(("radius_m", "bend_deg", "noise_m"), [(0.006, 0.0, 0.0), (0.005, 20.0, 0.0005), (0.003, 0.0, 0.001)])
+def test_a_label_gap_inside_a_removed_branch_makes_no_second_cut(radius_m, bend_deg, noise_m):
+    # a shoot removed 1.5 cm outside its parent's surface, with 2-2.5 cm of its wood labelled kept
+    # half way out (a label gap): one cut at the junction, none at the gap. Where the shoot bends
+    # in the gap, or is thin and noisy, the straight walk back from the far piece crosses the gap's
+    # kept points on its axis: that is no junction (the walk stopped there, and cut at the gap)
     d = np.array([np.cos(np.radians(45.0)), 0.0, np.sin(np.radians(45.0))])
+    bent = np.array([np.cos(np.radians(45.0 + bend_deg)), 0.0, np.sin(np.radians(45.0 + bend_deg))])
     j = np.array([0.3, 0.0, 0.0])
-    cut_t = 0.03 / np.sin(np.radians(45.0)) + 0.015
-    xyz = np.array([[0, 0, 0], j, [0.6, 0, 0], j + cut_t * d, j + (cut_t + 0.3) * d])
-    skel = Skeleton(xyz, np.array([-1, 0, 1, 1, 3]), np.array([0.03, 0.03, 0.03, 0.006, 0.005]))
+    cut_t, gap_t, gap_m = 0.03 / np.sin(np.radians(45.0)) + 0.015, 0.1, 0.025 if bend_deg == 0 else 0.02
+    bend = j + (cut_t + gap_t + gap_m / 2) * d
+    xyz = np.array([[0, 0, 0], j, [0.6, 0, 0], j + cut_t * d, bend, bend + 0.2 * bent])
+    parent = np.array([-1, 0, 1, 1, 3, 4])
+    radius = np.array([0.03, 0.03, 0.03, radius_m, radius_m, radius_m])
+    skel = Skeleton(xyz, parent, radius)
     mesh = skeleton_mesh(skel, sides=16)
     pts, tri = sample_surface(mesh, 30000, np.random.default_rng(0))
+    # the pieces' end caps lie inside the wood, where no scanner sees
+    inside = np.zeros(len(pts), bool)
+    for v in range(1, len(xyz)):
+        a, b = xyz[parent[v]], xyz[v]
+        s = np.clip((pts - a) @ (b - a) / ((b - a) @ (b - a)), 0.0, 1.0)
+        inside |= np.linalg.norm(pts - a - s[:, None] * (b - a), axis=1) < 0.9 * min(radius[v], radius[parent[v]])
+    pts, tri = pts[~inside], tri[~inside]
+    pts += np.random.default_rng(1).normal(0, noise_m, pts.shape)
     t = (pts - j) @ d
-    labels = ((mesh.edge[tri] == 4) & ~((t > cut_t + 0.1) & (t < cut_t + 0.125))).astype(np.uint8)
+    shoot = np.isin(mesh.edge[tri], [4, 5])
+    labels = (shoot & ~((t > cut_t + gap_t) & (t < cut_t + gap_t + gap_m))).astype(np.uint8)
     (cut,) = define_cuts(skel, pts, labels)
     assert np.linalg.norm(cut.position_m - xyz[3]) < 0.01
 
