@@ -70,7 +70,7 @@ def test_a_label_gap_inside_a_removed_branch_makes_no_second_cut(radius_m, bend_
     # a shoot removed 1.5 cm outside its parent's surface, with 2-2.5 cm of its wood labelled kept
     # half way out (a label gap): one cut at the junction, none at the gap. Where the shoot bends
     # in the gap, or is thin and noisy, the straight walk back from the far piece crosses the gap's
-    # kept points on its axis: that is no junction (the walk stopped there, and cut at the gap)
+    # kept points on its axis: that is no junction (a walk that stopped there cut at the gap)
     d = np.array([np.cos(np.radians(45.0)), 0.0, np.sin(np.radians(45.0))])
     bent = np.array([np.cos(np.radians(45.0 + bend_deg)), 0.0, np.sin(np.radians(45.0 + bend_deg))])
     j = np.array([0.3, 0.0, 0.0])
