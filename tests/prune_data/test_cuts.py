@@ -3,6 +3,7 @@ import pytest
 
 from prune_data.cuts import CutMethod, define_cuts, vertex_labels
 from prune_data.errors import ReconstructionError
+from prune_data.skeleton import cylinder_distance
 from prune_data.synth.mesh import sample_surface, skeleton_mesh
 from prune_data.synth.orchard import SynthConfig, TreeSpec, _grow
 from prune_data.treegraph import Skeleton
@@ -77,18 +78,12 @@ def test_a_label_gap_inside_a_removed_branch_makes_no_second_cut(radius_m, bend_
     cut_t, gap_t, gap_m = 0.03 / np.sin(np.radians(45.0)) + 0.015, 0.1, 0.025 if bend_deg == 0 else 0.02
     bend = j + (cut_t + gap_t + gap_m / 2) * d
     xyz = np.array([[0, 0, 0], j, [0.6, 0, 0], j + cut_t * d, bend, bend + 0.2 * bent])
-    parent = np.array([-1, 0, 1, 1, 3, 4])
-    radius = np.array([0.03, 0.03, 0.03, radius_m, radius_m, radius_m])
-    skel = Skeleton(xyz, parent, radius)
+    skel = Skeleton(xyz, np.array([-1, 0, 1, 1, 3, 4]), np.array([0.03, 0.03, 0.03, radius_m, radius_m, radius_m]))
     mesh = skeleton_mesh(skel, sides=16)
     pts, tri = sample_surface(mesh, 30000, np.random.default_rng(0))
     # the pieces' end caps lie inside the wood, where no scanner sees
-    inside = np.zeros(len(pts), bool)
-    for v in range(1, len(xyz)):
-        a, b = xyz[parent[v]], xyz[v]
-        s = np.clip((pts - a) @ (b - a) / ((b - a) @ (b - a)), 0.0, 1.0)
-        inside |= np.linalg.norm(pts - a - s[:, None] * (b - a), axis=1) < 0.9 * min(radius[v], radius[parent[v]])
-    pts, tri = pts[~inside], tri[~inside]
+    outside = cylinder_distance(skel, pts) > -0.1 * radius_m
+    pts, tri = pts[outside], tri[outside]
     pts += np.random.default_rng(1).normal(0, noise_m, pts.shape)
     t = (pts - j) @ d
     shoot = np.isin(mesh.edge[tri], [4, 5])
