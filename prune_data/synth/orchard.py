@@ -272,6 +272,12 @@ def synth_tree(config: SynthConfig, spec: TreeSpec, near: tuple[TreeSpec, TreeSp
         meshes[phase] = [*wood, *clutter]
     lo = me.skeleton.xyz_m.min(axis=0) - [0.2, 0.2, 0.2]
     hi = me.skeleton.xyz_m.max(axis=0) + [0.2, 0.2, 0.1]
+    # the file holds the crop box at every height, so the scanner covers all of it: a window over
+    # the tree's own box alone left the crop's margin to whichever positions' windows reached it,
+    # different ones before and after, and wood scanned before and not after read as removed
+    m = config.crop_margin_m
+    crop_lo, crop_hi = lo - [m, m, 0.0], hi + [m, m, 0.0]
+    crop_hi[2] = max(hi[2], _top_within(meshes["before"], crop_lo, crop_hi) + 0.05)
     origin = np.asarray(config.origin_world, dtype=np.float64)
     T_err = random_misalignment(rng, max_yaw_deg=config.max_yaw_deg, max_offset_m=config.max_offset_m, max_tilt_deg=config.max_tilt_deg)
     # the after scan is moved about the tree's base, as a re-scan registered to a shifted frame
@@ -283,9 +289,8 @@ def synth_tree(config: SynthConfig, spec: TreeSpec, near: tuple[TreeSpec, TreeSp
     for phase in ("before", "after"):
         scene = Scene(meshes[phase])
         if config.sensor == "tls":
-            hits, scanners = _tls_campaign(scene, config, rng, me.base_xyz, lo, hi, spec)
-            m = config.crop_margin_m
-            inside = ((hits.points[:, :2] >= lo[:2] - m) & (hits.points[:, :2] <= hi[:2] + m)).all(axis=1)
+            hits, scanners = _tls_campaign(scene, config, rng, me.base_xyz, lo, hi, spec, crop_lo, crop_hi)
+            inside = ((hits.points[:, :2] >= crop_lo[:2]) & (hits.points[:, :2] <= crop_hi[:2])).all(axis=1)
             hits = hits.select(inside)
             pts = hits.points if phase == "before" else _apply(T_after_true, hits.points)
             write_points_las(tree_dir / f"{phase}.laz", pts + origin, intensity=hits.intensity, source=hits.source,
@@ -424,8 +429,20 @@ def _apply(T: np.ndarray, pts: np.ndarray) -> np.ndarray:
     return pts @ T[:3, :3].T + T[:3, 3]
 
 
-def _tls_campaign(scene: Scene, config: SynthConfig, rng, base, lo, hi, spec: TreeSpec) -> tuple[Hits, np.ndarray]:
-    """The campaign's hits and its scan positions, (S, 3)."""
+def _top_within(meshes: list, lo: np.ndarray, hi: np.ndarray) -> float:
+    """The highest mesh vertex inside the box ``lo``..``hi`` in x and y (metres; ``lo[2]`` where none is)."""
+    top = float(lo[2])
+    for mesh, _ in meshes:
+        v = mesh.vertices
+        inside = ((v[:, :2] >= lo[:2]) & (v[:, :2] <= hi[:2])).all(axis=1)
+        if inside.any():
+            top = max(top, float(v[inside, 2].max()))
+    return top
+
+
+def _tls_campaign(scene: Scene, config: SynthConfig, rng, base, lo, hi, spec: TreeSpec, scan_lo, scan_hi) -> tuple[Hits, np.ndarray]:
+    """The campaign's hits and its scan positions, (S, 3): positions placed by the tree's box
+    ``lo``..``hi``, each scanning the box ``scan_lo``..``scan_hi`` (what the file will hold)."""
     y_row = spec.row * config.row_spacing_m
     per_side = [config.scan_positions // 2 + config.scan_positions % 2, config.scan_positions // 2]
     # a wide crown is scanned from farther along the alley, as its own part of the row
@@ -436,7 +453,7 @@ def _tls_campaign(scene: Scene, config: SynthConfig, rng, base, lo, hi, spec: Tr
             x = base[0] + (np.linspace(-spread, spread, n)[k] if n > 1 else 0.0) + rng.normal(0, 0.25)
             offset = rng.uniform(*config.scan_offset_m) if spec.model is None else spec.scan_offset_m + rng.normal(0, 0.1)
             pos = np.array([x, y_row + side * offset, rng.uniform(1.3, 1.7)])
-            parts.append(tls_scan(scene, pos, lo, hi, config.tls, rng))
+            parts.append(tls_scan(scene, pos, scan_lo, scan_hi, config.tls, rng))
             positions.append(pos)
     return Hits.concat(parts), np.array(positions)
 

@@ -125,11 +125,23 @@ class Scene:
 
 
 def _angles(lo: np.ndarray, hi: np.ndarray, at: np.ndarray) -> tuple[float, float, float, float]:
+    """The azimuth and elevation window (radians) that holds every direction from ``at`` into the box
+    ``lo``..``hi``. Azimuth bounds lie at the box's corners seen from outside it in x and y (all round
+    from inside); the steepest elevations lie where the box's top and bottom come nearest in x and y,
+    which is a corner only when the scanner stands beside no side of the box."""
     corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])]) - at
     centre_az = np.arctan2(*(0.5 * (lo + hi) - at)[[1, 0]])
-    az = np.angle(np.exp(1j * (np.arctan2(corners[:, 1], corners[:, 0]) - centre_az))) + centre_az
-    el = np.arctan2(corners[:, 2], np.linalg.norm(corners[:, :2], axis=1))
-    return az.min(), az.max(), el.min(), el.max()
+    near_xy = float(np.linalg.norm(np.clip(at[:2], lo[:2], hi[:2]) - at[:2]))
+    far_xy = float(np.linalg.norm(corners[:, :2], axis=1).max())
+    if near_xy == 0.0:
+        az_lo, az_hi = centre_az - np.pi, centre_az + np.pi
+    else:
+        az = np.angle(np.exp(1j * (np.arctan2(corners[:, 1], corners[:, 0]) - centre_az))) + centre_az
+        az_lo, az_hi = float(az.min()), float(az.max())
+    up, down = float(hi[2] - at[2]), float(lo[2] - at[2])
+    el_hi = np.arctan2(up, near_xy if up > 0 else far_xy)
+    el_lo = np.arctan2(down, near_xy if down < 0 else far_xy)
+    return az_lo, az_hi, float(el_lo), float(el_hi)
 
 
 def tls_scan(scene: Scene, scanner_xyz: np.ndarray, lo: np.ndarray, hi: np.ndarray, config: TLSConfig, rng: np.random.Generator) -> Hits:

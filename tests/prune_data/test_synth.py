@@ -167,6 +167,50 @@ def test_each_point_names_the_scan_position_that_measured_it(orchard):
         assert np.abs(off).max() < 0.05
 
 
+def test_every_scan_position_covers_the_whole_file(orchard):
+    # each file holds the crop box (the tree's box and crop_margin_m more) at every height; a
+    # position that scanned only the tree's own box left the margin to whichever positions' windows
+    # reached it, other ones after than before, and wood scanned before and not after read as removed
+    out, manifest = orchard
+    config = SynthConfig(trees=2, seed=1, tls=COARSE, workers=1)
+    cell_m = 0.1
+    for meta in manifest["trees"]:
+        tree_dir = out / meta["tree_id"]
+        skel = read_skeleton_parquet(tree_dir / "truth" / "skeleton.parquet")
+        margin = 0.2 + config.crop_margin_m
+        lo, hi = skel.xyz_m.min(axis=0)[:2] - margin, skel.xyz_m.max(axis=0)[:2] + margin
+        cells = np.ceil((hi - lo) / cell_m).astype(int)
+        for phase in ("before", "after"):
+            las = laspy.read(tree_dir / f"{phase}.laz")
+            points = np.column_stack([las.x, las.y, las.z])
+            if phase == "after":
+                T = np.asarray(json.loads((tree_dir / "truth" / "T_before_after.json").read_text())["T_before_after"])
+                points = points @ T[:3, :3].T + T[:3, 3]
+            source = np.asarray(las.point_source_id).astype(int)
+            for k in np.unique(source):
+                ij = np.floor((points[source == k, :2] - lo) / cell_m).astype(int)
+                ij = ij[((ij >= 0) & (ij < cells)).all(axis=1)]
+                covered = len(np.unique(ij[:, 0] * cells[1] + ij[:, 1])) / cells.prod()
+                assert covered > 0.97, (meta["tree_id"], phase, int(k), covered)
+
+
+def test_a_scan_window_holds_every_direction_into_its_box():
+    # the steepest view of a box's top is where it comes nearest, mid-side for a scanner in front of
+    # a side: a window bounded by the corners' elevations missed the top of the near face there
+    from prune_data.synth.mesh import TriMesh
+    from prune_data.synth.sensors import PART_TREE, Scene, tls_scan
+
+    lo, hi = np.array([0.0, 0.0, 0.0]), np.array([2.0, 1.0, 3.0])
+    face = TriMesh(np.array([[0.0, 0.0, 0.0], [2.0, 0.0, 0.0], [2.0, 0.0, 3.0], [0.0, 0.0, 3.0]]),
+                   np.array([[0, 1, 2], [0, 2, 3]]), np.full(2, -1))
+    hits = tls_scan(Scene([(face, PART_TREE)]), np.array([1.0, -2.0, 1.5]), lo, hi,
+                    TLSConfig(angular_step_deg=0.3, range_noise_m=0.0, intensity=False), np.random.default_rng(0))
+    step_m = 2.0 * np.radians(0.3) / np.cos(np.radians(37.0)) ** 2
+    middle = np.abs(hits.points[:, 0] - 1.0) < 0.05
+    assert hits.points[middle, 2].max() > 3.0 - step_m
+    assert hits.points[middle, 2].min() < step_m
+
+
 def test_same_seed_same_files(orchard, tmp_path):
     out, manifest = orchard
     again = synthesize(SynthConfig(trees=2, seed=1, tls=COARSE, workers=2), tmp_path / "again")
