@@ -17,7 +17,7 @@ yaw, a tilt of up to ``model_tilt_deg``, its stake, and its own pruning (the rul
 ``model_overlap`` of the sum of their crowns' half-widths, so neighbours' branches
 interlock, and the scan positions stand ``model_clearance_m`` outside the row's widest crown.
 Each tree's files hold what lies within ``crop_margin_m`` of the tree in x and y, as the
-paper's orchard scan was split per tree. ``mixed`` is the paper's orchard: three rows of 2D trees (Elshof and Gaia)
+paper's orchard scan was split per tree; every TLS position scans that whole box at every height. ``mixed`` is the paper's orchard: three rows of 2D trees (Elshof and Gaia)
 and one row of Elshof spindles. Each scan sees the target tree, its neighbours in the
 row, rough ground, poles, three trellis wires and a drip line; scan positions stand in
 the alleys on both sides. The after campaign uses fresh scan positions and noise, and
