@@ -205,6 +205,7 @@ def test_a_scan_window_holds_every_direction_into_its_box():
                    np.array([[0, 1, 2], [0, 2, 3]]), np.full(2, -1))
     hits = tls_scan(Scene([(face, PART_TREE)]), np.array([1.0, -2.0, 1.5]), lo, hi,
                     TLSConfig(angular_step_deg=0.3, range_noise_m=0.0, intensity=False), np.random.default_rng(0))
+    # one elevation step on the face, 2 m away in x and y, at its steepest (37 deg): dz = r dθ / cos²θ
     step_m = 2.0 * np.radians(0.3) / np.cos(np.radians(37.0)) ** 2
     middle = np.abs(hits.points[:, 0] - 1.0) < 0.05
     assert hits.points[middle, 2].max() > 3.0 - step_m
