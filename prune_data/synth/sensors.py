@@ -129,10 +129,10 @@ def _angles(lo: np.ndarray, hi: np.ndarray, at: np.ndarray) -> tuple[float, floa
     ``lo``..``hi``. Azimuth bounds lie at the box's corners seen from outside it in x and y (all round
     from inside); the steepest elevations lie where the box's top and bottom come nearest in x and y,
     which is a corner only when the scanner stands beside no side of the box."""
-    corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])]) - at
+    corners = np.array([[x, y] for x in (lo[0], hi[0]) for y in (lo[1], hi[1])]) - at[:2]
     centre_az = np.arctan2(*(0.5 * (lo + hi) - at)[[1, 0]])
     near_xy = float(np.linalg.norm(np.clip(at[:2], lo[:2], hi[:2]) - at[:2]))
-    far_xy = float(np.linalg.norm(corners[:, :2], axis=1).max())
+    far_xy = float(np.linalg.norm(corners, axis=1).max())
     if near_xy == 0.0:
         az_lo, az_hi = centre_az - np.pi, centre_az + np.pi
     else:

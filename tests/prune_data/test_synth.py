@@ -172,12 +172,11 @@ def test_every_scan_position_covers_the_whole_file(orchard):
     # position that scanned only the tree's own box left the margin to whichever positions' windows
     # reached it, other ones after than before, and wood scanned before and not after read as removed
     out, manifest = orchard
-    config = SynthConfig(trees=2, seed=1, tls=COARSE, workers=1)
+    margin = 0.2 + manifest["config"]["crop_margin_m"]
     cell_m = 0.1
     for meta in manifest["trees"]:
         tree_dir = out / meta["tree_id"]
         skel = read_skeleton_parquet(tree_dir / "truth" / "skeleton.parquet")
-        margin = 0.2 + config.crop_margin_m
         lo, hi = skel.xyz_m.min(axis=0)[:2] - margin, skel.xyz_m.max(axis=0)[:2] + margin
         cells = np.ceil((hi - lo) / cell_m).astype(int)
         for phase in ("before", "after"):
