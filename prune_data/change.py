@@ -48,9 +48,12 @@ Three methods:
        after positions (their beams there returned from beyond or not at all: a shoot with the
        sky or the file's edge behind it), unless it is flat (a strip of a pole or a wire the
        after scan's beams fell beside) or reaches outside the after file's footprint. A
-       region with a seed is kept when at least ``hidden_share`` of its points were hidden from
+       region with a seed is kept when at least ``hidden_share`` of its seeds were hidden from
        every after position that returned anything near their direction, and passed through by
        none: kept bark on the far side of a limb, more than 2.5 cm from what the after scan saw.
+       The seeds are the region's evidence of removal, so the share is theirs: the weak points
+       round them lie near what the after scan saw, and a few of them seen would otherwise outvote
+       the occlusion that explains the seeds.
        (A removed branch that no after position could see is kept too; nothing in the scans
        tells the two apart.)
     3. Boundary: near the cut the after scan ends at the cut plane, so removed
@@ -102,8 +105,9 @@ class ChangeConfig:
     """Parameters of :func:`detect_changes` (metres).
 
     ``shoots`` turns the whole-shoot rule of step 2 on or off, ``rays`` the use of the after scan's
-    rays where it carries them; ``through_share`` and ``hidden_share`` are the shares of a region's
-    points the rays must have passed through (or left clear), or found hidden, to decide it (step 2).
+    rays where it carries them; ``through_share`` is the share of a region's points the rays must
+    have passed through (or left clear), ``hidden_share`` that of its seeds they must have found
+    hidden, to decide it (step 2).
     ``connect_m`` of ``None`` means five times the median spacing of the before points;
     ``boundary_m`` of ``None`` means twice the weak threshold; ``boundary_passes = 0``
     turns the boundary refinement off.
@@ -216,7 +220,8 @@ from one side (a strip of a pole, a wire or bark): range noise is all its thickn
 
 
 def _ray_verdicts(
-    points: np.ndarray, comp: np.ndarray, n_comp: int, rays: RayScan, margin_m: float, config: ChangeConfig,
+    points: np.ndarray, seeds: np.ndarray, comp: np.ndarray, n_comp: int, rays: RayScan, margin_m: float,
+    config: ChangeConfig,
 ) -> tuple[np.ndarray, np.ndarray]:
     """What the after scan's rays say of each candidate region (labels ``comp`` of ``points``): (C,) bool each.
 
@@ -226,8 +231,8 @@ def _ray_verdicts(
     file (THROUGH or NONE from more than half of the positions), where the region is not flat
     (:data:`FLAT`) and lies within the after file's footprint (:func:`in_footprint`; outside it,
     a beam's return may have been cropped away). ``hidden``: at least ``config.hidden_share`` of its
-    points were hidden from every position that returned anything near their direction, and passed
-    through by none. ``margin_m`` is the range within which a return is the point itself.
+    seeds (``seeds``, (P,) bool) were hidden from every position that returned anything near their
+    direction, and passed through by none; False where it holds no seed. ``margin_m`` is the range within which a return is the point itself.
     """
     codes = sight(points, rays, margin_m=margin_m)
     size = np.bincount(comp, minlength=n_comp)
@@ -244,7 +249,9 @@ def _ray_verdicts(
         _, spreads = group_spreads(points, comp, n_comp)
         clear &= spreads[:, 0] >= FLAT * spreads[:, 1]
         clear[comp[~in_footprint(points, rays)]] = False
-    return gone | clear, share(hidden) >= config.hidden_share
+    n_seeds = np.bincount(comp, weights=seeds, minlength=n_comp)
+    hidden_seeds = np.bincount(comp, weights=hidden & seeds, minlength=n_comp)
+    return gone | clear, (n_seeds > 0) & (hidden_seeds >= config.hidden_share * n_seeds)
 
 
 def _refine_boundary(
@@ -339,7 +346,7 @@ def detect_changes(
             take |= _whole_shoots(before[candidates], comp, config.shoot_spread_m, config.shoot_round,
                                   2 * config.min_region_points)
         if rays is not None and config.rays:
-            gone, hidden = _ray_verdicts(before[candidates], comp, n_comp, rays, weak_m, config)
+            gone, hidden = _ray_verdicts(before[candidates], seeds[candidates], comp, n_comp, rays, weak_m, config)
             take |= gone
             take &= ~(has_seed & hidden)
         removed[candidates] = take[comp]

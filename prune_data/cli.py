@@ -168,7 +168,7 @@ def label(
     ground: Optional[GroundMethod] = typer.Option(None, "--ground", help="Ground removal: ransac (default), height or none."),
     crop: Optional[str] = typer.Option(None, "--crop", help="Keep only xmin,ymin,zmin,xmax,ymax,zmax (world frame, metres)."),
     cluster_eps: Optional[float] = typer.Option(None, "--cluster-eps", help=f"Euclidean clustering link distance in metres; 0 turns it off [default: {_D.segment.cluster_eps_m}]."),
-    no_outliers: bool = typer.Option(False, "--no-outliers", help="Skip statistical outlier removal."),
+    no_outliers: bool = typer.Option(False, "--no-outliers", help="Skip local outlier removal."),
     no_wires: bool = typer.Option(False, "--no-wires", help="Keep straight level runs (trellis wires) in the tree."),
     no_rays: bool = typer.Option(False, "--no-rays", help="Do not use the after scan's rays (its AFTER-STEM.scanners.json positions and LAS point_source_id) where it has them."),
     max_yaw: Optional[float] = typer.Option(None, "--max-yaw", help=f"Largest expected yaw between scans in degrees [default: {_D.register.max_yaw_deg}]."),

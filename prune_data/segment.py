@@ -3,13 +3,13 @@
 Takes (N, 3) float64 local points (and their origin, for a world-frame crop box)
 and gives a boolean tree mask plus the number of points each stage removed, in
 this order: crop box, ground removal (RANSAC plane or height threshold),
-Euclidean clustering keeping the largest cluster, statistical outlier removal and
+Euclidean clustering keeping the largest cluster, local outlier removal and
 trellis wires (straight level runs). A trellis wire is hit only in stretches (it
 is a few millimetres thick), so a stretch the after scan missed would read as
 removed wood. Wires are found among all the points above the ground, where they
 are whole, and taken out last: the parts of a tree that occlusion left apart from
-its crown hang on through them for the clustering, and the outlier statistics stay
-those of the points with them. Clustering comes before outlier removal because
+its crown hang on through them for the clustering, and the outlier stage judges
+the points beside them among their own neighbours. Clustering comes before outlier removal because
 sparse real scans hang together through isolated points: removing them first
 splits off real branches (the AdTree sample tree7 loses 2,500 of its 15,130 points
 to clustering that way, 524 this way). The paper uses "Euclidean clustering and
@@ -65,9 +65,10 @@ class SegmentConfig:
         (:func:`on_wire_line`), not the wood trained along it.
     cluster_eps_m
         Euclidean clustering link distance; ``0`` turns clustering off.
-    outlier_neighbors, outlier_std_ratio
-        Statistical outlier removal: drop points whose mean distance to their k
-        neighbours exceeds mean + ratio * std; ``outlier_neighbors = 0`` turns it off.
+    outlier_neighbors, outlier_ratio
+        Local outlier removal (:func:`local_outliers`): drop points whose mean distance to
+        their k neighbours exceeds ``outlier_ratio`` times the median of those neighbours' own
+        mean distances; ``outlier_neighbors = 0`` turns it off.
     """
 
     crop_min_world: tuple[float, float, float] | None = None
@@ -84,7 +85,7 @@ class SegmentConfig:
     wire_cover: float = 0.6
     cluster_eps_m: float = 0.25
     outlier_neighbors: int = 16
-    outlier_std_ratio: float = 3.0
+    outlier_ratio: float = 3.0
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "ground", enum_value(GroundMethod, self.ground, "ground"))
@@ -98,7 +99,9 @@ class SegmentConfig:
             object.__setattr__(self, "crop_max_world", tuple(float(v) for v in hi))
         if not 0 < self.wire_cover <= 1:
             raise ConfigError(f"wire_cover must lie in (0, 1], got {self.wire_cover}")
-        for name in ("ground_distance_m", "ground_height_m", "outlier_std_ratio", "wire_voxel_m", "wire_window_m"):
+        if not self.outlier_ratio > 1:
+            raise ConfigError(f"outlier_ratio must exceed 1, got {self.outlier_ratio}")
+        for name in ("ground_distance_m", "ground_height_m", "wire_voxel_m", "wire_window_m"):
             if not getattr(self, name) > 0:
                 raise ConfigError(f"{name} must be positive, got {getattr(self, name)}")
         if self.cluster_eps_m < 0 or self.outlier_neighbors < 0:
@@ -159,13 +162,21 @@ def fit_ground_plane(points: np.ndarray, config: SegmentConfig, rng: np.random.G
     return np.append(normal, -normal @ centroid)
 
 
-def statistical_outliers(points: np.ndarray, *, neighbors: int, std_ratio: float) -> np.ndarray:
-    """Boolean mask of points whose mean distance to ``neighbors`` neighbours is unusually large."""
+def local_outliers(points: np.ndarray, *, neighbors: int, ratio: float) -> np.ndarray:
+    """Boolean mask of points far sparser than their own neighbourhood: (N,) bool.
+
+    A point's spread is its mean distance to its ``neighbors`` nearest neighbours; it is an
+    outlier when its spread exceeds ``ratio`` times the median spread of those neighbours. A
+    terrestrial scan's spacing grows with range and falls with grazing view, so one threshold for
+    the whole file (mean + 3 standard deviations, PCL's statistical filter) takes the sparse twigs
+    far from the scanner for noise, while a stray return off a surface lies far from neighbours
+    that lie close to theirs.
+    """
     if points.shape[0] <= neighbors:
         return np.zeros(points.shape[0], dtype=bool)
-    dist, _ = kdtree(points).query(points, k=neighbors + 1, workers=-1)
-    mean = dist[:, 1:].mean(axis=1)
-    return mean > mean.mean() + std_ratio * mean.std()
+    dist, idx = kdtree(points).query(points, k=neighbors + 1, workers=-1)
+    spread = dist[:, 1:].mean(axis=1)
+    return spread > ratio * np.median(spread[idx[:, 1:]], axis=1)
 
 
 LEVEL_RUN_STEPS_DEG = (2.0, 0.25)
@@ -370,7 +381,7 @@ def segment_tree(points_local: np.ndarray, origin: np.ndarray, config: SegmentCo
 
     if config.outlier_neighbors > 0 and keep.any():
         idx = np.flatnonzero(keep)
-        out = statistical_outliers(points_local[idx], neighbors=config.outlier_neighbors, std_ratio=config.outlier_std_ratio)
+        out = local_outliers(points_local[idx], neighbors=config.outlier_neighbors, ratio=config.outlier_ratio)
         removed["outliers"] = int(out.sum())
         keep[idx[out]] = False
 

@@ -167,6 +167,28 @@ def test_the_after_scans_rays_find_a_lying_shoot_and_keep_bark_they_could_not_se
     assert result.removed[~truth].mean() < 0.01
 
 
+def test_bark_whose_seeds_were_hidden_stays_kept_beside_weak_points_the_after_scan_looked_at():
+    # the back stretch the post hid holds the seeds; beside it, on either side, the back position saw
+    # the bark, and a loose layer of kept points 7 mm off it (as sparse fringes of real scans have)
+    # is a weak candidate linked to the stretch that beams passed through. The seeds' occlusion
+    # decides: counted over all the region's points, the seen fringe outvoted it
+    before, truth, rays = _scanned_pair(4)
+    d = distances_to(before, rays.points)
+    back = (before[:, 1] > 0.012) & ~truth
+    seeds = back & (d > 0.025)
+    lo, hi = before[seeds, 0].min(), before[seeds, 0].max()
+    beside = back & (d < 0.004) & (((before[:, 0] > hi) & (before[:, 0] < hi + 0.04))
+                                   | ((before[:, 0] < lo) & (before[:, 0] > lo - 0.04)))
+    out = before[beside] - np.c_[before[beside, 0], np.zeros(beside.sum()), np.full(beside.sum(), 1.5)]
+    fringe = before[beside] + 0.007 * out / np.linalg.norm(out, axis=1)[:, None]
+    cloud = np.concatenate([before, fringe])
+    d = distances_to(cloud, rays.points)
+    seen = (sight(fringe, rays, margin_m=0.005) == Sight.THROUGH).any(axis=1)
+    assert seen.sum() > 0.1 * seeds.sum()
+    result = detect_changes(cloud, d, ChangeConfig(), after=rays.points, rays=rays)
+    assert not result.removed[:len(before)][seeds].any() and not result.removed[len(before):].any()
+
+
 def test_a_shoot_with_nothing_behind_it_is_removed_where_the_after_beams_returned_nothing():
     # a stubby shoot 3.6 cm above a kept branch's axis, with the sky behind it from every position: no
     # after beam near it returned, so none passed "through" it, yet every position looked that way.

@@ -56,12 +56,33 @@ def test_height_ground_method():
         ({"crop_min_world": (0, 0, 0)}, "both"),
         ({"crop_min_world": (1, 0, 0), "crop_max_world": (0, 1, 1)}, "below"),
         ({"ground_distance_m": -1}, "positive"),
+        ({"outlier_ratio": 1.0}, "outlier_ratio must exceed 1"),
         ({"ground": "sky"}, "ground must be one of ransac, height, none, got 'sky'"),
     ],
 )
 def test_bad_segment_config(kwargs, message):
     with pytest.raises(ConfigError, match=message):
         SegmentConfig(**kwargs)
+
+
+def test_outlier_stage_keeps_a_sparse_twig_and_drops_strays_off_the_bark():
+    """A twig reaching away from the scanner is sampled ever sparser, from 3 mm to 2 cm apart, beside a
+    trunk sampled millimetres apart: a threshold for the whole file (mean + 3 std of the spreads)
+    dropped its far half; strays 6-10 cm off the bark are far from neighbours that lie close to
+    theirs, and go."""
+    rng = np.random.default_rng(0)
+    trunk = _cylinder(rng, [0, 0, 0.5], [0, 0, 1.5], 0.05, 20000)
+    t = np.cumsum(np.geomspace(0.003, 0.02, 60))
+    twig = np.column_stack([0.05 + t, np.zeros_like(t), 1.2 + 0.5 * t]) + rng.normal(0, 0.002, (t.size, 3))
+    angle = np.linspace(0, 2 * np.pi, 6, endpoint=False)
+    off = 0.05 + np.linspace(0.06, 0.10, 6)
+    strays = np.column_stack([off * np.cos(angle), off * np.sin(angle), np.linspace(0.6, 1.4, 6)])
+    pts = np.concatenate([trunk, twig, strays])
+    result = segment_tree(pts, np.zeros(3), SegmentConfig(ground=GroundMethod.NONE, wires=False), seed=0)
+    mask = result.tree_mask
+    assert mask[len(trunk):len(trunk) + len(twig)].all()
+    assert not mask[-len(strays):].any()
+    assert mask[:len(trunk)].mean() > 0.999
 
 
 def test_default_clustering_keeps_fragments_of_a_sparse_tree():
