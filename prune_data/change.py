@@ -51,9 +51,11 @@ Three methods:
        region with a seed is kept when at least ``hidden_share`` of its seeds were hidden from
        every after position that returned anything near their direction, and passed through by
        none: kept bark on the far side of a limb, more than 2.5 cm from what the after scan saw.
-       The seeds are the region's evidence of removal, so the share is theirs: the weak points
-       round them lie near what the after scan saw, and a few of them seen would otherwise outvote
-       the occlusion that explains the seeds.
+       The seeds are the region's evidence of removal, so that share is theirs: the weak points
+       round them lie near what the after scan saw, and a few of them that one position's beams
+       passed would otherwise outvote the occlusion that explains the seeds. Of the weak points it
+       asks only as many to have been hidden from some position: a removed branch behind kept wood
+       whose seeds were hidden also holds points that no position found anything in front of.
        (A removed branch that no after position could see is kept too; nothing in the scans
        tells the two apart.)
     3. Boundary: near the cut the after scan ends at the cut plane, so removed
@@ -232,7 +234,8 @@ def _ray_verdicts(
     (:data:`FLAT`) and lies within the after file's footprint (:func:`in_footprint`; outside it,
     a beam's return may have been cropped away). ``hidden``: at least ``config.hidden_share`` of its
     seeds (``seeds``, (P,) bool) were hidden from every position that returned anything near their
-    direction, and passed through by none; False where it holds no seed. ``margin_m`` is the range within which a return is the point itself.
+    direction, and passed through by none, and as large a share of all its points was hidden from
+    some position; False where it holds no seed. ``margin_m`` is the range within which a return is the point itself.
     """
     codes = sight(points, rays, margin_m=margin_m)
     size = np.bincount(comp, minlength=n_comp)
@@ -251,7 +254,9 @@ def _ray_verdicts(
         clear[comp[~in_footprint(points, rays)]] = False
     n_seeds = np.bincount(comp, weights=seeds, minlength=n_comp)
     hidden_seeds = np.bincount(comp, weights=hidden & seeds, minlength=n_comp)
-    return gone | clear, (n_seeds > 0) & (hidden_seeds >= config.hidden_share * n_seeds)
+    behind = (codes == Sight.HIDDEN).any(axis=1)
+    return gone | clear, ((n_seeds > 0) & (hidden_seeds >= config.hidden_share * n_seeds)
+                          & (share(behind) >= config.hidden_share))
 
 
 def _refine_boundary(

@@ -189,6 +189,29 @@ def test_bark_whose_seeds_were_hidden_stays_kept_beside_weak_points_the_after_sc
     assert not result.removed[:len(before)][seeds].any() and not result.removed[len(before):].any()
 
 
+def test_a_removed_shoot_whose_seeds_were_hidden_is_removed_where_nothing_hid_its_other_points():
+    # a shoot curls 3.6 cm from the branch's axis from its top round to its back, where the post of the
+    # after campaign hides it from the back position and the branch from the front ones. Its seeds
+    # (at the back, far from any after point) were all hidden; its top half, within 2.5 cm of the
+    # bark, had nothing in front of it from any position: the after scan saw the space it filled
+    from prune_data.synth.mesh import merge, rod_mesh
+
+    angle = np.radians(np.linspace(90, -20, 12))
+    path = np.column_stack([np.linspace(0.25, 0.5, 12), 0.036 * np.cos(angle), 1.5 + 0.036 * np.sin(angle)])
+    shoot = merge([rod_mesh(path[i], path[i + 1], 0.005, sides=12) for i in range(len(path) - 1)])
+    post = rod_mesh([0.45, 0.5, 1.3], [0.45, 0.5, 1.7], 0.08, sides=24)
+    before, _, rays = _campaigns([_branch(), shoot], [_branch(), post], 4)
+    truth = before.mesh == 1
+    d = distances_to(before.points, rays.points)
+    seeds = truth & (d > 0.025)
+    codes = sight(before.points, rays, margin_m=0.006)
+    hidden = ((codes == Sight.HIDDEN) | (codes == Sight.NONE)).all(axis=1) & (codes == Sight.HIDDEN).any(axis=1)
+    nothing_in_front = ~(codes == Sight.HIDDEN).any(axis=1)
+    assert seeds.sum() > 100 and hidden[seeds].all() and nothing_in_front[truth].mean() > 0.5
+    result = detect_changes(before.points, d, ChangeConfig(), after=rays.points, rays=rays)
+    assert result.removed[truth].mean() > 0.95 and not result.removed[~truth].any()
+
+
 def test_a_shoot_with_nothing_behind_it_is_removed_where_the_after_beams_returned_nothing():
     # a stubby shoot 3.6 cm above a kept branch's axis, with the sky behind it from every position: no
     # after beam near it returned, so none passed "through" it, yet every position looked that way.
