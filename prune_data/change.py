@@ -235,7 +235,8 @@ def _ray_verdicts(
     a beam's return may have been cropped away). ``hidden``: at least ``config.hidden_share`` of its
     seeds (``seeds``, (P,) bool) were hidden from every position that returned anything near their
     direction, and passed through by none, and as large a share of all its points was hidden from
-    some position; False where it holds no seed. ``margin_m`` is the range within which a return is the point itself.
+    some position; False where it holds no seed. ``margin_m`` is the range within which a return
+    is the point itself.
     """
     codes = sight(points, rays, margin_m=margin_m)
     size = np.bincount(comp, minlength=n_comp)

@@ -9,10 +9,10 @@ is a few millimetres thick), so a stretch the after scan missed would read as
 removed wood. Wires are found among all the points above the ground, where they
 are whole, and taken out last: the parts of a tree that occlusion left apart from
 its crown hang on through them for the clustering, and the outlier stage judges
-the points beside them among their own neighbours. Clustering comes before outlier removal because
-sparse real scans hang together through isolated points: removing them first
-splits off real branches (the AdTree sample tree7 loses 2,500 of its 15,130 points
-to clustering that way, 524 this way). The paper uses "Euclidean clustering and
+the points beside them among their own neighbours. Clustering comes before outlier
+removal because sparse real scans hang together through isolated points: removing them first
+splits off real branches (with a file-wide statistical rule first, the AdTree sample
+tree7 lost 2,500 of its 15,130 points to clustering, 524 this way). The paper uses "Euclidean clustering and
 axis-aligned bounding box"; the ground, outlier and wire stages make raw TLS rows
 usable.
 
