@@ -68,7 +68,7 @@ def test_bad_segment_config(kwargs, message):
 def test_outlier_stage_keeps_a_sparse_twig_and_drops_strays_off_the_bark():
     """A twig reaching away from the scanner is sampled ever sparser, from 3 mm to 2 cm apart, beside a
     trunk sampled millimetres apart: a threshold for the whole file (mean + 3 std of the spreads)
-    dropped its far half; strays 6-10 cm off the bark are far from neighbours that lie close to
+    dropped 54 of its 60 points; strays 6-10 cm off the bark are far from neighbours that lie close to
     theirs, and go."""
     rng = np.random.default_rng(0)
     trunk = _cylinder(rng, [0, 0, 0.5], [0, 0, 1.5], 0.05, 20000)
