@@ -50,13 +50,12 @@ def local(points: np.ndarray) -> np.ndarray:
 RULES = {"local": local, "statistical": statistical}
 
 
-def stage_input(points_local: np.ndarray, origin: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The points the outlier stage sees (indices) and those the wire stage leaves in the tree (mask)."""
+def stage_input(points_local: np.ndarray, origin: np.ndarray, *, wires: bool) -> np.ndarray:
+    """With ``wires`` false the points the outlier stage sees (crop, ground and clustering done);
+    with it true those the wire stage then leaves in the tree. (N,) bool."""
     from prune_data.segment import SegmentConfig, segment_tree
 
-    before_outliers = segment_tree(points_local, origin, SegmentConfig(outlier_neighbors=0, wires=False), seed=0)
-    no_wires = segment_tree(points_local, origin, SegmentConfig(outlier_neighbors=0), seed=0)
-    return np.flatnonzero(before_outliers.tree_mask), no_wires.tree_mask
+    return segment_tree(points_local, origin, SegmentConfig(outlier_neighbors=0, wires=wires), seed=0).tree_mask
 
 
 def orchard_counts(folders: list[Path]) -> dict[str, dict[str, dict[str, int]]]:
@@ -77,7 +76,8 @@ def orchard_counts(folders: list[Path]) -> dict[str, dict[str, dict[str, int]]]:
             "neighbour_wood": part == PART_NEIGHBOUR,
             "clutter": np.isin(part, [PART_POLE, PART_WIRE, PART_DRIP]),
         }
-        idx, stays = stage_input(cloud.points_local, cloud.origin)
+        idx = np.flatnonzero(stage_input(cloud.points_local, cloud.origin, wires=False))
+        stays = stage_input(cloud.points_local, cloud.origin, wires=True)
         for rule, fn in RULES.items():
             dropped = np.zeros(len(label), dtype=bool)
             dropped[idx[fn(cloud.points_local[idx])]] = True
@@ -98,8 +98,7 @@ def scan_counts(data: Path) -> dict[str, dict[str, float]]:
     out = {}
     for name in ("tree1", "tree7"):
         cloud = read_cloud(data / "real_scans" / f"{name}.xyz")
-        idx, _ = stage_input(cloud.points_local, cloud.origin)
-        points = cloud.points_local[idx]
+        points = cloud.points_local[stage_input(cloud.points_local, cloud.origin, wires=False)]
         spacing = median_spacing(points, seed=0)
         for rule, fn in RULES.items():
             dropped = fn(points)

@@ -354,7 +354,7 @@ def detect_changes(
         if rays is not None and config.rays:
             gone, hidden = _ray_verdicts(before[candidates], seeds[candidates], comp, n_comp, rays, weak_m, config)
             take |= gone
-            take &= ~(has_seed & hidden)
+            take &= ~hidden  # a hidden region holds a seed (_ray_verdicts)
         removed[candidates] = take[comp]
     boundary_m = config.boundary_m if config.boundary_m is not None else 2.0 * weak_m
     if after is not None and config.boundary_passes > 0 and removed.any():
