@@ -29,7 +29,11 @@ Takes a :class:`~prune_data.treegraph.Skeleton` and labelled points (1 removed, 
     8 cm behind it (walking back along the cut's axis inside the branch's cylinder: any of its
     points before the axis enters other wood, or, once it has, as many in one slab of the walk as
     kept points, since a label gap is wood labelled kept on the branch's own axis) is a fragment
-    beyond a label gap and gets no cut of its own. Two
+    beyond a label gap and gets no cut of its own. So is a piece the tree's wood reaches only
+    through another removed piece: the root's shortest path to its cut (through the labelled
+    wood's voxels of 1 cm) passes a voxel that is mostly another piece's within those 8 cm before
+    it, as to a side shoot of a removed limb that a gap in the scan or the labels parts from it;
+    the cut of that limb removes it. Two
     removed branches that touch each other make one piece and get one cut: the price of not
     cutting at every brush. A limb much thicker than the 2 cm end reach (radius 2.5 cm) ends
     in a ring whose farthest points lie apart: its cut is found at one of them, on the limb's
@@ -142,7 +146,7 @@ def _point_cuts(points: np.ndarray, labels: np.ndarray, *, source: str) -> list[
     comp_of = np.full(len(used), -1)
     comp_of[removed_used] = np.where(np.bincount(comp)[comp] >= MIN_PIECE_POINTS, comp, -1)
     used_points = points[used]
-    wood = None  # the root's paths, built for the first piece with more touching ends than one
+    wood = _RootPaths(used_points, link, comp_of)
     out = []
     for k in np.unique(comp):
         mine = np.flatnonzero(comp == k)
@@ -158,12 +162,12 @@ def _point_cuts(points: np.ndarray, labels: np.ndarray, *, source: str) -> list[
             if touching.size == 0:
                 continue
             if touching.size > 1:
-                if wood is None:
-                    wood = _RootPaths(used_points, link)
                 touching = touching[wood.entries(wood.voxel[removed_used[mine]], [ends[e][1] for e in touching])]
-            cut = ends[touching[np.argmax(score[touching])]][0]
+            cut, at_cut = ends[touching[np.argmax(score[touching])]]
             break
-        if cut is not None and not _is_fragment(used_points, used_tree, comp_of, k, cut, spacing):
+        if cut is None or _is_fragment(used_points, used_tree, comp_of, k, cut, spacing):
+            continue
+        if not wood.reached_through_other(k, wood.voxel[removed_used[mine][at_cut]]):
             out.append(cut)
     return out
 
@@ -172,14 +176,32 @@ class _RootPaths:
     """Shortest paths from the tree's root through its wood: the lowest voxel of the largest
     connected part (the skeleton's root rule), over voxels of ``END_M`` of the labelled points
     (N, 3), linked within ``link`` (the removed pieces' link) plus a voxel diagonal, so that what
-    holds a piece together is connected here too."""
+    holds a piece together is connected here too. ``comp_of`` (N,) is each point's removed piece
+    (-1 for kept points and specks); a voxel belongs to the piece that holds most of its points."""
 
-    def __init__(self, points: np.ndarray, link: float):
+    def __init__(self, points: np.ndarray, link: float, comp_of: np.ndarray):
         voxels, self.voxel = voxel_downsample(points, END_M)
         self.graph = distance_graph(voxels, link + np.sqrt(3.0) * END_M)
         _, part = connected_components(self.graph, directed=False)
         main = np.flatnonzero(part == np.argmax(np.bincount(part)))
-        self.depth = dijkstra(self.graph, directed=False, indices=int(main[np.argmin(voxels[main, 2])]))
+        self.depth, self.pred = dijkstra(self.graph, directed=False, indices=int(main[np.argmin(voxels[main, 2])]),
+                                         return_predecessors=True)
+        self.piece = _majority_piece(self.voxel, comp_of, len(voxels))
+
+    def reached_through_other(self, piece: int, end_voxel: np.ndarray) -> bool:
+        """Whether the root's shortest path to a piece's end (the voxels ``end_voxel`` of its points)
+        runs through a voxel of another piece within ``FRAGMENT_GAP_M`` before it: the wood reaches
+        the piece along another removed one."""
+        depth = self.depth[end_voxel]
+        if not np.isfinite(depth).any():
+            return False
+        v = int(end_voxel[np.argmin(depth)])
+        start = self.depth[v]
+        while v >= 0 and start - self.depth[v] < FRAGMENT_GAP_M:
+            if self.piece[v] not in (-1, piece):
+                return True
+            v = int(self.pred[v])
+        return False
 
     def entries(self, piece_voxel: np.ndarray, ends: list[np.ndarray]) -> np.ndarray:
         """Which of a piece's ends (each a (P,) bool over the piece's points, whose voxels are
@@ -200,6 +222,19 @@ class _RootPaths:
         through = np.array([depth[first] + from_first[local[at]].min() for at in ends])
         # float sums along different paths: a millimetre's millionth is no shorter route
         return np.flatnonzero((np.arange(len(ends)) == first) | (depth < through - 1e-9))
+
+
+def _majority_piece(voxel: np.ndarray, comp_of: np.ndarray, n_voxels: int) -> np.ndarray:
+    """Each voxel's removed piece: the one holding more than half of its points, else -1.
+    ``voxel`` and ``comp_of`` are (N,): each point's voxel and piece (-1 for none)."""
+    out = np.full(n_voxels, -1)
+    mine = comp_of >= 0
+    if not mine.any():
+        return out
+    pairs, count = np.unique(np.column_stack([voxel[mine], comp_of[mine]]), axis=0, return_counts=True)
+    major = 2 * count > np.bincount(voxel, minlength=n_voxels)[pairs[:, 0]]
+    out[pairs[major, 0]] = pairs[major, 1]
+    return out
 
 
 def _piece_ends(piece: np.ndarray, link: float, source: str) -> list[tuple[DefinedCut, np.ndarray]]:

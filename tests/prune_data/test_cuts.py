@@ -246,3 +246,59 @@ def test_a_shoot_whose_resting_tip_looks_thicker_is_cut_where_the_wood_from_the_
     (cut,) = define_cuts(skel, pts, labels)
     assert abs(cut.position_m[0] - 0.035) < 0.01 and abs(cut.position_m[2] - 1.0) < 0.01, cut.position_m
     assert cut.normal[0] > 0.95
+
+
+def _limb_with_a_side_shoot(rng):
+    """A removed limb (r 8 mm) from a kept stub on the leader, and a removed side shoot (r 4 mm)
+    whose first 3 cm, rising from the limb 21 cm out, are labelled kept (a label gap) before it
+    turns along y: the shoot's axis runs back past the gap into the air, not into the limb."""
+    leader = _cylinder_points([0, 0, 0.5], [0, 0, 1.5], 0.02, 0.02, 0.003, rng)
+    stub = _cylinder_points([0.02, 0, 1.0], [0.035, 0, 1.0], 0.008, 0.008, 0.003, rng)
+    limb = _cylinder_points([0.035, 0, 1.0], [0.40, 0, 1.0], 0.008, 0.006, 0.003, rng)
+    gap = _cylinder_points([0.25, 0, 1.008], [0.25, 0, 1.04], 0.004, 0.004, 0.003, rng)
+    shoot = _cylinder_points([0.25, 0.0, 1.04], [0.25, 0.12, 1.04], 0.004, 0.003, 0.003, rng)
+    kept = np.vstack([leader, stub, gap])
+    kept = kept[np.linalg.norm(kept[:, :2], axis=1) > 0.019]  # no points inside the leader
+    limb = limb[np.linalg.norm(limb[:, [0, 1]] - [0.25, 0.0], axis=1) > 0.004]  # nor inside the gap's wood
+    pts = np.vstack([kept, limb, shoot])
+    labels = np.r_[np.zeros(len(kept), np.uint8), np.ones(len(limb) + len(shoot), np.uint8)]
+    skel = Skeleton(np.array([[0, 0, 0.5], [0, 0, 1.0], [0.035, 0, 1.0], [0.25, 0, 1.0], [0.4, 0, 1.0], [0.25, 0, 1.04],
+                              [0.25, 0.12, 1.04]]), np.array([-1, 0, 1, 2, 3, 3, 5]),
+                    np.array([0.02, 0.02, 0.008, 0.007, 0.006, 0.004, 0.003]))
+    return skel, pts, labels
+
+
+def test_a_side_shoot_the_wood_reaches_only_along_its_removed_limb_gets_no_cut_of_its_own():
+    # the shoot's end touches kept points (the gap) and nothing removed lies behind it on its axis,
+    # but the tree's wood reaches it only along the limb: the limb's cut removes it (before this
+    # rule the shoot had a cut of its own at the gap, 26 cm from any true cut)
+    skel, pts, labels = _limb_with_a_side_shoot(np.random.default_rng(4))
+    (cut,) = define_cuts(skel, pts, labels)
+    assert np.linalg.norm(cut.position_m - [0.035, 0, 1.0]) < 0.01, cut.position_m
+    assert cut.normal[0] > 0.95
+
+
+def test_two_shoots_from_one_junction_get_a_cut_each():
+    # two removed shoots leaving the leader 1.2 cm apart and diverging: each is reached from the
+    # root through the leader and its own stub, not through the other, and keeps its cut
+    rng = np.random.default_rng(5)
+    leader = _cylinder_points([0, 0, 0.5], [0, 0, 1.5], 0.02, 0.02, 0.003, rng)
+    leader = leader[np.linalg.norm(leader[:, :2], axis=1) > 0.019]
+    up = np.array([np.cos(np.radians(30.0)), 0.0, np.sin(np.radians(30.0))])
+    down = np.array([np.cos(np.radians(-30.0)), 0.0, np.sin(np.radians(-30.0))])
+    stubs, shoots, bases = [], [], []
+    for z, d in ((1.006, up), (0.994, down)):
+        a = np.array([0.019, 0.0, z])
+        base = a + 0.015 * d
+        stubs.append(_cylinder_points(a, base, 0.004, 0.004, 0.003, rng))
+        shoots.append(_cylinder_points(base, base + 0.2 * d, 0.004, 0.002, 0.003, rng))
+        bases.append(base)
+    kept = np.vstack([leader, *stubs])
+    pts = np.vstack([kept, *shoots])
+    labels = np.r_[np.zeros(len(kept), np.uint8), np.ones(sum(map(len, shoots)), np.uint8)]
+    skel = Skeleton(np.array([[0, 0, 0.5], [0, 0, 1.0], bases[0], bases[0] + 0.2 * up, bases[1], bases[1] + 0.2 * down]),
+                    np.array([-1, 0, 1, 2, 1, 4]), np.array([0.02, 0.02, 0.004, 0.002, 0.004, 0.002]))
+    cuts = define_cuts(skel, pts, labels)
+    found = np.array([c.position_m for c in cuts])
+    assert len(cuts) == 2, found
+    assert all(np.linalg.norm(found - b, axis=1).min() < 0.01 for b in bases), found
