@@ -278,27 +278,24 @@ def test_a_side_shoot_the_wood_reaches_only_along_its_removed_limb_gets_no_cut_o
     assert cut.normal[0] > 0.95
 
 
-def test_two_shoots_from_one_junction_get_a_cut_each():
-    # two removed shoots leaving the leader 1.2 cm apart and diverging: each is reached from the
-    # root through the leader and its own stub, not through the other, and keeps its cut
-    rng = np.random.default_rng(5)
-    leader = _cylinder_points([0, 0, 0.5], [0, 0, 1.5], 0.02, 0.02, 0.003, rng)
-    leader = leader[np.linalg.norm(leader[:, :2], axis=1) > 0.019]
-    up = np.array([np.cos(np.radians(30.0)), 0.0, np.sin(np.radians(30.0))])
-    down = np.array([np.cos(np.radians(-30.0)), 0.0, np.sin(np.radians(-30.0))])
-    stubs, shoots, bases = [], [], []
-    for z, d in ((1.006, up), (0.994, down)):
-        a = np.array([0.019, 0.0, z])
-        base = a + 0.015 * d
-        stubs.append(_cylinder_points(a, base, 0.004, 0.004, 0.003, rng))
-        shoots.append(_cylinder_points(base, base + 0.2 * d, 0.004, 0.002, 0.003, rng))
-        bases.append(base)
-    kept = np.vstack([leader, *stubs])
-    pts = np.vstack([kept, *shoots])
-    labels = np.r_[np.zeros(len(kept), np.uint8), np.ones(sum(map(len, shoots)), np.uint8)]
-    skel = Skeleton(np.array([[0, 0, 0.5], [0, 0, 1.0], bases[0], bases[0] + 0.2 * up, bases[1], bases[1] + 0.2 * down]),
-                    np.array([-1, 0, 1, 2, 1, 4]), np.array([0.02, 0.02, 0.004, 0.002, 0.004, 0.002]))
-    cuts = define_cuts(skel, pts, labels)
-    found = np.array([c.position_m for c in cuts])
-    assert len(cuts) == 2, found
-    assert all(np.linalg.norm(found - b, axis=1).min() < 0.01 for b in bases), found
+def test_two_shoots_one_above_the_other_get_a_cut_each():
+    """Two removed shoots (r 4 mm) leaving the leader 3 cm apart on one side, each from its own
+    1.5 cm stub: the root's path to the upper one can pass a 1 cm voxel holding a few of the lower
+    one's points among the leader's, which is no way along the lower shoot. (Counting any voxel with
+    a point of another piece lost the upper cut on 2 of these 12 draws.)"""
+    for seed in range(12):
+        rng = np.random.default_rng(seed)
+        leader = _cylinder_points([0, 0, 0.5], [0, 0, 1.5], 0.02, 0.02, 0.003, rng)
+        kept, shoots, bases = [leader[np.linalg.norm(leader[:, :2], axis=1) > 0.019]], [], []
+        for z in (1.0, 1.03):
+            kept.append(_cylinder_points([0.019, 0, z], [0.035, 0, z], 0.004, 0.004, 0.003, rng))
+            shoots.append(_cylinder_points([0.035, 0, z], [0.25, 0, z], 0.004, 0.002, 0.003, rng))
+            bases.append([0.035, 0, z])
+        kept, shoots = np.vstack(kept), np.vstack(shoots)
+        pts = np.vstack([kept, shoots])
+        labels = np.r_[np.zeros(len(kept), np.uint8), np.ones(len(shoots), np.uint8)]
+        skel = Skeleton(np.array([[0, 0, 0.5], [0, 0, 1.0], bases[0], [0.25, 0, 1.0], [0, 0, 1.03], bases[1], [0.25, 0, 1.03]]),
+                        np.array([-1, 0, 1, 2, 1, 4, 5]), np.array([0.02, 0.02, 0.004, 0.002, 0.02, 0.004, 0.002]))
+        found = np.array([c.position_m for c in define_cuts(skel, pts, labels)])
+        assert len(found) == 2, (seed, found)
+        assert all(np.linalg.norm(found - b, axis=1).min() < 0.01 for b in bases), (seed, found)
