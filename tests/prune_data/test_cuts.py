@@ -174,6 +174,12 @@ def _cylinder_points(a, b, r0, r1, spacing_m, rng):
     return a + np.outer(t * length, axis) + (r * np.cos(phi))[:, None] * u + (r * np.sin(phi))[:, None] * w
 
 
+def _labelled_parts(kept: list, removed: list) -> tuple[np.ndarray, np.ndarray]:
+    """The parts' points stacked, kept ones first, and their labels (0 kept, 1 removed)."""
+    kept, removed = np.vstack(kept), np.vstack(removed)
+    return np.vstack([kept, removed]), np.r_[np.zeros(len(kept), np.uint8), np.ones(len(removed), np.uint8)]
+
+
 def _shoot_resting_on_a_branch(rng, *, junction_gap_m=0.0, tip_rests=True):
     """A kept leader (r 2 cm) with a kept stub, a removed shoot from 1.5 cm outside it whose
     thin tip rests on a second kept branch 30 cm away (or ends in the air 2 cm short of it);
@@ -217,8 +223,7 @@ def test_a_shoot_lying_along_a_kept_branch_is_cut_at_its_base():
     shoot = _cylinder_points([0.035, 0.015, 1.0], [0.30, 0.015, 1.0], 0.005, 0.002, 0.003, rng)
     kept = np.vstack([leader, branch, stub])
     kept = kept[np.linalg.norm(kept[:, :2], axis=1) > 0.019]  # no points inside the leader
-    pts = np.vstack([kept, shoot])
-    labels = np.r_[np.zeros(len(kept), np.uint8), np.ones(len(shoot), np.uint8)]
+    pts, labels = _labelled_parts([kept], [shoot])
     skel = Skeleton(np.array([[0, 0, 0.5], [0, 0, 1.0], [0.5, 0, 1.0], [0.035, 0.015, 1.0], [0.3, 0.015, 1.0]]),
                     np.array([-1, 0, 1, 1, 3]), np.array([0.02, 0.02, 0.01, 0.005, 0.002]))
     (cut,) = define_cuts(skel, pts, labels)
@@ -260,8 +265,7 @@ def _limb_with_a_side_shoot(rng):
     kept = np.vstack([leader, stub, gap])
     kept = kept[np.linalg.norm(kept[:, :2], axis=1) > 0.019]  # no points inside the leader
     limb = limb[np.linalg.norm(limb[:, [0, 1]] - [0.25, 0.0], axis=1) > 0.004]  # nor inside the gap's wood
-    pts = np.vstack([kept, limb, shoot])
-    labels = np.r_[np.zeros(len(kept), np.uint8), np.ones(len(limb) + len(shoot), np.uint8)]
+    pts, labels = _labelled_parts([kept], [limb, shoot])
     skel = Skeleton(np.array([[0, 0, 0.5], [0, 0, 1.0], [0.035, 0, 1.0], [0.25, 0, 1.0], [0.4, 0, 1.0], [0.25, 0, 1.04],
                               [0.25, 0.12, 1.04]]), np.array([-1, 0, 1, 2, 3, 3, 5]),
                     np.array([0.02, 0.02, 0.008, 0.007, 0.006, 0.004, 0.003]))
@@ -291,9 +295,7 @@ def test_two_shoots_one_above_the_other_get_a_cut_each():
             kept.append(_cylinder_points([0.019, 0, z], [0.035, 0, z], 0.004, 0.004, 0.003, rng))
             shoots.append(_cylinder_points([0.035, 0, z], [0.25, 0, z], 0.004, 0.002, 0.003, rng))
             bases.append([0.035, 0, z])
-        kept, shoots = np.vstack(kept), np.vstack(shoots)
-        pts = np.vstack([kept, shoots])
-        labels = np.r_[np.zeros(len(kept), np.uint8), np.ones(len(shoots), np.uint8)]
+        pts, labels = _labelled_parts(kept, shoots)
         skel = Skeleton(np.array([[0, 0, 0.5], [0, 0, 1.0], bases[0], [0.25, 0, 1.0], [0, 0, 1.03], bases[1], [0.25, 0, 1.03]]),
                         np.array([-1, 0, 1, 2, 1, 4, 5]), np.array([0.02, 0.02, 0.004, 0.002, 0.02, 0.004, 0.002]))
         found = np.array([c.position_m for c in define_cuts(skel, pts, labels)])
