@@ -29,11 +29,11 @@ Takes a :class:`~prune_data.treegraph.Skeleton` and labelled points (1 removed, 
     8 cm behind it (walking back along the cut's axis inside the branch's cylinder: any of its
     points before the axis enters other wood, or, once it has, as many in one slab of the walk as
     kept points, since a label gap is wood labelled kept on the branch's own axis) is a fragment
-    beyond a label gap and gets no cut of its own. So is a piece the tree's wood reaches only
-    through another removed piece: the root's shortest path to its cut (through the labelled
-    wood's voxels of 1 cm) passes a voxel that is mostly another piece's within those 8 cm before
-    it, as to a side shoot of a removed limb that a gap in the scan or the labels parts from it;
-    the cut of that limb removes it. Two
+    beyond a label gap and gets no cut of its own. So is a piece the tree's wood reaches along
+    another removed piece that has a cut: the root's shortest path to its cut's end (through the
+    labelled wood's voxels of 1 cm) passes a voxel that is mostly that piece's within the 8 cm of
+    path before it, as to a side shoot of a removed limb that a gap in the scan or the labels
+    parts from it; the limb's cut removes it. Two
     removed branches that touch each other make one piece and get one cut: the price of not
     cutting at every brush. A limb much thicker than the 2 cm end reach (radius 2.5 cm) ends
     in a ring whose farthest points lie apart: its cut is found at one of them, on the limb's
@@ -146,8 +146,16 @@ def _point_cuts(points: np.ndarray, labels: np.ndarray, *, source: str) -> list[
     comp_of = np.full(len(used), -1)
     comp_of[removed_used] = np.where(np.bincount(comp)[comp] >= MIN_PIECE_POINTS, comp, -1)
     used_points = points[used]
-    wood = _RootPaths(used_points, link, comp_of)
-    out = []
+    wood = None  # the root's paths, built when first needed
+
+    def root_paths() -> _RootPaths:
+        nonlocal wood
+        if wood is None:
+            wood = _RootPaths(used_points, link, comp_of)
+        return wood
+
+    candidates = {}  # piece -> (its cut, the voxels of its cut's end), fragments beyond a gap left out
+    has_cut = set()  # every piece that found a cut, fragments too: its branch's cut removes it
     for k in np.unique(comp):
         mine = np.flatnonzero(comp == k)
         if mine.size < MIN_PIECE_POINTS:
@@ -162,12 +170,19 @@ def _point_cuts(points: np.ndarray, labels: np.ndarray, *, source: str) -> list[
             if touching.size == 0:
                 continue
             if touching.size > 1:
-                touching = touching[wood.entries(wood.voxel[removed_used[mine]], [ends[e][1] for e in touching])]
+                paths = root_paths()
+                touching = touching[paths.entries(paths.voxel[removed_used[mine]], [ends[e][1] for e in touching])]
             cut, at_cut = ends[touching[np.argmax(score[touching])]]
             break
-        if cut is None or _is_fragment(used_points, used_tree, comp_of, k, cut, spacing):
+        if cut is None:
             continue
-        if not wood.reached_through_other(k, wood.voxel[removed_used[mine][at_cut]]):
+        has_cut.add(int(k))
+        if not _is_fragment(used_points, used_tree, comp_of, k, cut, spacing):
+            candidates[int(k)] = (cut, removed_used[mine][at_cut])
+    out = []
+    for k, (cut, end_points) in candidates.items():
+        # a piece the wood reaches along another removed piece is that piece's branch, if it has a cut
+        if root_paths().piece_before(k, root_paths().voxel[end_points]) not in has_cut:
             out.append(cut)
     return out
 
@@ -188,20 +203,21 @@ class _RootPaths:
                                          return_predecessors=True)
         self.piece = _majority_piece(self.voxel, comp_of, len(voxels))
 
-    def reached_through_other(self, piece: int, end_voxel: np.ndarray) -> bool:
-        """Whether the root's shortest path to a piece's end (the voxels ``end_voxel`` of its points)
-        runs through a voxel of another piece within ``FRAGMENT_GAP_M`` before it: the wood reaches
-        the piece along another removed one."""
+    def piece_before(self, piece: int, end_voxel: np.ndarray) -> int:
+        """The other removed piece the root's shortest path to a piece's end (the voxels
+        ``end_voxel`` of its points) passes last, within ``FRAGMENT_GAP_M`` of path before it; -1
+        where it passes none (the wood reaches the piece through kept wood)."""
         depth = self.depth[end_voxel]
         if not np.isfinite(depth).any():
-            return False
+            return -1
         v = int(end_voxel[np.argmin(depth)])
         start = self.depth[v]
+        # scipy's predecessor of the root (and of what it cannot reach) is negative
         while v >= 0 and start - self.depth[v] < FRAGMENT_GAP_M:
             if self.piece[v] not in (-1, piece):
-                return True
+                return int(self.piece[v])
             v = int(self.pred[v])
-        return False
+        return -1
 
     def entries(self, piece_voxel: np.ndarray, ends: list[np.ndarray]) -> np.ndarray:
         """Which of a piece's ends (each a (P,) bool over the piece's points, whose voxels are

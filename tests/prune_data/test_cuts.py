@@ -276,10 +276,11 @@ def test_a_side_shoot_the_wood_reaches_only_along_its_removed_limb_gets_no_cut_o
     # the shoot's end touches kept points (the gap) and nothing removed lies behind it on its axis,
     # but the tree's wood reaches it only along the limb: the limb's cut removes it (before this
     # rule the shoot had a cut of its own at the gap, 26 cm from any true cut)
-    skel, pts, labels = _limb_with_a_side_shoot(np.random.default_rng(4))
-    (cut,) = define_cuts(skel, pts, labels)
-    assert np.linalg.norm(cut.position_m - [0.035, 0, 1.0]) < 0.01, cut.position_m
-    assert cut.normal[0] > 0.95
+    for seed in range(4):
+        skel, pts, labels = _limb_with_a_side_shoot(np.random.default_rng(seed))
+        (cut,) = define_cuts(skel, pts, labels)
+        assert np.linalg.norm(cut.position_m - [0.035, 0, 1.0]) < 0.01, (seed, cut.position_m)
+        assert cut.normal[0] > 0.95
 
 
 def test_two_shoots_one_above_the_other_get_a_cut_each():
