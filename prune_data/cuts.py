@@ -154,7 +154,7 @@ def _point_cuts(points: np.ndarray, labels: np.ndarray, *, source: str) -> list[
             wood = _RootPaths(used_points, link, comp_of)
         return wood
 
-    candidates = {}  # piece -> (its cut, the voxels of its cut's end), fragments beyond a gap left out
+    candidates = {}  # piece -> (its cut, its cut end's points as indices of used), fragments left out
     has_cut = set()  # every piece that found a cut, fragments too: its branch's cut removes it
     for k in np.unique(comp):
         mine = np.flatnonzero(comp == k)
