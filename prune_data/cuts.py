@@ -145,15 +145,10 @@ def _point_cuts(points: np.ndarray, labels: np.ndarray, *, source: str) -> list[
     # each used point's removed piece, -1 for kept points and for specks (too small to be a piece)
     comp_of = np.full(len(used), -1)
     comp_of[removed_used] = np.where(np.bincount(comp)[comp] >= MIN_PIECE_POINTS, comp, -1)
+    if (comp_of < 0).all():
+        return []  # specks only
     used_points = points[used]
-    wood = None  # the root's paths, built when first needed
-
-    def root_paths() -> _RootPaths:
-        nonlocal wood
-        if wood is None:
-            wood = _RootPaths(used_points, link, comp_of)
-        return wood
-
+    wood = _RootPaths(used_points, link, comp_of)
     candidates = {}  # piece -> (its cut, its cut end's points as indices of used), fragments left out
     has_cut = set()  # every piece that found a cut, fragments too: its branch's cut removes it
     for k in np.unique(comp):
@@ -170,8 +165,7 @@ def _point_cuts(points: np.ndarray, labels: np.ndarray, *, source: str) -> list[
             if touching.size == 0:
                 continue
             if touching.size > 1:
-                paths = root_paths()
-                touching = touching[paths.entries(paths.voxel[removed_used[mine]], [ends[e][1] for e in touching])]
+                touching = touching[wood.entries(wood.voxel[removed_used[mine]], [ends[e][1] for e in touching])]
             cut, at_cut = ends[touching[np.argmax(score[touching])]]
             break
         if cut is None:
@@ -179,12 +173,9 @@ def _point_cuts(points: np.ndarray, labels: np.ndarray, *, source: str) -> list[
         has_cut.add(int(k))
         if not _is_fragment(used_points, used_tree, comp_of, k, cut, spacing):
             candidates[int(k)] = (cut, removed_used[mine][at_cut])
-    out = []
-    for k, (cut, end_points) in candidates.items():
-        # a piece the wood reaches along another removed piece is that piece's branch, if it has a cut
-        if root_paths().piece_before(k, root_paths().voxel[end_points]) not in has_cut:
-            out.append(cut)
-    return out
+    # a piece the wood reaches along another removed piece is that piece's branch, if it has a cut
+    return [cut for k, (cut, end_points) in candidates.items()
+            if wood.piece_before(k, wood.voxel[end_points]) not in has_cut]
 
 
 class _RootPaths:
