@@ -38,7 +38,11 @@ Three methods:
        scan missed is a strip seen from one side. Its points' spread across (second
        principal axis, standard deviation) is at most ``shoot_spread_m``, three times less
        than along it, the third axis at least ``shoot_round`` of the second, and it holds
-       twice ``min_region_points``.
+       twice ``min_region_points``. A region without a seed that is as thin and round but too short
+       for that, with ``min_region_points``, is removed when it lies within two links
+       (``connect_m``) of a removed region: the rest of a removed shoot beyond a stretch where it
+       brushed kept wood and came within the weak threshold of the after scan (applied after
+       the rays' verdicts below, to the regions they leave removed).
        Where the after scan carries its rays (its scan positions, and the position each point
        was measured from: :mod:`prune_data.visibility`), they add regions and take them away. A
        region without a seed, of ``min_region_points`` or more, is removed when more than
@@ -106,7 +110,7 @@ class ChangeMethod(str, enum.Enum):
 class ChangeConfig:
     """Parameters of :func:`detect_changes` (metres).
 
-    ``shoots`` turns the whole-shoot rule of step 2 on or off, ``rays`` the use of the after scan's
+    ``shoots`` turns the shoot rules of step 2 (a whole shoot, the rest of a shoot) on or off, ``rays`` the use of the after scan's
     rays where it carries them; ``through_share`` is the share of a region's points the rays must
     have passed through (or left clear), ``hidden_share`` that of its seeds they must have found
     hidden, to decide it (step 2).
@@ -203,17 +207,34 @@ SHOOT_ELONGATION = 3.0
 """A whole shoot spreads at least this many times more along its axis than across it."""
 
 
-def _whole_shoots(points: np.ndarray, comp: np.ndarray, spread_m: float, round_share: float, min_points: int) -> np.ndarray:
+SHOOT_REST_LINKS = 2.0
+"""A shoot-shaped region this many links (``connect_m``) or less from a removed region is the rest of
+its shoot: one link of wood within the weak threshold between them, where the shoot brushed kept wood."""
+
+
+def _whole_shoots(points: np.ndarray, comp: np.ndarray, spread_m: float, round_share: float, min_points: int,
+                  elongation: float = SHOOT_ELONGATION) -> np.ndarray:
     """Which components (labels ``comp`` of ``points``) are whole thin shoots: (C,) bool.
 
     The principal spreads (standard deviations) s0 >= s1 >= s2 of a component's points: s1 at most
-    ``spread_m``, s0 at least ``SHOOT_ELONGATION`` times s1, s2 at least ``round_share`` of s1 (a
+    ``spread_m``, s0 at least ``elongation`` times s1, s2 at least ``round_share`` of s1 (a
     cylinder seen from all round; a strip of bark is flat), and ``min_points`` points at least.
     """
     size, spreads = group_spreads(points, comp, int(comp.max()) + 1)
     s2, s1, s0 = spreads.T
-    return ((size >= max(min_points, 3)) & (s1 <= spread_m) & (s0 >= SHOOT_ELONGATION * s1)
+    return ((size >= max(min_points, 3)) & (s1 <= spread_m) & (s0 >= elongation * s1)
             & (s2 >= round_share * s1))
+
+
+def _near_taken(points: np.ndarray, comp: np.ndarray, take: np.ndarray, asked: np.ndarray, reach_m: float) -> np.ndarray:
+    """Which of the ``asked`` components (C,) bool hold a point within ``reach_m`` of a point of a
+    ``take`` component: (C,) bool."""
+    near = np.zeros_like(take)
+    query = np.flatnonzero(asked[comp])
+    if query.size and take.any():
+        d, _ = kdtree(points[take[comp]]).query(points[query], k=1, distance_upper_bound=reach_m, workers=-1)
+        near[comp[query[np.isfinite(d)]]] = True
+    return near
 
 
 FLAT = 0.25
@@ -355,6 +376,10 @@ def detect_changes(
             gone, hidden = _ray_verdicts(before[candidates], seeds[candidates], comp, n_comp, rays, weak_m, config)
             take |= gone
             take &= ~hidden  # a hidden region holds a seed (_ray_verdicts)
+        if config.shoots:
+            rest = ~take & _whole_shoots(before[candidates], comp, config.shoot_spread_m, config.shoot_round,
+                                         config.min_region_points, elongation=0.0)
+            take |= _near_taken(before[candidates], comp, take, rest, SHOOT_REST_LINKS * connect_m)
         removed[candidates] = take[comp]
     boundary_m = config.boundary_m if config.boundary_m is not None else 2.0 * weak_m
     if after is not None and config.boundary_passes > 0 and removed.any():

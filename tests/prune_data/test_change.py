@@ -238,3 +238,40 @@ def test_a_shoot_with_nothing_behind_it_is_removed_where_the_after_beams_returne
     near = after.points[:, 0] < 0.25
     cropped = RayScan(after.points[near], after.source[near].astype(np.int64), POSITIONS)
     assert not in_footprint(before.points[on_shoot], cropped).any()
+
+
+def _brushing_shoot_scene(seed):
+    """A kept branch along x (1 cm radius) and a removed shoot (4 mm) rising from its top, that passes
+    between two kept branches (1.5 cm) touching its sides 5 cm up; and a short kept nub 35 cm along
+    that the after scan missed. Returns before, after, the shoot's mask, its stub's (below the kept
+    pair), the part of it between the pair and the nub's."""
+    rng = np.random.default_rng(seed)
+    noisy = lambda p: p + rng.normal(0, 0.0005, p.shape)  # noqa: E731
+    kept = [([0, 0, 0], [0.6, 0, 0], 0.01, 20000),
+            ([0, 0.019, 0.05], [0.2, 0.019, 0.05], 0.015, 12000), ([0, -0.019, 0.05], [0.2, -0.019, 0.05], 0.015, 12000)]
+    kept_b = np.concatenate([noisy(_cylinder(rng, *k)) for k in kept])
+    kept_a = np.concatenate([noisy(_cylinder(rng, *k)) for k in kept])
+    shoot = noisy(_cylinder(rng, [0.1, 0, 0.008], [0.1, 0, 0.3], 0.004, 1500))
+    nub = noisy(_cylinder(rng, [0.45, 0, 0.008], [0.45, 0, 0.027], 0.004, 100))
+    before = np.concatenate([kept_b, shoot, nub])
+    n_k, n_s = len(kept_b), len(shoot)
+    is_shoot = np.r_[np.zeros(n_k, bool), np.ones(n_s, bool), np.zeros(len(nub), bool)]
+    stub = is_shoot & (before[:, 2] > 0.016) & (before[:, 2] < 0.036)
+    between = is_shoot & (before[:, 2] > 0.044) & (before[:, 2] < 0.056)
+    is_nub = np.r_[np.zeros(n_k + n_s, bool), np.ones(len(nub), bool)]
+    return before, kept_a, is_shoot, stub, between, is_nub
+
+
+def test_the_stub_of_a_shoot_beyond_where_it_brushed_kept_wood_is_removed_and_a_kept_nub_is_not():
+    before, after, shoot, stub, between, nub = _brushing_shoot_scene(4)
+    d = distances_to(before, after)
+    config = ChangeConfig(connect_m=0.012)
+    # the stub lies beyond the weak threshold (5 mm) but holds no seed; the stretch between the kept
+    # pair lies within it, and parts the stub from the rest of the shoot by more than one link
+    assert np.median(d[stub]) > 0.008 and d[stub].max() < config.seed_m and d[between].max() < 0.005
+    assert d[nub].max() > 0.012  # a candidate too, but with no removed region beside it
+    result = detect_changes(before, d, config, after=after)
+    assert result.removed[shoot & (before[:, 2] > 0.1)].all()
+    assert result.removed[stub].mean() > 0.9
+    assert not result.removed[nub].any()
+    assert result.removed[~shoot].mean() < 0.001
