@@ -16,14 +16,13 @@ Takes a :class:`~prune_data.treegraph.Skeleton` and labelled points (1 removed, 
     that touch the kept points (within 3 point spacings), the cut is at one the tree's wood enters
     the piece by: the shortest paths from the root (the lowest point of the labelled wood's
     largest connected part, through its voxels of 1 cm) reach the end nearest the root first, and
-    an end whose shortest path runs through the piece from that one is a tip. Where the wood
-    reaches more touching ends than one from outside the piece, the cut is at the one of them
-    whose thickness times its share of touching points is largest: a shoot's base is its thickest
-    part and sits wholly against the stub, while a tip resting on another branch is thin and
-    touches on one side, and a shoot lying along other wood touches all along but only its base
-    end is its start. The cut sits on the piece's axis (the principal axis of the piece within
-    4 cm of the end) where its points end, with the normal along that axis and the radius as the
-    points' median distance from it. A piece with no end touching kept wood is searched again
+    an end whose shortest path runs through the piece from that one (within a voxel) is a tip.
+    Where the wood reaches more touching ends than one from outside the piece, the cut is at the
+    thickest of them: a shoot's base is its thickest part, while how much of an end touches says
+    more of how the scan saw the junction than of the wood (a base seen from one side touches
+    less than a tip pressed into a limb). The cut sits on the piece's axis (the principal axis of
+    the piece within 4 cm of the end) where its points end, with the normal along that axis and
+    the radius as the points' median distance from it. A piece with no end touching kept wood is searched again
     with a three times wider contact distance (a junction the scan saw only from afar), and gets no
     cut if it still has none. A piece whose cut has another removed piece on its branch within
     8 cm behind it (walking back along the cut's axis inside the branch's cylinder: any of its
@@ -159,14 +158,13 @@ def _point_cuts(points: np.ndarray, labels: np.ndarray, *, source: str) -> list[
         cut = None
         # a junction the scan saw only from afar leaves a gap: look wider before giving up
         for reach_m in (contact_m, OCCLUDED_CONTACT_SHARE * contact_m):
-            # a base is thick and sits wholly against its stub; a resting tip is thin and touches on one side
-            score = np.array([end.radius_m * float((gap[mine][at_end] < reach_m).mean()) for end, at_end in ends])
-            touching = np.flatnonzero(score > 0.0)
+            touching = np.flatnonzero([(gap[mine][at_end] < reach_m).any() for _, at_end in ends])
             if touching.size == 0:
                 continue
             if touching.size > 1:
                 touching = touching[wood.entries(wood.voxel[removed_used[mine]], [ends[e][1] for e in touching])]
-            cut, at_cut = ends[touching[np.argmax(score[touching])]]
+            # a shoot's base is its thickest part; how much of an end touches is the scan's view of it
+            cut, at_cut = ends[touching[np.argmax([ends[e][0].radius_m for e in touching])]]
             break
         if cut is None:
             continue
@@ -217,7 +215,9 @@ class _RootPaths:
         The end nearest the root is one. Another end is a tip of it when its shortest path from the
         root runs through the piece from that end (its depth is the nearest end's depth plus the
         distance between them within the piece's voxels); otherwise the wood reaches it from outside
-        too, and it is an entry as well. Where the root reaches none of them, all are entries."""
+        too, and it is an entry as well: by a way shorter by more than ``END_M``, since the depths
+        run through voxels of that size and from an end's nearest voxel. Where the root reaches none
+        of them, all are entries."""
         depth = np.array([self.depth[piece_voxel[at]].min() for at in ends])
         if not np.isfinite(depth).any():
             return np.arange(len(ends))
@@ -227,8 +227,7 @@ class _RootPaths:
         local = np.searchsorted(inside, piece_voxel)
         from_first = dijkstra(within, directed=False, indices=np.unique(local[ends[first]]), min_only=True)
         through = np.array([depth[first] + from_first[local[at]].min() for at in ends])
-        # float sums along different paths: a millimetre's millionth is no shorter route
-        return np.flatnonzero((np.arange(len(ends)) == first) | (depth < through - 1e-9))
+        return np.flatnonzero((np.arange(len(ends)) == first) | (depth < through - END_M))
 
 
 def _majority_piece(voxel: np.ndarray, comp_of: np.ndarray, n_voxels: int) -> np.ndarray:

@@ -302,3 +302,26 @@ def test_two_shoots_one_above_the_other_get_a_cut_each():
         found = np.array([c.position_m for c in define_cuts(skel, pts, labels)])
         assert len(found) == 2, (seed, found)
         assert all(np.linalg.norm(found - b, axis=1).min() < 0.01 for b in bases), (seed, found)
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_a_shoot_whose_junction_the_scan_saw_from_one_side_is_cut_there_not_at_a_tip_pressed_into_the_leader(seed):
+    """A removed shoot (r 6 mm) from a kept stub that bends back and presses its thinner tip (4 mm)
+    into the leader 16 cm higher, where the tree's wood reaches it from outside too: both ends are
+    entries. The scan saw the junction from one side only (the shoot's first centimetre missing
+    below y = 0), so fewer of the base's points touch the stub than of the tip's the leader; the
+    base, the thicker, is still the cut."""
+    rng = np.random.default_rng(seed)
+    leader = _cylinder_points([0, 0, 0.5], [0, 0, 1.5], 0.02, 0.02, 0.003, rng)
+    stub = _cylinder_points([0.02, 0, 1.0], [0.035, 0, 1.0], 0.006, 0.006, 0.003, rng)
+    out = _cylinder_points([0.035, 0, 1.0], [0.20, 0, 1.08], 0.006, 0.005, 0.003, rng)
+    back = _cylinder_points([0.20, 0, 1.08], [0.016, 0, 1.16], 0.005, 0.004, 0.003, rng)
+    out = out[~((out[:, 0] < 0.045) & (out[:, 1] < 0))]
+    kept = np.vstack([leader, stub])
+    kept = kept[np.linalg.norm(kept[:, :2], axis=1) > 0.019]  # no points inside the leader
+    back = back[np.linalg.norm(back[:, :2], axis=1) > 0.0205]
+    pts, labels = _labelled_parts([kept], [out, back])
+    skel = Skeleton(np.array([[0, 0, 0.5], [0, 0, 1.0], [0.035, 0, 1.0], [0.2, 0, 1.08], [0.02, 0, 1.16]]),
+                    np.array([-1, 0, 1, 2, 3]), np.array([0.02, 0.02, 0.006, 0.005, 0.004]))
+    (cut,) = define_cuts(skel, pts, labels)
+    assert np.linalg.norm(cut.position_m - [0.035, 0, 1.0]) < 0.01, cut.position_m
