@@ -38,11 +38,11 @@ Three methods:
        scan missed is a strip seen from one side. Its points' spread across (second
        principal axis, standard deviation) is at most ``shoot_spread_m``, three times less
        than along it, the third axis at least ``shoot_round`` of the second, and it holds
-       twice ``min_region_points``. A region without a seed that is as thin and round but too short
-       for that, with ``min_region_points``, is removed when it lies within two links
+       twice ``min_region_points``. A region without a seed that is as thin and round but too
+       short for that, with ``min_region_points``, is removed when it lies within two links
        (``connect_m``) of a removed region: the rest of a removed shoot beyond a stretch where it
-       brushed kept wood and came within the weak threshold of the after scan (applied after
-       the rays' verdicts below, to the regions they leave removed).
+       brushed kept wood and came within the weak threshold of the after scan (applied after the
+       rays' verdicts below, to the regions they leave removed).
        Where the after scan carries its rays (its scan positions, and the position each point
        was measured from: :mod:`prune_data.visibility`), they add regions and take them away. A
        region without a seed, of ``min_region_points`` or more, is removed when more than
@@ -110,10 +110,10 @@ class ChangeMethod(str, enum.Enum):
 class ChangeConfig:
     """Parameters of :func:`detect_changes` (metres).
 
-    ``shoots`` turns the shoot rules of step 2 (a whole shoot, the rest of a shoot) on or off, ``rays`` the use of the after scan's
-    rays where it carries them; ``through_share`` is the share of a region's points the rays must
-    have passed through (or left clear), ``hidden_share`` that of its seeds they must have found
-    hidden, to decide it (step 2).
+    ``shoots`` turns the shoot rules of step 2 (a whole shoot, the rest of a shoot) on or off,
+    ``rays`` the use of the after scan's rays where it carries them; ``through_share`` is the share
+    of a region's points the rays must have passed through (or left clear), ``hidden_share`` that
+    of its seeds they must have found hidden, to decide it (step 2).
     ``connect_m`` of ``None`` means five times the median spacing of the before points;
     ``boundary_m`` of ``None`` means twice the weak threshold; ``boundary_passes = 0``
     turns the boundary refinement off.

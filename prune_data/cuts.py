@@ -22,9 +22,9 @@ Takes a :class:`~prune_data.treegraph.Skeleton` and labelled points (1 removed, 
     more of how the scan saw the junction than of the wood (a base seen from one side touches
     less than a tip pressed into a limb). The cut sits on the piece's axis (the principal axis of
     the piece within 4 cm of the end) where its points end, with the normal along that axis and
-    the radius as the points' median distance from it. A piece with no end touching kept wood is searched again
-    with a three times wider contact distance (a junction the scan saw only from afar), and gets no
-    cut if it still has none. A piece whose cut has another removed piece on its branch within
+    the radius as the points' median distance from it. A piece with no end touching kept wood is
+    searched again with a three times wider contact distance (a junction the scan saw only from
+    afar), and gets no cut if it still has none. A piece whose cut has another removed piece on its branch within
     8 cm behind it (walking back along the cut's axis inside the branch's cylinder: any of its
     points before the axis enters other wood, or, once it has, as many in one slab of the walk as
     kept points, since a label gap is wood labelled kept on the branch's own axis) is a fragment
