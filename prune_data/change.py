@@ -377,8 +377,9 @@ def detect_changes(
             take |= gone
             take &= ~hidden  # a hidden region holds a seed (_ray_verdicts)
         if config.shoots:
-            rest = ~take & _whole_shoots(before[candidates], comp, config.shoot_spread_m, config.shoot_round,
-                                         config.min_region_points, elongation=0.0)
+            # seedless only: a seeded region that is not taken is one the rays found hidden
+            rest = ~take & ~has_seed & _whole_shoots(before[candidates], comp, config.shoot_spread_m,
+                                                     config.shoot_round, config.min_region_points, elongation=0.0)
             take |= _near_taken(before[candidates], comp, take, rest, SHOOT_REST_LINKS * connect_m)
         removed[candidates] = take[comp]
     boundary_m = config.boundary_m if config.boundary_m is not None else 2.0 * weak_m

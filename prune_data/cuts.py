@@ -24,10 +24,11 @@ Takes a :class:`~prune_data.treegraph.Skeleton` and labelled points (1 removed, 
     the piece within 4 cm of the end) where its points end, with the normal along that axis and
     the radius as the points' median distance from it. A piece with no end touching kept wood is
     searched again with a three times wider contact distance (a junction the scan saw only from
-    afar), and gets no cut if it still has none. A piece whose cut has another removed piece on its branch within
-    8 cm behind it (walking back along the cut's axis inside the branch's cylinder: any of its
-    points before the axis enters other wood, or, once it has, as many in one slab of the walk as
-    kept points, since a label gap is wood labelled kept on the branch's own axis) is a fragment
+    afar), and gets no cut if it still has none. A piece whose cut has another removed piece on
+    its branch within 8 cm behind it (walking back along the cut's axis inside the branch's
+    cylinder: any of its points before the axis enters other wood, or, once it has, as many in one
+    slab of the walk as kept points, since a label gap is wood labelled kept on the branch's own
+    axis) is a fragment
     beyond a label gap and gets no cut of its own. So is a piece the tree's wood reaches along
     another removed piece that has a cut: the root's shortest path to its cut's end (through the
     labelled wood's voxels of 1 cm) passes a voxel that is mostly that piece's within the 8 cm of
@@ -76,7 +77,9 @@ END_REACH_M = 0.02
 """A point is an end of its piece when no point within this goes farther along the piece: half
 the local window, so a bump on a branch's surface is no end."""
 END_M = 0.01
-"""The points within this of an end (along the piece) are that end: two point spacings and more."""
+"""The points within this of an end (along the piece) are that end: two point spacings and more.
+It is also the voxel of the root's paths (:class:`_RootPaths`), so that an end spans about one, and
+so the resolution of their depths: a way in shorter by less than this is no other way."""
 OCCLUDED_CONTACT_SHARE = 3.0
 """A piece with no end touching kept wood is searched again with this many times the contact
 distance (the junction was seen only from afar); a piece that still has none gets no cut."""

@@ -1,6 +1,7 @@
 import numpy as np
 import pytest
 
+from prune_data import change
 from prune_data.change import ChangeConfig, ChangeMethod, detect_changes, distances_to
 from prune_data.errors import ConfigError
 from prune_data.visibility import RayScan, Sight, in_footprint, sight
@@ -262,8 +263,9 @@ def _brushing_shoot_scene(seed):
     return before, kept_a, is_shoot, stub, between, is_nub
 
 
-def test_the_stub_of_a_shoot_beyond_where_it_brushed_kept_wood_is_removed_and_a_kept_nub_is_not():
-    before, after, shoot, stub, between, nub = _brushing_shoot_scene(4)
+@pytest.mark.parametrize("seed", range(4))
+def test_the_stub_of_a_shoot_beyond_where_it_brushed_kept_wood_is_removed_and_a_kept_nub_is_not(seed, monkeypatch):
+    before, after, shoot, stub, between, nub = _brushing_shoot_scene(seed)
     d = distances_to(before, after)
     config = ChangeConfig(connect_m=0.012)
     # the stub lies beyond the weak threshold (5 mm) but holds no seed; the stretch between the kept
@@ -275,3 +277,28 @@ def test_the_stub_of_a_shoot_beyond_where_it_brushed_kept_wood_is_removed_and_a_
     assert result.removed[stub].mean() > 0.9
     assert not result.removed[nub].any()
     assert result.removed[~shoot].mean() < 0.001
+    # it is this rule that takes the stub: no whole shoot, and beyond every other rule's reach
+    monkeypatch.setattr(change, "SHOOT_REST_LINKS", 0.0)
+    assert not detect_changes(before, d, config, after=after).removed[stub].any()
+
+
+def test_a_shoot_stub_the_rays_found_hidden_stays_kept_beside_the_removed_shoot(monkeypatch):
+    """The rest-of-a-shoot rule speaks for seedless regions only: a seeded region that the after
+    scan's rays kept (its seeds hidden from every position) stays kept, however round and near."""
+    before, after, shoot, stub, _, _ = _brushing_shoot_scene(0)
+    d = distances_to(before, after)
+    config = ChangeConfig(connect_m=0.012, seed_m=0.009)  # the stub's farthest points seed it
+
+    def hidden_stub(points, seeds, comp, n_comp, rays, margin_m, config):
+        # the verdict the rays give a region behind an occluder from every position: hidden
+        on_stub = (np.abs(points[:, 0] - 0.1) < 0.006) & (points[:, 2] > 0.016) & (points[:, 2] < 0.036)
+        hidden = np.zeros(n_comp, bool)
+        hidden[np.unique(comp[on_stub])] = True
+        return np.zeros(n_comp, bool), hidden
+
+    monkeypatch.setattr(change, "_ray_verdicts", hidden_stub)
+    rays = RayScan(after, np.zeros(len(after), np.int64), np.zeros((1, 3)))
+    result = detect_changes(before, d, config, after=after, rays=rays)
+    assert (d[stub] > config.seed_m).sum() >= config.min_region_points
+    assert result.removed[shoot & (before[:, 2] > 0.1)].all()
+    assert not result.removed[stub].any()
