@@ -212,18 +212,19 @@ SHOOT_REST_LINKS = 2.0
 its shoot: one link of wood within the weak threshold between them, where the shoot brushed kept wood."""
 
 
-def _whole_shoots(points: np.ndarray, comp: np.ndarray, spread_m: float, round_share: float, min_points: int,
-                  elongation: float = SHOOT_ELONGATION) -> np.ndarray:
-    """Which components (labels ``comp`` of ``points``) are whole thin shoots: (C,) bool.
+def _shoot_shapes(points: np.ndarray, comp: np.ndarray, n_comp: int, spread_m: float,
+                  round_share: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The shoot tests of the components (labels ``comp`` of ``points``): (C,) each.
 
-    The principal spreads (standard deviations) s0 >= s1 >= s2 of a component's points: s1 at most
-    ``spread_m``, s0 at least ``elongation`` times s1, s2 at least ``round_share`` of s1 (a
-    cylinder seen from all round; a strip of bark is flat), and ``min_points`` points at least.
+    From the principal spreads (standard deviations) s0 >= s1 >= s2 of a component's points:
+    ``size``, its point count; ``thin_round``, s1 at most ``spread_m`` and s2 at least
+    ``round_share`` of s1 (a cylinder seen from all round; a strip of bark is flat), of 3 points
+    or more; ``elongated``, s0 at least ``SHOOT_ELONGATION`` times s1. A whole thin shoot is
+    thin, round and elongated.
     """
-    size, spreads = group_spreads(points, comp, int(comp.max()) + 1)
+    size, spreads = group_spreads(points, comp, n_comp)
     s2, s1, s0 = spreads.T
-    return ((size >= max(min_points, 3)) & (s1 <= spread_m) & (s0 >= elongation * s1)
-            & (s2 >= round_share * s1))
+    return size, (size >= 3) & (s1 <= spread_m) & (s2 >= round_share * s1), s0 >= SHOOT_ELONGATION * s1
 
 
 def _near_taken(points: np.ndarray, comp: np.ndarray, take: np.ndarray, asked: np.ndarray, reach_m: float) -> np.ndarray:
@@ -370,16 +371,16 @@ def detect_changes(
         has_seed = np.bincount(comp, weights=seeds[candidates], minlength=n_comp) > 0
         take = has_seed.copy()
         if config.shoots:
-            take |= _whole_shoots(before[candidates], comp, config.shoot_spread_m, config.shoot_round,
-                                  2 * config.min_region_points)
+            size, thin_round, elongated = _shoot_shapes(before[candidates], comp, n_comp, config.shoot_spread_m,
+                                                        config.shoot_round)
+            take |= thin_round & elongated & (size >= 2 * config.min_region_points)
         if rays is not None and config.rays:
             gone, hidden = _ray_verdicts(before[candidates], seeds[candidates], comp, n_comp, rays, weak_m, config)
             take |= gone
             take &= ~hidden  # a hidden region holds a seed (_ray_verdicts)
         if config.shoots:
             # seedless only: a seeded region that is not taken is one the rays found hidden
-            rest = ~take & ~has_seed & _whole_shoots(before[candidates], comp, config.shoot_spread_m,
-                                                     config.shoot_round, config.min_region_points, elongation=0.0)
+            rest = ~take & ~has_seed & thin_round & (size >= config.min_region_points)
             take |= _near_taken(before[candidates], comp, take, rest, SHOOT_REST_LINKS * connect_m)
         removed[candidates] = take[comp]
     boundary_m = config.boundary_m if config.boundary_m is not None else 2.0 * weak_m
