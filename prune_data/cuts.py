@@ -22,9 +22,12 @@ Takes a :class:`~prune_data.treegraph.Skeleton` and labelled points (1 removed, 
     more of how the scan saw the junction than of the wood (a base seen from one side touches
     less than a tip pressed into a limb). The cut sits on the piece's axis (the principal axis of
     the piece within 4 cm of the end) where its points end, with the normal along that axis and
-    the radius as the points' median distance from it. A piece with no end touching kept wood is
-    searched again with a three times wider contact distance (a junction the scan saw only from
-    afar), and gets no cut if it still has none. A piece whose cut has another removed piece on
+    the radius as the points' median distance from it. Where that window is less than 1.5 times
+    as long as it is wide (its first principal spread against its second: a limb of 11 mm and
+    more, whose 4 cm window is hardly longer than its width), its principal axis leans, and the
+    axis is the direction the window's surface normals are most nearly perpendicular to. A piece
+    with no end touching kept wood is searched again with a three times wider contact distance (a
+    junction the scan saw only from afar), and gets no cut if it still has none. A piece whose cut has another removed piece on
     its branch within 8 cm behind it (walking back along the cut's axis inside the branch's
     cylinder: any of its points before the axis enters other wood, or, once it has, as many in one
     slab of the walk as kept points, since a label gap is wood labelled kept on the branch's own
@@ -80,6 +83,12 @@ END_M = 0.01
 """The points within this of an end (along the piece) are that end: two point spacings and more.
 It is also the voxel of the root's paths (:class:`_RootPaths`), so that an end spans about one, and
 so the resolution of their depths: a way in shorter by less than this is no other way."""
+ELONGATED = 1.5
+"""An end's window whose principal spread is less than this many times its second is too short
+against its width for its principal axis to be the branch's (a full ring of radius r over the
+4 cm window has a ratio of 4 cm / (r sqrt 6): 1.5 at 11 mm); its axis comes from its surface normals."""
+NORMAL_NEIGHBOURS = 10
+"""Points whose scatter gives each surface normal of an end's window (:func:`_normals_axis`)."""
 OCCLUDED_CONTACT_SHARE = 3.0
 """A piece with no end touching kept wood is searched again with this many times the contact
 distance (the junction was seen only from afar); a piece that still has none gets no cut."""
@@ -276,7 +285,10 @@ def _piece_ends(piece: np.ndarray, link: float, source: str) -> list[tuple[Defin
         if len(local) < 5:
             continue
         centre = local.mean(axis=0)
-        axis = np.linalg.svd(local - centre, full_matrices=False)[2][0]
+        _, spread, principal = np.linalg.svd(local - centre, full_matrices=False)
+        axis = principal[0]
+        if spread[0] < ELONGATED * spread[1] and len(local) > NORMAL_NEIGHBOURS:
+            axis = _normals_axis(local)
         if axis @ (centre - voxels[end].mean(axis=0)) < 0:
             axis = -axis
         centred = local - centre
@@ -285,6 +297,15 @@ def _piece_ends(piece: np.ndarray, link: float, source: str) -> list[tuple[Defin
         # on the axis where the piece's points end
         ends.append((DefinedCut(centre + offset.min() * axis, axis, radius_m, -1, source), from_end < END_M))
     return ends
+
+
+def _normals_axis(points: np.ndarray) -> np.ndarray:
+    """The unit direction (3,) a surface's normals (P, 3 points; each normal from its
+    ``NORMAL_NEIGHBOURS`` nearest points) are most nearly perpendicular to: a cylinder's axis."""
+    _, near = cKDTree(points).query(points, k=NORMAL_NEIGHBOURS)
+    patch = points[near] - points[near].mean(axis=1, keepdims=True)
+    normals = np.linalg.eigh(np.einsum("pki,pkj->pij", patch, patch))[1][:, :, 0]
+    return np.linalg.eigh(normals.T @ normals)[1][:, 0]
 
 
 def _is_fragment(points, tree, comp_of, piece, cut, spacing) -> bool:

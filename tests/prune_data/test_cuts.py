@@ -325,3 +325,28 @@ def test_a_shoot_whose_junction_the_scan_saw_from_one_side_is_cut_there_not_at_a
                     np.array([-1, 0, 1, 2, 3]), np.array([0.02, 0.02, 0.006, 0.005, 0.004]))
     (cut,) = define_cuts(skel, pts, labels)
     assert np.linalg.norm(cut.position_m - [0.035, 0, 1.0]) < 0.01, cut.position_m
+
+
+@pytest.mark.parametrize(("radius_m", "one_side"), [(0.013, False), (0.016, True)])
+def test_a_thick_limb_is_cut_across_its_axis(radius_m, one_side):
+    """A removed limb of 13 or 16 mm from its stub on a leader (r 4 cm), seen all round or from one
+    side: the 4 cm window at its base is hardly longer than it is wide, so its principal axis leans
+    (25-88 degrees on these draws before the axis came from the surface normals there)."""
+    direction = np.array([0.395, 0.0, 0.1]) / np.linalg.norm([0.395, 0.0, 0.1])
+    for seed in range(4):
+        rng = np.random.default_rng(seed)
+        leader = _cylinder_points([0, 0, 0.5], [0, 0, 1.5], 0.04, 0.04, 0.004, rng)
+        stub = _cylinder_points([0.038, 0, 1.0], [0.055, 0, 1.0], radius_m, radius_m, 0.004, rng)
+        limb = _cylinder_points([0.055, 0, 1.0], [0.45, 0, 1.1], radius_m, 0.6 * radius_m, 0.004, rng)
+        kept = np.vstack([leader, stub])
+        kept = kept[np.linalg.norm(kept[:, :2], axis=1) > 0.039]  # no points inside the leader
+        if one_side:
+            limb = limb[limb[:, 1] > -0.3 * radius_m]
+        pts, labels = _labelled_parts([kept], [limb])
+        pts = pts + rng.normal(0.0, 0.001, pts.shape)
+        skel = Skeleton(np.array([[0, 0, 0.5], [0, 0, 1.0], [0.055, 0, 1.0], [0.45, 0, 1.1]]), np.array([-1, 0, 1, 2]),
+                        np.array([0.04, 0.04, radius_m, 0.6 * radius_m]))
+        (cut,) = define_cuts(skel, pts, labels)
+        assert np.degrees(np.arccos(min(1.0, cut.normal @ direction))) < 10.0, (seed, cut.normal)
+        assert np.linalg.norm(cut.position_m - [0.055, 0, 1.0]) < 0.015, (seed, cut.position_m)
+        assert 0.6 * radius_m < cut.radius_m < 1.2 * radius_m, (seed, cut.radius_m)
