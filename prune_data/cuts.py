@@ -36,7 +36,10 @@ Takes a :class:`~prune_data.treegraph.Skeleton` and labelled points (1 removed, 
     another removed piece that has a cut: the root's shortest path to its cut's end (through the
     labelled wood's voxels of 1 cm) passes a voxel that is mostly that piece's within the 8 cm of
     path before it, as to a side shoot of a removed limb that a gap in the scan or the labels
-    parts from it; the limb's cut removes it. Two
+    parts from it; the limb's cut removes it. So, too, is a piece whose cut lies within 8 cm of
+    where a larger piece with a cut touches kept wood at an end farther than 4 cm from that cut:
+    a removed limb resting on kept wood there, whose other parts the contact zone parts from it
+    (its shoots crossing a kept lateral, seen or labelled only on either side). Two
     removed branches that touch each other make one piece and get one cut: the price of not
     cutting at every brush. A limb much thicker than the 2 cm end reach (radius 2.5 cm) ends
     in a ring whose farthest points lie apart: its cut is found at one of them, on the limb's
@@ -75,7 +78,8 @@ MIN_PIECE_POINTS = 10
 axis position 2, radius 1) to give a cut's normal and radius; a smaller one is a speck."""
 FRAGMENT_GAP_M = 0.08
 """How far behind a cut another removed piece on the same branch makes it a fragment: twice the
-local window, longer than the label gaps inside removed branches of the real-geometry orchard."""
+local window, longer than the label gaps inside removed branches of the real-geometry orchard.
+It is also how near a cut a larger piece resting on kept wood makes it one."""
 END_REACH_M = 0.02
 """A point is an end of its piece when no point within this goes farther along the piece: half
 the local window, so a bump on a branch's surface is no end."""
@@ -160,8 +164,10 @@ def _point_cuts(points: np.ndarray, labels: np.ndarray, *, source: str) -> list[
         return []  # specks only
     used_points = points[used]
     wood = _RootPaths(used_points, link, comp_of)
+    size = np.bincount(comp)
     candidates = {}  # piece -> (its cut, its cut end's points as indices of used), fragments left out
     has_cut = set()  # every piece that found a cut, fragments too: its branch's cut removes it
+    brushes = []  # (piece, centre): touching ends of pieces with a cut, away from that cut
     for k in np.unique(comp):
         mine = np.flatnonzero(comp == k)
         if mine.size < MIN_PIECE_POINTS:
@@ -173,19 +179,27 @@ def _point_cuts(points: np.ndarray, labels: np.ndarray, *, source: str) -> list[
             touching = np.flatnonzero([(gap[mine][at_end] < reach_m).any() for _, at_end in ends])
             if touching.size == 0:
                 continue
+            entries = touching
             if touching.size > 1:
-                touching = touching[wood.entries(wood.voxel[removed_used[mine]], [ends[e][1] for e in touching])]
+                entries = touching[wood.entries(wood.voxel[removed_used[mine]], [ends[e][1] for e in touching])]
             # a shoot's base is its thickest part; how much of an end touches is the scan's view of it
-            cut, at_cut = ends[touching[np.argmax([ends[e][0].radius_m for e in touching])]]
+            cut, at_cut = ends[entries[np.argmax([ends[e][0].radius_m for e in entries])]]
             break
         if cut is None:
             continue
         has_cut.add(int(k))
+        for _, at_end in (ends[e] for e in touching):
+            centre = points[removed[mine][at_end]].mean(axis=0)
+            if np.linalg.norm(centre - cut.position_m) > LOCAL_M:  # not the cut's own junction
+                brushes.append((int(k), centre))
         if not _is_fragment(used_points, used_tree, comp_of, k, cut, spacing):
             candidates[int(k)] = (cut, removed_used[mine][at_cut])
-    # a piece the wood reaches along another removed piece is that piece's branch, if it has a cut
+    # a piece the wood reaches along another removed piece is that piece's branch, if it has a cut;
+    # so is one whose cut lies where a larger piece with a cut brushes kept wood
     return [cut for k, (cut, end_points) in candidates.items()
-            if wood.piece_before(k, wood.voxel[end_points]) not in has_cut]
+            if wood.piece_before(k, wood.voxel[end_points]) not in has_cut
+            and not any(size[other] > size[k] and np.linalg.norm(centre - cut.position_m) < FRAGMENT_GAP_M
+                        for other, centre in brushes)]
 
 
 class _RootPaths:

@@ -350,3 +350,27 @@ def test_a_thick_limb_is_cut_across_its_axis(radius_m, one_side):
         assert np.degrees(np.arccos(min(1.0, cut.normal @ direction))) < 10.0, (seed, cut.normal)
         assert np.linalg.norm(cut.position_m - [0.055, 0, 1.0]) < 0.015, (seed, cut.position_m)
         assert 0.6 * radius_m < cut.radius_m < 1.2 * radius_m, (seed, cut.radius_m)
+
+
+def test_a_piece_of_a_removed_limb_where_the_limb_rests_on_kept_wood_gets_no_cut_of_its_own():
+    """A removed limb (r 6 mm) from its stub on the leader, under a kept lateral (r 8 mm) 10 cm above
+    it: one of its shoots rests its tip on the lateral, another (6 cm nearer the leader) was seen only
+    above a gap, so its piece ends on the lateral and nowhere else. The root reaches that piece along
+    the lateral, not the limb, and nothing removed lies behind it on its axis; but it touches the
+    lateral within 8 cm of where the larger limb rests on it (before this rule it got a cut there)."""
+    for seed in range(4):
+        rng = np.random.default_rng(seed)
+        leader = _cylinder_points([0, 0, 0.5], [0, 0, 1.5], 0.02, 0.02, 0.003, rng)
+        stub = _cylinder_points([0.02, 0, 1.0], [0.035, 0, 1.0], 0.006, 0.006, 0.003, rng)
+        lateral = _cylinder_points([0.02, 0, 1.10], [0.40, 0, 1.10], 0.008, 0.008, 0.003, rng)
+        limb = _cylinder_points([0.035, 0, 1.0], [0.40, 0, 1.0], 0.006, 0.004, 0.003, rng)
+        resting = _cylinder_points([0.32, 0, 1.0], [0.32, 0, 1.092], 0.003, 0.003, 0.003, rng)
+        parted = _cylinder_points([0.26, 0, 1.0], [0.26, 0, 1.092], 0.003, 0.003, 0.003, rng)
+        kept = np.vstack([leader, stub, lateral])
+        kept = kept[np.linalg.norm(kept[:, :2], axis=1) > 0.019]  # no points inside the leader
+        limb = limb[~((np.abs(limb[:, 0] - 0.32) < 0.003) & (limb[:, 2] > 1.0))]  # nor where the shoot leaves it
+        pts, labels = _labelled_parts([kept], [limb, resting[resting[:, 2] > 1.006], parted[parted[:, 2] > 1.04]])
+        skel = Skeleton(np.array([[0, 0, 0.5], [0, 0, 1.0], [0.035, 0, 1.0], [0.4, 0, 1.0], [0, 0, 1.1], [0.4, 0, 1.1]]),
+                        np.array([-1, 0, 1, 2, 1, 4]), np.array([0.02, 0.02, 0.006, 0.004, 0.008, 0.008]))
+        (cut,) = define_cuts(skel, pts, labels)
+        assert np.linalg.norm(cut.position_m - [0.035, 0, 1.0]) < 0.01, (seed, cut.position_m)
