@@ -8,43 +8,41 @@ Takes a :class:`~prune_data.treegraph.Skeleton` and labelled points (1 removed, 
     graph from the root, wherever a vertex labelled 0 has a child labelled 1 there is a
     cut with t_c = the child vertex and v_c = child - parent.
 ``refined``
-    from the points, not the skeleton: each connected piece of removed points (linked
-    within 4 point spacings, at least 10 points: twice a cylinder's five parameters) is one
-    removed branch, and its cut is at one of its ends. An end is a point that no point within
-    2 cm goes past, measured along the piece (shortest paths through its voxels of 3.3 mm, from
-    one end of its longest path); a branched piece has several, a straight one two. Of the ends
-    that touch the kept points (within 3 point spacings), the cut is at one the tree's wood enters
-    the piece by: the shortest paths from the root (the lowest point of the labelled wood's
-    largest connected part, through its voxels of 1 cm) reach the end nearest the root first, and
-    an end whose shortest path runs through the piece from that one (within a voxel) is a tip.
-    Where the wood reaches more touching ends than one from outside the piece, the cut is at the
-    thickest of them: a shoot's base is its thickest part, while how much of an end touches says
-    more of how the scan saw the junction than of the wood (a base seen from one side touches
-    less than a tip pressed into a limb). The cut sits on the piece's axis (the principal axis of
-    the piece within 4 cm of the end) where its points end, with the normal along that axis and
-    the radius as the points' median distance from it. Where that window is less than 1.5 times
-    as long as it is wide (its first principal spread against its second: a limb of 11 mm and
-    more, whose 4 cm window is hardly longer than its width), its principal axis leans, and the
-    axis is the direction the window's surface normals are most nearly perpendicular to. A piece
-    with no end touching kept wood is searched again with a three times wider contact distance (a
-    junction the scan saw only from afar), and gets no cut if it still has none. A piece whose cut has another removed piece on
-    its branch within 8 cm behind it (walking back along the cut's axis inside the branch's
-    cylinder: any of its points before the axis enters other wood, or, once it has, as many in one
-    slab of the walk as kept points, since a label gap is wood labelled kept on the branch's own
-    axis) is a fragment
-    beyond a label gap and gets no cut of its own. So is a piece the tree's wood reaches along
-    another removed piece that has a cut: the root's shortest path to its cut's end (through the
-    labelled wood's voxels of 1 cm) passes a voxel that is mostly that piece's within the 8 cm of
-    path before it, as to a side shoot of a removed limb that a gap in the scan or the labels
-    parts from it; the limb's cut removes it. So, too, is a piece whose cut lies within 8 cm of
-    where a larger piece with a cut touches kept wood at an end farther than 4 cm from that cut:
-    a removed limb resting on kept wood there, whose other parts the contact zone parts from it
-    (its shoots crossing a kept lateral, seen or labelled only on either side). Two
-    removed branches that touch each other make one piece and get one cut: the price of not
-    cutting at every brush. A limb much thicker than the 2 cm end reach (radius 2.5 cm) ends
-    in a ring whose farthest points lie apart: its cut is found at one of them, on the limb's
-    side rather than its axis. A skeleton built from sparse points often joins a thin shoot to
-    its parent centimetres from where it grows, which would move the cut there; the skeleton
+    from the points, not the skeleton: each connected piece of removed points (linked within 4 point
+    spacings, at least 10 points: twice a cylinder's five parameters) is one removed branch, and its
+    cut is at one of its ends. An end is a point that no point within 2 cm goes past, measured along
+    the piece (shortest paths through its voxels of 3.3 mm, from one end of its longest path); a
+    branched piece has several, a straight one two. Of the ends that touch the kept points (within 3
+    point spacings), the cut is at one the tree's wood enters the piece by: the shortest paths from
+    the root (the lowest point of the labelled wood's largest connected part, through its voxels of
+    1 cm) reach the end nearest the root first, and an end whose shortest path runs through the
+    piece from that one (within a voxel) is a tip. Where the wood reaches more touching ends than
+    one from outside the piece, the cut is at the thickest of them: a shoot's base is its thickest
+    part, while how much of an end touches says more of how the scan saw the junction than of the
+    wood (a base seen from one side touches less than a tip pressed into a limb). The cut sits on
+    the piece's axis (the principal axis of the piece within 4 cm of the end) where its points end,
+    with the normal along that axis and the radius as the points' median distance from it. Where
+    that window is less than 1.5 times as long as it is wide (its first principal spread against its
+    second: a limb of 11 mm and more, whose 4 cm window is hardly longer than its width), its
+    principal axis leans, and the axis is the direction the window's surface normals are most nearly
+    perpendicular to. A piece with no end touching kept wood is searched again with a three times
+    wider contact distance (a junction the scan saw only from afar), and gets no cut if it still has
+    none. A piece whose cut has another removed piece on its branch within 8 cm behind it (walking
+    back along the cut's axis inside the branch's cylinder: any of its points before the axis enters
+    other wood, or, once it has, as many in one slab of the walk as kept points, since a label gap
+    is wood labelled kept on the branch's own axis) is a fragment beyond a label gap and gets no cut
+    of its own. So is a piece the tree's wood reaches along another removed piece that has a cut:
+    the root's shortest path to its cut's end (through the labelled wood's voxels of 1 cm) passes a
+    voxel that is mostly that piece's within the 8 cm of path before it, as to a side shoot of a
+    removed limb that a gap in the scan or the labels parts from it; the limb's cut removes it. So,
+    too, is a piece whose cut lies within 8 cm of where a larger piece with a cut touches kept wood
+    at an end farther than 4 cm from that cut: a removed limb resting on kept wood there, whose
+    other parts the contact zone parts from it (its shoots crossing a kept lateral, seen or labelled
+    only on either side). Two removed branches that touch each other make one piece and get one cut:
+    the price of not cutting at every brush. A limb much thicker than the 2 cm end reach (radius 2.5
+    cm) ends in a ring whose farthest points lie apart: its cut is found at one of them, on the
+    limb's side rather than its axis. A skeleton built from sparse points often joins a thin shoot
+    to its parent centimetres from where it grows, which would move the cut there; the skeleton
     vertex just past each cut is still reported.
 
 Usage::
