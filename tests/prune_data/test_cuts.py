@@ -253,17 +253,23 @@ def test_a_shoot_whose_resting_tip_looks_thicker_is_cut_where_the_wood_from_the_
     assert cut.normal[0] > 0.95
 
 
+def _leader_and_stub(rng, radius_m):
+    """A kept leader (r 2 cm, z 0.5-1.5 m) without points inside it, and a kept stub (``radius_m``)
+    from it along x at z = 1 m, 1.5 cm long: where a removed branch starts."""
+    leader = _cylinder_points([0, 0, 0.5], [0, 0, 1.5], 0.02, 0.02, 0.003, rng)
+    stub = _cylinder_points([0.02, 0, 1.0], [0.035, 0, 1.0], radius_m, radius_m, 0.003, rng)
+    return leader[np.linalg.norm(leader[:, :2], axis=1) > 0.019], stub
+
+
 def _limb_with_a_side_shoot(rng):
     """A removed limb (r 8 mm) from a kept stub on the leader, and a removed side shoot (r 4 mm)
     whose first 3 cm, rising from the limb 21 cm out, are labelled kept (a label gap) before it
     turns along y: the shoot's axis runs back past the gap into the air, not into the limb."""
-    leader = _cylinder_points([0, 0, 0.5], [0, 0, 1.5], 0.02, 0.02, 0.003, rng)
-    stub = _cylinder_points([0.02, 0, 1.0], [0.035, 0, 1.0], 0.008, 0.008, 0.003, rng)
+    leader, stub = _leader_and_stub(rng, 0.008)
     limb = _cylinder_points([0.035, 0, 1.0], [0.40, 0, 1.0], 0.008, 0.006, 0.003, rng)
     gap = _cylinder_points([0.25, 0, 1.008], [0.25, 0, 1.04], 0.004, 0.004, 0.003, rng)
     shoot = _cylinder_points([0.25, 0.0, 1.04], [0.25, 0.12, 1.04], 0.004, 0.003, 0.003, rng)
     kept = np.vstack([leader, stub, gap])
-    kept = kept[np.linalg.norm(kept[:, :2], axis=1) > 0.019]  # no points inside the leader
     limb = limb[np.linalg.norm(limb[:, [0, 1]] - [0.25, 0.0], axis=1) > 0.004]  # nor inside the gap's wood
     pts, labels = _labelled_parts([kept], [limb, shoot])
     skel = Skeleton(np.array([[0, 0, 0.5], [0, 0, 1.0], [0.035, 0, 1.0], [0.25, 0, 1.0], [0.4, 0, 1.0], [0.25, 0, 1.04],
@@ -360,14 +366,12 @@ def test_a_piece_of_a_removed_limb_where_the_limb_rests_on_kept_wood_gets_no_cut
     lateral within 8 cm of where the larger limb rests on it (before this rule it got a cut there)."""
     for seed in range(4):
         rng = np.random.default_rng(seed)
-        leader = _cylinder_points([0, 0, 0.5], [0, 0, 1.5], 0.02, 0.02, 0.003, rng)
-        stub = _cylinder_points([0.02, 0, 1.0], [0.035, 0, 1.0], 0.006, 0.006, 0.003, rng)
+        leader, stub = _leader_and_stub(rng, 0.006)
         lateral = _cylinder_points([0.02, 0, 1.10], [0.40, 0, 1.10], 0.008, 0.008, 0.003, rng)
         limb = _cylinder_points([0.035, 0, 1.0], [0.40, 0, 1.0], 0.006, 0.004, 0.003, rng)
         resting = _cylinder_points([0.32, 0, 1.0], [0.32, 0, 1.092], 0.003, 0.003, 0.003, rng)
         parted = _cylinder_points([0.26, 0, 1.0], [0.26, 0, 1.092], 0.003, 0.003, 0.003, rng)
         kept = np.vstack([leader, stub, lateral])
-        kept = kept[np.linalg.norm(kept[:, :2], axis=1) > 0.019]  # no points inside the leader
         limb = limb[~((np.abs(limb[:, 0] - 0.32) < 0.003) & (limb[:, 2] > 1.0))]  # nor where the shoot leaves it
         pts, labels = _labelled_parts([kept], [limb, resting[resting[:, 2] > 1.006], parted[parted[:, 2] > 1.04]])
         skel = Skeleton(np.array([[0, 0, 0.5], [0, 0, 1.0], [0.035, 0, 1.0], [0.4, 0, 1.0], [0, 0, 1.1], [0.4, 0, 1.1]]),
