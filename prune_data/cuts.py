@@ -155,21 +155,21 @@ def _point_cuts(points: np.ndarray, labels: np.ndarray, *, source: str) -> list[
     used = np.flatnonzero((labels == 0) | (labels == 1))
     used_tree = cKDTree(points[used])
     removed_used = np.searchsorted(used, removed)
+    size = np.bincount(comp)  # each piece's points
     # each used point's removed piece, -1 for kept points and for specks (too small to be a piece)
     comp_of = np.full(len(used), -1)
-    comp_of[removed_used] = np.where(np.bincount(comp)[comp] >= MIN_PIECE_POINTS, comp, -1)
+    comp_of[removed_used] = np.where(size[comp] >= MIN_PIECE_POINTS, comp, -1)
     if (comp_of < 0).all():
         return []  # specks only
     used_points = points[used]
     wood = _RootPaths(used_points, link, comp_of)
-    size = np.bincount(comp)
     candidates = {}  # piece -> (its cut, its cut end's points as indices of used), fragments left out
     has_cut = set()  # every piece that found a cut, fragments too: its branch's cut removes it
     brushes = []  # (piece, centre): touching ends of pieces with a cut, away from that cut
     for k in np.unique(comp):
-        mine = np.flatnonzero(comp == k)
-        if mine.size < MIN_PIECE_POINTS:
+        if size[k] < MIN_PIECE_POINTS:
             continue
+        mine = np.flatnonzero(comp == k)
         ends = _piece_ends(points[removed[mine]], link, source)
         cut = None
         # a junction the scan saw only from afar leaves a gap: look wider before giving up
