@@ -1,8 +1,9 @@
 """Inverse-kinematics benchmark: our IKFlow (raw and refined) and TRAC-IK, accuracy, speed, diversity.
 
 Poses: the TCP poses of configurations drawn uniformly within the joint limits (so every pose is
-reachable). Reported: the raw flow's mean position and angle error (IKFlow reports about 7.5 mm
-and 1.6 degrees on the Panda with its own, larger network), the share of poses that get at least
+reachable). Reported: the raw flow's position and angle error over all its draws, mean (IKFlow
+reports about 7.5 mm and 1.6 degrees on the Panda with its own, larger network) and median
+(``raw_*_median``), the share of poses that get at least
 100 refined solutions when 1,000 are asked for, the time for 1,000 refined solutions on one core
 (and, timed on the same poses in turn, the same solver with the flow in float32),
 TRAC-IK's solve rate and time per call (its README: 99.7 % and 0.38 ms on the Panda), the
@@ -77,11 +78,14 @@ def main() -> None:
     poses = robot.tcp_pose(q_true)
     console = Console(stderr=True)
 
+    # every draw's error, pooled over the poses: the mean (IKFlow's published figure) and the median
+    # (the issue's target; the flow's errors are heavy-tailed, so the two differ)
     raw_pos, raw_ang = [], []
     for k in range(n_poses):
         raw = solver.raw(poses[k], 100, seed=k)
-        raw_pos.append(raw.position_error_m.mean())
-        raw_ang.append(raw.angle_error_rad.mean())
+        raw_pos.append(raw.position_error_m)
+        raw_ang.append(raw.angle_error_rad)
+    raw_pos, raw_ang = np.concatenate(raw_pos), np.concatenate(raw_ang)
     # the same solver in float32, timed on the same poses in turn, as the in-run yardstick of
     # what reduced precision gains
     solver32 = FlowSolver(flow, **{**tuning, "precision": Precision.FLOAT32})
@@ -136,6 +140,8 @@ def main() -> None:
     result = {
         "raw_position_error_mm": round(float(np.mean(raw_pos)) * 1e3, 2),
         "raw_angle_error_deg": round(float(np.rad2deg(np.mean(raw_ang))), 2),
+        "raw_position_error_mm_median": round(float(np.median(raw_pos)) * 1e3, 2),
+        "raw_angle_error_deg_median": round(float(np.rad2deg(np.median(raw_ang))), 2),
         "share_poses_100_solutions": round(float(np.mean(np.array(counts) >= 100)), 3),
         "median_refined_solutions_of_1000": int(np.median(counts)),
         "ms_per_1000_solutions": round(statistics.median(ms), 1) if ms else None,
