@@ -5,7 +5,8 @@ reachable). Reported: the raw flow's position and angle error over all its draws
 reports about 7.5 mm and 1.6 degrees on the Panda with its own, larger network) and median
 (``raw_*_median``), the share of poses that get at least
 100 refined solutions when 1,000 are asked for, the time for 1,000 refined solutions on one core
-(and, timed on the same poses in turn, the same solver with the flow in float32),
+(and, timed on the same poses in turn, the same solver with the flow in float32, whose sampling
+and refinement are also timed apart: ``ms_sampling_float32``, ``ms_refine_and_filter``),
 TRAC-IK's solve rate and time per call (its README: 99.7 % and 0.38 ms on the Panda), the
 analytic solver (frankik's closed form over a q7 sweep, ``prune_eval.ik.analytic``) asked for
 1,000 solutions of the same poses, in turn with the two flows (``ms_per_1000_solutions_analytic``), and on a subset of poses
@@ -59,7 +60,7 @@ def main() -> None:
     from prune_eval.ik.analytic import AnalyticSolver
     from prune_eval.ik.flow import WEIGHTS_PATH, load_flow, native_bfloat16
     from prune_eval.ik.reference import coverage, reference_set
-    from prune_eval.ik.solvers import FlowSolver, TracIKSolver
+    from prune_eval.ik.solvers import FlowSolver, TracIKSolver, refine_and_filter_poses
     from prune_eval.robot import load_robot
 
     torch.set_num_threads(1)
@@ -102,6 +103,19 @@ def main() -> None:
             if len(res):
                 m.append(dt * 1e3 * 1000 / len(res))
     console.print(f"flow: {np.mean(np.array(counts) >= 100):.3f} of poses get 100 solutions")
+
+    # where the float32 solver's time goes: the flow's sampling of its draws, then their refinement
+    # and filtering, timed apart on the coverage poses
+    draws = int(np.ceil(1000 * solver32.oversample))
+    sample_ms, refine_ms = [], []
+    for k in range(n_cover):
+        t0 = time.perf_counter()
+        q = flow.sample(poses[k:k + 1], draws, seed=k, latent_std=solver32.latent_std, precision=Precision.FLOAT32)
+        t1 = time.perf_counter()
+        refine_and_filter_poses(q, poses[k:k + 1], robot, steps=solver32.refine_steps, damping=solver32.damping,
+                                give_up_step=solver32.give_up_step, give_up_m=solver32.give_up_m)
+        sample_ms.append((t1 - t0) * 1e3)
+        refine_ms.append((time.perf_counter() - t1) * 1e3)
 
     tr_ok, tr_ms = 0, []
     for k in range(n_poses):
@@ -147,6 +161,9 @@ def main() -> None:
         "ms_per_1000_solutions": round(statistics.median(ms), 1) if ms else None,
         "ms_per_1000_solutions_float32": round(statistics.median(ms32), 1) if ms32 else None,
         "median_refined_solutions_of_1000_float32": int(np.median(counts32)),
+        "ms_sampling_float32": round(statistics.median(sample_ms), 1),
+        "ms_refine_and_filter": round(statistics.median(refine_ms), 1),
+        "draws_per_1000_solutions": draws,
         "precision": solver.precision.value,
         "native_bfloat16": native_bfloat16(),
         "coverage": round(float(np.mean(cov_flow)), 3),

@@ -12,7 +12,7 @@ for pruning:
    (a Delaunay graph is connected by construction; this does the same for gaps a tree
    can have); what stays apart is dropped, and counted;
 2. the shortest-path tree from the root, the lowest point;
-3. level sets of the geodesic distance in steps of ``step_m`` (at least 2.5 point
+3. level sets of the geodesic distance in steps of ``step_m`` (at least 1.5 point
    spacings): the points of one level
    that hang together form one skeleton vertex (their centroid); its parent is the
    vertex of the level below that holds most of their shortest-path predecessors;
