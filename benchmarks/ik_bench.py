@@ -80,7 +80,7 @@ def main() -> None:
     console = Console(stderr=True)
 
     # every draw's error, pooled over the poses: the mean (IKFlow's published figure) and the median
-    # (the target; the flow's errors are heavy-tailed, so the two differ)
+    # (the flow's errors are heavy-tailed, so the two differ)
     raw_pos, raw_ang = [], []
     for k in range(n_poses):
         raw = solver.raw(poses[k], 100, seed=k)
