@@ -50,7 +50,8 @@ class SegmentConfig:
         Optional axis-aligned box in the (transformed) world frame; points outside are not tree.
     ground
         ``ransac``: fit a near-horizontal plane to the lowest part of the scan and remove
-        points closer than ``ground_distance_m`` to it or below it. ``height``: remove points
+        points closer than ``ground_distance_m`` to it or below it; a plane with wood below it is
+        no ground (:data:`UNDER_GROUND_SHARE`: a file of tree points alone has none). ``height``: remove points
         lower than ``ground_height_m`` above the scan's 1st-percentile height. ``none``.
     ground_max_tilt_deg
         Largest angle between the ground plane's normal and +z.
@@ -122,8 +123,20 @@ class SegmentResult:
     ground_plane: tuple[float, float, float, float] | None = None
 
 
+UNDER_GROUND_SHARE = 0.25
+"""A plane with more 5 cm cells lying below it (by more than the ground distance) than this share
+of the cells on it runs through wood above the ground, not under it: a file of tree points alone
+(as ``prune-data split`` writes them) has no ground, and its lowest limbs or a 2D wall's level
+laterals are flat enough to pass for one. On the before and after scans of both standard
+orchards, which hold ground, at most 0.002 cells lie below their ground for every one on it (22 of
+14,616); through the per-tree files of the standard rows, split or cut by the true trees, which
+hold none, 0.56 to 3.3. A quarter leaves a ground room to dip below its plane over a fifth of its
+area."""
+
+
 def fit_ground_plane(points: np.ndarray, config: SegmentConfig, rng: np.random.Generator) -> np.ndarray | None:
-    """RANSAC for a near-horizontal plane in the lowest part of the cloud; (4,) plane or None."""
+    """RANSAC for a near-horizontal plane in the lowest part of the cloud; (4,) plane or None
+    (None too where the plane has wood below it: :data:`UNDER_GROUND_SHARE`)."""
     centers, _ = voxel_downsample(points, 0.05)
     z = centers[:, 2]
     z_lo = np.percentile(z, 1.0)
@@ -159,7 +172,11 @@ def fit_ground_plane(points: np.ndarray, config: SegmentConfig, rng: np.random.G
     normal *= np.sign(normal[2])
     if normal[2] < cos_tilt:
         normal = best_plane[:3]
-    return np.append(normal, -normal @ centroid)
+    plane = np.append(normal, -normal @ centroid)
+    height = centers @ plane[:3] + plane[3]
+    if (height < -config.ground_distance_m).sum() > UNDER_GROUND_SHARE * (np.abs(height) < config.ground_distance_m).sum():
+        return None
+    return plane
 
 
 def local_outliers(points: np.ndarray, *, neighbors: int, ratio: float) -> np.ndarray:

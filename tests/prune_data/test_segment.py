@@ -40,6 +40,21 @@ def test_vertical_wall_is_not_taken_for_ground():
     assert result.removed["ground"] < 0.05 * len(wall)
 
 
+def test_a_file_of_tree_points_alone_loses_no_wood_to_a_ground():
+    # a 2D wall's trunk with level laterals and nothing under it, as `prune-data split` writes a
+    # tree: the laterals' layer is flat and full enough for a ground plane, but wood lies below it
+    rng = np.random.default_rng(0)
+    parts = [_cylinder(rng, (0, 0, 0), (0, 0, 1.6), 0.05, 12000)]
+    for height in (0.45, 0.9, 1.35):
+        for direction in (-1, 1):
+            parts.append(_cylinder(rng, (0, 0, height), (0.8 * direction, 0, height), 0.02, 3000))
+    tree = np.concatenate(parts) + rng.normal(0, 0.002, (12000 + 6 * 3000, 3))
+    result = segment_tree(tree, np.zeros(3), SegmentConfig(), seed=0)
+    assert result.ground_plane is None
+    assert result.removed["ground"] == 0
+    assert result.tree_mask.mean() > 0.99
+
+
 def test_height_ground_method():
     rng = np.random.default_rng(0)
     ground = np.column_stack([rng.uniform(-1, 1, (5000, 2)), rng.normal(0, 0.01, 5000)])
