@@ -51,8 +51,9 @@ class SegmentConfig:
     ground
         ``ransac``: fit a near-horizontal plane to the lowest part of the scan and remove
         points closer than ``ground_distance_m`` to it or below it; a plane with wood below it is
-        no ground (:data:`UNDER_GROUND_SHARE`: a file of tree points alone has none). ``height``: remove points
-        lower than ``ground_height_m`` above the scan's 1st-percentile height. ``none``.
+        no ground (:data:`UNDER_GROUND_SHARE`: a file of tree points alone has none). ``height``:
+        remove points lower than ``ground_height_m`` above the scan's 1st-percentile height.
+        ``none``.
     ground_max_tilt_deg
         Largest angle between the ground plane's normal and +z.
     ground_min_share
