@@ -38,8 +38,13 @@ Takes a :class:`~prune_data.treegraph.Skeleton` and labelled points (1 removed, 
     too, is a piece whose cut lies within 8 cm of where a larger piece with a cut touches kept wood
     at an end farther than 4 cm from that cut: a removed limb resting on kept wood there, whose
     other parts the contact zone parts from it (its shoots crossing a kept lateral, seen or labelled
-    only on either side). Two removed branches that touch each other make one piece and get one cut:
-    the price of not cutting at every brush. A limb much thicker than the 2 cm end reach (radius 2.5
+    only on either side). Two removed branches that come within the link of each other (they cross,
+    or grow side by side) make one piece; linked only within the contact distance (3 spacings) they
+    part, and a part's cut is a second branch's cut where the piece's own cut is also a part's (the
+    finer link sees the same branch), and it lies farther than 4 cm from every piece's cut and from
+    where its part parted from the rest of the piece (a gap along one branch parts it at the gap).
+    Branches that touch closer than the contact distance stay one piece with one cut: the price of
+    not cutting at every brush. A limb much thicker than the 2 cm end reach (radius 2.5
     cm) ends in a ring whose farthest points lie apart: its cut is found at one of them, on the
     limb's side rather than its axis. A skeleton built from sparse points often joins a thin shoot
     to its parent centimetres from where it grows, which would move the cut there; the skeleton
@@ -142,13 +147,34 @@ def define_cuts(skel: Skeleton, points: np.ndarray, labels: np.ndarray, *, metho
 
 
 def _point_cuts(points: np.ndarray, labels: np.ndarray, *, source: str) -> list[DefinedCut]:
-    """One cut per connected piece of removed points, where it meets the kept points."""
+    """One cut per removed branch, where it meets the kept points: each connected piece's, and
+    a second branch's inside a piece that two touching branches make (:func:`_second_branches`)."""
     removed = np.flatnonzero(labels == 1)
     kept = np.flatnonzero(labels == 0)
     if removed.size == 0 or kept.size == 0:
         return []
     spacing = median_spacing(points[removed])
-    link = max(LINK_SPACINGS * spacing, 0.01)
+    pieces = _piece_cuts(points, labels, removed, kept, spacing, LINK_SPACINGS, source)
+    if not pieces.cuts:
+        return []
+    parts = _piece_cuts(points, labels, removed, kept, spacing, CONTACT_SPACINGS, source)
+    return list(pieces.cuts.values()) + _second_branches(points[removed], pieces, parts)
+
+
+@dataclass(frozen=True)
+class _Pieces:
+    """The removed points' pieces at one link: ``comp`` (R,) each removed point's piece, and the cut
+    of each piece that has one (fragments left out)."""
+
+    comp: np.ndarray
+    cuts: dict[int, DefinedCut]
+
+
+def _piece_cuts(points: np.ndarray, labels: np.ndarray, removed: np.ndarray, kept: np.ndarray, spacing: float,
+                link_spacings: float, source: str) -> _Pieces:
+    """The pieces of the removed points (indices ``removed`` of ``points``) linked within
+    ``link_spacings`` point spacings (``spacing``, metres), and the cut of each: see the module docstring."""
+    link = max(link_spacings * spacing, 0.01)
     comp = radius_components(points[removed], link, voxel_m=link / 3.0)
     gap, _ = cKDTree(points[kept]).query(points[removed], k=1, workers=-1)
     contact_m = max(CONTACT_SPACINGS * spacing, 0.005)
@@ -160,7 +186,7 @@ def _point_cuts(points: np.ndarray, labels: np.ndarray, *, source: str) -> list[
     comp_of = np.full(len(used), -1)
     comp_of[removed_used] = np.where(size[comp] >= MIN_PIECE_POINTS, comp, -1)
     if (comp_of < 0).all():
-        return []  # specks only
+        return _Pieces(comp, {})  # specks only
     used_points = points[used]
     wood = _RootPaths(used_points, link, comp_of)
     candidates = {}  # piece -> (its cut, its cut end's points as indices of used), fragments left out
@@ -194,10 +220,46 @@ def _point_cuts(points: np.ndarray, labels: np.ndarray, *, source: str) -> list[
             candidates[int(k)] = (cut, removed_used[mine][at_cut])
     # a piece the wood reaches along another removed piece is that piece's branch, if it has a cut;
     # so is one whose cut lies where a larger piece with a cut brushes kept wood
-    return [cut for k, (cut, end_points) in candidates.items()
-            if wood.piece_before(k, wood.voxel[end_points]) not in has_cut
-            and not any(size[other] > size[k] and np.linalg.norm(centre - cut.position_m) < FRAGMENT_GAP_M
-                        for other, centre in brushes)]
+    return _Pieces(comp, {k: cut for k, (cut, end_points) in candidates.items()
+                          if wood.piece_before(k, wood.voxel[end_points]) not in has_cut
+                          and not any(size[other] > size[k] and np.linalg.norm(centre - cut.position_m) < FRAGMENT_GAP_M
+                                      for other, centre in brushes)})
+
+
+def _second_branches(removed_points: np.ndarray, pieces: _Pieces, parts: _Pieces) -> list[DefinedCut]:
+    """The cuts of second removed branches inside the pieces: ``pieces`` linked within
+    ``LINK_SPACINGS``, ``parts`` the same removed points (R, 3) linked within ``CONTACT_SPACINGS``.
+
+    Two removed branches that come within the link of each other (they cross, or grow side by side
+    from one junction) make one piece, and the piece gets one cut; linked only within the contact
+    distance, the distance at which a removed point touches kept wood, they part. A part's cut
+    is a second branch's where its piece's own cut is a part's cut too (within ``LOCAL_M``: the
+    finer link sees the same branch), and it lies farther than ``LOCAL_M`` from every piece's cut
+    (it is no other junction's) and from the rest of its piece (it is not where the finer link
+    parted a branch: a gap along one branch parts it end to end, at the gap)."""
+    if not parts.cuts:
+        return []
+    pairs, count = np.unique(np.column_stack([parts.comp, pieces.comp]), axis=0, return_counts=True)
+    piece_of = {}  # each part with a cut: the piece holding most of its points
+    for (part, piece), n in zip(pairs, count, strict=True):
+        if part in parts.cuts and n > count[pairs[:, 0] == part].sum() / 2:
+            piece_of[int(part)] = int(piece)
+    at_cuts = np.array([c.position_m for c in pieces.cuts.values()])
+    out = []
+    for k, cut in pieces.cuts.items():
+        mine = [p for p, piece in piece_of.items() if piece == k]
+        near = {p for p in mine if np.linalg.norm(parts.cuts[p].position_m - cut.position_m) <= LOCAL_M}
+        if not near:
+            continue  # the finer link does not see this piece's cut: its parts are not two branches
+        for p in mine:
+            second = parts.cuts[p]
+            if p in near or np.linalg.norm(at_cuts - second.position_m, axis=1).min() <= LOCAL_M:
+                continue
+            part = removed_points[parts.comp == p]
+            gap, _ = cKDTree(removed_points[(pieces.comp == k) & (parts.comp != p)]).query(part, k=1)
+            if np.linalg.norm(part[np.argmin(gap)] - second.position_m) > LOCAL_M:  # not where it parted
+                out.append(second)
+    return out
 
 
 class _RootPaths:

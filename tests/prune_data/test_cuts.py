@@ -378,3 +378,43 @@ def test_a_piece_of_a_removed_limb_where_the_limb_rests_on_kept_wood_gets_no_cut
                         np.array([-1, 0, 1, 2, 1, 4]), np.array([0.02, 0.02, 0.006, 0.004, 0.008, 0.008]))
         (cut,) = define_cuts(skel, pts, labels)
         assert np.linalg.norm(cut.position_m - [0.035, 0, 1.0]) < 0.01, (seed, cut.position_m)
+
+
+def _ring_cylinder(a, b, radius_m, spacing_m):
+    """Points on a cylinder from a to b in rings ``spacing_m`` apart, about ``spacing_m`` apart
+    round each ring: a scan's regular spacing, so that links of so many spacings are exact."""
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    axis = (b - a) / np.linalg.norm(b - a)
+    u = np.cross(axis, [0.0, 0.0, 1.0] if abs(axis[2]) < 0.9 else [1.0, 0.0, 0.0])
+    u /= np.linalg.norm(u)
+    w = np.cross(axis, u)
+    t = np.arange(0.5, np.linalg.norm(b - a) / spacing_m) * spacing_m
+    around = max(round(2 * np.pi * radius_m / spacing_m), 3)
+    phi = np.arange(around) * 2 * np.pi / around
+    t, phi = np.repeat(t, len(phi)), np.tile(phi, len(t))
+    return a + np.outer(t, axis) + (radius_m * np.cos(phi))[:, None] * u + (radius_m * np.sin(phi))[:, None] * w
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_two_removed_shoots_that_cross_each_other_get_a_cut_each(seed):
+    """Two removed shoots (r 5 mm) from their stubs on the leader, 2.2 cm apart in height and a
+    quarter turn apart round it: the upper one crosses over the lower one 15 cm out, their surfaces
+    1.25 cm apart there. Scanned at a spacing of about 3.3 mm, that is within the pieces' link of 4
+    spacings, so the two shoots make one piece, which has one cut; linked within the contact
+    distance of 3 spacings they part, and each is a removed branch with its own cut (before the
+    second-branch rule: one cut, at one of the two junctions)."""
+    rng = np.random.default_rng(seed)
+    z_low, z_high = 1.0, 1.0 + 0.01 + 0.0125
+    base_low, base_high = np.array([0.035, 0.0, z_low]), np.array([0.0, 0.035, z_high])
+    over = np.array([0.15, -0.035, 0.0]) / np.linalg.norm([0.15, -0.035, 0.0])  # passes over (0.15, 0, z_high)
+    kept = [_ring_cylinder([0, 0, 0.8], [0, 0, 1.2], 0.02, 0.004),
+            _ring_cylinder([0.02, 0, z_low], base_low, 0.005, 0.004), _ring_cylinder([0, 0.02, z_high], base_high, 0.005, 0.004)]
+    shoots = [_ring_cylinder(base_low, [0.30, 0, z_low], 0.005, 0.004), _ring_cylinder(base_high, base_high + 0.3 * over, 0.005, 0.004)]
+    pts, labels = _labelled_parts(kept, shoots)
+    pts += rng.normal(0.0, 0.0005, pts.shape)
+    skel = Skeleton(np.array([[0, 0, 0.8], [0, 0, z_low], base_low, [0.3, 0, z_low], [0, 0, z_high], base_high,
+                              base_high + 0.3 * over]), np.array([-1, 0, 1, 2, 1, 4, 5]),
+                    np.array([0.02, 0.02, 0.005, 0.005, 0.02, 0.005, 0.005]))
+    found = np.array([c.position_m for c in define_cuts(skel, pts, labels)])
+    assert len(found) == 2, found
+    assert all(np.linalg.norm(found - base, axis=1).min() < 0.01 for base in (base_low, base_high)), found
