@@ -41,8 +41,8 @@ Takes a :class:`~prune_data.treegraph.Skeleton` and labelled points (1 removed, 
     only on either side). Two removed branches that come within the link of each other (they cross,
     or grow side by side) make one piece; linked only within the contact distance (3 spacings) they
     part, and a part's cut is a second branch's cut where the piece's own cut is also a part's (the
-    finer link sees the same branch), and it lies farther than 4 cm from every piece's cut and from
-    where its part parted from the rest of the piece (a gap along one branch parts it at the gap).
+    finer link sees the same branch) and it lies farther than 4 cm from where its part parted from
+    the rest of the piece (a gap along one branch parts it at the gap).
     Branches that touch closer than the contact distance stay one piece with one cut: the price of
     not cutting at every brush. A limb much thicker than the 2 cm end reach (radius 2.5
     cm) ends in a ring whose farthest points lie apart: its cut is found at one of them, on the
@@ -234,9 +234,9 @@ def _second_branches(removed_points: np.ndarray, pieces: _Pieces, parts: _Pieces
     from one junction) make one piece, and the piece gets one cut; linked only within the contact
     distance, the distance at which a removed point touches kept wood, they part. A part's cut
     is a second branch's where its piece's own cut is a part's cut too (within ``LOCAL_M``: the
-    finer link sees the same branch), and it lies farther than ``LOCAL_M`` from every piece's cut
-    (it is no other junction's) and from the rest of its piece (it is not where the finer link
-    parted a branch: a gap along one branch parts it end to end, at the gap)."""
+    finer link sees the same branch, not the piece fallen apart) and it lies farther than
+    ``LOCAL_M`` from the part's point nearest the rest of its piece (it is not where the finer link
+    parted one branch: a gap along a branch parts it end to end, at the gap)."""
     if not parts.cuts:
         return []
     pairs, count = np.unique(np.column_stack([parts.comp, pieces.comp]), axis=0, return_counts=True)
@@ -244,7 +244,6 @@ def _second_branches(removed_points: np.ndarray, pieces: _Pieces, parts: _Pieces
     for (part, piece), n in zip(pairs, count, strict=True):
         if part in parts.cuts and n > count[pairs[:, 0] == part].sum() / 2:
             piece_of[int(part)] = int(piece)
-    at_cuts = np.array([c.position_m for c in pieces.cuts.values()])
     out = []
     for k, cut in pieces.cuts.items():
         mine = [p for p, piece in piece_of.items() if piece == k]
@@ -253,7 +252,7 @@ def _second_branches(removed_points: np.ndarray, pieces: _Pieces, parts: _Pieces
             continue  # the finer link does not see this piece's cut: its parts are not two branches
         for p in mine:
             second = parts.cuts[p]
-            if p in near or np.linalg.norm(at_cuts - second.position_m, axis=1).min() <= LOCAL_M:
+            if p in near:
                 continue
             part = removed_points[parts.comp == p]
             gap, _ = cKDTree(removed_points[(pieces.comp == k) & (parts.comp != p)]).query(part, k=1)
