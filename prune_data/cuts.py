@@ -153,12 +153,51 @@ def _point_cuts(points: np.ndarray, labels: np.ndarray, *, source: str) -> list[
     kept = np.flatnonzero(labels == 0)
     if removed.size == 0 or kept.size == 0:
         return []
-    spacing = median_spacing(points[removed])
-    pieces = _piece_cuts(points, labels, removed, kept, spacing, LINK_SPACINGS, source)
+    scan = _Labelled.of(points, labels, removed, kept)
+    pieces = _piece_cuts(scan, _components(scan, LINK_SPACINGS), LINK_SPACINGS, source)
     if not pieces.cuts:
         return []
-    parts = _piece_cuts(points, labels, removed, kept, spacing, CONTACT_SPACINGS, source)
-    return list(pieces.cuts.values()) + _second_branches(points[removed], pieces, parts)
+    cuts = list(pieces.cuts.values())
+    parts = _components(scan, CONTACT_SPACINGS)
+    piece_of = _majority_piece(parts, pieces.comp, int(parts.max()) + 1)
+    # a second branch needs a piece with a cut that the finer link parts into two pieces' worth
+    large = piece_of[(np.bincount(parts) >= MIN_PIECE_POINTS) & (piece_of >= 0)]
+    if not (np.bincount(large, minlength=int(pieces.comp.max()) + 1)[list(pieces.cuts)] >= 2).any():
+        return cuts
+    return cuts + _second_branches(points[removed], pieces, _piece_cuts(scan, parts, CONTACT_SPACINGS, source), piece_of)
+
+
+@dataclass(frozen=True)
+class _Labelled:
+    """What every link's pass over a labelled cloud shares: ``points`` (N, 3), the indices of its
+    ``removed`` points and of the ``used`` ones (either label), ``removed_used`` (the removed ones'
+    indices into ``used``), a kd-tree of the used points, each removed point's distance to the
+    nearest kept one (``gap``), and the removed points' median ``spacing`` (metres)."""
+
+    points: np.ndarray
+    removed: np.ndarray
+    used: np.ndarray
+    removed_used: np.ndarray
+    used_tree: cKDTree
+    gap: np.ndarray
+    spacing: float
+
+    @classmethod
+    def of(cls, points: np.ndarray, labels: np.ndarray, removed: np.ndarray, kept: np.ndarray) -> "_Labelled":
+        used = np.flatnonzero((labels == 0) | (labels == 1))
+        gap, _ = cKDTree(points[kept]).query(points[removed], k=1, workers=-1)
+        return cls(points, removed, used, np.searchsorted(used, removed), cKDTree(points[used]), gap,
+                   median_spacing(points[removed]))
+
+    def link(self, link_spacings: float) -> float:
+        """The link of ``link_spacings`` point spacings, at least 1 cm (metres)."""
+        return max(link_spacings * self.spacing, 0.01)
+
+
+def _components(scan: _Labelled, link_spacings: float) -> np.ndarray:
+    """Each removed point's piece at a link of ``link_spacings`` point spacings: (R,) int64."""
+    link = scan.link(link_spacings)
+    return radius_components(scan.points[scan.removed], link, voxel_m=link / 3.0)
 
 
 @dataclass(frozen=True)
@@ -170,17 +209,13 @@ class _Pieces:
     cuts: dict[int, DefinedCut]
 
 
-def _piece_cuts(points: np.ndarray, labels: np.ndarray, removed: np.ndarray, kept: np.ndarray, spacing: float,
-                link_spacings: float, source: str) -> _Pieces:
-    """The pieces of the removed points (indices ``removed`` of ``points``) linked within
-    ``link_spacings`` point spacings (``spacing``, metres), and the cut of each: see the module docstring."""
-    link = max(link_spacings * spacing, 0.01)
-    comp = radius_components(points[removed], link, voxel_m=link / 3.0)
-    gap, _ = cKDTree(points[kept]).query(points[removed], k=1, workers=-1)
+def _piece_cuts(scan: _Labelled, comp: np.ndarray, link_spacings: float, source: str) -> _Pieces:
+    """The cut of each piece ``comp`` of the removed points, linked within ``link_spacings`` point
+    spacings (:func:`_components`): see the module docstring."""
+    points, removed, spacing, gap, used, removed_used = (scan.points, scan.removed, scan.spacing, scan.gap, scan.used,
+                                                          scan.removed_used)
+    link = scan.link(link_spacings)
     contact_m = max(CONTACT_SPACINGS * spacing, 0.005)
-    used = np.flatnonzero((labels == 0) | (labels == 1))
-    used_tree = cKDTree(points[used])
-    removed_used = np.searchsorted(used, removed)
     size = np.bincount(comp)  # each piece's points
     # each used point's removed piece, -1 for kept points and for specks (too small to be a piece)
     comp_of = np.full(len(used), -1)
@@ -216,7 +251,7 @@ def _piece_cuts(points: np.ndarray, labels: np.ndarray, removed: np.ndarray, kep
             centre = points[removed[mine][at_end]].mean(axis=0)
             if np.linalg.norm(centre - cut.position_m) > LOCAL_M:  # not the cut's own junction
                 brushes.append((int(k), centre))
-        if not _is_fragment(used_points, used_tree, comp_of, k, cut, spacing):
+        if not _is_fragment(used_points, scan.used_tree, comp_of, k, cut, spacing):
             candidates[int(k)] = (cut, removed_used[mine][at_cut])
     # a piece the wood reaches along another removed piece is that piece's branch, if it has a cut;
     # so is one whose cut lies where a larger piece with a cut brushes kept wood
@@ -226,9 +261,10 @@ def _piece_cuts(points: np.ndarray, labels: np.ndarray, removed: np.ndarray, kep
                                       for other, centre in brushes)})
 
 
-def _second_branches(removed_points: np.ndarray, pieces: _Pieces, parts: _Pieces) -> list[DefinedCut]:
+def _second_branches(removed_points: np.ndarray, pieces: _Pieces, parts: _Pieces, piece_of: np.ndarray) -> list[DefinedCut]:
     """The cuts of second removed branches inside the pieces: ``pieces`` linked within
-    ``LINK_SPACINGS``, ``parts`` the same removed points (R, 3) linked within ``CONTACT_SPACINGS``.
+    ``LINK_SPACINGS``, ``parts`` the same removed points (R, 3) linked within ``CONTACT_SPACINGS``,
+    ``piece_of`` each part's piece (the one holding most of its points, -1 for none).
 
     Two removed branches that come within the link of each other (they cross, or grow side by side
     from one junction) make one piece, and the piece gets one cut; linked only within the contact
@@ -237,23 +273,16 @@ def _second_branches(removed_points: np.ndarray, pieces: _Pieces, parts: _Pieces
     finer link sees the same branch, not the piece fallen apart) and it lies farther than
     ``LOCAL_M`` from the part's point nearest the rest of its piece (it is not where the finer link
     parted one branch: a gap along a branch parts it end to end, at the gap)."""
-    if not parts.cuts:
-        return []
-    pairs, count = np.unique(np.column_stack([parts.comp, pieces.comp]), axis=0, return_counts=True)
-    piece_of = {}  # each part with a cut: the piece holding most of its points
-    for (part, piece), n in zip(pairs, count, strict=True):
-        if part in parts.cuts and n > count[pairs[:, 0] == part].sum() / 2:
-            piece_of[int(part)] = int(piece)
     out = []
     for k, cut in pieces.cuts.items():
-        mine = [p for p, piece in piece_of.items() if piece == k]
+        mine = [p for p in parts.cuts if piece_of[p] == k]
         near = {p for p in mine if np.linalg.norm(parts.cuts[p].position_m - cut.position_m) <= LOCAL_M}
         if not near:
             continue  # the finer link does not see this piece's cut: its parts are not two branches
         for p in mine:
-            second = parts.cuts[p]
             if p in near:
                 continue
+            second = parts.cuts[p]
             part = removed_points[parts.comp == p]
             gap, _ = cKDTree(removed_points[(pieces.comp == k) & (parts.comp != p)]).query(part, k=1)
             if np.linalg.norm(part[np.argmin(gap)] - second.position_m) > LOCAL_M:  # not where it parted
